@@ -1,0 +1,172 @@
+"""Control- and disturbance-affine dynamics, written once in torch for every part of neural_ras.
+
+The system is ``x' = f(x) + G_u(x) u + G_d(x) d`` with ``u`` in the box ``[control_lo, control_hi]``
+and ``d`` in the box ``[disturbance_lo, disturbance_hi]``.
+
+Conventions (the paper's): the controller *minimises* the value and the disturbance *maximises*
+it, for reach, avoid and R-CLVF values alike, so the Hamiltonian is always
+``H(x, p) = min_u max_d p . (f(x) + G_u(x) u + G_d(x) d)``.
+
+Shapes: states ``(..., n)``, controls ``(..., m)``, disturbances ``(..., k)``; ``G_u`` is
+``(..., n, m)`` and ``G_d`` is ``(..., n, k)``. Every method is batched over the leading dims and
+works for float32 and float64 on any device.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+
+def _as_bound(values: Sequence[float] | float, size: int, name: str) -> tuple[float, ...]:
+    """Return ``values`` as a tuple of ``size`` floats (a scalar is broadcast)."""
+    if isinstance(values, (int, float)):
+        return (float(values),) * size
+    out = tuple(float(v) for v in values)
+    if len(out) != size:
+        raise ValueError(f"{name} has {len(out)} entries {list(out)}, expected {size}")
+    return out
+
+
+class ControlAffineDynamics(abc.ABC):
+    """Base class: subclasses set the dimensions and boxes and implement the three matrices.
+
+    Args:
+        state_dim: ``n``.
+        control_lo, control_hi: the control box, ``m`` entries each (``lo <= hi``).
+        disturbance_lo, disturbance_hi: the disturbance box, ``k`` entries each; use ``k = 0``
+            (empty sequences) for a system without disturbance.
+        periodic_dims: indices of angular state dimensions (period given by the grid).
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        control_lo: Sequence[float],
+        control_hi: Sequence[float],
+        disturbance_lo: Sequence[float] = (),
+        disturbance_hi: Sequence[float] = (),
+        periodic_dims: Sequence[int] = (),
+    ) -> None:
+        if state_dim < 1:
+            raise ValueError(f"state_dim must be >= 1, got {state_dim}")
+        self.state_dim = int(state_dim)
+        self.control_lo = _as_bound(control_lo, len(control_lo), "control_lo")
+        self.control_hi = _as_bound(control_hi, len(self.control_lo), "control_hi")
+        self.disturbance_lo = _as_bound(disturbance_lo, len(disturbance_lo), "disturbance_lo")
+        self.disturbance_hi = _as_bound(disturbance_hi, len(self.disturbance_lo), "disturbance_hi")
+        for name, lo, hi in (
+            ("control", self.control_lo, self.control_hi),
+            ("disturbance", self.disturbance_lo, self.disturbance_hi),
+        ):
+            if any(a > b for a, b in zip(lo, hi)):
+                raise ValueError(f"{name} box has lo {list(lo)} above hi {list(hi)}")
+        if len(self.control_lo) < 1:
+            raise ValueError("a system needs at least one control input")
+        bad = [d for d in periodic_dims if not 0 <= d < state_dim]
+        if bad:
+            raise ValueError(f"periodic_dims {bad} outside the state dimensions 0..{state_dim - 1}")
+        self.periodic_dims = tuple(sorted(int(d) for d in periodic_dims))
+
+    @property
+    def control_dim(self) -> int:
+        """``m``, the number of control inputs."""
+        return len(self.control_lo)
+
+    @property
+    def disturbance_dim(self) -> int:
+        """``k``, the number of disturbance inputs (0 without disturbance)."""
+        return len(self.disturbance_lo)
+
+    @abc.abstractmethod
+    def drift(self, states: Tensor) -> Tensor:
+        """``f(x)``: ``(..., n)`` -> ``(..., n)``."""
+
+    @abc.abstractmethod
+    def control_matrix(self, states: Tensor) -> Tensor:
+        """``G_u(x)``: ``(..., n)`` -> ``(..., n, m)``."""
+
+    def disturbance_matrix(self, states: Tensor) -> Tensor:
+        """``G_d(x)``: ``(..., n)`` -> ``(..., n, k)``; zero columns by default."""
+        return states.new_zeros(*states.shape, self.disturbance_dim)
+
+    def box(self, kind: str, like: Tensor) -> tuple[Tensor, Tensor]:
+        """The ``control`` or ``disturbance`` box as tensors ``(m,)``/``(k,)`` on ``like``'s device."""
+        lo, hi = {
+            "control": (self.control_lo, self.control_hi),
+            "disturbance": (self.disturbance_lo, self.disturbance_hi),
+        }[kind]
+        return (
+            torch.tensor(lo, dtype=like.dtype, device=like.device),
+            torch.tensor(hi, dtype=like.dtype, device=like.device),
+        )
+
+    def dynamics(self, states: Tensor, controls: Tensor, disturbances: Tensor | None = None) -> Tensor:
+        """``x' = f + G_u u + G_d d``: states ``(..., n)``, controls ``(..., m)``,
+        disturbances ``(..., k)`` or None for zero -> ``(..., n)``."""
+        dx = self.drift(states) + (self.control_matrix(states) @ controls.unsqueeze(-1)).squeeze(-1)
+        if disturbances is not None and self.disturbance_dim > 0:
+            dx = dx + (self.disturbance_matrix(states) @ disturbances.unsqueeze(-1)).squeeze(-1)
+        return dx
+
+    def control_coefficients(self, states: Tensor, grad_values: Tensor) -> Tensor:
+        """``grad V . G_u(x)``, the linear coefficient of ``u`` in ``dV/dt``: ``(..., m)``."""
+        return (grad_values.unsqueeze(-2) @ self.control_matrix(states)).squeeze(-2)
+
+    def disturbance_coefficients(self, states: Tensor, grad_values: Tensor) -> Tensor:
+        """``grad V . G_d(x)``: ``(..., k)``."""
+        return (grad_values.unsqueeze(-2) @ self.disturbance_matrix(states)).squeeze(-2)
+
+    def optimal_control(self, states: Tensor, grad_values: Tensor) -> Tensor:
+        """``argmin_u grad V . G_u u`` over the box (bang-bang; the box centre where the
+        coefficient is exactly 0): ``(..., m)``."""
+        lo, hi = self.box("control", states)
+        coeff = self.control_coefficients(states, grad_values)
+        return torch.where(coeff > 0, lo, torch.where(coeff < 0, hi, 0.5 * (lo + hi)))
+
+    def optimal_disturbance(self, states: Tensor, grad_values: Tensor) -> Tensor:
+        """``argmax_d grad V . G_d d`` over the box, the worst case for the controller:
+        ``(..., k)`` (the box centre where the coefficient is exactly 0)."""
+        lo, hi = self.box("disturbance", states)
+        coeff = self.disturbance_coefficients(states, grad_values)
+        return torch.where(coeff > 0, hi, torch.where(coeff < 0, lo, 0.5 * (lo + hi)))
+
+    def hamiltonian(self, states: Tensor, grad_values: Tensor) -> Tensor:
+        """``H(x, p) = min_u max_d p . (f + G_u u + G_d d)``: ``(..., n)`` x2 -> ``(...)``.
+
+        Closed form over boxes: ``p.f + sum_j min(c_j lo_j, c_j hi_j) + sum_l max(e_l lo_l, e_l hi_l)``
+        with ``c = p.G_u`` and ``e = p.G_d``.
+        """
+        lo, hi = self.box("control", states)
+        coeff = self.control_coefficients(states, grad_values)
+        ham = (grad_values * self.drift(states)).sum(-1)
+        ham = ham + torch.minimum(coeff * lo, coeff * hi).sum(-1)
+        if self.disturbance_dim > 0:
+            dlo, dhi = self.box("disturbance", states)
+            dcoeff = self.disturbance_coefficients(states, grad_values)
+            ham = ham + torch.maximum(dcoeff * dlo, dcoeff * dhi).sum(-1)
+        return ham
+
+    def max_speed(self, states: Tensor) -> Tensor:
+        """Per-dimension bound ``alpha_i(x) >= max_{u,d} |f_i + (G_u u)_i + (G_d d)_i|``: ``(..., n)``.
+
+        Since ``H`` is linear in ``(f + G_u u + G_d d)``, this also bounds ``|dH/dp_i|``, which is
+        what Lax-Friedrichs dissipation needs (global LF takes the max over the grid).
+        """
+        lo, hi = self.box("control", states)
+        u_mag = torch.maximum(lo.abs(), hi.abs())
+        speed = self.drift(states).abs() + (self.control_matrix(states).abs() * u_mag).sum(-1)
+        if self.disturbance_dim > 0:
+            dlo, dhi = self.box("disturbance", states)
+            d_mag = torch.maximum(dlo.abs(), dhi.abs())
+            speed = speed + (self.disturbance_matrix(states).abs() * d_mag).sum(-1)
+        return speed
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(n={self.state_dim}, u in {list(zip(self.control_lo, self.control_hi))}, "
+            f"d in {list(zip(self.disturbance_lo, self.disturbance_hi))}, periodic={list(self.periodic_dims)})"
+        )

@@ -1,0 +1,35 @@
+"""Double integrator ``x1' = x2 + d``, ``x2' = u`` (the paper's section VI-A)."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from neural_ras.dynamics.base import ControlAffineDynamics
+
+
+class DoubleIntegrator(ControlAffineDynamics):
+    """``x1' = x2 + d``, ``x2' = u``, ``|u| <= control_bound``, ``|d| <= disturbance_bound``.
+
+    ``disturbance_bound = 0`` gives the undisturbed problems 1 and 2 (no disturbance input).
+    """
+
+    def __init__(self, control_bound: float = 1.0, disturbance_bound: float = 0.0) -> None:
+        if disturbance_bound < 0:
+            raise ValueError(f"disturbance_bound must be >= 0, got {disturbance_bound}")
+        d = [disturbance_bound] if disturbance_bound > 0 else []
+        super().__init__(2, [-control_bound], [control_bound], [-v for v in d], d)
+
+    def drift(self, states: Tensor) -> Tensor:
+        return torch.stack([states[..., 1], torch.zeros_like(states[..., 0])], dim=-1)
+
+    def control_matrix(self, states: Tensor) -> Tensor:
+        g = states.new_zeros(*states.shape, 1)
+        g[..., 1, 0] = 1.0
+        return g
+
+    def disturbance_matrix(self, states: Tensor) -> Tensor:
+        g = states.new_zeros(*states.shape, self.disturbance_dim)
+        if self.disturbance_dim:
+            g[..., 0, 0] = 1.0
+        return g

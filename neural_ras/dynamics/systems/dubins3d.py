@@ -1,0 +1,38 @@
+"""Dubins car ``x1' = v cos x3 + d1``, ``x2' = v sin x3 + d2``, ``x3' = u`` (the paper's VI-B)."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from neural_ras.dynamics.base import ControlAffineDynamics
+
+
+class Dubins3D(ControlAffineDynamics):
+    """Constant-speed car with heading ``x3`` (periodic), turn rate ``|u| <= control_bound`` and
+    a planar velocity disturbance ``|d_i| <= disturbance_bound``."""
+
+    def __init__(self, speed: float = 1.0, control_bound: float = 1.0, disturbance_bound: float = 0.0) -> None:
+        if disturbance_bound < 0:
+            raise ValueError(f"disturbance_bound must be >= 0, got {disturbance_bound}")
+        self.speed = float(speed)
+        d = [disturbance_bound] * 2 if disturbance_bound > 0 else []
+        super().__init__(3, [-control_bound], [control_bound], [-v for v in d], d, periodic_dims=[2])
+
+    def drift(self, states: Tensor) -> Tensor:
+        heading = states[..., 2]
+        return torch.stack(
+            [self.speed * torch.cos(heading), self.speed * torch.sin(heading), torch.zeros_like(heading)], dim=-1
+        )
+
+    def control_matrix(self, states: Tensor) -> Tensor:
+        g = states.new_zeros(*states.shape, 1)
+        g[..., 2, 0] = 1.0
+        return g
+
+    def disturbance_matrix(self, states: Tensor) -> Tensor:
+        g = states.new_zeros(*states.shape, self.disturbance_dim)
+        if self.disturbance_dim:
+            g[..., 0, 0] = 1.0
+            g[..., 1, 1] = 1.0
+        return g

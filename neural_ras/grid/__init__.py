@@ -1,0 +1,1 @@
+"""Grid Hamilton-Jacobi machinery: grids, stencils, time integration, solver, value functions."""

@@ -1,0 +1,169 @@
+"""Cartesian grids and multilinear interpolation on them.
+
+A non-periodic dimension ``i`` has ``shape[i]`` nodes from ``lo[i]`` to ``hi[i]`` inclusive
+(spacing ``(hi - lo) / (shape - 1)``). A periodic dimension has period ``hi - lo`` and excludes
+the endpoint (spacing ``(hi - lo) / shape``), so ``hi`` is the same node as ``lo``.
+
+Interpolation returns NaN for states outside ``[lo, hi]`` in any non-periodic dimension and wraps
+periodic ones.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Axis-aligned grid.
+
+    Attributes:
+        lo, hi: domain bounds, ``n`` entries, ``lo < hi``.
+        shape: nodes per dimension (``>= 2``; ``>= 3`` for periodic dims).
+        periodic_dims: indices of periodic dimensions.
+    """
+
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    shape: tuple[int, ...]
+    periodic_dims: tuple[int, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lo", tuple(float(v) for v in self.lo))
+        object.__setattr__(self, "hi", tuple(float(v) for v in self.hi))
+        object.__setattr__(self, "shape", tuple(int(v) for v in self.shape))
+        object.__setattr__(self, "periodic_dims", tuple(sorted(int(d) for d in self.periodic_dims)))
+        n = len(self.lo)
+        if n < 1 or len(self.hi) != n or len(self.shape) != n:
+            raise ValueError(
+                f"grid lo {list(self.lo)}, hi {list(self.hi)} and shape {list(self.shape)} must have the same "
+                "length >= 1"
+            )
+        for i, (a, b, s) in enumerate(zip(self.lo, self.hi, self.shape)):
+            if not a < b:
+                raise ValueError(f"grid dimension {i}: lo {a} must be below hi {b}")
+            if s < (3 if i in self.periodic_dims else 2):
+                raise ValueError(f"grid dimension {i}: shape {s} is too small (need >= 2, >= 3 if periodic)")
+        bad = [d for d in self.periodic_dims if not 0 <= d < n]
+        if bad:
+            raise ValueError(f"periodic_dims {bad} outside the grid's dimensions 0..{n - 1}")
+
+    @property
+    def ndim(self) -> int:
+        """Number of state dimensions ``n``."""
+        return len(self.shape)
+
+    @property
+    def num_nodes(self) -> int:
+        """Total number of nodes."""
+        return math.prod(self.shape)
+
+    def is_periodic(self, dim: int) -> bool:
+        """Whether dimension ``dim`` wraps."""
+        return dim in self.periodic_dims
+
+    @property
+    def spacings(self) -> tuple[float, ...]:
+        """Node spacing per dimension."""
+        return tuple(
+            (b - a) / (s if self.is_periodic(i) else s - 1)
+            for i, (a, b, s) in enumerate(zip(self.lo, self.hi, self.shape))
+        )
+
+    @property
+    def cell_volume(self) -> float:
+        """Product of the spacings (area per node in 2-D)."""
+        return math.prod(self.spacings)
+
+    def axis(self, dim: int, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None) -> Tensor:
+        """Node coordinates along ``dim``: ``(shape[dim],)``."""
+        idx = torch.arange(self.shape[dim], dtype=dtype, device=device)
+        return self.lo[dim] + idx * self.spacings[dim]
+
+    def axes(self, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None) -> list[Tensor]:
+        """All node coordinates, one tensor per dimension."""
+        return [self.axis(d, dtype, device) for d in range(self.ndim)]
+
+    def states(self, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None) -> Tensor:
+        """Every node as a state: ``(*shape, n)``."""
+        return torch.stack(torch.meshgrid(*self.axes(dtype, device), indexing="ij"), dim=-1)
+
+    def contains(self, states: Tensor) -> Tensor:
+        """``(..., n)`` -> ``(...)`` bool: inside ``[lo, hi]`` on every non-periodic dim."""
+        inside = torch.ones(states.shape[:-1], dtype=torch.bool, device=states.device)
+        for d in range(self.ndim):
+            if not self.is_periodic(d):
+                x = states[..., d]
+                inside &= (x >= self.lo[d]) & (x <= self.hi[d])
+        return inside
+
+    def wrap(self, states: Tensor) -> Tensor:
+        """Map periodic coordinates into ``[lo, hi)``; other coordinates unchanged. ``(..., n)``."""
+        if not self.periodic_dims:
+            return states
+        out = states.clone()
+        for d in self.periodic_dims:
+            period = self.hi[d] - self.lo[d]
+            out[..., d] = torch.remainder(states[..., d] - self.lo[d], period) + self.lo[d]
+        return out
+
+    def interpolate(self, values: Tensor, states: Tensor) -> Tensor:
+        """Multilinear interpolation of node data at arbitrary states.
+
+        Args:
+            values: ``(*shape)`` or ``(*shape, c)`` node data (several channels, e.g. a gradient).
+            states: ``(N, n)`` query states.
+
+        Returns:
+            ``(N,)`` or ``(N, c)``; NaN rows for states outside a non-periodic bound.
+        """
+        if tuple(values.shape[: self.ndim]) != self.shape:
+            raise ValueError(f"values of shape {tuple(values.shape)} do not start with the grid shape {self.shape}")
+        if states.ndim != 2 or states.shape[-1] != self.ndim:
+            raise ValueError(f"states must be (N, {self.ndim}), got {tuple(states.shape)}")
+        channels = values.shape[self.ndim :]
+        flat = values.reshape(self.num_nodes, -1)
+        states = states.to(dtype=values.dtype, device=values.device)
+        lower: list[Tensor] = []
+        upper: list[Tensor] = []
+        weights: list[Tensor] = []
+        for d in range(self.ndim):
+            s = (states[:, d] - self.lo[d]) / self.spacings[d]
+            n_d = self.shape[d]
+            if self.is_periodic(d):
+                s = torch.remainder(s, n_d)
+                i0 = torch.floor(s).clamp(0, n_d - 1)
+                i1 = torch.remainder(i0 + 1, n_d)
+            else:
+                i0 = torch.floor(s).clamp(0, n_d - 2)
+                i1 = i0 + 1
+            weights.append(s - i0)
+            lower.append(i0.long())
+            upper.append(i1.long())
+        strides = [math.prod(self.shape[d + 1 :]) for d in range(self.ndim)]
+        result = torch.zeros(states.shape[0], flat.shape[1], dtype=values.dtype, device=values.device)
+        for corner in range(2**self.ndim):
+            index = torch.zeros(states.shape[0], dtype=torch.long, device=values.device)
+            weight = torch.ones(states.shape[0], dtype=values.dtype, device=values.device)
+            for d in range(self.ndim):
+                if (corner >> d) & 1:
+                    index += upper[d] * strides[d]
+                    weight = weight * weights[d]
+                else:
+                    index += lower[d] * strides[d]
+                    weight = weight * (1 - weights[d])
+            result += weight.unsqueeze(-1) * flat[index]
+        result[~self.contains(states)] = torch.nan
+        return result.reshape(states.shape[0], *channels)
+
+    @classmethod
+    def from_config(
+        cls, lo: Sequence[float], hi: Sequence[float], shape: Sequence[int], periodic_dims: Sequence[int] = ()
+    ) -> Grid:
+        """Build from config lists (same arguments as the constructor)."""
+        return cls(tuple(lo), tuple(hi), tuple(shape), tuple(periodic_dims))

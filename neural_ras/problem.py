@@ -1,0 +1,289 @@
+"""The reach-avoid-stabilize problem specification, validated on construction.
+
+Time series are in *forward* time ``s`` with ``t_{r,0} = t_{a,0} = 0`` (the paper's ``t``, shifted to
+0): target ``i`` (1-based, as in the paper) must be reached within ``[t_{r,i-1}, t_{r,i}]`` and
+obstacle ``j`` avoided on ``[t_{a,j-1}, t_{a,j}]``; ``forever_obstacle`` is avoided for all time.
+The R-CLVF uses ``h(x) = ||x[norm_dims] - poi[norm_dims]|| - a``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from neural_ras.dynamics import ControlAffineDynamics, make_dynamics
+from neural_ras.grid.grid import Grid
+from neural_ras.sets import ImplicitSet, make_set
+
+
+def _time_series(values: Sequence[float], count: int, name: str, what: str) -> tuple[float, ...]:
+    """Validate a time series of ``count`` windows: ``count + 1`` strictly increasing entries from 0."""
+    series = tuple(float(v) for v in values)
+    if len(series) != count + 1:
+        raise ValueError(
+            f"{name} {list(series)} has {len(series)} entries; {count} {what} need {count + 1} "
+            f"(t_0 = 0 then one deadline each)"
+        )
+    if series[0] != 0.0:
+        raise ValueError(f"{name} {list(series)} must start at 0 (the initial time), got {series[0]}")
+    steps = [b - a for a, b in itertools.pairwise(series)]
+    if any(not math.isfinite(v) for v in series) or any(s <= 0 for s in steps):
+        raise ValueError(f"{name} {list(series)} must be finite and strictly increasing")
+    return series
+
+
+@dataclass(frozen=True)
+class NamedState:
+    """An initial state named in the problem, with the outcome the paper reports (if any)."""
+
+    name: str
+    state: tuple[float, ...]
+    expected: str | None = None
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A RAS problem. Build it with :meth:`from_config` (YAML) or directly; everything is checked.
+
+    Attributes:
+        name: identifier used in file names and reports.
+        dynamics: the shared torch dynamics.
+        targets: ``q1 >= 1`` target sets (``r_i = phi_i <= 0`` inside).
+        reach_times: ``q1 + 1`` forward times ``[0, t_{r,1}, ..., t_{r,q1}]``.
+        obstacles: ``q2 >= 0`` windowed obstacles (``c_j = -phi_j >= 0`` inside).
+        avoid_times: ``q2 + 1`` forward times ``[0, t_{a,1}, ...]`` (just ``[0]`` when ``q2 = 0``).
+        forever_obstacle: the obstacle avoided for all time, or None.
+        poi: the point of interest, ``n`` entries.
+        norm_dims: dims of the norm in ``h``.
+        gamma: R-CLVF decay rate, ``> 0``.
+        hat_gamma: rate used in the stabilize ACS, ``0 <= hat_gamma < gamma``.
+        grid: the computational domain and resolution.
+        rclvf_offset: the constant ``a`` of ``h``; None computes it (``min`` of the gamma = 0 value).
+        frame_dt: spacing of stored value frames in seconds.
+        candidates: grid of candidate initial states for Algorithm 1 (default: ``grid``).
+        named_states: initial states whose trajectories are reported.
+        system: registry name of the dynamics and its parameters (for reports and reloading).
+    """
+
+    name: str
+    dynamics: ControlAffineDynamics
+    targets: tuple[ImplicitSet, ...]
+    reach_times: tuple[float, ...]
+    obstacles: tuple[ImplicitSet, ...]
+    avoid_times: tuple[float, ...]
+    forever_obstacle: ImplicitSet | None
+    poi: tuple[float, ...]
+    norm_dims: tuple[int, ...]
+    gamma: float
+    hat_gamma: float
+    grid: Grid
+    rclvf_offset: float | None = None
+    frame_dt: float = 0.01
+    candidates: Grid | None = None
+    named_states: tuple[NamedState, ...] = ()
+    system: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = self.dynamics.state_dim
+        object.__setattr__(self, "targets", tuple(self.targets))
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        object.__setattr__(
+            self, "reach_times", _time_series(self.reach_times, len(self.targets), "reach_times", "targets")
+        )
+        object.__setattr__(
+            self, "avoid_times", _time_series(self.avoid_times, len(self.obstacles), "avoid_times", "obstacles")
+        )
+        if not self.targets:
+            raise ValueError("a RAS problem needs at least one target (targets is empty)")
+        if self.grid.ndim != n:
+            raise ValueError(f"grid has {self.grid.ndim} dimensions, the {self.system.get('system', 'system')} has {n}")
+        if tuple(self.grid.periodic_dims) != tuple(self.dynamics.periodic_dims):
+            raise ValueError(
+                f"grid periodic_dims {list(self.grid.periodic_dims)} differ from the dynamics' "
+                f"{list(self.dynamics.periodic_dims)}"
+            )
+        if self.candidates is not None and (
+            self.candidates.ndim != n
+            or any(
+                a < b or c > d for a, b, c, d in zip(self.candidates.lo, self.grid.lo, self.candidates.hi, self.grid.hi)
+            )
+        ):
+            raise ValueError(
+                f"candidate grid [{list(self.candidates.lo)}, {list(self.candidates.hi)}] must lie inside the grid "
+                f"[{list(self.grid.lo)}, {list(self.grid.hi)}] with {n} dimensions"
+            )
+        object.__setattr__(self, "poi", tuple(float(v) for v in self.poi))
+        if len(self.poi) != n:
+            raise ValueError(f"poi {list(self.poi)} has {len(self.poi)} entries, expected {n}")
+        if not self._inside_domain(self.poi):
+            raise ValueError(f"poi {list(self.poi)} lies outside the grid [{list(self.grid.lo)}, {list(self.grid.hi)}]")
+        object.__setattr__(self, "norm_dims", tuple(int(d) for d in self.norm_dims))
+        if not self.norm_dims or any(not 0 <= d < n for d in self.norm_dims):
+            raise ValueError(f"norm_dims {list(self.norm_dims)} must be a non-empty subset of 0..{n - 1}")
+        if not self.gamma > 0:
+            raise ValueError(f"gamma must be > 0, got {self.gamma}")
+        if not 0 <= self.hat_gamma < self.gamma:
+            raise ValueError(f"hat_gamma must satisfy 0 <= hat_gamma < gamma = {self.gamma}, got {self.hat_gamma}")
+        if self.rclvf_offset is not None and self.rclvf_offset < 0:
+            raise ValueError(f"rclvf_offset must be >= 0 or null, got {self.rclvf_offset}")
+        if not self.frame_dt > 0:
+            raise ValueError(f"frame_dt must be > 0, got {self.frame_dt}")
+        for label, sets in (("target", self.targets), ("obstacle", self.obstacles)):
+            for i, s in enumerate(sets, start=1):
+                self._check_set(s, f"{label} {i}")
+        if self.forever_obstacle is not None:
+            self._check_set(self.forever_obstacle, "forever_obstacle")
+        for ns in self.named_states:
+            if len(ns.state) != n or not self._inside_domain(ns.state):
+                raise ValueError(f"named state {ns.name!r} {list(ns.state)} must have {n} entries inside the grid")
+
+    def _inside_domain(self, point: Sequence[float]) -> bool:
+        return bool(self.grid.contains(torch.tensor([list(point)], dtype=torch.float64))[0])
+
+    def _check_set(self, s: ImplicitSet, label: str) -> None:
+        n = self.dynamics.state_dim
+        if any(not 0 <= d < n for d in s.dims()):
+            raise ValueError(f"{label} {s!r} uses dims {list(s.dims())}, the state has dims 0..{n - 1}")
+        if not bool(s.contains(self.grid.states()).any()):
+            raise ValueError(f"{label} {s!r} contains no node of the grid [{list(self.grid.lo)}, {list(self.grid.hi)}]")
+
+    # ---- derived quantities -------------------------------------------------------------------
+
+    @property
+    def num_targets(self) -> int:
+        """``q1``."""
+        return len(self.targets)
+
+    @property
+    def num_obstacles(self) -> int:
+        """``q2`` (windowed obstacles only)."""
+        return len(self.obstacles)
+
+    def reach_horizon(self, i: int) -> float:
+        """Length of target ``i``'s window (``i`` 1-based): ``t_{r,i} - t_{r,i-1}``."""
+        return self.reach_times[i] - self.reach_times[i - 1]
+
+    def avoid_horizon(self, j: int) -> float:
+        """Length of obstacle ``j``'s window (``j`` 1-based)."""
+        return self.avoid_times[j] - self.avoid_times[j - 1]
+
+    def poi_distance(self, states: Tensor) -> Tensor:
+        """``||x[norm_dims] - p[norm_dims]||``: ``(..., n)`` -> ``(...)``."""
+        poi = torch.tensor(self.poi, dtype=states.dtype, device=states.device)
+        dims = list(self.norm_dims)
+        return torch.linalg.vector_norm(states[..., dims] - poi[dims], dim=-1)
+
+    def candidate_grid(self) -> Grid:
+        """Grid of Algorithm 1's candidate initial states."""
+        return self.candidates if self.candidates is not None else self.grid
+
+    def value_names(self) -> list[str]:
+        """Names of the value functions Algorithm 1 needs, in the order of the output files."""
+        names = [f"reach_{i}" for i in range(1, self.num_targets + 1)]
+        names += [f"avoid_{j}" for j in range(1, self.num_obstacles + 1)]
+        if self.forever_obstacle is not None:
+            names.append("avoid_forever")
+        names.append("rclvf")
+        return names
+
+    # ---- construction from config -------------------------------------------------------------
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any], grid_overrides: Mapping[str, Any] | None = None) -> Problem:
+        """Build from a mapping shaped like ``conf/problem/*.yaml`` (an OmegaConf node works)."""
+        cfg = _plain(cfg)
+        required = ["name", "dynamics", "targets", "reach_times", "poi", "gamma", "hat_gamma", "grid"]
+        missing = [k for k in required if k not in cfg]
+        if missing:
+            raise ValueError(f"problem config lacks {missing}; it has {sorted(cfg)}")
+        known = set(required) | {
+            "obstacles",
+            "avoid_times",
+            "forever_obstacle",
+            "norm_dims",
+            "rclvf_offset",
+            "frame_dt",
+            "candidates",
+            "named_states",
+            "description",
+        }
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ValueError(f"problem config has unknown keys {unknown}; expected some of {sorted(known)}")
+        dyn_cfg = dict(cfg["dynamics"])
+        if "system" not in dyn_cfg:
+            raise ValueError(f"problem dynamics {dyn_cfg} lacks 'system'")
+        system = {"system": dyn_cfg.pop("system"), "params": dict(dyn_cfg.pop("params", {}) or {})}
+        if dyn_cfg:
+            raise ValueError(f"problem dynamics has unknown keys {sorted(dyn_cfg)}; expected system, params")
+        dynamics = make_dynamics(system["system"], **system["params"])
+        grid_cfg = {**cfg["grid"], **(grid_overrides or {})}
+        grid_cfg.setdefault("periodic_dims", list(dynamics.periodic_dims))
+        grid = Grid.from_config(**grid_cfg)
+        candidates = cfg.get("candidates")
+        if candidates is not None:
+            candidates = Grid.from_config(**{"periodic_dims": list(dynamics.periodic_dims), **candidates})
+        named = tuple(
+            NamedState(str(k), tuple(float(x) for x in v["state"]), v.get("expected"))
+            for k, v in (cfg.get("named_states") or {}).items()
+        )
+        n = dynamics.state_dim
+        forever = cfg.get("forever_obstacle")
+        return cls(
+            name=str(cfg["name"]),
+            dynamics=dynamics,
+            targets=tuple(make_set(s) for s in cfg["targets"]),
+            reach_times=tuple(cfg["reach_times"]),
+            obstacles=tuple(make_set(s) for s in cfg.get("obstacles") or []),
+            avoid_times=tuple(cfg.get("avoid_times", [0.0])),
+            forever_obstacle=make_set(forever) if forever else None,
+            poi=tuple(cfg["poi"]),
+            norm_dims=tuple(cfg.get("norm_dims", range(n))),
+            gamma=float(cfg["gamma"]),
+            hat_gamma=float(cfg["hat_gamma"]),
+            grid=grid,
+            rclvf_offset=None if cfg.get("rclvf_offset") is None else float(cfg["rclvf_offset"]),
+            frame_dt=float(cfg.get("frame_dt", 0.01)),
+            candidates=candidates,
+            named_states=named,
+            system=system,
+        )
+
+
+def _plain(cfg: Any) -> Any:
+    """OmegaConf containers -> plain dicts and lists (other mappings pass through)."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+    except ImportError:  # pragma: no cover - omegaconf ships with hydra-core, a hard dependency
+        return dict(cfg)
+    if isinstance(cfg, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(cfg, resolve=True)
+    return dict(cfg)
+
+
+def config_dir() -> Path:
+    """The shipped Hydra config directory (``conf/`` in the source tree, ``neural_ras/conf`` installed)."""
+    from importlib.resources import files
+
+    return Path(str(files("neural_ras.conf")))
+
+
+def load_problem(name_or_path: str | Path, grid_overrides: Mapping[str, Any] | None = None) -> Problem:
+    """Load a problem from a YAML file path or a shipped config name such as ``"paper_di1"``."""
+    import yaml
+
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = config_dir() / "problem" / f"{name_or_path}.yaml"
+    if not path.is_file():
+        shipped = sorted(p.stem for p in (config_dir() / "problem").glob("*.yaml"))
+        raise FileNotFoundError(f"no problem file {path}; shipped problems: {shipped}")
+    with path.open() as fh:
+        return Problem.from_config(yaml.safe_load(fh), grid_overrides)
