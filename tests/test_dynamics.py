@@ -1,0 +1,135 @@
+"""Dynamics: closed-form Hamiltonian and optimal inputs against brute force over box vertices."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+
+from neural_ras.dynamics import (
+    SYSTEMS,
+    ControlAffineDynamics,
+    DoubleIntegrator,
+    Dubins3D,
+    make_dynamics,
+    register_system,
+)
+
+ALL = [
+    make_dynamics("cart1d"),
+    make_dynamics("single_integrator", dim=3, control_bound=0.7),
+    make_dynamics("double_integrator", disturbance_bound=0.2),
+    make_dynamics("double_integrator"),
+    make_dynamics("dubins3d", speed=1.3, control_bound=0.5, disturbance_bound=0.2),
+]
+
+
+def _vertices(lo: tuple[float, ...], hi: tuple[float, ...]) -> torch.Tensor:
+    if not lo:
+        return torch.zeros(1, 0, dtype=torch.float64)
+    return torch.tensor(list(itertools.product(*zip(lo, hi))), dtype=torch.float64)
+
+
+@pytest.mark.parametrize("dyn", ALL, ids=repr)
+def test_hamiltonian_equals_min_max_over_box_vertices(dyn: ControlAffineDynamics) -> None:
+    states = torch.randn(64, dyn.state_dim, dtype=torch.float64)
+    grads = torch.randn(64, dyn.state_dim, dtype=torch.float64)
+    us = _vertices(dyn.control_lo, dyn.control_hi)
+    ds = _vertices(dyn.disturbance_lo, dyn.disturbance_hi)
+    # The Hamiltonian is linear in u and d, so min/max over the box are attained at vertices.
+    vals = torch.stack(
+        [
+            torch.stack(
+                [(grads * dyn.dynamics(states, u.expand(64, -1), d.expand(64, -1))).sum(-1) for d in ds], -1
+            ).max(-1).values
+            for u in us
+        ],
+        -1,
+    ).min(-1).values
+    torch.testing.assert_close(dyn.hamiltonian(states, grads), vals)
+    u_star = dyn.optimal_control(states, grads)
+    d_star = dyn.optimal_disturbance(states, grads)
+    torch.testing.assert_close((grads * dyn.dynamics(states, u_star, d_star)).sum(-1), vals)
+
+
+@pytest.mark.parametrize("dyn", ALL, ids=repr)
+def test_max_speed_bounds_every_vertex_velocity(dyn: ControlAffineDynamics) -> None:
+    states = torch.randn(32, dyn.state_dim, dtype=torch.float64)
+    speed = dyn.max_speed(states)
+    for u in _vertices(dyn.control_lo, dyn.control_hi):
+        for d in _vertices(dyn.disturbance_lo, dyn.disturbance_hi):
+            v = dyn.dynamics(states, u.expand(32, -1), d.expand(32, -1)).abs()
+            assert bool((v <= speed + 1e-12).all())
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_batched_leading_dims_and_dtype(dtype: torch.dtype) -> None:
+    dyn = Dubins3D(disturbance_bound=0.2)
+    states = torch.randn(4, 5, 3, dtype=dtype)
+    grads = torch.randn(4, 5, 3, dtype=dtype)
+    assert dyn.hamiltonian(states, grads).shape == (4, 5)
+    assert dyn.hamiltonian(states, grads).dtype == dtype
+    assert dyn.control_matrix(states).shape == (4, 5, 3, 1)
+    assert dyn.disturbance_matrix(states).shape == (4, 5, 3, 2)
+    flat = dyn.hamiltonian(states.reshape(-1, 3), grads.reshape(-1, 3)).reshape(4, 5)
+    torch.testing.assert_close(dyn.hamiltonian(states, grads), flat)
+
+
+def test_double_integrator_equations() -> None:
+    dyn = DoubleIntegrator(control_bound=1.0, disturbance_bound=0.2)
+    x = torch.tensor([[0.3, -0.7]], dtype=torch.float64)
+    dx = dyn.dynamics(x, torch.tensor([[0.5]], dtype=torch.float64), torch.tensor([[0.1]], dtype=torch.float64))
+    torch.testing.assert_close(dx, torch.tensor([[-0.7 + 0.1, 0.5]], dtype=torch.float64))
+    assert DoubleIntegrator().disturbance_dim == 0
+
+
+def test_dubins_uses_the_heading_in_the_drift() -> None:
+    dyn = Dubins3D(speed=2.0)
+    x = torch.tensor([[0.0, 0.0, 0.4]], dtype=torch.float64)
+    f = dyn.drift(x)
+    heading = torch.tensor(0.4, dtype=torch.float64)
+    expected = torch.stack([2 * torch.cos(heading), 2 * torch.sin(heading), torch.zeros_like(heading)])
+    torch.testing.assert_close(f, expected.reshape(1, 3))
+    assert dyn.periodic_dims == (2,)
+
+
+class Pendulum(ControlAffineDynamics):
+    """The README's example of a user-defined system: a torque-limited pendulum."""
+
+    def __init__(self, max_torque: float = 2.0) -> None:
+        super().__init__(2, [-max_torque], [max_torque], periodic_dims=[0])
+
+    def drift(self, states):
+        return torch.stack([states[..., 1], -torch.sin(states[..., 0])], dim=-1)
+
+    def control_matrix(self, states):
+        g = states.new_zeros(*states.shape, 1)
+        g[..., 1, 0] = 1.0
+        return g
+
+
+def test_user_defined_system_in_a_few_lines() -> None:
+    register_system("pendulum_test", Pendulum)
+    try:
+        dyn = make_dynamics("pendulum_test", max_torque=1.5)
+        x = torch.tensor([[0.5, 0.2]], dtype=torch.float64)
+        p = torch.tensor([[1.0, -2.0]], dtype=torch.float64)
+        expected = 0.2 * 1.0 + (-2.0) * (-torch.sin(torch.tensor(0.5, dtype=torch.float64))) - 2.0 * 1.5
+        torch.testing.assert_close(dyn.hamiltonian(x, p), expected.reshape(1))
+        assert dyn.max_speed(x)[0, 1] == pytest.approx(abs(torch.sin(torch.tensor(0.5)).item()) + 1.5, rel=1e-6)
+    finally:
+        SYSTEMS.pop("pendulum_test")
+
+
+def test_bad_systems_raise_clear_errors() -> None:
+    with pytest.raises(ValueError, match="unknown system 'nope'"):
+        make_dynamics("nope")
+    with pytest.raises(ValueError, match="bad parameters"):
+        make_dynamics("cart1d", wheels=4)
+    with pytest.raises(ValueError, match="disturbance_bound must be >= 0"):
+        DoubleIntegrator(disturbance_bound=-0.1)
+    with pytest.raises(ValueError, match="above hi"):
+        make_dynamics("cart1d", control_bound=-1.0)
+    with pytest.raises(TypeError, match="not a ControlAffineDynamics"):
+        register_system("bad", dict)
