@@ -1,0 +1,57 @@
+# neural-ras-train: train SIREN value functions on their HJI-VI residuals.
+#   neural-ras-train problem=paper_di1 value=reach_1
+#   neural-ras-train experiment=paper_di1_reach_1 trainer=gpu
+#   neural-ras-train problem=paper_di1 value=all          # every value Algorithm 1 needs
+#   neural-ras-train ... ckpt_path=<run>/checkpoints/last.ckpt   # resume exactly
+defaults:
+  - problem: paper_di1
+  - paths: default
+  - hydra: default
+  - model: siren
+  - trainer: default
+  - callbacks: default
+  - logger: default
+  - _self_
+  - experiment: null
+
+task_name: train
+value: reach_1               # a name from problem.value_names(), or `all`
+seed: 0
+# One folder per run: resolved config.yaml, checkpoints/, logs, figures/ (value=all: one subfolder per value).
+output_dir: ${paths.output_root}/train/${problem.name}/${value}/${now:%Y-%m-%d_%H-%M-%S}
+ckpt_path: null              # resume from this checkpoint (value must not be `all`)
+
+value_settings:
+  horizon: null              # training horizon of converged values (avoid_forever, rclvf); null for reach/avoid
+  rclvf_offset: null         # a of h = ||x - p|| - a; null: the problem's, else the grid reference's
+  divergence_cap: null       # R-CLVF cap (> max h): values learnt as min(V, cap)
+  boundary: exact            # exact: V = l + (tau/T) NN;  soft: terminal loss (+ optional pretraining)
+# Per-value overrides for value=all, e.g. {rclvf: {horizon: 20, divergence_cap: 4}}.
+per_value: {}
+
+sampler:
+  batch_size: 4096
+  curriculum_steps: 1000
+  pretrain_steps: 0
+  terminal_fraction: 0.0
+  seed: ${seed}
+optim:
+  lr: 1.0e-4
+  lr_final: 1.0e-5
+  weight_decay: 0.0
+loss:
+  norm: l2
+  terminal_weight: 1.0
+
+validation:
+  reference: solve           # none | solve (grid solve_value on `grid_shape`) | file (a GridValueFunction npz)
+  path: null                 # npz for reference=file
+  grid_shape: null           # validation grid (null: the problem's grid)
+  accuracy: medium           # grid solver preset for reference=solve
+  slices: 5                  # value-time slices for time-dependent values
+  band: 0.1                  # |V_grid - level| < band for max_error_band
+  level: auto                # auto: 0 (reach/avoid), I_M level for rclvf; or a number
+  monitor: val/iou           # best checkpoint by this (train/loss without a reference)
+  monitor_mode: max
+
+plot: true

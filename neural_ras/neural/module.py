@@ -1,0 +1,174 @@
+"""The LightningModule that trains one value network on its HJI-VI residual.
+
+Everything needed to rebuild the network is a constructor argument saved as hyperparameters
+(problem config, value name, model, value settings, sampler, optimiser, loss), so a checkpoint
+alone reloads it. The grid reference for validation is *not* saved (it is data, passed at
+construction by the training CLI).
+
+Each training step draws its collocation points from
+:class:`neural_ras.neural.sampling.CollocationSampler` keyed on ``(seed, global_rank, global_step)``:
+the data loader only yields step tokens and holds no state, so resuming is exact and DDP ranks
+draw different points.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from typing import Any
+
+import lightning as L
+import torch
+from torch import Tensor
+from torch.utils.data import DataLoader, IterableDataset
+
+from neural_ras.neural.residuals import ValueSpec, hji_residual, value_spec
+from neural_ras.neural.sampling import CollocationSampler
+from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
+from neural_ras.neural.value_function import NeuralValueFunction
+from neural_ras.problem import Problem
+from neural_ras.verification import GridReference, compare_on_reference
+
+MODEL_KEYS = ("width", "depth", "omega_0", "first_omega_0", "output_scale")
+VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary")
+SAMPLER_KEYS = ("batch_size", "curriculum_steps", "pretrain_steps", "terminal_fraction", "seed")
+OPTIM_KEYS = ("lr", "lr_final", "weight_decay")
+LOSS_KEYS = ("norm", "terminal_weight")
+
+
+def _checked(section: str, cfg: Mapping[str, Any] | None, keys: tuple[str, ...]) -> dict[str, Any]:
+    cfg = dict(cfg or {})
+    unknown = sorted(set(cfg) - set(keys))
+    if unknown:
+        raise ValueError(f"{section} has unknown keys {unknown}; expected some of {list(keys)}")
+    return cfg
+
+
+class _StepTokens(IterableDataset):
+    """An endless stream of ``0``s: a training step needs no data from the loader."""
+
+    def __iter__(self) -> Iterator[int]:
+        while True:
+            yield 0
+
+
+def build_network(problem: Problem, spec: ValueSpec, model: Mapping[str, Any], boundary: str) -> ValueNetwork:
+    """The :class:`ValueNetwork` of ``spec`` on ``problem``'s domain from a model config."""
+    model = _checked("model", model, MODEL_KEYS)
+    encoding = InputEncoding(problem.grid.lo, problem.grid.hi, problem.grid.periodic_dims, spec.horizon)
+    siren = Siren(
+        encoding.num_features,
+        width=model.get("width", 64),
+        depth=model.get("depth", 3),
+        omega_0=float(model.get("omega_0", 30.0)),
+        first_omega_0=None if model.get("first_omega_0") is None else float(model["first_omega_0"]),
+    )
+    return ValueNetwork(encoding, siren, spec.terminal, float(model.get("output_scale", 1.0)), boundary)
+
+
+class ValueFunctionModule(L.LightningModule):
+    """Trains ``V(x, tau)`` for value ``value`` of the problem described by ``problem``.
+
+    Args:
+        problem: a problem config mapping (``conf/problem/*.yaml`` shape).
+        value: one of the problem's ``value_names()``.
+        model: ``width``, ``depth``, ``omega_0``, ``first_omega_0``, ``output_scale``.
+        value_settings: ``horizon`` (stationary kinds), ``rclvf_offset``, ``divergence_cap``,
+            ``boundary`` (``exact`` | ``soft``).
+        sampler: :class:`CollocationSampler` settings (``batch_size``, ``curriculum_steps``,
+            ``pretrain_steps``, ``terminal_fraction``, ``seed``).
+        optim: Adam ``lr``, cosine decay to ``lr_final`` over ``trainer.max_steps``, ``weight_decay``.
+        loss: ``norm`` (``l2`` mean square or ``l1`` mean absolute residual), ``terminal_weight``
+            (soft boundary only).
+        reference: grid reference for validation metrics (not saved in the checkpoint).
+    """
+
+    def __init__(
+        self,
+        problem: Mapping[str, Any],
+        value: str,
+        model: Mapping[str, Any] | None = None,
+        value_settings: Mapping[str, Any] | None = None,
+        sampler: Mapping[str, Any] | None = None,
+        optim: Mapping[str, Any] | None = None,
+        loss: Mapping[str, Any] | None = None,
+        reference: GridReference | None = None,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters(ignore=["reference"])
+        settings = _checked("value_settings", value_settings, VALUE_KEYS)
+        sampler_cfg = _checked("sampler", sampler, SAMPLER_KEYS)
+        self.optim_cfg = _checked("optim", optim, OPTIM_KEYS)
+        loss_cfg = _checked("loss", loss, LOSS_KEYS)
+        self.problem = Problem.from_config(problem)
+        self.spec = value_spec(
+            self.problem,
+            value,
+            horizon=settings.get("horizon"),
+            rclvf_offset=settings.get("rclvf_offset"),
+            divergence_cap=settings.get("divergence_cap"),
+        )
+        boundary = settings.get("boundary", "exact")
+        self.net = build_network(self.problem, self.spec, model or {}, boundary)
+        self.sampler = CollocationSampler(
+            self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, **sampler_cfg
+        )
+        if boundary == "exact" and self.sampler.pretrain_steps > 0:
+            raise ValueError(
+                "sampler.pretrain_steps > 0 fits the terminal condition: it needs value_settings.boundary=soft"
+            )
+        self.norm = loss_cfg.get("norm", "l2")
+        if self.norm not in ("l1", "l2"):
+            raise ValueError(f"loss.norm must be 'l1' or 'l2', got {self.norm!r}")
+        self.terminal_weight = float(loss_cfg.get("terminal_weight", 1.0))
+        self.reference = reference
+
+    def value_function(self) -> NeuralValueFunction:
+        """The network as a :class:`NeuralValueFunction` (shares the parameters)."""
+        return NeuralValueFunction(self.net, self.spec)
+
+    def _penalty(self, res: Tensor) -> Tensor:
+        return res.abs().mean() if self.norm == "l1" else res.square().mean()
+
+    def training_step(self, batch: Any, batch_idx: int) -> Tensor:
+        step = int(self.global_step)
+        states, tau = self.sampler.sample(step, self.global_rank, device=self.device)
+        if self.sampler.pretraining(step):
+            loss = self._penalty(self.net(states, tau) - self.spec.terminal(states))
+        else:
+            values, dvdx, dvdtau = self.net.with_gradients(states, tau, create_graph=True)
+            loss = self._penalty(hji_residual(self.spec, self.problem.dynamics, states, values, dvdx, dvdtau))
+            if self.net.boundary == "soft":
+                zero = torch.zeros_like(tau)
+                loss = loss + self.terminal_weight * self._penalty(self.net(states, zero) - self.spec.terminal(states))
+        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=False)
+        self.log("train/tau_max", self.sampler.tau_max(step), on_step=True, on_epoch=False)
+        return loss
+
+    def validation_step(self, batch: Any, batch_idx: int) -> None:
+        if self.reference is None:
+            return
+        report = compare_on_reference(self.value_function(), self.reference)
+        for key, val in report.summary().items():
+            self.log(f"val/{key}", float(val), prog_bar=key == "iou", sync_dist=True)
+
+    def train_dataloader(self) -> DataLoader:
+        return DataLoader(_StepTokens(), batch_size=None)
+
+    def val_dataloader(self) -> DataLoader:
+        return DataLoader([0], batch_size=None)
+
+    def configure_optimizers(self) -> dict[str, Any]:
+        lr = float(self.optim_cfg.get("lr", 1e-4))
+        lr_final = float(self.optim_cfg.get("lr_final", lr))
+        opt = torch.optim.Adam(self.parameters(), lr=lr, weight_decay=float(self.optim_cfg.get("weight_decay", 0.0)))
+        total = int(self.trainer.max_steps) if self.trainer is not None and self.trainer.max_steps > 0 else 0
+
+        def factor(step: int) -> float:
+            if total <= 0:
+                return 1.0
+            frac = min(step, total) / total
+            return (lr_final + 0.5 * (lr - lr_final) * (1.0 + math.cos(math.pi * frac))) / lr
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

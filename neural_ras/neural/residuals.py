@@ -1,0 +1,157 @@
+"""HJI variational-inequality residuals, one pure function per value kind, in time-to-go form.
+
+Networks are trained on ``V(x, tau)`` with time-to-go ``tau = -t >= 0`` (value time ``t <= 0``), so
+``dV/dtau = -dV/dt``. ``H(x, p) = min_u max_d p . (f + G_u u + G_d d)`` is the shared dynamics'
+Hamiltonian (controller minimises, disturbance maximises). Each VI below is the grid solver's,
+rewritten with ``dV/dtau``; a residual is 0 exactly where the VI holds:
+
+* reach (``V_r = inf_u min_s r``, ``V_r <= r``): ``0 = min{r - V, H - V_tau}``, residual
+  ``max(V_tau - H, V - r)``;
+* avoid, finite or forever (``V_a = inf_u max_s c``, ``V_a >= c``): ``0 = max{c - V, H - V_tau}``,
+  residual ``min(V_tau - H, V - c)``;
+* R-CLVF (``V = inf_u max_s e^{gamma s} h``, ``V >= h``, ``h = ||x - p|| - a``):
+  ``0 = max{h - V, H + gamma V - V_tau}``, residual ``min(V_tau - H - gamma V, V - h)``.
+
+Why the R-CLVF is trained time-dependent: the stationary VI ``0 = max{h - V, H + gamma V}`` does not
+pin its solution down (for the 1D cart every ``C (1 - |x|)^(-gamma)`` with ``C >= K`` solves it away
+from the inner region), so a network can settle on a wrong zero-loss function. The time-dependent
+VI above with ``V(x, 0) = h`` has a unique solution that grows with ``tau`` to the R-CLVF; the
+network learns it on ``tau in [0, T]`` with ``T`` past convergence and is evaluated at ``tau = T``.
+The same holds for avoid-forever (``V = const >= max c`` also solves its stationary VI).
+
+Divergence outside ``D_gamma``: there ``V(x, tau)`` grows like ``e^{gamma tau}`` without bound. We
+represent it by the cap ``C`` (the grid's ``divergence_cap``): the network learns
+``min(V, C)``, the solution of ``0 = min{C - V, max{h - V, H + gamma V - V_tau}}``, i.e. residual
+``max(V - C, min(V_tau - H - gamma V, V - h))``. Values at or above ``C`` read as outside
+``D_gamma``; ``C`` must exceed ``max h`` over the domain so the terminal condition is below it.
+
+Shapes: every tensor argument is ``(N,)`` (values, ``dV/dtau``, ``H``, terminal function) and the
+result is ``(N,)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from neural_ras.problem import Problem
+
+NEURAL_KINDS: tuple[str, ...] = ("reach", "avoid", "avoid_forever", "rclvf")
+
+
+def reach_residual(values: Tensor, dvdtau: Tensor, ham: Tensor, target: Tensor) -> Tensor:
+    """Reach tube (min with ``r``): ``max(V_tau - H, V - r)``."""
+    return torch.maximum(dvdtau - ham, values - target)
+
+
+def avoid_residual(values: Tensor, dvdtau: Tensor, ham: Tensor, obstacle: Tensor) -> Tensor:
+    """Avoid tube (max with ``c``), finite horizon or forever: ``min(V_tau - H, V - c)``."""
+    return torch.minimum(dvdtau - ham, values - obstacle)
+
+
+def rclvf_residual(
+    values: Tensor, dvdtau: Tensor, ham: Tensor, h: Tensor, gamma: float, cap: float | None = None
+) -> Tensor:
+    """R-CLVF: ``min(V_tau - H - gamma V, V - h)``, and ``max(V - cap, .)`` with a divergence cap.
+
+    With ``dvdtau = 0`` this is the residual of the stationary R-CLVF-VI (paper eq. CLVF-VI).
+    """
+    res = torch.minimum(dvdtau - ham - gamma * values, values - h)
+    if cap is not None:
+        res = torch.maximum(values - cap, res)
+    return res
+
+
+@dataclass(frozen=True)
+class ValueSpec:
+    """Which VI a network solves.
+
+    Attributes:
+        name: the problem's value name (``reach_1``, ``avoid_1``, ``avoid_forever``, ``rclvf``).
+        kind: one of :data:`NEURAL_KINDS`.
+        horizon: ``T``; the network lives on ``tau in [0, T]``. For the stationary kinds
+            (avoid_forever, rclvf) ``T`` is a training horizon past convergence and the value is
+            read at ``tau = T``.
+        terminal: ``l(x)``, ``(..., n) -> (...)``: ``r_i``, ``c_j``, ``c`` or ``h``; ``V(x, 0) = l(x)``.
+        gamma: R-CLVF decay rate (0 for the other kinds).
+        offset: R-CLVF ``a`` in ``h = ||x - p|| - a`` (0 for the other kinds).
+        cap: R-CLVF divergence cap (None: uncapped).
+    """
+
+    name: str
+    kind: str
+    horizon: float
+    terminal: Callable[[Tensor], Tensor]
+    gamma: float = 0.0
+    offset: float = 0.0
+    cap: float | None = None
+
+    @property
+    def stationary(self) -> bool:
+        """Whether the value is read once converged (``tau = T``) and has ``dV/dt = 0``."""
+        return self.kind in ("avoid_forever", "rclvf")
+
+
+def value_spec(
+    problem: Problem,
+    name: str,
+    horizon: float | None = None,
+    rclvf_offset: float | None = None,
+    divergence_cap: float | None = None,
+) -> ValueSpec:
+    """The :class:`ValueSpec` of value ``name`` of ``problem``.
+
+    Args:
+        horizon: required (``> 0``) for avoid_forever and rclvf; for reach/avoid it must be None or
+            the window's length.
+        rclvf_offset: ``a``; default the problem's ``rclvf_offset`` (required for rclvf when that is None).
+        divergence_cap: R-CLVF cap, ``> max h`` over the problem's domain; None for none.
+    """
+    names = problem.value_names()
+    if name not in names:
+        raise ValueError(f"unknown value name {name!r} for problem {problem.name!r}; expected one of {names}")
+    if horizon is not None and not horizon > 0:
+        raise ValueError(f"horizon must be > 0, got {horizon}")
+    kind = name if name in ("avoid_forever", "rclvf") else name.split("_")[0]
+    if kind in ("reach", "avoid"):
+        i = int(name.split("_")[1])
+        window = problem.reach_horizon(i) if kind == "reach" else problem.avoid_horizon(i)
+        if horizon is not None and abs(horizon - window) > 1e-12:
+            raise ValueError(f"{name} has the problem's horizon {window}; got horizon={horizon} (leave it null)")
+        sets = problem.targets if kind == "reach" else problem.obstacles
+        s = sets[i - 1]
+        terminal = s.target_function if kind == "reach" else s.obstacle_function
+        return ValueSpec(name, kind, window, terminal)
+    if horizon is None:
+        raise ValueError(f"{name} is a converged (stationary) value: set a training horizon > 0 (value.horizon)")
+    if kind == "avoid_forever":
+        return ValueSpec(name, kind, float(horizon), problem.forever_obstacle.obstacle_function)
+    offset = problem.rclvf_offset if rclvf_offset is None else float(rclvf_offset)
+    if offset is None or offset < 0:
+        raise ValueError(
+            f"rclvf needs the offset a >= 0 of h = ||x - p|| - a: problem {problem.name!r} leaves it to be computed; "
+            f"set value.rclvf_offset (or take it from a grid reference), got {offset}"
+        )
+
+    def h(states: Tensor) -> Tensor:
+        return problem.poi_distance(states) - offset
+
+    if divergence_cap is not None:
+        h_max = float(h(problem.grid.states(torch.float64)).max())
+        if not divergence_cap > h_max:
+            raise ValueError(f"divergence_cap {divergence_cap} must exceed max h = {h_max:.4g} over the domain")
+    return ValueSpec(name, kind, float(horizon), h, gamma=problem.gamma, offset=float(offset), cap=divergence_cap)
+
+
+def hji_residual(spec: ValueSpec, dynamics, states: Tensor, values: Tensor, dvdx: Tensor, dvdtau: Tensor) -> Tensor:
+    """The residual of ``spec``'s VI at ``states (N, n)`` given ``V``, ``dV/dx (N, n)``, ``dV/dtau (N,)``."""
+    ham = dynamics.hamiltonian(states, dvdx)
+    terminal = spec.terminal(states)
+    if spec.kind == "reach":
+        return reach_residual(values, dvdtau, ham, terminal)
+    if spec.kind in ("avoid", "avoid_forever"):
+        return avoid_residual(values, dvdtau, ham, terminal)
+    return rclvf_residual(values, dvdtau, ham, terminal, spec.gamma, spec.cap)

@@ -1,0 +1,161 @@
+"""Trained value networks behind the :class:`neural_ras.value.ValueFunction` protocol.
+
+Conventions: value time ``t <= 0`` (terminal time 0); the network takes time-to-go ``tau = -t``.
+A finite-horizon value (reach, avoid) of horizon ``T`` is defined for ``t in [-T, 0]``. A converged
+value (avoid_forever, rclvf) was trained on ``tau in [0, T]`` past convergence and is read at
+``tau = T`` whatever ``t`` is, with ``dV/dt = 0``; its ``horizon`` is ``inf``.
+Signs: ``V <= 0`` is good for every kind. Shapes: states ``(N, n)`` -> values ``(N,)``,
+``dV/dx`` ``(N, n)``, ``dV/dt`` ``(N,)``. Queries run in chunks of ``chunk_size`` states so memory
+stays bounded; tensors come back on the caller's device and dtype, NumPy input gives NumPy output.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from neural_ras.neural.residuals import ValueSpec
+from neural_ras.neural.siren import ValueNetwork
+
+CHECKPOINT_NAMES = ("best.ckpt", "last.ckpt")
+
+
+class NeuralValueFunction:
+    """A :class:`ValueNetwork` queried in value time.
+
+    Args:
+        network: the trained network (``V(x, tau)``).
+        spec: its :class:`ValueSpec`.
+        device: where the network runs (default: where its parameters are).
+        chunk_size: states per forward pass (``>= 1``).
+    """
+
+    def __init__(
+        self, network: ValueNetwork, spec: ValueSpec, device: torch.device | str | None = None, chunk_size: int = 65536
+    ) -> None:
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        self.network = network if device is None else network.to(device)
+        self.spec = spec
+        self.chunk_size = int(chunk_size)
+        self.kind = spec.kind
+        self.horizon = math.inf if spec.stationary else spec.horizon
+        self.meta: dict[str, Any] = {"name": spec.name, "training_horizon": spec.horizon}
+        if spec.kind == "rclvf":
+            self.meta.update(gamma=spec.gamma, a=spec.offset, divergence_cap=spec.cap)
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.network.parameters()).device
+
+    def _tau(self, t: float) -> float:
+        if self.spec.stationary:
+            return self.spec.horizon
+        if not -self.spec.horizon - 1e-9 <= t <= 1e-9:
+            raise ValueError(f"value time t={t} outside [-{self.spec.horizon}, 0] of {self.spec.name}")
+        return -float(t)
+
+    def _prepare(self, states: Tensor | np.ndarray) -> tuple[Tensor, bool, torch.dtype, torch.device]:
+        is_numpy = not isinstance(states, Tensor)
+        tensor = torch.as_tensor(np.asarray(states)) if is_numpy else states
+        if tensor.ndim != 2 or tensor.shape[1] != self.network.encoding.state_dim:
+            raise ValueError(
+                f"states must be (N, {self.network.encoding.state_dim}), got shape {tuple(tensor.shape)}"
+            )
+        dtype = tensor.dtype if tensor.is_floating_point() else torch.float64
+        return tensor, is_numpy, dtype, tensor.device
+
+    def _chunks(self, states: Tensor, t: float, grads: bool) -> list[tuple[Tensor, ...]]:
+        tau_value = self._tau(t)
+        param = next(self.network.parameters())
+        out = []
+        for chunk in torch.split(states, self.chunk_size):
+            x = chunk.to(device=param.device, dtype=param.dtype)
+            tau = torch.full((x.shape[0],), tau_value, device=param.device, dtype=param.dtype)
+            if grads:
+                _, dvdx, dvdtau = self.network.with_gradients(x, tau)
+                dvdt = torch.zeros_like(dvdtau) if self.spec.stationary else -dvdtau
+                out.append((dvdx.detach(), dvdt.detach()))
+            else:
+                with torch.no_grad():
+                    out.append((self.network(x, tau),))
+        return out
+
+    def value(self, states: Tensor | np.ndarray, t: float = 0.0) -> Tensor | np.ndarray:
+        """``V(x, t)``: ``(N, n)`` -> ``(N,)``."""
+        tensor, is_numpy, dtype, device = self._prepare(states)
+        values = torch.cat([c[0] for c in self._chunks(tensor, t, grads=False)]) if len(tensor) else tensor.new_zeros(0)
+        values = values.to(device=device, dtype=dtype)
+        return values.numpy() if is_numpy else values
+
+    def gradients(self, states: Tensor | np.ndarray, t: float = 0.0) -> tuple[Tensor, Tensor] | tuple[np.ndarray, ...]:
+        """``(dV/dx (N, n), dV/dt (N,))`` by autograd (``dV/dt = -dV/dtau``; 0 for converged values)."""
+        tensor, is_numpy, dtype, device = self._prepare(states)
+        parts = self._chunks(tensor, t, grads=True)
+        dvdx = torch.cat([p[0] for p in parts]).to(device=device, dtype=dtype)
+        dvdt = torch.cat([p[1] for p in parts]).to(device=device, dtype=dtype)
+        return (dvdx.numpy(), dvdt.numpy()) if is_numpy else (dvdx, dvdt)
+
+
+def find_checkpoint(run_dir: str | Path, which: str = "best") -> Path:
+    """``run_dir/checkpoints/<which>.ckpt`` (``best`` falls back to ``last``), with a clear error."""
+    ckpt_dir = Path(run_dir) / "checkpoints"
+    names = [f"{which}.ckpt"] + ([] if which == "last" else ["last.ckpt"])
+    for name in names:
+        if (ckpt_dir / name).is_file():
+            return ckpt_dir / name
+    found = sorted(p.name for p in ckpt_dir.glob("*.ckpt")) if ckpt_dir.is_dir() else []
+    raise FileNotFoundError(f"no checkpoint {names} in {ckpt_dir}; found {found}")
+
+
+def load_value_function(
+    run_dir: str | Path, which: str = "best", device: torch.device | str = "cpu", chunk_size: int = 65536
+) -> NeuralValueFunction:
+    """Rebuild a trained value function from a run folder alone (``config.yaml`` + a checkpoint).
+
+    Raises:
+        FileNotFoundError: the folder, its ``config.yaml`` or its checkpoint is missing.
+        ValueError: the checkpoint is unreadable (truncated, not a checkpoint) or does not match the
+            config (other problem, value or network).
+    """
+    from omegaconf import OmegaConf
+
+    from neural_ras.neural.module import ValueFunctionModule
+
+    run_dir = Path(run_dir)
+    config_path = run_dir / "config.yaml"
+    if not config_path.is_file():
+        raise FileNotFoundError(f"{run_dir} has no config.yaml (is it a neural-ras-train run folder?)")
+    cfg = OmegaConf.to_container(OmegaConf.load(config_path), resolve=False)
+    ckpt_path = find_checkpoint(run_dir, which)
+    try:
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    except Exception as err:
+        raise ValueError(f"checkpoint {ckpt_path} is unreadable (truncated or not a checkpoint): {err}") from err
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
+        raise ValueError(f"checkpoint {ckpt_path} lacks state_dict/hyper_parameters; not a neural-ras-train checkpoint")
+    hp = ckpt["hyper_parameters"]
+    expected = {
+        "value": cfg.get("value"),
+        "problem.name": (cfg.get("problem") or {}).get("name"),
+        "model": cfg.get("model"),
+    }
+    actual = {"value": hp.get("value"), "problem.name": (hp.get("problem") or {}).get("name"), "model": hp.get("model")}
+    bad = [k for k in expected if expected[k] is not None and expected[k] != actual[k]]
+    if bad:
+        raise ValueError(
+            f"checkpoint {ckpt_path} does not match {config_path}: "
+            + ", ".join(f"{k}: config {expected[k]!r} vs checkpoint {actual[k]!r}" for k in bad)
+        )
+    module = ValueFunctionModule(**hp)
+    try:
+        module.load_state_dict(ckpt["state_dict"])
+    except RuntimeError as err:
+        raise ValueError(f"checkpoint {ckpt_path} weights do not fit the configured network: {err}") from err
+    module.eval()
+    return NeuralValueFunction(module.net, module.spec, device=device, chunk_size=chunk_size)
