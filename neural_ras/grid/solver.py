@@ -1,0 +1,621 @@
+"""Grid Hamilton-Jacobi solver: the ground truth the rest of neural_ras is checked against.
+
+All kinds live in the paper's value time ``t <= 0`` (terminal time 0) and are integrated backwards
+as time-to-go ``tau = -t`` with ``V_tau = H(x, grad V)`` (``H = min_u max_d grad V . x'``; the
+controller minimises, the disturbance maximises), upwind derivatives, Lax-Friedrichs dissipation and
+TVD Runge-Kutta steps limited by the CFL number. After every full step:
+
+* ``reach``: ``V <- min(V, r)`` from ``V = r`` (``V <= 0``: the target can be reached by the deadline);
+* ``avoid``: ``V <- max(V, c)`` from ``V = c`` (``V <= 0``: the obstacle can be avoided);
+* ``avoid_forever``: the avoid VI run until converged;
+* ``reach_avoid``: the paper's HJI-VI (eq. HJIPDE), ``V <- max(c, min(r, V))`` from ``max(r, c)``;
+* ``rclvf``: ``V_tau = H + gamma V``, ``V <- max(V, h)`` from ``V = h`` with ``h = ||x - p|| - a``, run
+  until converged; values reaching ``divergence_cap`` are frozen there and count as outside ``D_gamma``.
+  ``a`` is the minimum of the ``gamma = 0`` value of ``l = ||x - p||`` (0 for a stabilizable POI).
+
+A run is *converged* once the sup-norm change of the (non-frozen) values over one check interval
+(``frame_dt``), divided by that interval, falls below ``convergence_tol``.
+
+The per-stage work (all dimensions' upwind derivatives, the LF Hamiltonian and the RK stage
+combination) is one function, compiled with ``torch.compile`` when asked (falling back to eager
+execution, with one warning, when compilation is unavailable or fails).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from neural_ras.dynamics import ControlAffineDynamics
+from neural_ras.grid.boundary import warn_if_touches_edge
+from neural_ras.grid.grid import Grid
+from neural_ras.grid.hamiltonian import DISSIPATIONS, GridHamiltonian
+from neural_ras.grid.schemes import get_scheme
+from neural_ras.grid.time_integration import PostProcess, RungeKutta, StageFunction, advance, check_rk_order
+from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.problem import Problem
+
+ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
+    "low": ("upwind1", 1),
+    "medium": ("eno2", 2),
+    "high": ("weno3", 3),
+    "very_high": ("weno5", 3),
+}
+DTYPES: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
+AUTO_COMPILE_MIN_NODES = 20_000
+"""``compile="auto"`` compiles grids with at least this many nodes (smaller ones run faster eager)."""
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Numerical settings of the grid solver (validated on construction).
+
+    Attributes:
+        accuracy: preset for ``(scheme, rk_order)``: ``low`` (upwind1, 1), ``medium`` (eno2, 2),
+            ``high`` (weno3, 3), ``very_high`` (weno5, 3).
+        scheme, rk_order: override the preset's spatial scheme / TVD-RK order.
+        dissipation: Lax-Friedrichs ``"global"`` (max over the grid) or ``"local"`` (per node).
+        cfl: CFL number in ``(0, 1]``.
+        dtype: ``"float64"`` or ``"float32"`` (a torch dtype is accepted and stored by name).
+        device: torch device string (``"cpu"``, ``"cuda"``, ...).
+        compile: ``True``, ``False`` or ``"auto"`` (compile grids of ``>= AUTO_COMPILE_MIN_NODES`` nodes).
+        convergence_tol: sup-norm change per unit time below which converged kinds stop.
+        max_horizon: the longest time-to-go a converged kind may run.
+        divergence_cap: R-CLVF values reaching it are frozen there (outside ``D_gamma``).
+    """
+
+    accuracy: str = "very_high"
+    scheme: str | None = None
+    rk_order: int | None = None
+    dissipation: str = "global"
+    cfl: float = 0.75
+    dtype: str = "float64"
+    device: str = "cpu"
+    compile: bool | str = "auto"
+    convergence_tol: float = 1e-4
+    max_horizon: float = 100.0
+    divergence_cap: float = 100.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.dtype, torch.dtype):
+            names = {v: k for k, v in DTYPES.items()}
+            if self.dtype not in names:
+                raise ValueError(f"dtype {self.dtype} not supported; expected one of {list(DTYPES)}")
+            object.__setattr__(self, "dtype", names[self.dtype])
+        if self.accuracy not in ACCURACY_PRESETS:
+            raise ValueError(f"unknown accuracy {self.accuracy!r}; expected one of {list(ACCURACY_PRESETS)}")
+        if self.scheme is not None:
+            get_scheme(self.scheme)
+        if self.rk_order is not None:
+            check_rk_order(self.rk_order)
+        if self.dissipation not in DISSIPATIONS:
+            raise ValueError(f"unknown dissipation {self.dissipation!r}; expected one of {list(DISSIPATIONS)}")
+        if not (isinstance(self.cfl, (int, float)) and 0 < self.cfl <= 1):
+            raise ValueError(f"cfl must be in (0, 1], got {self.cfl!r}")
+        if self.dtype not in DTYPES:
+            raise ValueError(f"dtype {self.dtype!r} not supported; expected one of {list(DTYPES)}")
+        if not isinstance(self.device, str):
+            object.__setattr__(self, "device", str(self.device))
+        try:
+            torch.device(self.device)
+        except RuntimeError as err:
+            raise ValueError(f"bad device {self.device!r}: {err}") from err
+        if self.compile not in (True, False, "auto"):
+            raise ValueError(f"compile must be True, False or 'auto', got {self.compile!r}")
+        for name in ("convergence_tol", "max_horizon", "divergence_cap"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+    @property
+    def resolved_scheme(self) -> str:
+        """The spatial scheme used (override or preset)."""
+        return self.scheme if self.scheme is not None else ACCURACY_PRESETS[self.accuracy][0]
+
+    @property
+    def resolved_rk_order(self) -> int:
+        """The TVD-RK order used (override or preset)."""
+        return self.rk_order if self.rk_order is not None else ACCURACY_PRESETS[self.accuracy][1]
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return DTYPES[self.dtype]
+
+    def wants_compile(self, grid: Grid) -> bool:
+        """Whether this grid's stages should be compiled."""
+        if self.compile == "auto":
+            return grid.num_nodes >= AUTO_COMPILE_MIN_NODES
+        return bool(self.compile)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any] | None) -> SolverSettings:
+        """Build from a mapping (e.g. a Hydra node); unknown keys raise ValueError."""
+        cfg = dict(cfg or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ValueError(f"solver settings have unknown keys {unknown}; expected some of {sorted(known)}")
+        if "dtype" in cfg and not isinstance(cfg["dtype"], str):
+            raise ValueError(f"dtype must be given as a string {list(DTYPES)}, got {cfg['dtype']!r}")
+        for key in ("cfl", "convergence_tol", "max_horizon", "divergence_cap"):
+            if key in cfg and isinstance(cfg[key], str):
+                raise ValueError(f"{key} must be a number, got the string {cfg[key]!r}")
+        return cls(**cfg)
+
+
+# ---- the fused stage --------------------------------------------------------------------------
+
+_compile_warned = False
+
+
+def _warn_compile_once(err: BaseException) -> None:
+    global _compile_warned
+    if not _compile_warned:
+        warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); using eager stages", stacklevel=3)
+        _compile_warned = True
+
+
+def make_stage(ham: GridHamiltonian, grid: Grid, scheme: str, gamma: float = 0.0) -> StageFunction:
+    """The eager fused stage ``(v0, vs, a, b_dt) -> a v0 + (1 - a) vs + b_dt L(vs)`` with
+    ``L(V) = LF(V) + gamma V`` (``gamma = 0`` except for the R-CLVF)."""
+    derivative = get_scheme(scheme).function
+    spacings = grid.spacings
+    periodic = [grid.is_periodic(d) for d in range(grid.ndim)]
+
+    def stage(v0: Tensor, vs: Tensor, a: Tensor, b_dt: Tensor) -> Tensor:
+        pairs = [derivative(vs, d, spacings[d], periodic[d]) for d in range(grid.ndim)]
+        rhs = ham.lax_friedrichs([p[0] for p in pairs], [p[1] for p in pairs])
+        if gamma != 0.0:
+            rhs = rhs + gamma * vs
+        return a * v0 + (1 - a) * vs + b_dt * rhs
+
+    return stage
+
+
+def compile_stage(stage: StageFunction, example: Tensor) -> tuple[StageFunction, bool]:
+    """``torch.compile`` a stage and run it once on ``example``; on failure warn once and return the
+    eager stage. Returns ``(stage, compiled)``."""
+    try:
+        compiled = torch.compile(stage, dynamic=False)
+        a = torch.zeros((), dtype=example.dtype, device=example.device)
+        compiled(example, example, a, a.clone())
+    except Exception as err:  # any backend failure (no compiler, unsupported op, ...) -> eager
+        _warn_compile_once(err)
+        return stage, False
+    return compiled, True
+
+
+@dataclass
+class _Integrator:
+    """Everything a run needs: the RK stepper, the CFL step and how it was built."""
+
+    rk: RungeKutta
+    max_dt: float
+    compiled: bool
+    scheme: str
+    rk_order: int
+
+
+def _integrator(
+    dynamics: ControlAffineDynamics, grid: Grid, settings: SolverSettings, example: Tensor, gamma: float = 0.0
+) -> _Integrator:
+    ham = GridHamiltonian(dynamics, grid, settings.dissipation, example.dtype, example.device)
+    scheme = settings.resolved_scheme
+    stage = make_stage(ham, grid, scheme, gamma)
+    compiled = False
+    if settings.wants_compile(grid):
+        stage, compiled = compile_stage(stage, example)
+    order = settings.resolved_rk_order
+    max_dt = ham.time_step(grid.spacings, settings.cfl)
+    if gamma > 0:
+        max_dt = min(max_dt, settings.cfl / gamma)
+    return _Integrator(RungeKutta(stage, order, example), max_dt, compiled, scheme, order)
+
+
+# ---- runs -------------------------------------------------------------------------------------
+
+
+def _frame_taus(horizon: float, frame_dt: float) -> list[float]:
+    """Time-to-go of the stored frames: ``0, frame_dt, ..., horizon`` (the last interval may be shorter)."""
+    count = max(1, math.ceil(horizon / frame_dt - 1e-9))
+    return [min(k * frame_dt, horizon) for k in range(count)] + [horizon]
+
+
+def _progress(total: float, enabled: bool, desc: str) -> Any:
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit="sim_s", desc=desc, bar_format="{l_bar}{bar}| {n:.3f}/{total_fmt} [{elapsed}]")
+
+
+def _check_inputs(grid: Grid, dynamics: ControlAffineDynamics, fields_: Mapping[str, Tensor]) -> None:
+    if grid.ndim != dynamics.state_dim:
+        raise ValueError(f"grid has {grid.ndim} dimensions, the dynamics {dynamics.state_dim}")
+    if tuple(grid.periodic_dims) != tuple(dynamics.periodic_dims):
+        raise ValueError(
+            f"grid periodic_dims {list(grid.periodic_dims)} differ from the dynamics' {list(dynamics.periodic_dims)}"
+        )
+    for name, values in fields_.items():
+        if tuple(values.shape) != grid.shape:
+            raise ValueError(f"{name} has shape {tuple(values.shape)}, expected the grid shape {grid.shape}")
+        if not bool(torch.isfinite(values).all()):
+            raise ValueError(f"{name} has non-finite entries")
+
+
+def _check_times(horizon: float | None, frame_dt: float) -> None:
+    if not (frame_dt > 0 and math.isfinite(frame_dt)):
+        raise ValueError(f"frame_dt must be a finite number > 0, got {frame_dt!r}")
+    if horizon is not None and not (horizon > 0 and math.isfinite(horizon)):
+        raise ValueError(f"horizon must be a finite number > 0, got {horizon!r}")
+
+
+def _run_finite(
+    dynamics: ControlAffineDynamics,
+    grid: Grid,
+    initial: Tensor,
+    postprocess: PostProcess,
+    horizon: float,
+    frame_dt: float,
+    settings: SolverSettings,
+    kind: str,
+    progress: bool,
+    meta: Mapping[str, Any],
+) -> GridValueFunction:
+    """Integrate ``horizon`` of time-to-go from ``initial``, storing frames every ``frame_dt``."""
+    start = time.perf_counter()
+    integ = _integrator(dynamics, grid, settings, initial)
+    taus = _frame_taus(horizon, frame_dt)
+    frames = [initial]
+    values = initial
+    steps = 0
+    bar = _progress(horizon, progress, kind)
+    for tau0, tau1 in itertools.pairwise(taus):
+        values, n = advance(integ.rk, values, tau1 - tau0, integ.max_dt, postprocess)
+        steps += n
+        frames.append(values)
+        if bar is not None:
+            bar.update(tau1 - tau0)
+    if bar is not None:
+        bar.close()
+    stacked = torch.stack(frames[::-1])
+    times = -torch.tensor(taus[::-1], dtype=torch.float64)
+    info = _meta(meta, kind, settings, integ, start, steps, converged=None, converged_at=None)
+    return GridValueFunction(grid, stacked, times, kind, info, settings.torch_dtype, settings.device)
+
+
+@dataclass
+class _Converged:
+    values: Tensor
+    converged: bool
+    converged_at: float | None
+    steps: int
+    integ: _Integrator
+    frozen: Tensor | None
+
+
+def _run_converged(
+    dynamics: ControlAffineDynamics,
+    grid: Grid,
+    initial: Tensor,
+    postprocess: PostProcess,
+    check_dt: float,
+    settings: SolverSettings,
+    kind: str,
+    progress: bool,
+    gamma: float = 0.0,
+    frozen_mask: Callable[[Tensor], Tensor] | None = None,
+) -> _Converged:
+    """Integrate until the change per unit time over a ``check_dt`` interval is below the tolerance."""
+    integ = _integrator(dynamics, grid, settings, initial, gamma)
+    values = initial
+    tau = 0.0
+    steps = 0
+    converged = False
+    frozen = None
+    bar = _progress(settings.max_horizon, progress, kind)
+    while tau < settings.max_horizon - 1e-12:
+        interval = min(check_dt, settings.max_horizon - tau)
+        new, n = advance(integ.rk, values, interval, integ.max_dt, postprocess)
+        steps += n
+        tau += interval
+        change = (new - values).abs()
+        if frozen_mask is not None:
+            frozen = frozen_mask(new)
+            change = change.masked_fill(frozen, 0.0)
+        values = new
+        if bar is not None:
+            bar.update(interval)
+        if float(change.max()) / interval < settings.convergence_tol:
+            converged = True
+            break
+    if bar is not None:
+        bar.close()
+    return _Converged(values, converged, tau if converged else None, steps, integ, frozen)
+
+
+def _meta(
+    base: Mapping[str, Any],
+    kind: str,
+    settings: SolverSettings,
+    integ: _Integrator,
+    start: float,
+    steps: int,
+    converged: bool | None,
+    converged_at: float | None,
+) -> dict[str, Any]:
+    return {
+        "problem": None,
+        **base,
+        "kind": kind,
+        "scheme": integ.scheme,
+        "rk_order": integ.rk_order,
+        "dissipation": settings.dissipation,
+        "cfl": settings.cfl,
+        "dtype": settings.dtype,
+        "compiled": integ.compiled,
+        "max_dt": integ.max_dt,
+        "steps": steps,
+        "seconds": time.perf_counter() - start,
+        "converged": converged,
+        "converged_at": converged_at,
+    }
+
+
+def _as_field(values: Tensor, settings: SolverSettings) -> Tensor:
+    return torch.as_tensor(values).to(dtype=settings.torch_dtype, device=settings.device)
+
+
+def solve_reach_tube(
+    dynamics: ControlAffineDynamics,
+    grid: Grid,
+    target_values: Tensor,
+    horizon: float,
+    frame_dt: float,
+    settings: SolverSettings,
+    progress: bool = False,
+    meta: Mapping[str, Any] | None = None,
+) -> GridValueFunction:
+    """Reach tube ``V_r`` of ``{r <= 0}`` on ``[-horizon, 0]``: ``V(., 0) = r``, ``V <- min(V, r)``.
+
+    Args:
+        target_values: ``r`` on the grid ``(*shape)``, ``<= 0`` inside the target.
+        horizon: ``T > 0``; frames every ``frame_dt`` (the first one shortened to land on ``-T``).
+        meta: extra metadata merged into the result's ``meta`` (e.g. ``{"problem": name}``).
+    """
+    _check_times(horizon, frame_dt)
+    _check_inputs(grid, dynamics, {"target_values": target_values})
+    r = _as_field(target_values, settings)
+    return _run_finite(
+        dynamics, grid, r, lambda v: torch.minimum(v, r), horizon, frame_dt, settings, "reach", progress, meta or {}
+    )
+
+
+def solve_avoid(
+    dynamics: ControlAffineDynamics,
+    grid: Grid,
+    obstacle_values: Tensor,
+    horizon: float,
+    frame_dt: float,
+    settings: SolverSettings,
+    progress: bool = False,
+    meta: Mapping[str, Any] | None = None,
+) -> GridValueFunction:
+    """Finite-horizon avoid value ``V_a`` of ``{c >= 0}``: ``V(., 0) = c``, ``V <- max(V, c)``."""
+    _check_times(horizon, frame_dt)
+    _check_inputs(grid, dynamics, {"obstacle_values": obstacle_values})
+    c = _as_field(obstacle_values, settings)
+    return _run_finite(
+        dynamics, grid, c, lambda v: torch.maximum(v, c), horizon, frame_dt, settings, "avoid", progress, meta or {}
+    )
+
+
+def solve_reach_avoid(
+    dynamics: ControlAffineDynamics,
+    grid: Grid,
+    target_values: Tensor,
+    obstacle_values: Tensor,
+    horizon: float,
+    frame_dt: float,
+    settings: SolverSettings,
+    progress: bool = False,
+    meta: Mapping[str, Any] | None = None,
+) -> GridValueFunction:
+    """The paper's reach-avoid HJI-VI: terminal ``max(r, c)``, ``V <- max(c, min(r, V))`` after each step."""
+    _check_times(horizon, frame_dt)
+    _check_inputs(grid, dynamics, {"target_values": target_values, "obstacle_values": obstacle_values})
+    r = _as_field(target_values, settings)
+    c = _as_field(obstacle_values, settings)
+    return _run_finite(
+        dynamics,
+        grid,
+        torch.maximum(r, c),
+        lambda v: torch.maximum(c, torch.minimum(r, v)),
+        horizon,
+        frame_dt,
+        settings,
+        "reach_avoid",
+        progress,
+        meta or {},
+    )
+
+
+def solve_avoid_forever(
+    dynamics: ControlAffineDynamics,
+    grid: Grid,
+    obstacle_values: Tensor,
+    frame_dt: float,
+    settings: SolverSettings,
+    progress: bool = False,
+    meta: Mapping[str, Any] | None = None,
+) -> GridValueFunction:
+    """Infinite-horizon avoid value: the avoid VI run until converged (``frame_dt`` is the check
+    interval; at most ``settings.max_horizon``). One frame at ``t = 0``; ``meta`` says whether and
+    when (time-to-go) it converged."""
+    _check_times(None, frame_dt)
+    _check_inputs(grid, dynamics, {"obstacle_values": obstacle_values})
+    start = time.perf_counter()
+    c = _as_field(obstacle_values, settings)
+    run = _run_converged(
+        dynamics, grid, c, lambda v: torch.maximum(v, c), frame_dt, settings, "avoid_forever", progress
+    )
+    info = _meta(meta or {}, "avoid_forever", settings, run.integ, start, run.steps, run.converged, run.converged_at)
+    return GridValueFunction(
+        grid, run.values.unsqueeze(0), torch.zeros(1), "avoid_forever", info, settings.torch_dtype, settings.device
+    )
+
+
+class _Freezer:
+    """R-CLVF post-processing ``V <- max(V, h)``, then nodes that ever reach ``cap`` stay frozen at it."""
+
+    def __init__(self, floor: Tensor, cap: float) -> None:
+        self.floor = floor
+        self.cap = cap
+        self.frozen = torch.zeros_like(floor, dtype=torch.bool)
+
+    def __call__(self, values: Tensor) -> Tensor:
+        values = torch.maximum(values, self.floor)
+        self.frozen |= values >= self.cap
+        return values.masked_fill(self.frozen, self.cap)
+
+    def mask(self, values: Tensor) -> Tensor:
+        """The frozen nodes (their change does not count against convergence)."""
+        return self.frozen
+
+
+def solve_rclvf(
+    dynamics: ControlAffineDynamics,
+    grid: Grid,
+    distance_values: Tensor,
+    gamma: float,
+    frame_dt: float,
+    settings: SolverSettings,
+    offset: float | None = None,
+    progress: bool = False,
+    meta: Mapping[str, Any] | None = None,
+) -> GridValueFunction:
+    """The R-CLVF ``V_gamma`` of ``h = l - a`` with ``l = ||x - p||`` (over the chosen dims).
+
+    Args:
+        distance_values: ``l`` on the grid ``(*shape)``.
+        gamma: the decay rate ``> 0``.
+        offset: ``a``; None computes it as ``min`` over the grid of the converged ``gamma = 0`` value of ``l``.
+
+    Returns:
+        One frame at ``t = 0``; values at ``settings.divergence_cap`` are outside ``D_gamma``. ``meta``
+        holds ``gamma``, ``a``, ``divergence_cap``, ``outside_count`` and ``offset_pass`` (how ``a`` was found).
+    """
+    _check_times(None, frame_dt)
+    _check_inputs(grid, dynamics, {"distance_values": distance_values})
+    if not (gamma > 0 and math.isfinite(gamma)):
+        raise ValueError(f"gamma must be a finite number > 0, got {gamma!r}")
+    if offset is not None and not (offset >= 0 and math.isfinite(offset)):
+        raise ValueError(f"offset a must be a finite number >= 0 or None, got {offset!r}")
+    start = time.perf_counter()
+    dist = _as_field(distance_values, settings)
+    cap = float(settings.divergence_cap)
+    if offset is None:
+        first_freezer = _Freezer(dist, cap)
+        first = _run_converged(
+            dynamics,
+            grid,
+            dist,
+            first_freezer,
+            frame_dt,
+            settings,
+            "rclvf_offset",
+            progress,
+            frozen_mask=first_freezer.mask,
+        )
+        a = max(float(first.values.min()), 0.0)
+        offset_pass = {"computed": True, "converged": first.converged, "converged_at": first.converged_at}
+    else:
+        a = float(offset)
+        offset_pass = {"computed": False}
+    freezer = _Freezer(dist - a, cap)
+    run = _run_converged(
+        dynamics, grid, freezer.floor, freezer, frame_dt, settings, "rclvf", progress, gamma, freezer.mask
+    )
+    outside = int(freezer.frozen.sum())
+    extra = {"gamma": float(gamma), "a": a, "divergence_cap": cap, "outside_count": outside, "offset_pass": offset_pass}
+    info = _meta(
+        {**(meta or {}), **extra}, "rclvf", settings, run.integ, start, run.steps, run.converged, run.converged_at
+    )
+    return GridValueFunction(
+        grid, run.values.unsqueeze(0), torch.zeros(1), "rclvf", info, settings.torch_dtype, settings.device
+    )
+
+
+# ---- problems ---------------------------------------------------------------------------------
+
+
+def _set_values(problem: Problem, label: str, states: Tensor) -> tuple[Tensor, Tensor]:
+    """``(function, inside)`` for a problem set: a target's ``r`` or an obstacle's ``c``, and the
+    ``<= 0``-inside field used by the edge warning."""
+    kind, _, index = label.partition("_")
+    if kind == "reach":
+        r = problem.targets[int(index) - 1].target_function(states)
+        return r, r
+    obstacle = problem.forever_obstacle if label == "avoid_forever" else problem.obstacles[int(index) - 1]
+    c = obstacle.obstacle_function(states)
+    return c, -c
+
+
+def solve_value(problem: Problem, name: str, settings: SolverSettings, progress: bool = False) -> GridValueFunction:
+    """Solve one of ``problem.value_names()`` (``reach_i``, ``avoid_j``, ``avoid_forever``, ``rclvf``)
+    or ``reach_avoid`` (target 1 against the forever obstacle, else obstacle 1, over target 1's horizon)."""
+    names = [*problem.value_names(), "reach_avoid"]
+    if name not in names:
+        raise ValueError(f"unknown value {name!r} for problem {problem.name!r}; expected one of {names}")
+    grid, dyn = problem.grid, problem.dynamics
+    states = grid.states(dtype=settings.torch_dtype, device=settings.device)
+    meta = {"problem": problem.name, "name": name}
+    if name.startswith("reach_") and name != "reach_avoid":
+        r, inside = _set_values(problem, name, states)
+        warn_if_touches_edge(inside, grid, f"{problem.name} target {name.split('_')[1]}")
+        i = int(name.split("_")[1])
+        return solve_reach_tube(dyn, grid, r, problem.reach_horizon(i), problem.frame_dt, settings, progress, meta)
+    if name.startswith("avoid_") and name != "avoid_forever":
+        c, inside = _set_values(problem, name, states)
+        warn_if_touches_edge(inside, grid, f"{problem.name} obstacle {name.split('_')[1]}")
+        j = int(name.split("_")[1])
+        return solve_avoid(dyn, grid, c, problem.avoid_horizon(j), problem.frame_dt, settings, progress, meta)
+    if name == "avoid_forever":
+        c, inside = _set_values(problem, name, states)
+        warn_if_touches_edge(inside, grid, f"{problem.name} forever obstacle")
+        return solve_avoid_forever(dyn, grid, c, problem.frame_dt, settings, progress, meta)
+    if name == "rclvf":
+        dist = problem.poi_distance(states)
+        return solve_rclvf(
+            dyn, grid, dist, problem.gamma, problem.frame_dt, settings, problem.rclvf_offset, progress, meta
+        )
+    if problem.forever_obstacle is not None:
+        c_label = "avoid_forever"
+    elif problem.num_obstacles:
+        c_label = "avoid_1"
+    else:
+        raise ValueError(f"problem {problem.name!r} has no obstacle for a reach-avoid value")
+    r, r_inside = _set_values(problem, "reach_1", states)
+    c, c_inside = _set_values(problem, c_label, states)
+    warn_if_touches_edge(r_inside, grid, f"{problem.name} target 1")
+    warn_if_touches_edge(c_inside, grid, f"{problem.name} {c_label.replace('_', ' ')} obstacle")
+    return solve_reach_avoid(dyn, grid, r, c, problem.reach_horizon(1), problem.frame_dt, settings, progress, meta)
+
+
+def compute_problem_values(
+    problem: Problem, settings: SolverSettings, reach_avoid: bool = False, progress: bool = False
+) -> dict[str, GridValueFunction]:
+    """Every value Algorithm 1 needs, in ``problem.value_names()`` order (``reach_avoid`` last if asked)."""
+    names = problem.value_names() + (["reach_avoid"] if reach_avoid else [])
+    return {name: solve_value(problem, name, settings, progress) for name in names}

@@ -1,0 +1,235 @@
+"""Grid value functions: stored frames, precomputed gradients, interpolation, npz files.
+
+A :class:`GridValueFunction` holds ``F`` frames ``values (F, *shape)`` at ascending value times
+``times (F,)`` with ``times[-1] = 0`` (the paper's value time ``t <= 0``; a finite horizon ``T``
+has ``times[0] = -T``). Stationary kinds (``avoid_forever``, ``rclvf``) have one frame and
+``horizon = inf``. Signs: ``V <= 0`` is good for every kind.
+
+Spatial gradients of every frame are computed once at construction (second-order central
+differences; second-order one-sided at non-periodic edges; wrapped on periodic dims) and
+interpolated multilinearly, like the values (NaN off the grid). Time is linear between frames and
+clamped to ``[times[0], 0]``; ``dV/dt`` is the difference quotient of the two neighbouring frames.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from neural_ras.grid.grid import Grid
+from neural_ras.value import VALUE_KINDS
+
+STATIONARY_KINDS = ("avoid_forever", "rclvf")
+NPZ_KEYS = ("values", "times", "meta", "lo", "hi", "shape", "periodic_dims")
+
+
+def central_gradient(values: Tensor, grid: Grid) -> Tensor:
+    """``dV/dx`` of node values ``(..., *shape)`` -> ``(..., *shape, n)`` (leading dims are batch)."""
+    lead = values.ndim - grid.ndim
+    grads = []
+    for d in range(grid.ndim):
+        axis = lead + d
+        dx = grid.spacings[d]
+        if grid.is_periodic(d):
+            grads.append((values.roll(-1, axis) - values.roll(1, axis)) / (2 * dx))
+        else:
+            edge_order = 2 if grid.shape[d] >= 3 else 1
+            grads.append(torch.gradient(values, spacing=dx, dim=axis, edge_order=edge_order)[0])
+    return torch.stack(grads, dim=-1)
+
+
+class GridValueFunction:
+    """A value function on a grid, implementing :class:`neural_ras.value.ValueFunction`.
+
+    Args:
+        grid: the grid.
+        values: ``(F, *grid.shape)`` node values.
+        times: ``(F,)`` strictly ascending value times ending at 0.
+        kind: one of :data:`neural_ras.value.VALUE_KINDS`.
+        meta: solver metadata (JSON-serialisable; see :func:`neural_ras.grid.solver.solve_value`).
+        dtype, device: storage (float64 by default).
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        values: Tensor,
+        times: Tensor,
+        kind: str,
+        meta: Mapping[str, Any] | None = None,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if kind not in VALUE_KINDS:
+            raise ValueError(f"unknown value kind {kind!r}; expected one of {list(VALUE_KINDS)}")
+        values = torch.as_tensor(values).to(dtype=dtype, device=device)
+        times = torch.as_tensor(times).to(dtype=torch.float64, device="cpu")
+        if values.ndim != grid.ndim + 1 or tuple(values.shape[1:]) != grid.shape:
+            raise ValueError(f"values must be (F, *{grid.shape}), got {tuple(values.shape)}")
+        if times.ndim != 1 or times.shape[0] != values.shape[0]:
+            raise ValueError(f"times must be ({values.shape[0]},) to match values, got {tuple(times.shape)}")
+        if abs(float(times[-1])) > 1e-9 or bool((times[1:] <= times[:-1]).any()):
+            raise ValueError(f"times must ascend strictly and end at 0, got {times[0].item()} .. {times[-1].item()}")
+        if kind in STATIONARY_KINDS and values.shape[0] != 1:
+            raise ValueError(f"a {kind} value is stationary and has one frame, got {values.shape[0]}")
+        self.grid = grid
+        self.kind = kind
+        self.meta: dict[str, Any] = dict(meta or {})
+        self.times = times
+        self._time_list = [float(t) for t in times]
+        self.horizon = math.inf if kind in STATIONARY_KINDS else -self._time_list[0]
+        self._packed = torch.cat([values.unsqueeze(-1), central_gradient(values, grid)], dim=-1).contiguous()
+
+    # ---- data ---------------------------------------------------------------------------------
+
+    @property
+    def values(self) -> Tensor:
+        """``(F, *shape)`` node values (a view)."""
+        return self._packed[..., 0]
+
+    @property
+    def grad_values(self) -> Tensor:
+        """``(F, *shape, n)`` precomputed node gradients (a view)."""
+        return self._packed[..., 1:]
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self._packed.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self._packed.device
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> GridValueFunction:
+        """A copy on another device / dtype (gradients are moved, not recomputed)."""
+        out = object.__new__(GridValueFunction)
+        out.__dict__.update(self.__dict__)
+        out.meta = dict(self.meta)
+        out._packed = self._packed.to(device=device or self.device, dtype=dtype or self.dtype)
+        return out
+
+    # ---- time lookup --------------------------------------------------------------------------
+
+    def _bracket(self, t: float) -> tuple[int, int, float]:
+        """Frames ``(k0, k1)`` around ``t`` (clamped to ``[times[0], 0]``) and the weight of ``k1``."""
+        times = self._time_list
+        if len(times) == 1:
+            return 0, 0, 0.0
+        t = min(max(float(t), times[0]), times[-1])
+        k1 = int(np.searchsorted(times, t, side="right"))
+        k1 = min(max(k1, 1), len(times) - 1)
+        k0 = k1 - 1
+        return k0, k1, (t - times[k0]) / (times[k1] - times[k0])
+
+    def frame(self, t: float) -> Tensor:
+        """Node values ``(*shape)`` at value time ``t`` (linear between frames)."""
+        k0, k1, w = self._bracket(t)
+        if w == 0.0:
+            return self.values[k0]
+        return (1 - w) * self.values[k0] + w * self.values[k1]
+
+    def _check_states(self, states: Tensor) -> Tensor:
+        if states.ndim != 2 or states.shape[-1] != self.grid.ndim:
+            raise ValueError(f"states must be (N, {self.grid.ndim}), got {tuple(states.shape)}")
+        return states.to(dtype=self.dtype, device=self.device)
+
+    # ---- ValueFunction protocol ---------------------------------------------------------------
+
+    def value(self, states: Tensor, t: float) -> Tensor:
+        """``V(x, t)``: ``(N, n)`` -> ``(N,)``; NaN off the grid."""
+        states = self._check_states(states)
+        k0, k1, w = self._bracket(t)
+        v0 = self.grid.interpolate(self.values[k0], states)
+        if w == 0.0:
+            return v0
+        return (1 - w) * v0 + w * self.grid.interpolate(self.values[k1], states)
+
+    def gradients(self, states: Tensor, t: float) -> tuple[Tensor, Tensor]:
+        """``(dV/dx (N, n), dV/dt (N,))`` at value time ``t``; NaN rows off the grid."""
+        states = self._check_states(states)
+        k0, k1, w = self._bracket(t)
+        p0 = self.grid.interpolate(self._packed[k0], states)
+        if k0 == k1:
+            return p0[:, 1:], p0[:, 0] * 0.0  # 0, NaN off the grid
+        p1 = self.grid.interpolate(self._packed[k1], states)
+        grad = (1 - w) * p0[:, 1:] + w * p1[:, 1:]
+        dv_dt = (p1[:, 0] - p0[:, 0]) / (self._time_list[k1] - self._time_list[k0])
+        return grad, dv_dt
+
+    # ---- files --------------------------------------------------------------------------------
+
+    def save(self, path: str | Path) -> Path:
+        """Write an npz (``values``, ``times``, ``axis_i``, ``meta`` JSON, ``lo``, ``hi``, ``shape``,
+        ``periodic_dims``, ``kind``) through a temporary file renamed into place."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, np.ndarray] = {
+            "values": self.values.detach().to("cpu", torch.float64).numpy(),
+            "times": self.times.numpy(),
+            "meta": np.array(json.dumps({**self.meta, "kind": self.kind})),
+            "kind": np.array(self.kind),
+            "lo": np.array(self.grid.lo),
+            "hi": np.array(self.grid.hi),
+            "shape": np.array(self.grid.shape, dtype=np.int64),
+            "periodic_dims": np.array(self.grid.periodic_dims, dtype=np.int64),
+        }
+        for d in range(self.grid.ndim):
+            arrays[f"axis_{d}"] = self.grid.axis(d).numpy()
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            with tmp.open("wb") as fh:
+                np.savez(fh, **arrays)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return path
+
+    @classmethod
+    def load(
+        cls, path: str | Path, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu"
+    ) -> GridValueFunction:
+        """Read a file written by :meth:`save`; missing keys or inconsistent shapes raise ValueError."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no value file {path}")
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in NPZ_KEYS if k not in data.files]
+            if missing:
+                raise ValueError(f"{path} lacks keys {missing}; it has {sorted(data.files)}")
+            meta = json.loads(str(data["meta"]))
+            kind = str(data["kind"]) if "kind" in data.files else meta.get("kind")
+            if kind is None:
+                raise ValueError(f"{path} names no value kind (no 'kind' key and no meta['kind'])")
+            grid = Grid(
+                tuple(data["lo"].tolist()),
+                tuple(data["hi"].tolist()),
+                tuple(int(s) for s in data["shape"].tolist()),
+                tuple(int(d) for d in data["periodic_dims"].tolist()),
+            )
+            values, times = data["values"], data["times"]
+            if values.shape[1:] != grid.shape or values.shape[0] != times.shape[0]:
+                raise ValueError(
+                    f"{path}: values {values.shape} do not match times {times.shape} and grid shape {grid.shape}"
+                )
+            for d in range(grid.ndim):
+                key = f"axis_{d}"
+                if key not in data.files:
+                    raise ValueError(f"{path} lacks key {key!r}")
+                if data[key].shape != (grid.shape[d],) or not np.allclose(data[key], grid.axis(d).numpy()):
+                    raise ValueError(f"{path}: {key} does not match lo/hi/shape of dimension {d}")
+            meta.pop("kind", None)
+            return cls(grid, torch.from_numpy(values), torch.from_numpy(times), kind, meta, dtype, device)
+
+    def __repr__(self) -> str:
+        return (
+            f"GridValueFunction(kind={self.kind!r}, frames={self.values.shape[0]}, grid={self.grid.shape}, "
+            f"horizon={self.horizon})"
+        )
