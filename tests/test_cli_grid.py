@@ -1,0 +1,75 @@
+"""`neural-ras-grid`: the installed console script, run from an unrelated folder, writes readable files."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from neural_ras.grid.value_function import GridValueFunction
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    exe = shutil.which("neural-ras-grid")
+    cmd = [exe] if exe else [sys.executable, "-m", "neural_ras.cli.grid"]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    return subprocess.run(cmd + args, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_grid_cli_writes_every_value_with_its_metadata(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    res = _run(
+        ["problem=paper_di2", "grid.shape=[41,41]", f"output_dir={out}", "solver.accuracy=high", "reach_avoid=true",
+         "progress=false"],
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    expected = ["reach_1", "reach_2", "avoid_forever", "rclvf", "reach_avoid"]
+    for name in expected:
+        with np.load(out / f"{name}.npz") as data:
+            values, times = data["values"], data["times"]
+            meta = json.loads(str(data["meta"]))
+            assert values.shape[1:] == (41, 41)
+            assert values.shape[0] == times.shape[0]
+            assert np.all(np.diff(times) > 0) or times.shape[0] == 1
+            assert data["axis_0"].shape == (41,) and data["axis_1"].shape == (41,)
+        for key in ("problem", "kind", "scheme", "seconds", "converged"):
+            assert key in meta, (name, key)
+        assert meta["problem"] == "paper_di2"
+        assert meta["scheme"] == "weno3"
+        assert (out / f"{name}.png").stat().st_size > 0
+    with np.load(out / "reach_2.npz") as data:
+        assert data["times"][0] == pytest.approx(-1.0) and data["times"][-1] == 0.0
+    rclvf = GridValueFunction.load(out / "rclvf.npz")
+    assert {"gamma", "a"} <= set(rclvf.meta)
+    assert rclvf.meta["gamma"] == 0.2
+    summary = json.loads((out / "summary.json").read_text())
+    assert [row["name"] for row in summary["values"]] == expected
+
+
+def test_grid_cli_refuses_bad_overrides_before_solving(tmp_path: Path) -> None:
+    res = _run(["problem=paper_di1", "grid.shape=[41,41,41]", f"output_dir={tmp_path / 'x'}"], cwd=tmp_path)
+    assert res.returncode != 0
+    assert "same length" in res.stderr
+    assert not (tmp_path / "x" / "reach_1.npz").exists()
+
+
+def test_wheel_ships_the_configs(tmp_path: Path) -> None:
+    res = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w", str(tmp_path), str(REPO)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    wheel = next(tmp_path.glob("neural_ras-*.whl"))
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for cfg in ("grid.yaml", "problem/paper_di1.yaml", "problem/paper_dubins.yaml", "hydra/default.yaml"):
+        assert f"neural_ras/conf/{cfg}" in names
