@@ -17,7 +17,8 @@ obstacle (``c_j > 0`` at a step or sub-step point in window ``j``, or ``c > 0`` 
 obstacle at any such point), or it exhausts the stabilize budget. Every removal has a :class:`Reason` and a
 time. Departures from the authors' MATLAB code follow the paper (see DESIGN.md section 5).
 
-Random numbers are a counter-based hash of ``(seed, candidate index, step, stream)``, so a state's
+Random numbers are a counter-based hash of ``(seed, initial-state key, step, stream)``, where the
+key is a hash of the initial state's bits (:func:`state_keys`), so a state's
 trajectory does not depend on which other states share the batch: batched == per-state.
 
 Conventions: states ``(N, n)``, controls ``(N, m)``, disturbances ``(N, k)``; ``V <= 0`` is good.
@@ -79,7 +80,8 @@ class PropagationSettings:
             the primary), ``uniform`` (random in the box), ``bang_bang`` (a random box corner each
             step), ``zero``.
         stabilize_budget: seconds allowed in the stabilize-avoid block before BUDGET_EXHAUSTED.
-        seed: seed of the control sampling and of random disturbances.
+        seed: seed of the control sampling.
+        disturbance_seed: seed of random disturbances (None: ``seed``).
         im_refine: ``I_M``'s level is computed on the problem grid refined by this factor per dim.
         dtype, device: where the propagation runs.
         acs: the band and tolerances of the ACS.
@@ -91,6 +93,7 @@ class PropagationSettings:
     disturbance: str = "worst_case"
     stabilize_budget: float = 30.0
     seed: int = 0
+    disturbance_seed: int | None = None
     im_refine: int = 2
     dtype: str = "float64"
     device: str = "cpu"
@@ -131,8 +134,8 @@ class PropagationSettings:
         return out
 
 
-def hash_uniform(seed: int, index: Tensor, step: int, stream: int, dtype: torch.dtype) -> Tensor:
-    """Counter-based uniform(0, 1) numbers (splitmix64 of the counters): ``index (N,)`` -> ``(N,)``."""
+def hash_uniform(seed: int, keys: Tensor, step: int, stream: int, dtype: torch.dtype) -> Tensor:
+    """Counter-based uniform(0, 1) numbers (splitmix64 of the counters): ``keys (N,)`` int64 -> ``(N,)``."""
     mask64 = (1 << 64) - 1
 
     def signed(c: int) -> int:
@@ -142,13 +145,23 @@ def hash_uniform(seed: int, index: Tensor, step: int, stream: int, dtype: torch.
     def shr(z: Tensor, k: int) -> Tensor:
         return (z >> k) & ((1 << (64 - k)) - 1)
 
-    z = index.to(torch.int64) * signed(0x9E3779B97F4A7C15) + signed(
+    z = keys.to(torch.int64) * signed(0x9E3779B97F4A7C15) + signed(
         seed * 0xD1B54A32D192ED03 + step * 0xABC98388FB8FAC03 + stream * 0x8CB92BA72F3D8DD7
     )
     z = (z ^ shr(z, 30)) * signed(0xBF58476D1CE4E5B9)
     z = (z ^ shr(z, 27)) * signed(0x94D049BB133111EB)
     z = z ^ shr(z, 31)
     return (shr(z, 11).to(dtype) + 0.5) * 2.0**-53
+
+
+def state_keys(states: Tensor) -> Tensor:
+    """An int64 key per state ``(N, n)`` -> ``(N,)`` from the bits of its float64 coordinates: the
+    random stream of a trajectory, so equal initial states get equal streams in any batch."""
+    bits = states.to(torch.float64).contiguous().view(torch.int64)
+    key = torch.zeros(states.shape[0], dtype=torch.int64, device=states.device)
+    for d in range(states.shape[1]):
+        key = (key ^ bits[:, d]) * -7046029254386353131 + 1442695040888963407
+    return key
 
 
 def _steps(times: Sequence[float], delta: float, name: str) -> list[int]:
@@ -162,13 +175,16 @@ def _steps(times: Sequence[float], delta: float, name: str) -> list[int]:
     return out
 
 
-def im_level(problem: Problem, rclvf: ValueFunction, refine: int = 2, dtype: torch.dtype = torch.float64) -> float:
+def compute_im_level(
+    problem: Problem, rclvf: ValueFunction, refine: int = 2, dtype: torch.dtype = torch.float64
+) -> float:
     """The level ``l*`` of ``I_M = {V_gamma < l*}``, from its definition.
 
     ``l*`` is the smallest R-CLVF value over the nodes (of ``problem.grid`` refined ``refine``
     times per dim) that lie in the forever obstacle (``c >= 0``) or on the grid's non-periodic
-    boundary, so ``{V_gamma < l*}`` meets neither the obstacle nor the domain edge. With no such
-    binding node it is the largest finite node value below the divergence cap.
+    boundary, so ``{V_gamma < l*}`` meets neither the obstacle nor the domain edge (nodes outside
+    ``D_gamma`` bind no level below the cap). With no binding node it is the largest finite node
+    value below the divergence cap.
     """
     grid = problem.grid
     fine = Grid(
@@ -192,7 +208,7 @@ def im_level(problem: Problem, rclvf: ValueFunction, refine: int = 2, dtype: tor
         for d in range(grid.ndim):
             if not grid.is_periodic(d):
                 binding |= (chunk[:, d] <= grid.lo[d]) | (chunk[:, d] >= grid.hi[d])
-        hit = binding & ~torch.isnan(values)
+        hit = binding & finite
         if hit.any():
             binding_min = min(binding_min, float(values[hit].min()))
     if math.isfinite(binding_min):
@@ -210,9 +226,16 @@ class RASStepper:
         values: value functions by name, at least ``problem.value_names()`` (reach_i, avoid_j,
             avoid_forever, rclvf), each implementing :class:`ValueFunction`.
         settings: propagation settings.
+        im_level: ``I_M``'s level if already known (else computed by :func:`compute_im_level`).
     """
 
-    def __init__(self, problem: Problem, values: Mapping[str, ValueFunction], settings: PropagationSettings):
+    def __init__(
+        self,
+        problem: Problem,
+        values: Mapping[str, ValueFunction],
+        settings: PropagationSettings,
+        im_level: float | None = None,
+    ):
         self.problem = problem
         self.settings = settings
         self.dynamics = problem.dynamics
@@ -226,7 +249,9 @@ class RASStepper:
         like = torch.zeros(1, dtype=self.dtype, device=self.device)
         self.u_lo, self.u_hi = self.dynamics.box("control", like)
         self.d_lo, self.d_hi = self.dynamics.box("disturbance", like)
-        self.im_level = im_level(problem, self.values["rclvf"], settings.im_refine, self.dtype)
+        if im_level is None:
+            im_level = compute_im_level(problem, self.values["rclvf"], settings.im_refine, self.dtype)
+        self.im_level = float(im_level)
 
     # ---- windows ----------------------------------------------------------------------------
 
@@ -275,7 +300,7 @@ class RASStepper:
         return intersect(halfspaces, self.u_lo, self.u_hi, self.settings.acs)
 
     def choose_control(
-        self, aset: AdmissibleSet, halfspaces: Sequence[HalfSpace], index: Tensor, step: int, policy: str | None = None
+        self, aset: AdmissibleSet, halfspaces: Sequence[HalfSpace], keys: Tensor, step: int, policy: str | None = None
     ) -> Tensor:
         """A control from the ACS by the sampling policy: ``(N, m)``."""
         policy = policy or self.settings.sampling
@@ -284,7 +309,7 @@ class RASStepper:
             return sample(aset, policy, aset.vertices.new_zeros(aset.valid.shape), direction)
         tight = self.admissible(tightened(halfspaces))
         uniforms = torch.stack(
-            [hash_uniform(self.settings.seed, index, step, v, self.dtype) for v in range(tight.vertices.shape[1])], -1
+            [hash_uniform(self.settings.seed, keys, step, v, self.dtype) for v in range(tight.vertices.shape[1])], -1
         )
         chosen = sample(tight, policy, uniforms, direction)
         if not tight.empty.any():
@@ -293,12 +318,12 @@ class RASStepper:
         return torch.where(tight.empty.unsqueeze(-1), fallback, chosen)
 
     def disturbance(
-        self, halfspaces: Sequence[HalfSpace], index: Tensor, step: int, policy: str | None = None
+        self, halfspaces: Sequence[HalfSpace], keys: Tensor, step: int, policy: str | None = None
     ) -> Tensor:
         """The realised disturbance for the step: ``(N, k)``."""
         policy = policy or self.settings.disturbance
         k = self.dynamics.disturbance_dim
-        n_states = index.shape[0]
+        n_states = keys.shape[0]
         if k == 0 or policy == "zero":
             return torch.zeros(n_states, k, dtype=self.dtype, device=self.device)
         if policy == "worst_case":
@@ -309,8 +334,8 @@ class RASStepper:
                 chosen = torch.where(use.unsqueeze(-1), hs.worst_disturbance, chosen)
                 taken |= use
             return chosen
-        seed = self.settings.seed
-        draws = torch.stack([hash_uniform(seed, index, step, 1000 + c, self.dtype) for c in range(k)], -1)
+        seed = self.settings.seed if self.settings.disturbance_seed is None else self.settings.disturbance_seed
+        draws = torch.stack([hash_uniform(seed, keys, step, 1000 + c, self.dtype) for c in range(k)], -1)
         if policy == "bang_bang":
             draws = (draws > 0.5).to(self.dtype)
         return self.d_lo + draws * (self.d_hi - self.d_lo)
@@ -484,17 +509,18 @@ def propagate(
     reasons = torch.full((total,), -1, dtype=torch.int64, device=stepper.device)
     end_times = torch.full((total,), math.nan, dtype=stepper.dtype, device=stepper.device)
     index = torch.arange(total, device=stepper.device)
+    keys = state_keys(x)
     tracked_path: dict[int, list[Tensor]] = {n_cand + i: [x[n_cand + i]] for i in range(len(names))}
     tracked_u: dict[int, list[Tensor]] = {n_cand + i: [] for i in range(len(names))}
     x = problem.grid.wrap(x)
 
     def remove(mask: Tensor, reason: Reason, when: float) -> None:
-        nonlocal x, index
+        nonlocal x, index, keys
         if mask.any():
             reasons[index[mask]] = int(reason)
             end_times[index[mask]] = when
             keep = ~mask
-            x, index = x[keep], index[keep]
+            x, index, keys = x[keep], index[keep], keys[keep]
 
     start = time.perf_counter()
     step = 0
@@ -518,8 +544,8 @@ def propagate(
         keep = ~aset.empty
         halfspaces = [hs.select(keep) for hs in halfspaces]
         aset = AdmissibleSet(aset.vertices[keep], aset.valid[keep], aset.empty[keep])
-        u = stepper.choose_control(aset, halfspaces, index, step)
-        d = stepper.disturbance(halfspaces, index, step)
+        u = stepper.choose_control(aset, halfspaces, keys, step)
+        d = stepper.disturbance(halfspaces, keys, step)
         points = stepper.hold(x, u, d)
         hit = stepper.obstacle_hit(x, points, step)
         for pos in (index >= n_cand).nonzero().flatten().tolist():

@@ -1,0 +1,60 @@
+# neural-ras-ras: Algorithm 1 on a problem's candidate states from its value functions.
+#   neural-ras-ras problem=paper_di1
+#   neural-ras-ras problem=paper_di3 ras.sampling=value_optimal ras.disturbance=uniform robustness.seeds=5
+#   neural-ras-ras problem=cart1d grid.shape=[81] grid_dir=/tmp/cart output_dir=/tmp/cart_ras
+defaults:
+  - problem: paper_di1
+  - paths: default
+  - hydra: default
+  - _self_
+
+task_name: ras
+output_dir: ${paths.output_root}/ras/${problem.name}
+# Where the value functions come from. Only `grid` exists so far: <grid_dir>/<name>.npz as written
+# by neural-ras-grid, computed with `solver` (and saved there) when a file is missing.
+values: grid
+grid_dir: ${paths.output_root}/grid/${problem.name}
+# Overrides of the problem's grid (must match the grid the values were computed on; null keeps it).
+grid:
+  lo: null
+  hi: null
+  shape: null
+# Overrides of the candidate grid (null entries keep problem.candidate_grid()).
+candidates:
+  lo: null
+  hi: null
+  shape: null
+solver:
+  accuracy: very_high
+  scheme: null
+  rk_order: null
+  dissipation: global
+  cfl: 0.75
+  dtype: float64
+  device: cpu
+  compile: auto
+# Algorithm 1 (neural_ras.propagation.PropagationSettings + neural_ras.acs.ACSSettings).
+ras:
+  delta: null               # sample-and-hold step [s]; null = problem.frame_dt
+  substeps: 2               # RK4 sub-steps per held step (obstacles are checked at each)
+  sampling: uniform         # uniform (the paper) | center | value_optimal
+  disturbance: worst_case   # worst_case (active value, the paper) | uniform | bang_bang | zero
+  stabilize_budget: 30.0    # seconds allowed in the stabilize-avoid block
+  seed: 0
+  disturbance_seed: null
+  im_refine: 2              # I_M level from the problem grid refined this many times
+  dtype: float64
+  device: cpu
+  band_lower: 1.0           # banded values: no constraint below -band_lower * w (w = max |dV| per step)
+  band_upper: 0.1           # ... empty above band_upper * w
+  halfspace: level          # level (V + delta dV/ds <= -level_margin) | paper (dV/ds <= 0)
+  level_margin: 1.0e-06
+  sample_margin: 0.5        # uniform/center sample from the ACS tightened by sample_margin * w
+  closed_tol: 1.0e-09
+  strict_margin: 1.0e-09
+  vertex_tol: 1.0e-10
+# Re-simulate the accepted states under random disturbances (0 seeds = skip).
+robustness:
+  seeds: 0
+  policies: [uniform, bang_bang]
+plot: true

@@ -1,0 +1,87 @@
+"""Robustness of the RAS set: re-simulate accepted states under other disturbance realisations.
+
+Algorithm 1 accepts a state after one closed-loop CSSP run with one realised disturbance (by
+default the worst case of the active value). The ACS is robust by construction (each half-space
+uses its own value's worst disturbance), so to first order in the step any disturbance in the box
+keeps it admissible; sample-and-hold, grid error and the band are not first order. This module
+re-runs Algorithm 1 on the accepted states, same controller and control seed, under many
+``uniform`` random and ``bang_bang`` adversarial disturbance sequences, and counts who fails and why.
+Without a disturbance input every re-run equals the original run, so nothing may fail.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from neural_ras.problem import Problem
+from neural_ras.propagation import PropagationSettings, Reason, propagate
+from neural_ras.value import ValueFunction
+
+
+@dataclass
+class RobustnessReport:
+    """Outcome of the re-simulations.
+
+    Attributes:
+        states: ``(N, n)`` the re-simulated (accepted) states.
+        runs: one entry per (policy, seed): ``failed`` count and ``reasons`` name -> count.
+        failed_any: ``(N,)`` bool, failed in at least one run.
+        settings: the base settings.
+    """
+
+    states: Tensor
+    runs: list[dict[str, Any]] = field(default_factory=list)
+    failed_any: Tensor | None = None
+    settings: PropagationSettings | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        failed = int(self.failed_any.sum()) if self.failed_any is not None else 0
+        totals: dict[str, int] = {}
+        for run in self.runs:
+            for name, count in run["reasons"].items():
+                totals[name] = totals.get(name, 0) + count
+        return {
+            "states": int(self.states.shape[0]),
+            "runs": self.runs,
+            "failed_in_any_run": failed,
+            "failure_reasons_total": totals,
+            "settings": self.settings.to_dict() if self.settings else None,
+        }
+
+
+def check_robustness(
+    problem: Problem,
+    values: Mapping[str, ValueFunction],
+    states: Tensor,
+    settings: PropagationSettings | None = None,
+    seeds: Sequence[int] = range(5),
+    policies: Sequence[str] = ("uniform", "bang_bang"),
+) -> RobustnessReport:
+    """Re-run Algorithm 1 on ``states`` (``(N, n)``, normally the accepted ones) per policy and seed.
+
+    The control seed and every other setting stay those of ``settings``; only the realised
+    disturbance (``policies``, each with ``disturbance_seed`` in ``seeds``) changes.
+    """
+    settings = settings or PropagationSettings()
+    states = torch.as_tensor(states)
+    report = RobustnessReport(states=states, settings=settings)
+    if states.shape[0] == 0:
+        report.failed_any = torch.zeros(0, dtype=torch.bool)
+        return report
+    failed_any = torch.zeros(states.shape[0], dtype=torch.bool)
+    for policy in policies:
+        for seed in seeds:
+            run_settings = dataclasses.replace(settings, disturbance=policy, disturbance_seed=int(seed))
+            result = propagate(problem, values, states, run_settings)
+            failed = ~result.accepted.cpu()
+            failed_any |= failed
+            counts = {k: v for k, v in result.reason_counts().items() if v and k != Reason.ACCEPTED.name}
+            report.runs.append({"policy": policy, "seed": int(seed), "failed": int(failed.sum()), "reasons": counts})
+    report.failed_any = failed_any
+    return report
