@@ -295,6 +295,8 @@ def run_dir_of(cfg: DictConfig) -> Path:
 def train(cfg: DictConfig) -> list[TrainResult]:
     """Train ``cfg.value`` (or every value for ``value=all``, one subfolder each)."""
     names = check_config(cfg)
+    if cfg.get("threads") is not None:
+        torch.set_num_threads(int(cfg.threads))
     root = run_dir_of(cfg)
     results = []
     for name in names:

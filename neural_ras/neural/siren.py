@@ -51,11 +51,12 @@ class SineLayer(nn.Module):
         return math.sqrt(6.0 / self.in_features) / self.omega_0
 
     def reset_parameters(self) -> None:
-        """SIREN initialisation of the weights (the bias keeps PyTorch's ``U(-1/sqrt(in), 1/sqrt(in))``)."""
+        """SIREN initialisation. The first layer's bias is ``U(-1/sqrt(in), 1/sqrt(in))`` (PyTorch's, a spread
+        of phases); hidden biases share the weights' range so that pre-activations stay ~ N(0, 1)."""
         bound = self.weight_bound()
         with torch.no_grad():
             self.linear.weight.uniform_(-bound, bound)
-            b = 1.0 / math.sqrt(self.in_features)
+            b = 1.0 / math.sqrt(self.in_features) if self.is_first else bound
             self.linear.bias.uniform_(-b, b)
 
     def forward(self, inputs: Tensor) -> Tensor:
