@@ -99,15 +99,21 @@ class GridHamiltonian:
         self.disturbance_box = list(zip(dynamics.disturbance_lo, dynamics.disturbance_hi))
         speed = dynamics.max_speed(states)
         self.max_alpha: tuple[float, ...] = tuple(float(speed[..., i].max()) for i in range(n))
+        rates = speed / torch.tensor(grid.spacings, dtype=dtype, device=device)
         if dissipation == "global":
             self.alpha: list[Coefficient] = [a if a != 0.0 else None for a in self.max_alpha]
+            self.max_rate = sum(a / dx for a, dx in zip(self.max_alpha, grid.spacings))
         else:
             self.alpha = [_reduce(speed[..., i]) for i in range(n)]
+            self.max_rate = float(rates.sum(-1).max())
 
-    def time_step(self, spacings: Sequence[float], cfl: float) -> float:
-        """CFL step ``dt = cfl / sum_i(max alpha_i / dx_i)`` (inf when nothing moves)."""
-        rate = sum(a / dx for a, dx in zip(self.max_alpha, spacings))
-        return cfl / rate if rate > 0 else float("inf")
+    def time_step(self, cfl: float) -> float:
+        """CFL step ``dt = cfl / max_x sum_i(alpha_i(x) / dx_i)`` (inf when nothing moves).
+
+        With global dissipation ``alpha_i`` is constant, so this is ``cfl / sum_i(max alpha_i / dx_i)``; with
+        local dissipation the per-node sum is the (less restrictive, still monotone) bound hj_reachability uses.
+        """
+        return cfl / self.max_rate if self.max_rate > 0 else float("inf")
 
     def hamiltonian(self, grad: Sequence[Tensor]) -> Tensor:
         """``H(x, p)`` at every node: ``grad`` is ``n`` tensors ``(*shape)`` (``p_i``) -> ``(*shape)``."""

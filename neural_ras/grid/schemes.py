@@ -13,6 +13,11 @@ differences ``v_j = (phi_j - phi_{j-1}) / dx``:
 * ``weno3``: third-order WENO (two 2-point substencils, linear weights 1/3 and 2/3);
 * ``weno5``: Jiang-Shu fifth-order WENO with smoothness indicators ``13/12 (.)^2 + 1/4 (.)^2`` and
   ``alpha_k = d_k / (S_k + eps)^2``, ``eps = 1e-6``, linear weights 0.1, 0.6, 0.3.
+
+The WENO weights are evaluated without per-weight divisions: ``alpha_1 : alpha_2 : alpha_3`` equals
+``d_1 q_2 q_3 : d_2 q_1 q_3 : d_3 q_1 q_2`` with ``q_k = (S_k + eps)^2``, so a side costs one division
+(divisions dominate the cost of a vectorised WENO sweep). ``q_k >= eps^2`` keeps the products
+far from underflow, and they stay finite for any smoothness indicator below ``1e50`` in float64.
 """
 
 from __future__ import annotations
@@ -39,7 +44,8 @@ def _divided_differences(values: Tensor, dim: int, spacing: float, periodic: boo
     """
     padded = pad(values, dim, width, periodic)
     size = values.shape[dim]
-    diffs = (padded.narrow(dim, 1, size + 2 * width - 1) - padded.narrow(dim, 0, size + 2 * width - 1)) / spacing
+    inv = 1.0 / spacing
+    diffs = (padded.narrow(dim, 1, size + 2 * width - 1) - padded.narrow(dim, 0, size + 2 * width - 1)) * inv
     return [diffs.narrow(dim, s, size) for s in range(2 * width)]
 
 
@@ -63,8 +69,9 @@ def eno2(values: Tensor, dim: int, spacing: float, periodic: bool) -> Derivative
 
 def _weno3_side(v1: Tensor, v2: Tensor, v3: Tensor) -> Tensor:
     """Third-order WENO for ``D^-`` given ``(v_{i-1}, v_i, v_{i+1})`` (mirror the order for ``D^+``)."""
-    w1 = (1.0 / 3.0) / ((v2 - v1) ** 2 + WENO_EPS) ** 2
-    w2 = (2.0 / 3.0) / ((v3 - v2) ** 2 + WENO_EPS) ** 2
+    q1 = ((v2 - v1) ** 2 + WENO_EPS) ** 2
+    q2 = ((v3 - v2) ** 2 + WENO_EPS) ** 2
+    w1, w2 = (1.0 / 3.0) * q2, (2.0 / 3.0) * q1
     return (w1 * (1.5 * v2 - 0.5 * v1) + w2 * (0.5 * (v2 + v3))) / (w1 + w2)
 
 
@@ -82,9 +89,10 @@ def _weno5_side(v1: Tensor, v2: Tensor, v3: Tensor, v4: Tensor, v5: Tensor) -> T
     s1 = 13.0 / 12.0 * (v1 - 2.0 * v2 + v3) ** 2 + 0.25 * (v1 - 4.0 * v2 + 3.0 * v3) ** 2
     s2 = 13.0 / 12.0 * (v2 - 2.0 * v3 + v4) ** 2 + 0.25 * (v2 - v4) ** 2
     s3 = 13.0 / 12.0 * (v3 - 2.0 * v4 + v5) ** 2 + 0.25 * (3.0 * v3 - 4.0 * v4 + v5) ** 2
-    a1 = 0.1 / (s1 + WENO_EPS) ** 2
-    a2 = 0.6 / (s2 + WENO_EPS) ** 2
-    a3 = 0.3 / (s3 + WENO_EPS) ** 2
+    q1 = (s1 + WENO_EPS) ** 2
+    q2 = (s2 + WENO_EPS) ** 2
+    q3 = (s3 + WENO_EPS) ** 2
+    a1, a2, a3 = 0.1 * (q2 * q3), 0.6 * (q1 * q3), 0.3 * (q1 * q2)
     return (a1 * phi1 + a2 * phi2 + a3 * phi3) / (a1 + a2 + a3)
 
 

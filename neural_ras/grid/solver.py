@@ -14,7 +14,8 @@ TVD Runge-Kutta steps limited by the CFL number. After every full step:
   ``a`` is the minimum of the ``gamma = 0`` value of ``l = ||x - p||`` (0 for a stabilizable POI).
 
 A run is *converged* once the sup-norm change of the (non-frozen) values over one check interval
-(``frame_dt``), divided by that interval, falls below ``convergence_tol``.
+(``frame_dt``, at least ``MIN_CHECK_STEPS`` CFL steps), divided by that interval, falls below
+``convergence_tol``; ``converged_at`` is the time-to-go reached then.
 
 The per-stage work (all dimensions' upwind derivatives, the LF Hamiltonian and the RK stage
 combination) is one function, compiled with ``torch.compile`` when asked (falling back to eager
@@ -26,7 +27,9 @@ from __future__ import annotations
 import itertools
 import math
 import time
+import types
 import warnings
+import weakref
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
@@ -50,6 +53,8 @@ ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
     "very_high": ("weno5", 3),
 }
 DTYPES: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
+MIN_CHECK_STEPS = 20
+"""Converged kinds compare values at least this many CFL steps apart."""
 AUTO_COMPILE_MIN_NODES = 20_000
 """``compile="auto"`` compiles grids with at least this many nodes (smaller ones run faster eager)."""
 
@@ -183,13 +188,21 @@ def make_stage(ham: GridHamiltonian, grid: Grid, scheme: str, gamma: float = 0.0
     return stage
 
 
+def _fresh_function(fn: Callable[..., Tensor]) -> Callable[..., Tensor]:
+    """A copy of ``fn`` with its own code object, so that torch.compile's per-code-object cache (and its
+    recompilation limit) is not shared between stages built for different grids or dynamics."""
+    return types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+
+
 def compile_stage(stage: StageFunction, example: Tensor) -> tuple[StageFunction, bool]:
-    """``torch.compile`` a stage and run it once on ``example``; on failure warn once and return the
+    """``torch.compile`` a stage and run it on ``example`` in both call patterns of :class:`RungeKutta`
+    (first stage ``v0 is vs``, later stages distinct tensors); on failure warn once and return the
     eager stage. Returns ``(stage, compiled)``."""
     try:
-        compiled = torch.compile(stage, dynamic=False)
+        compiled = torch.compile(_fresh_function(stage), dynamic=False)
         a = torch.zeros((), dtype=example.dtype, device=example.device)
         compiled(example, example, a, a.clone())
+        compiled(example, example.clone(), a, a.clone())
     except Exception as err:  # any backend failure (no compiler, unsupported op, ...) -> eager
         _warn_compile_once(err)
         return stage, False
@@ -207,20 +220,37 @@ class _Integrator:
     rk_order: int
 
 
+_STAGES: weakref.WeakKeyDictionary[ControlAffineDynamics, dict[tuple[Any, ...], tuple[StageFunction, bool, float]]]
+_STAGES = weakref.WeakKeyDictionary()
+"""Built (and possibly compiled) stages per dynamics object, reused by later solves on the same grid."""
+
+
+def _stage_for(
+    dynamics: ControlAffineDynamics, grid: Grid, settings: SolverSettings, example: Tensor, gamma: float
+) -> tuple[StageFunction, bool, float]:
+    """The fused stage, whether it is compiled, and the CFL step, built once per configuration."""
+    want = settings.wants_compile(grid)
+    key = (grid, settings.resolved_scheme, settings.dissipation, example.dtype, str(example.device), gamma, want)
+    cache = _STAGES.setdefault(dynamics, {})
+    if key not in cache:
+        ham = GridHamiltonian(dynamics, grid, settings.dissipation, example.dtype, example.device)
+        stage = make_stage(ham, grid, settings.resolved_scheme, gamma)
+        compiled = False
+        if want:
+            stage, compiled = compile_stage(stage, example)
+        cache[key] = (stage, compiled, ham.time_step(1.0))
+    return cache[key]
+
+
 def _integrator(
     dynamics: ControlAffineDynamics, grid: Grid, settings: SolverSettings, example: Tensor, gamma: float = 0.0
 ) -> _Integrator:
-    ham = GridHamiltonian(dynamics, grid, settings.dissipation, example.dtype, example.device)
-    scheme = settings.resolved_scheme
-    stage = make_stage(ham, grid, scheme, gamma)
-    compiled = False
-    if settings.wants_compile(grid):
-        stage, compiled = compile_stage(stage, example)
-    order = settings.resolved_rk_order
-    max_dt = ham.time_step(grid.spacings, settings.cfl)
+    stage, compiled, unit_dt = _stage_for(dynamics, grid, settings, example, gamma)
+    max_dt = settings.cfl * unit_dt
     if gamma > 0:
         max_dt = min(max_dt, settings.cfl / gamma)
-    return _Integrator(RungeKutta(stage, order, example), max_dt, compiled, scheme, order)
+    order = settings.resolved_rk_order
+    return _Integrator(RungeKutta(stage, order, example), max_dt, compiled, settings.resolved_scheme, order)
 
 
 # ---- runs -------------------------------------------------------------------------------------
@@ -303,6 +333,7 @@ class _Converged:
     steps: int
     integ: _Integrator
     frozen: Tensor | None
+    check_interval: float
 
 
 def _run_converged(
@@ -317,8 +348,13 @@ def _run_converged(
     gamma: float = 0.0,
     frozen_mask: Callable[[Tensor], Tensor] | None = None,
 ) -> _Converged:
-    """Integrate until the change per unit time over a ``check_dt`` interval is below the tolerance."""
+    """Integrate until the change per unit time over a check interval is below the tolerance.
+
+    The interval is ``check_dt`` but at least ``MIN_CHECK_STEPS`` CFL steps: a bounded step-to-step
+    chatter (ENO stencil switching at inflow edges) must not read as a large rate of change.
+    """
     integ = _integrator(dynamics, grid, settings, initial, gamma)
+    check_dt = max(check_dt, MIN_CHECK_STEPS * integ.max_dt)
     values = initial
     tau = 0.0
     steps = 0
@@ -342,7 +378,7 @@ def _run_converged(
             break
     if bar is not None:
         bar.close()
-    return _Converged(values, converged, tau if converged else None, steps, integ, frozen)
+    return _Converged(values, converged, tau if converged else None, steps, integ, frozen, check_dt)
 
 
 def _meta(
@@ -470,7 +506,16 @@ def solve_avoid_forever(
     run = _run_converged(
         dynamics, grid, c, lambda v: torch.maximum(v, c), frame_dt, settings, "avoid_forever", progress
     )
-    info = _meta(meta or {}, "avoid_forever", settings, run.integ, start, run.steps, run.converged, run.converged_at)
+    info = _meta(
+        {**(meta or {}), "check_interval": run.check_interval},
+        "avoid_forever",
+        settings,
+        run.integ,
+        start,
+        run.steps,
+        run.converged,
+        run.converged_at,
+    )
     return GridValueFunction(
         grid, run.values.unsqueeze(0), torch.zeros(1), "avoid_forever", info, settings.torch_dtype, settings.device
     )
@@ -548,7 +593,14 @@ def solve_rclvf(
         dynamics, grid, freezer.floor, freezer, frame_dt, settings, "rclvf", progress, gamma, freezer.mask
     )
     outside = int(freezer.frozen.sum())
-    extra = {"gamma": float(gamma), "a": a, "divergence_cap": cap, "outside_count": outside, "offset_pass": offset_pass}
+    extra = {
+        "gamma": float(gamma),
+        "a": a,
+        "divergence_cap": cap,
+        "outside_count": outside,
+        "offset_pass": offset_pass,
+        "check_interval": run.check_interval,
+    }
     info = _meta(
         {**(meta or {}), **extra}, "rclvf", settings, run.integ, start, run.steps, run.converged, run.converged_at
     )

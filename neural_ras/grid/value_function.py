@@ -31,19 +31,37 @@ STATIONARY_KINDS = ("avoid_forever", "rclvf")
 NPZ_KEYS = ("values", "times", "meta", "lo", "hi", "shape", "periodic_dims")
 
 
-def central_gradient(values: Tensor, grid: Grid) -> Tensor:
-    """``dV/dx`` of node values ``(..., *shape)`` -> ``(..., *shape, n)`` (leading dims are batch)."""
+def pack_with_gradient(values: Tensor, grid: Grid) -> Tensor:
+    """Node values ``(..., *shape)`` and their gradient in one tensor ``(..., *shape, 1 + n)``.
+
+    Channel 0 is ``V``, channel ``1 + d`` is ``dV/dx_d``: second-order central differences inside,
+    second-order one-sided differences at non-periodic edges (first order when a dimension has only
+    two nodes), wrapped central differences on periodic dims. Leading dims are batch (frames).
+    """
     lead = values.ndim - grid.ndim
-    grads = []
+    packed = values.new_empty(*values.shape, 1 + grid.ndim)
+    packed[..., 0] = values
     for d in range(grid.ndim):
-        axis = lead + d
-        dx = grid.spacings[d]
+        axis, size, half = lead + d, grid.shape[d], 0.5 / grid.spacings[d]
+        out = packed[..., 1 + d]
         if grid.is_periodic(d):
-            grads.append((values.roll(-1, axis) - values.roll(1, axis)) / (2 * dx))
-        else:
-            edge_order = 2 if grid.shape[d] >= 3 else 1
-            grads.append(torch.gradient(values, spacing=dx, dim=axis, edge_order=edge_order)[0])
-    return torch.stack(grads, dim=-1)
+            out.copy_((values.roll(-1, axis) - values.roll(1, axis)) * half)
+            continue
+        if size == 2:
+            out.copy_(((values.narrow(axis, 1, 1) - values.narrow(axis, 0, 1)) * (2 * half)).expand_as(values))
+            continue
+        v = [values.narrow(axis, k, 1) for k in (0, 1, 2, size - 3, size - 2, size - 1)]
+        out.narrow(axis, 1, size - 2).copy_(
+            (values.narrow(axis, 2, size - 2) - values.narrow(axis, 0, size - 2)) * half
+        )
+        out.narrow(axis, 0, 1).copy_((4 * v[1] - 3 * v[0] - v[2]) * half)
+        out.narrow(axis, size - 1, 1).copy_((3 * v[5] - 4 * v[4] + v[3]) * half)
+    return packed
+
+
+def central_gradient(values: Tensor, grid: Grid) -> Tensor:
+    """``dV/dx`` of node values ``(..., *shape)`` -> ``(..., *shape, n)`` (see :func:`pack_with_gradient`)."""
+    return pack_with_gradient(values, grid)[..., 1:]
 
 
 class GridValueFunction:
@@ -86,7 +104,7 @@ class GridValueFunction:
         self.times = times
         self._time_list = [float(t) for t in times]
         self.horizon = math.inf if kind in STATIONARY_KINDS else -self._time_list[0]
-        self._packed = torch.cat([values.unsqueeze(-1), central_gradient(values, grid)], dim=-1).contiguous()
+        self._packed = pack_with_gradient(values, grid)
 
     # ---- data ---------------------------------------------------------------------------------
 
@@ -174,7 +192,7 @@ class GridValueFunction:
         arrays: dict[str, np.ndarray] = {
             "values": self.values.detach().to("cpu", torch.float64).numpy(),
             "times": self.times.numpy(),
-            "meta": np.array(json.dumps({**self.meta, "kind": self.kind})),
+            "meta": np.array(json.dumps(self.meta)),
             "kind": np.array(self.kind),
             "lo": np.array(self.grid.lo),
             "hi": np.array(self.grid.hi),
@@ -225,7 +243,6 @@ class GridValueFunction:
                     raise ValueError(f"{path} lacks key {key!r}")
                 if data[key].shape != (grid.shape[d],) or not np.allclose(data[key], grid.axis(d).numpy()):
                     raise ValueError(f"{path}: {key} does not match lo/hi/shape of dimension {d}")
-            meta.pop("kind", None)
             return cls(grid, torch.from_numpy(values), torch.from_numpy(times), kind, meta, dtype, device)
 
     def __repr__(self) -> str:

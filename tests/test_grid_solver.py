@@ -1,0 +1,264 @@
+"""The grid solver against closed forms (DESIGN.md section 7), convergence orders, periodic dims,
+problem-level API, compiled == eager, and settings validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import Tensor
+
+from neural_ras.dynamics import Cart1D, ControlAffineDynamics, SingleIntegrator
+from neural_ras.grid.grid import Grid
+from neural_ras.grid.solver import (
+    SolverSettings,
+    compute_problem_values,
+    solve_avoid,
+    solve_avoid_forever,
+    solve_rclvf,
+    solve_reach_avoid,
+    solve_reach_tube,
+    solve_value,
+)
+from neural_ras.problem import load_problem
+
+CART = Cart1D(control_bound=1.0)
+CART_GRID = Grid((-2.0,), (2.0,), (201,))
+Z = CART_GRID.axis(0).abs()
+EAGER = SolverSettings(compile=False)
+
+
+def _away(z: Tensor, kinks: list[float], margin: float) -> Tensor:
+    mask = torch.ones_like(z, dtype=torch.bool)
+    for k in kinks:
+        mask &= (z - k).abs() > margin
+    return mask
+
+
+# ---- 1D cart closed forms -------------------------------------------------------------------
+
+
+def test_cart_reach_tube_matches_the_closed_form_at_every_frame():
+    rho = 0.5
+    vf = solve_reach_tube(CART, CART_GRID, Z - rho, 1.0, 0.1, EAGER)
+    assert vf.kind == "reach" and vf.horizon == pytest.approx(1.0)
+    assert torch.allclose(vf.times, torch.linspace(-1.0, 0.0, 11, dtype=torch.float64))
+    for k, t in enumerate(vf.times.tolist()):
+        big_t = -t
+        exact = torch.where(Z < 1, (1 - (1 - Z) * math.exp(big_t)).clamp(min=0), Z) - rho
+        mask = _away(Z, [0.0, 1 - math.exp(-big_t), 1.0], 0.08)
+        assert float((vf.values[k] - exact).abs()[mask].max()) < 5e-4, t
+    zero_level = 1 - rho * math.exp(-1.0)  # the reach set's edge at t = -1
+    states = torch.tensor([[zero_level - 0.02], [zero_level + 0.02]], dtype=torch.float64)
+    v = vf.value(states, -1.0)
+    assert v[0] < 0 < v[1]
+
+
+def test_cart_avoid_matches_the_closed_form():
+    vf = solve_avoid(CART, CART_GRID, Z - 1.0, 1.0, 0.25, EAGER)
+    exact = torch.where(Z <= 1, Z - 1, (Z - 1) * math.e)
+    mask = _away(Z, [0.0, 1.0], 0.08)
+    assert float((vf.values[0] - exact).abs()[mask].max()) < 5e-4
+    assert bool((vf.values >= (Z - 1.0) - 1e-12).all())  # V_a >= c by construction
+
+
+@pytest.mark.parametrize("gamma", [0.5, 0.2])
+def test_cart_rclvf_matches_the_closed_form(gamma):
+    settings = SolverSettings(compile=False, convergence_tol=1e-3, divergence_cap=20.0)
+    vf = solve_rclvf(CART, CART_GRID, Z, gamma, 0.05, settings, offset=0.0)
+    meta = vf.meta
+    assert meta["converged"] and meta["a"] == 0.0 and meta["gamma"] == gamma and meta["divergence_cap"] == 20.0
+    k = (gamma / (1 + gamma)) ** gamma / (1 + gamma)
+    exact = torch.where(1 / (1 + gamma) >= Z, Z, k * (1 - Z).clamp(min=1e-12) ** (-gamma))
+    mask = _away(Z, [0.0, 1 / (1 + gamma)], 0.1) & (Z < 0.8)
+    assert float((vf.values[0] - exact).abs()[mask].max()) < 1.5e-3
+    outside = vf.values[0] >= 20.0
+    assert meta["outside_count"] == int(outside.sum())
+    assert bool(outside[Z >= 1.15].all()) and not bool(outside[Z < 0.95].any())  # D_gamma = {|x| < 1}
+
+
+def test_rclvf_offset_of_a_stabilizable_poi_is_about_zero():
+    grid = Grid((-2.0,), (2.0,), (81,))
+    z = grid.axis(0).abs()
+    settings = SolverSettings(compile=False, convergence_tol=1e-3, divergence_cap=10.0, dissipation="local")
+    vf = solve_rclvf(CART, grid, z, 0.5, 0.05, settings)
+    assert vf.meta["offset_pass"]["computed"] and vf.meta["offset_pass"]["converged"]
+    assert 0.0 <= vf.meta["a"] < grid.spacings[0]  # exactly 0 in the continuum; O(dx) from dissipation
+
+
+# ---- single integrator: closed form and convergence orders ----------------------------------
+
+
+def test_single_integrator_interval_reach_closed_form():
+    """DESIGN.md section 7: ``V = max(|x| - T, 0) - rho``. On the linear part ``|x| > T`` the information
+    comes from outside the kinks and the error is tiny; inside, the V-shaped minimum of ``r`` at 0 is eroded
+    by the scheme (a known O(dx) effect at kinked minima, here ~0.1 dx)."""
+    grid = Grid((-2.0,), (2.0,), (81,))
+    x = grid.axis(0)
+    vf = solve_reach_tube(SingleIntegrator(1), grid, x.abs() - 0.5, 0.5, 0.5, EAGER)
+    error = (vf.values[0] - ((x.abs() - 0.5).clamp(min=0) - 0.5)).abs()
+    assert float(error[x.abs() >= 0.74].max()) < 5e-5
+    assert float(error.max()) < 0.5 * grid.spacings[0]
+    # WENO is not monotone: near the kinked minimum it undershoots min r = -0.5 by ~0.1 dx (first order: exact)
+    assert float(vf.values.min()) > -0.5 - 0.15 * grid.spacings[0]
+    low = solve_reach_tube(SingleIntegrator(1), grid, x.abs() - 0.5, 0.5, 0.5, SolverSettings("low", compile=False))
+    assert float(low.values.min()) >= -0.5 - 1e-12
+
+
+@pytest.mark.parametrize(("accuracy", "min_order"), [("low", 0.95), ("medium", 1.8), ("high", 2.8), ("very_high", 3.3)])
+def test_single_integrator_reach_converges_at_the_scheme_order(accuracy, min_order):
+    """``V = sqrt(1 + max(|x| - T, 0)^2) - 1`` for ``r = sqrt(1 + x^2) - 1``; errors are measured away from
+    the kink ``|x| = T`` and from the boundary's domain of influence. WENO5 + TVD-RK3 at fixed CFL is
+    limited by the third-order time error (measured fits: 1.03, 3.3, 3.7, 3.9)."""
+    dyn = SingleIntegrator(1)
+    horizon = 0.5
+    errors, spacings = [], []
+    for n in (61, 121, 241, 481):
+        grid = Grid((-3.0,), (3.0,), (n,))
+        x = grid.axis(0)
+        vf = solve_reach_tube(
+            dyn, grid, torch.sqrt(1 + x**2) - 1, horizon, horizon, SolverSettings(accuracy, compile=False)
+        )
+        exact = torch.sqrt(1 + (x.abs() - horizon).clamp(min=0) ** 2) - 1
+        mask = (x.abs() >= 0.8) & (x.abs() <= 1.8)
+        errors.append(float((vf.values[0] - exact).abs()[mask].max()))
+        spacings.append(grid.spacings[0])
+    order = np.polyfit(np.log(spacings), np.log(errors), 1)[0]
+    assert order >= min_order, (accuracy, errors, order)
+
+
+# ---- periodic dimension ---------------------------------------------------------------------
+
+
+class Rotor(ControlAffineDynamics):
+    """``theta' = 1`` on a circle (a control input that does nothing): ``V_tau = V_theta``."""
+
+    def __init__(self) -> None:
+        super().__init__(1, [-1.0], [1.0], periodic_dims=[0])
+
+    def drift(self, states: Tensor) -> Tensor:
+        return torch.ones_like(states)
+
+    def control_matrix(self, states: Tensor) -> Tensor:
+        return states.new_zeros(*states.shape, 1)
+
+
+def test_periodic_transport_reach_wraps_around():
+    """``r = sin(theta)``, horizon ``T``: ``V = min_{s in [0, T]} sin(theta + s)`` (the interval wraps past pi)."""
+    grid = Grid((-math.pi,), (math.pi,), (256,), periodic_dims=(0,))
+    theta = grid.axis(0)
+    horizon = 2.0
+    vf = solve_reach_tube(Rotor(), grid, torch.sin(theta), horizon, horizon, SolverSettings(compile=False))
+    start, end = theta, theta + horizon
+    contains_min = torch.remainder(1.5 * math.pi - start, 2 * math.pi) <= horizon
+    exact = torch.where(contains_min, torch.full_like(theta, -1.0), torch.minimum(torch.sin(start), torch.sin(end)))
+    # kinks: where the minimum switches between the endpoints, and where 3 pi / 2 enters the window
+    switch = torch.remainder(theta - (0.5 * math.pi - 1.0), math.pi).clamp(max=math.pi)
+    smooth = (
+        (torch.minimum(switch, math.pi - switch) > 0.15)
+        & (torch.remainder(1.5 * math.pi - start + 0.15, 2 * math.pi) > 0.3)
+        & (torch.remainder(1.5 * math.pi - start - horizon + 0.15, 2 * math.pi) > 0.3)
+    )
+    assert float((vf.values[0] - exact).abs()[smooth].max()) < 2e-3
+
+
+# ---- reach-avoid, avoid forever, problems -----------------------------------------------------
+
+
+def test_reach_avoid_equals_reach_when_the_obstacle_is_far_and_respects_the_obstacle():
+    r = Z - 0.5
+    far = -torch.ones_like(Z) * 5.0
+    reach = solve_reach_tube(CART, CART_GRID, r, 0.5, 0.1, EAGER)
+    ra = solve_reach_avoid(CART, CART_GRID, r, far, 0.5, 0.1, EAGER)
+    assert torch.allclose(reach.values, ra.values, atol=1e-12)
+    c = 0.1 - (Z - 0.9).abs()  # an obstacle shell around |x| = 0.9
+    blocked = solve_reach_avoid(CART, CART_GRID, r, c, 0.5, 0.1, EAGER)
+    assert bool((blocked.values >= c - 1e-12).all()) and bool((blocked.values >= reach.values - 1e-5).all())
+    assert blocked.kind == "reach_avoid"
+
+
+def test_avoid_forever_reports_convergence():
+    dyn = SingleIntegrator(1)
+    grid = Grid((-2.0,), (2.0,), (81,))
+    x = grid.axis(0)
+    vf = solve_avoid_forever(dyn, grid, 0.5 - x.abs(), 0.1, EAGER)
+    interval = vf.meta["check_interval"]
+    assert interval == pytest.approx(20 * 0.75 * 0.05)  # MIN_CHECK_STEPS CFL steps, more than frame_dt
+    assert vf.meta["converged"] is True and vf.meta["converged_at"] == pytest.approx(interval)
+    assert vf.horizon == math.inf and vf.values.shape == (1, 81)
+    diverging = solve_avoid_forever(CART, CART_GRID, Z - 1.0, 0.1, SolverSettings(compile=False, max_horizon=0.5))
+    assert diverging.meta["converged"] is False and diverging.meta["converged_at"] is None
+
+
+def test_problem_values_come_in_order_with_their_metadata():
+    problem = load_problem("paper_di1", {"shape": [31, 31]})
+    settings = SolverSettings(accuracy="medium", compile=False, convergence_tol=1e-2, max_horizon=10.0)
+    values = compute_problem_values(problem, settings, reach_avoid=True)
+    assert list(values) == [*problem.value_names(), "reach_avoid"]
+    for name, vf in values.items():
+        for key in ("problem", "kind", "scheme", "rk_order", "dissipation", "cfl", "seconds", "converged"):
+            assert key in vf.meta, (name, key)
+        assert vf.meta["problem"] == "paper_di1" and vf.meta["scheme"] == "eno2" and vf.meta["rk_order"] == 2
+    assert values["reach_1"].horizon == pytest.approx(1.0) and values["reach_1"].values.shape[0] == 101
+    assert values["avoid_forever"].meta["converged"] is True
+    rclvf = values["rclvf"].meta
+    assert {"gamma", "a", "divergence_cap", "outside_count"} <= set(rclvf) and rclvf["gamma"] == 0.2
+    inside = torch.tensor([[0.0, 0.0]], dtype=torch.float64)
+    assert values["reach_1"].value(inside, -1.0).item() < 0 and values["rclvf"].value(inside, 0.0).item() < 0.2
+    with pytest.raises(ValueError, match="unknown value 'reach_2'"):
+        solve_value(problem, "reach_2", settings)
+
+
+def test_frames_land_on_a_horizon_that_is_not_a_multiple_of_frame_dt():
+    vf = solve_reach_tube(CART, CART_GRID, Z - 0.5, 0.25, 0.1, EAGER)
+    assert vf.times.tolist() == pytest.approx([-0.25, -0.2, -0.1, 0.0])
+
+
+# ---- compiled path, settings ----------------------------------------------------------------
+
+
+def test_compiled_stages_equal_eager_stages():
+    compiled = solve_reach_tube(CART, CART_GRID, Z - 0.5, 0.2, 0.1, SolverSettings(compile=True))
+    if not compiled.meta["compiled"]:
+        pytest.skip("torch.compile is unavailable here (the solver fell back to eager stages)")
+    eager = solve_reach_tube(CART, CART_GRID, Z - 0.5, 0.2, 0.1, EAGER)
+    assert torch.allclose(compiled.values, eager.values, atol=1e-13, rtol=0)
+
+
+def test_settings_presets_overrides_and_validation():
+    assert (SolverSettings("low").resolved_scheme, SolverSettings("low").resolved_rk_order) == ("upwind1", 1)
+    s = SolverSettings.from_config({"accuracy": "high", "scheme": "weno5", "dtype": "float32", "compile": False})
+    assert (s.resolved_scheme, s.resolved_rk_order, s.torch_dtype) == ("weno5", 3, torch.float32)
+    assert SolverSettings(dtype=torch.float32).dtype == "float32"
+    bad = [
+        ({"accuracy": "ultra"}, "unknown accuracy 'ultra'"),
+        ({"scheme": "weno7"}, "unknown spatial scheme 'weno7'"),
+        ({"rk_order": 4}, "rk_order must be one of"),
+        ({"dissipation": "none"}, "unknown dissipation 'none'"),
+        ({"cfl": 1.5}, r"cfl must be in \(0, 1\]"),
+        ({"dtype": "float16"}, "dtype 'float16' not supported"),
+        ({"dtype": torch.float64}, "dtype must be given as a string"),
+        ({"compile": "maybe"}, "compile must be True, False or 'auto'"),
+        ({"convergence_tol": 0.0}, "convergence_tol must be a finite number > 0"),
+        ({"max_horizon": "10"}, "max_horizon must be a number"),
+        ({"device": "gpu0"}, "bad device 'gpu0'"),
+        ({"tolerance": 1e-3}, r"unknown keys \['tolerance'\]"),
+    ]
+    for cfg, message in bad:
+        with pytest.raises(ValueError, match=message):
+            SolverSettings.from_config(cfg)
+
+
+def test_bad_solver_inputs_are_rejected_before_work():
+    with pytest.raises(ValueError, match="horizon must be a finite number > 0"):
+        solve_reach_tube(CART, CART_GRID, Z, 0.0, 0.1, EAGER)
+    with pytest.raises(ValueError, match="frame_dt must be a finite number > 0"):
+        solve_avoid(CART, CART_GRID, Z, 1.0, -0.1, EAGER)
+    with pytest.raises(ValueError, match=r"target_values has shape \(5,\)"):
+        solve_reach_tube(CART, CART_GRID, torch.zeros(5), 1.0, 0.1, EAGER)
+    with pytest.raises(ValueError, match="gamma must be a finite number > 0"):
+        solve_rclvf(CART, CART_GRID, Z, 0.0, 0.1, EAGER)
+    with pytest.raises(ValueError, match="non-finite"):
+        solve_avoid_forever(CART, CART_GRID, Z / 0.0, 0.1, EAGER)

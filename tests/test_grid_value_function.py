@@ -1,0 +1,148 @@
+"""GridValueFunction: interpolation in space and time, stored gradients, npz files."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from neural_ras.grid.grid import Grid
+from neural_ras.grid.value_function import GridValueFunction, central_gradient
+from neural_ras.value import ValueFunction
+
+GRID_2D = Grid((-1.0, -2.0), (1.0, 2.0), (11, 21))
+GRID_3D = Grid((-1.0, -1.0, -math.pi), (1.0, 1.0, math.pi), (9, 7, 12), periodic_dims=(2,))
+
+
+def _random_states(grid: Grid, count: int, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = torch.tensor(grid.lo, dtype=torch.float64), torch.tensor(grid.hi, dtype=torch.float64)
+    return lo + (hi - lo) * torch.rand(count, grid.ndim, dtype=torch.float64, generator=g)
+
+
+def _affine_in_space_and_time(grid: Grid, times: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, float]:
+    slope = torch.tensor([0.7, -1.3, 0.2][: grid.ndim], dtype=torch.float64)
+    rate = 0.4
+    frames = torch.stack([(grid.states() * slope).sum(-1) + rate * t + 0.25 for t in times])
+    return frames, slope, rate
+
+
+def test_implements_the_protocol_and_kind_horizon():
+    times = torch.tensor([-1.0, -0.5, 0.0], dtype=torch.float64)
+    frames, _, _ = _affine_in_space_and_time(GRID_2D, times)
+    vf = GridValueFunction(GRID_2D, frames, times, "reach", {"problem": None})
+    assert isinstance(vf, ValueFunction)
+    assert vf.kind == "reach" and vf.horizon == 1.0
+    one = GridValueFunction(GRID_2D, frames[:1], torch.zeros(1), "rclvf", {"a": 0.0})
+    assert one.horizon == math.inf
+
+
+def test_affine_values_gradients_and_time_derivative_are_exact():
+    times = torch.tensor([-1.0, -0.6, -0.25, 0.0], dtype=torch.float64)
+    frames, slope, rate = _affine_in_space_and_time(GRID_2D, times)
+    vf = GridValueFunction(GRID_2D, frames, times, "avoid")
+    states = _random_states(GRID_2D, 200)
+    for t in (-1.0, -0.8, -0.6, -0.1, 0.0):
+        expected = (states * slope).sum(-1) + rate * t + 0.25
+        assert torch.allclose(vf.value(states, t), expected, atol=1e-12)
+        grad, dv_dt = vf.gradients(states, t)
+        assert torch.allclose(grad, slope.expand_as(grad), atol=1e-12)
+        assert torch.allclose(dv_dt, torch.full_like(dv_dt, rate), atol=1e-12)
+    assert torch.allclose(vf.value(states, -5.0), vf.value(states, -1.0))  # clamped to [times[0], 0]
+    assert torch.allclose(vf.frame(-0.8), 0.5 * (frames[0] + frames[1]), atol=1e-12)
+
+
+def test_multilinear_functions_interpolate_exactly_and_nan_off_grid():
+    x = GRID_2D.states()
+    frame = (1.0 + 2.0 * x[..., 0]) * (0.5 - x[..., 1]) + 3.0
+    vf = GridValueFunction(GRID_2D, frame[None], torch.zeros(1), "avoid_forever")
+    states = _random_states(GRID_2D, 300, seed=3)
+    expected = (1.0 + 2.0 * states[:, 0]) * (0.5 - states[:, 1]) + 3.0
+    assert torch.allclose(vf.value(states, 0.0), expected, atol=1e-12)
+    outside = torch.tensor([[1.01, 0.0], [0.0, -2.5]], dtype=torch.float64)
+    assert bool(vf.value(outside, 0.0).isnan().all())
+    grad, dv_dt = vf.gradients(outside, 0.0)
+    assert bool(grad.isnan().all()) and bool(dv_dt.isnan().all())
+    grad, dv_dt = vf.gradients(states, -0.3)
+    assert bool((dv_dt == 0).all())
+
+
+def test_periodic_dimension_wraps():
+    x = GRID_3D.states()
+    frame = x[..., 0] + torch.sin(x[..., 2]) * (1 + x[..., 1])
+    vf = GridValueFunction(GRID_3D, frame[None], torch.zeros(1), "rclvf")
+    states = _random_states(GRID_3D, 100, seed=4)
+    for shift in (2 * math.pi, -4 * math.pi):
+        moved = states.clone()
+        moved[:, 2] += shift
+        assert torch.allclose(vf.value(moved, 0.0), vf.value(states, 0.0), atol=1e-12)
+    node = torch.tensor([[GRID_3D.lo[0], 0.0, math.pi]], dtype=torch.float64)  # pi wraps to the node -pi
+    assert vf.value(node, 0.0).item() == pytest.approx(float(GRID_3D.lo[0] + math.sin(-math.pi)), abs=1e-12)
+    assert not bool(vf.value(states, 0.0).isnan().any())
+
+
+def test_stored_gradients_are_second_order_including_edges_and_periodic_dims():
+    errors = []
+    for n in (16, 32, 64):
+        grid = Grid((0.0, -math.pi), (1.0, math.pi), (n + 1, n), periodic_dims=(1,))
+        x = grid.states()
+        frame = torch.exp(x[..., 0]) * torch.sin(x[..., 1])
+        grad = central_gradient(frame, grid)
+        exact = torch.stack(
+            [torch.exp(x[..., 0]) * torch.sin(x[..., 1]), torch.exp(x[..., 0]) * torch.cos(x[..., 1])], -1
+        )
+        errors.append(float((grad - exact).abs().max()))
+    orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
+    assert min(orders) > 1.9, (errors, orders)
+
+
+def test_npz_round_trip(tmp_path):
+    times = torch.tensor([-0.3, -0.1, 0.0], dtype=torch.float64)
+    frames, _, _ = _affine_in_space_and_time(GRID_3D, times)
+    meta = {"problem": "demo", "kind": "reach", "converged": None, "seconds": 1.5}
+    vf = GridValueFunction(GRID_3D, frames, times, "reach", meta)
+    path = vf.save(tmp_path / "sub" / "reach_1.npz")
+    assert sorted(p.name for p in path.parent.iterdir()) == ["reach_1.npz"]  # the temporary file is gone
+    with np.load(path) as data:
+        for key in ("values", "times", "meta", "lo", "hi", "shape", "periodic_dims", "axis_0", "axis_1", "axis_2"):
+            assert key in data.files
+    back = GridValueFunction.load(path)
+    assert back.kind == "reach" and back.meta == meta and back.grid == GRID_3D
+    assert torch.equal(back.values, vf.values) and torch.equal(back.times, vf.times)
+    states = _random_states(GRID_3D, 20)
+    assert torch.equal(back.gradients(states, -0.2)[0], vf.gradients(states, -0.2)[0])
+
+
+def test_load_rejects_missing_keys_and_mismatched_shapes(tmp_path):
+    vf = GridValueFunction(GRID_2D, torch.zeros(1, *GRID_2D.shape), torch.zeros(1), "avoid_forever")
+    path = vf.save(tmp_path / "v.npz")
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    np.savez(tmp_path / "missing.npz", **{k: v for k, v in arrays.items() if k != "times"})
+    with pytest.raises(ValueError, match=r"lacks keys \['times'\]"):
+        GridValueFunction.load(tmp_path / "missing.npz")
+    np.savez(tmp_path / "bad.npz", **{**arrays, "values": np.zeros((1, 11, 20))})
+    with pytest.raises(ValueError, match="do not match"):
+        GridValueFunction.load(tmp_path / "bad.npz")
+    with pytest.raises(FileNotFoundError):
+        GridValueFunction.load(tmp_path / "nothing.npz")
+
+
+def test_construction_errors_and_dtype_conversion():
+    frames = torch.zeros(2, *GRID_2D.shape)
+    with pytest.raises(ValueError, match="end at 0"):
+        GridValueFunction(GRID_2D, frames, torch.tensor([-1.0, -0.5]), "reach")
+    with pytest.raises(ValueError, match="one frame"):
+        GridValueFunction(GRID_2D, frames, torch.tensor([-1.0, 0.0]), "rclvf")
+    with pytest.raises(ValueError, match="unknown value kind"):
+        GridValueFunction(GRID_2D, frames, torch.tensor([-1.0, 0.0]), "stabilize")
+    with pytest.raises(ValueError, match=r"values must be \(F"):
+        GridValueFunction(GRID_2D, torch.zeros(2, 5, 5), torch.tensor([-1.0, 0.0]), "reach")
+    vf = GridValueFunction(GRID_2D, frames, torch.tensor([-1.0, 0.0]), "reach")
+    assert vf.dtype == torch.float64
+    single = vf.to(dtype=torch.float32)
+    assert single.dtype == torch.float32 and single.value(_random_states(GRID_2D, 3), 0.0).dtype == torch.float32
+    with pytest.raises(ValueError, match=r"states must be \(N, 2\)"):
+        vf.value(torch.zeros(3), 0.0)
