@@ -45,6 +45,7 @@ ras:
   im_refine: 2              # I_M level from the problem grid refined this many times
   dtype: float64
   device: cpu
+  num_threads: null         # torch CPU threads during the loop (null: torch's default)
   band_lower: 1.0           # banded values: no constraint below -band_lower * w (w = max |dV| per step)
   band_upper: 0.1           # ... empty above band_upper * w
   halfspace: level          # level (V + delta dV/ds <= -level_margin) | paper (dV/ds <= 0)

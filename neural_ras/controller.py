@@ -14,6 +14,7 @@ Conventions: states ``(N, n)``, controls ``(N, m)``, forward time ``s >= 0``.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -131,7 +132,7 @@ class ACSController:
                 dataclasses.replace(st.settings, disturbance_seed=seed),
                 im_level=st.im_level,
             )
-        steps = int(duration / self.delta - 1e-9) + 1
+        steps = math.ceil(duration / self.delta - 1e-9)
         keys = state_keys(x)
         path, controls, empty, hits, rclvf = [x], [], [], [], [st.values["rclvf"].value(x, 0.0)]
         for step in range(steps):

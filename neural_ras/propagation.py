@@ -84,6 +84,9 @@ class PropagationSettings:
         disturbance_seed: seed of random disturbances (None: ``seed``).
         im_refine: ``I_M``'s level is computed on the problem grid refined by this factor per dim.
         dtype, device: where the propagation runs.
+        num_threads: torch intra-op CPU threads while the loop runs (restored after); None leaves
+            torch's setting. The per-step tensors are small, and on a busy machine one thread is
+            often much faster than several (see BENCHMARKS.md).
         acs: the band and tolerances of the ACS.
     """
 
@@ -97,6 +100,7 @@ class PropagationSettings:
     im_refine: int = 2
     dtype: str = "float64"
     device: str = "cpu"
+    num_threads: int | None = None
     acs: ACSSettings = field(default_factory=ACSSettings)
 
     def __post_init__(self) -> None:
@@ -112,6 +116,8 @@ class PropagationSettings:
             raise ValueError(f"stabilize_budget must be > 0 seconds, got {self.stabilize_budget}")
         if self.im_refine < 1:
             raise ValueError(f"im_refine must be >= 1, got {self.im_refine}")
+        if self.num_threads is not None and self.num_threads < 1:
+            raise ValueError(f"num_threads must be >= 1 or null, got {self.num_threads}")
         if self.dtype not in _DTYPES:
             raise ValueError(f"unknown dtype {self.dtype!r}; expected one of {sorted(_DTYPES)}")
 
@@ -489,6 +495,22 @@ def propagate(
             they are propagated in the same batch but are not part of ``accepted``.
     """
     settings = settings or PropagationSettings()
+    threads = torch.get_num_threads()
+    if settings.num_threads is not None:
+        torch.set_num_threads(settings.num_threads)
+    try:
+        return _propagate(problem, values, states, settings, track)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _propagate(
+    problem: Problem,
+    values: Mapping[str, ValueFunction],
+    states: Tensor,
+    settings: PropagationSettings,
+    track: Mapping[str, Sequence[float] | Tensor] | None,
+) -> RASResult:
     stepper = RASStepper(problem, values, settings)
     n = problem.dynamics.state_dim
     states = torch.as_tensor(states, dtype=stepper.dtype, device=stepper.device)

@@ -1,0 +1,61 @@
+"""neural-ras-ras on a tiny grid: readable files with the required fields; bad inputs fail clearly."""
+
+import json
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+from neural_ras.cli.ras import run_ras
+from neural_ras.problem import config_dir
+
+
+def _cfg(tmp_path, *overrides):
+    with initialize_config_dir(version_base="1.3", config_dir=str(config_dir())):
+        return compose(
+            config_name="ras",
+            overrides=[
+                "problem=paper_di1",
+                "grid.shape=[31,31]",
+                "solver.accuracy=low",
+                f"grid_dir={tmp_path}/grid",
+                f"output_dir={tmp_path}/ras",
+                *overrides,
+            ],
+        )
+
+
+def test_cli_writes_ras_npz_report_and_figure(tmp_path):
+    report = run_ras(_cfg(tmp_path, "robustness.seeds=1"))
+    out = tmp_path / "ras"
+    assert sorted(p.name for p in (tmp_path / "grid").glob("*.npz")) == [
+        "avoid_forever.npz",
+        "rclvf.npz",
+        "reach_1.npz",
+    ]
+    data = np.load(out / "ras.npz")
+    assert data["states"].shape == (31 * 31, 2)
+    assert data["accepted"].dtype == bool and data["reason"].shape == (31 * 31,)
+    assert list(data["reason_names"])[:2] == ["ACCEPTED", "EMPTY_ACS"]
+    saved = json.loads((out / "report.json").read_text())
+    for key in ("candidates", "accepted", "accepted_area", "iterations", "propagation_seconds", "reasons", "settings"):
+        assert key in saved, key
+    assert saved["candidates"] == 961 and saved["accepted"] == int(data["accepted"].sum())
+    assert abs(saved["accepted_area"] - saved["accepted"] * (4 / 30) ** 2) < 1e-9
+    assert sum(saved["reasons"].values()) == 961
+    assert saved["trajectories"]["paper_success"]["paper_expected"] == "success"
+    assert saved["trajectories"]["paper_success"]["reason"] in saved["reasons"]
+    assert "robustness" in saved and saved == json.loads(json.dumps(report))
+    assert (out / "ras.png").stat().st_size > 1000
+    again = run_ras(_cfg(tmp_path, "plot=false"))
+    assert again["accepted"] == saved["accepted"], "second run reads the saved values"
+
+
+def test_cli_rejects_unknown_value_source_and_mismatched_grid(tmp_path):
+    with pytest.raises(ValueError, match="values='neural' is not available"):
+        run_ras(_cfg(tmp_path, "values=neural"))
+    run_ras(_cfg(tmp_path, "plot=false"))
+    with pytest.raises(ValueError, match="same grid"):
+        run_ras(_cfg(tmp_path, "grid.shape=[21,21]", "plot=false"))
+    with pytest.raises(ValueError, match="unknown propagation settings"):
+        run_ras(_cfg(tmp_path, "+ras.bogus=1"))
