@@ -141,8 +141,8 @@ class ValueFunctionModule(L.LightningModule):
             if self.net.boundary == "soft":
                 zero = torch.zeros_like(tau)
                 loss = loss + self.terminal_weight * self._penalty(self.net(states, zero) - self.spec.terminal(states))
-        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=False)
-        self.log("train/tau_max", self.sampler.tau_max(step), on_step=True, on_epoch=False)
+        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=False, batch_size=1)
+        self.log("train/tau_max", self.sampler.tau_max(step), on_step=True, on_epoch=False, batch_size=1)
         return loss
 
     def validation_step(self, batch: Any, batch_idx: int) -> None:
@@ -150,7 +150,7 @@ class ValueFunctionModule(L.LightningModule):
             return
         report = compare_on_reference(self.value_function(), self.reference)
         for key, val in report.summary().items():
-            self.log(f"val/{key}", float(val), prog_bar=key == "iou", sync_dist=True)
+            self.log(f"val/{key}", float(val), prog_bar=key == "iou", sync_dist=True, batch_size=1)
 
     def train_dataloader(self) -> DataLoader:
         return DataLoader(_StepTokens(), batch_size=None)

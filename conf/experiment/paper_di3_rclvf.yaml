@@ -1,0 +1,28 @@
+# @package _global_
+# Double integrator problem 3 (|d| <= 0.2, so a > 0 and a SRCIS), R-CLVF (gamma 0.2) trained time-dependent on
+# tau in [0, 20] and read at tau = 20. Target: IoU >= 0.97 of {V <= I_M level} (the largest level whose sublevel
+# set misses the forever obstacle). The offset a comes from the grid reference (rclvf_offset null).
+defaults:
+  - override /problem: paper_di3
+value: rclvf
+threads: 1
+value_settings:
+  horizon: 20.0
+  divergence_cap: 10.0
+model:
+  width: 64
+  depth: 3
+  first_omega_0: 10.0
+  output_scale: 5.0
+sampler:
+  batch_size: 4096
+  curriculum_steps: 4000
+optim:
+  lr: 3.0e-4
+  lr_final: 1.0e-6
+trainer:
+  max_steps: 12000
+  val_check_interval: 2000
+validation:
+  grid_shape: [61, 61]        # the grid R-CLVF of problem 3 converges slowly (minutes at 101^2)
+  accuracy: very_high

@@ -1,0 +1,180 @@
+"""neural-ras-train: config composition, clear config errors, run folders, exact resume, DDP smoke."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import hydra
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from lightning.pytorch.callbacks import Callback
+from omegaconf import OmegaConf, open_dict
+
+from neural_ras.cli.train import DivergenceGuard, TrainingDiverged, train
+from neural_ras.neural.module import ValueFunctionModule
+from neural_ras.problem import config_dir
+
+TINY = [
+    "model.width=16",
+    "model.depth=2",
+    "sampler.batch_size=64",
+    "validation.reference=none",
+    "plot=false",
+    "trainer.enable_progress_bar=false",
+]
+EXPERIMENTS = sorted(p.stem for p in (config_dir() / "experiment").glob("*.yaml"))
+
+
+def _compose(overrides: list[str]):
+    with initialize_config_dir(str(config_dir()), version_base="1.3"):
+        return compose("train", overrides=overrides)
+
+
+class StopAt(Callback):
+    """Ends training gracefully after ``step`` optimiser steps (a stand-in for a killed run)."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.global_step >= self.step:
+            trainer.should_stop = True
+
+
+def _losses(run_dir: Path) -> dict[int, float]:
+    with (run_dir / "csv" / "metrics.csv").open() as fh:
+        return {int(r["step"]): float(r["train/loss"]) for r in csv.DictReader(fh) if r.get("train/loss")}
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_experiment_configs_compose_and_instantiate(name, tmp_path):
+    cfg = _compose([f"experiment={name}", f"output_dir={tmp_path}"])
+    assert cfg.trainer.inference_mode is False
+    settings = OmegaConf.to_container(cfg.value_settings, resolve=True)
+    if cfg.value == "rclvf" and settings["rclvf_offset"] is None:
+        settings["rclvf_offset"] = 0.1  # normally read from the grid reference
+    module = ValueFunctionModule(
+        problem=OmegaConf.to_container(cfg.problem, resolve=True),
+        value=cfg.value,
+        model=OmegaConf.to_container(cfg.model),
+        value_settings=settings,
+        sampler=OmegaConf.to_container(cfg.sampler, resolve=True),
+        optim=OmegaConf.to_container(cfg.optim),
+        loss=OmegaConf.to_container(cfg.loss),
+    )
+    assert module.spec.name == cfg.value
+    callbacks = [hydra.utils.instantiate(c) for c in cfg.callbacks.values()]
+    loggers = [hydra.utils.instantiate(c) for c in cfg.logger.values()]
+    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers)
+    assert trainer.max_steps == cfg.trainer.max_steps
+    assert str(tmp_path) in cfg.callbacks.last.dirpath
+
+
+@pytest.mark.parametrize(
+    ("overrides", "error", "match"),
+    [
+        (["value=reach_7"], ValueError, "unknown value 'reach_7'"),
+        (["problem=cart1d", "value=rclvf", "value_settings.horizon=-1"], ValueError, "horizon for rclvf must be > 0"),
+        (["model.width=0", "trainer.max_steps=1"], ValueError, "width must be an integer >= 1"),
+        (["model.depth=0", "trainer.max_steps=1"], ValueError, "depth must be an integer >= 1"),
+        (["value=all", "ckpt_path=x.ckpt"], ValueError, "value=all"),
+        (["ckpt_path=/nonexistent.ckpt"], FileNotFoundError, "does not exist"),
+        (["validation.reference=grid"], ValueError, "validation.reference must be"),
+        (["trainer.max_steps=0"], ValueError, "max_steps must be >= 1"),
+        (["+model.colour=red"], ValueError, "model has unknown keys"),
+    ],
+)
+def test_bad_configs_give_clear_errors(overrides, error, match, tmp_path):
+    cfg = _compose([*TINY, f"output_dir={tmp_path}", "logger={}", *overrides])
+    with pytest.raises(error, match=match):
+        train(cfg)
+
+
+def test_run_folder_and_exact_resume(tmp_path):
+    common = [*TINY, "problem=cart1d", "value=reach_1", "logger=csv", "trainer.log_every_n_steps=1",
+              "trainer.val_check_interval=4", "trainer.max_steps=10"]
+    full = train(_compose([*common, f"output_dir={tmp_path / 'full'}"]))[0]
+    assert {"config.yaml", "metrics.json", "checkpoints", "csv"} <= {p.name for p in full.run_dir.iterdir()}
+    saved = OmegaConf.load(full.run_dir / "config.yaml")
+    assert saved.value == "reach_1" and saved.problem.name == "cart1d"
+
+    cfg = _compose([*common, f"output_dir={tmp_path / 'part'}"])
+    with open_dict(cfg):
+        cfg.callbacks.stop = {"_target_": "test_train_cli.StopAt", "step": 5}
+    part = train(cfg)[0]
+    assert part.steps == 5
+    resumed = train(
+        _compose([*common, f"output_dir={tmp_path / 'resumed'}", f"ckpt_path={part.run_dir / 'checkpoints' / 'last.ckpt'}"])
+    )[0]
+    assert resumed.steps == 10
+    a, b = _losses(full.run_dir), _losses(resumed.run_dir)
+    later = sorted(s for s in b if s >= 5)
+    assert later, b
+    for s in later:
+        assert b[s] == pytest.approx(a[s], rel=1e-6, abs=1e-9), (s, a[s], b[s])
+
+
+def test_value_all_trains_every_value(tmp_path):
+    results = train(_compose([*TINY, "problem=cart1d", "value=all", "value_settings.horizon=1",
+                              "value_settings.rclvf_offset=0", "trainer.max_steps=2", "logger={}",
+                              f"output_dir={tmp_path}"]))
+    assert [r.name for r in results] == ["reach_1", "rclvf"]
+    assert all((tmp_path / r.name / "checkpoints" / "last.ckpt").is_file() for r in results)
+
+
+def test_divergence_guard_stops_with_a_clear_message():
+    class _Trainer:
+        global_step = 100
+        default_root_dir = "/runs/x"
+
+    guard = DivergenceGuard(max_ratio=10, warmup_steps=1)
+    guard.on_train_batch_end(_Trainer(), None, {"loss": torch.tensor(1.0)}, None, 0)
+    with pytest.raises(TrainingDiverged, match="exceeds 10 x its best"):
+        guard.on_train_batch_end(_Trainer(), None, {"loss": torch.tensor(50.0)}, None, 0)
+    with pytest.raises(TrainingDiverged, match="loss is nan"):
+        guard.on_train_batch_end(_Trainer(), None, {"loss": torch.tensor(float("nan"))}, None, 0)
+
+
+class PoisonAt(Callback):
+    """Sets every weight to NaN after ``step`` steps, so the next loss is NaN."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.global_step == self.step:
+            with torch.no_grad():
+                for p in pl_module.parameters():
+                    p.fill_(float("nan"))
+
+
+def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    cfg = _compose([*TINY, "problem=cart1d", "value=reach_1", "logger={}", "trainer.max_steps=40",
+                    "trainer.val_check_interval=2", f"output_dir={tmp_path}"])
+    with open_dict(cfg):
+        cfg.callbacks.poison = {"_target_": "test_train_cli.PoisonAt", "step": 5}
+    with pytest.raises(TrainingDiverged, match="loss is nan at step 6"):
+        train(cfg)
+    ckpt = torch.load(tmp_path / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert ckpt["global_step"] == 4
+    assert all(torch.isfinite(v).all() for v in ckpt["state_dict"].values())
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes(tmp_path):
+    """Two gloo ranks, each sampling its own points, one run folder (about a minute on 2 cores)."""
+    env = {**os.environ, "NEURAL_RAS_OUTPUT": str(tmp_path), "PYTHONPATH": os.pathsep.join(sys.path)}
+    cmd = [sys.executable, "-m", "neural_ras.cli.train", "problem=cart1d", "value=reach_1", "trainer=ddp",
+           "trainer.devices=2", "trainer.accelerator=cpu", "trainer.max_steps=4", "trainer.val_check_interval=2",
+           "threads=1", "logger=csv", "plot=false", *TINY]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = list((tmp_path / "train" / "cart1d" / "reach_1").iterdir())
+    assert len(runs) == 1, runs
+    ckpt = torch.load(runs[0] / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert ckpt["global_step"] == 4
