@@ -106,7 +106,7 @@ def test_autograd_gradients_match_finite_differences(run_dirs, which):
 
 
 def test_load_errors(run_dirs, tmp_path):
-    with pytest.raises(FileNotFoundError, match="config.yaml"):
+    with pytest.raises(FileNotFoundError, match=r"config\.yaml"):
         load_value_function(tmp_path)
     broken = tmp_path / "broken"
     (broken / "checkpoints").mkdir(parents=True)

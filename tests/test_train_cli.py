@@ -108,9 +108,8 @@ def test_run_folder_and_exact_resume(tmp_path):
         cfg.callbacks.stop = {"_target_": "test_train_cli.StopAt", "step": 5}
     part = train(cfg)[0]
     assert part.steps == 5
-    resumed = train(
-        _compose([*common, f"output_dir={tmp_path / 'resumed'}", f"ckpt_path={part.run_dir / 'checkpoints' / 'last.ckpt'}"])
-    )[0]
+    last = part.run_dir / "checkpoints" / "last.ckpt"
+    resumed = train(_compose([*common, f"output_dir={tmp_path / 'resumed'}", f"ckpt_path={last}"]))[0]
     assert resumed.steps == 10
     a, b = _losses(full.run_dir), _losses(resumed.run_dir)
     later = sorted(s for s in b if s >= 5)

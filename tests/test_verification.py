@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from typing import ClassVar
 
 import pytest
 import torch
@@ -54,7 +55,7 @@ class _Shifted:
 
     kind = "reach"
     horizon = 1.0
-    meta: dict = {"name": "shifted"}
+    meta: ClassVar[dict] = {"name": "shifted"}
 
     def __init__(self, shift: float) -> None:
         self.shift = shift
