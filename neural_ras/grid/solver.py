@@ -30,7 +30,7 @@ import time
 import types
 import warnings
 import weakref
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -42,7 +42,7 @@ from neural_ras.grid.boundary import warn_if_touches_edge
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.hamiltonian import DISSIPATIONS, GridHamiltonian
 from neural_ras.grid.schemes import get_scheme
-from neural_ras.grid.time_integration import PostProcess, RungeKutta, StageFunction, advance, check_rk_order
+from neural_ras.grid.time_integration import RhsFunction, StepFunction, advance, check_rk_order, tvd_rk_step
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 
@@ -159,7 +159,11 @@ class SolverSettings:
         return cls(**cfg)
 
 
-# ---- the fused stage --------------------------------------------------------------------------
+# ---- the fused step ---------------------------------------------------------------------------
+
+POST_KINDS = ("upper", "lower", "between")
+"""Post-processing after each step: ``upper`` ``min(V, r)``; ``lower`` ``max(V, c)``; ``between``
+``max(c, min(r, V))`` (fields passed in that order: ``r`` then ``c``)."""
 
 _compile_warned = False
 
@@ -167,90 +171,102 @@ _compile_warned = False
 def _warn_compile_once(err: BaseException) -> None:
     global _compile_warned
     if not _compile_warned:
-        warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); using eager stages", stacklevel=3)
+        warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); using eager steps", stacklevel=3)
         _compile_warned = True
 
 
-def make_stage(ham: GridHamiltonian, grid: Grid, scheme: str, gamma: float = 0.0) -> StageFunction:
-    """The eager fused stage ``(v0, vs, a, b_dt) -> a v0 + (1 - a) vs + b_dt L(vs)`` with
-    ``L(V) = LF(V) + gamma V`` (``gamma = 0`` except for the R-CLVF)."""
+def make_rhs(ham: GridHamiltonian, grid: Grid, scheme: str, gamma: float = 0.0) -> RhsFunction:
+    """``L(V) = LF(V) + gamma V``: all dimensions' upwind derivatives and the LF Hamiltonian
+    (``gamma = 0`` except for the R-CLVF). ``(*shape) -> (*shape)``."""
     derivative = get_scheme(scheme).function
     spacings = grid.spacings
     periodic = [grid.is_periodic(d) for d in range(grid.ndim)]
 
-    def stage(v0: Tensor, vs: Tensor, a: Tensor, b_dt: Tensor) -> Tensor:
-        pairs = [derivative(vs, d, spacings[d], periodic[d]) for d in range(grid.ndim)]
-        rhs = ham.lax_friedrichs([p[0] for p in pairs], [p[1] for p in pairs])
-        if gamma != 0.0:
-            rhs = rhs + gamma * vs
-        return a * v0 + (1 - a) * vs + b_dt * rhs
+    def rhs(values: Tensor) -> Tensor:
+        pairs = [derivative(values, d, spacings[d], periodic[d]) for d in range(grid.ndim)]
+        out = ham.lax_friedrichs([p[0] for p in pairs], [p[1] for p in pairs])
+        return out + gamma * values if gamma != 0.0 else out
 
-    return stage
+    return rhs
+
+
+def make_step(rhs: RhsFunction, order: int, post: str) -> StepFunction:
+    """The eager fused step ``(values, dt, *fields) -> post(TVD-RK(values))`` (see :data:`POST_KINDS`)."""
+    if post not in POST_KINDS:
+        raise ValueError(f"unknown post-processing {post!r}; expected one of {list(POST_KINDS)}")
+    check_rk_order(order)
+
+    def step(values: Tensor, dt: Tensor, *fields: Tensor) -> Tensor:
+        new = tvd_rk_step(rhs, values, dt, order)
+        if post == "upper":
+            return torch.minimum(new, fields[0])
+        if post == "lower":
+            return torch.maximum(new, fields[0])
+        return torch.maximum(fields[1], torch.minimum(fields[0], new))
+
+    return step
 
 
 def _fresh_function(fn: Callable[..., Tensor]) -> Callable[..., Tensor]:
     """A copy of ``fn`` with its own code object, so that torch.compile's per-code-object cache (and its
-    recompilation limit) is not shared between stages built for different grids or dynamics."""
+    recompilation limit) is not shared between steps built for different grids or dynamics."""
     return types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
 
 
-def compile_stage(stage: StageFunction, example: Tensor) -> tuple[StageFunction, bool]:
-    """``torch.compile`` a stage and run it on ``example`` in both call patterns of :class:`RungeKutta`
-    (first stage ``v0 is vs``, later stages distinct tensors); on failure warn once and return the
-    eager stage. Returns ``(stage, compiled)``."""
+def compile_step(step: StepFunction, values: Tensor, fields: Sequence[Tensor]) -> tuple[StepFunction, bool]:
+    """``torch.compile`` a step and run it once on example inputs; on failure warn once and return
+    the eager step. Returns ``(step, compiled)``."""
     try:
-        compiled = torch.compile(_fresh_function(stage), dynamic=False)
-        a = torch.zeros((), dtype=example.dtype, device=example.device)
-        compiled(example, example, a, a.clone())
-        compiled(example, example.clone(), a, a.clone())
+        compiled = torch.compile(_fresh_function(step), dynamic=False)
+        compiled(values, torch.zeros((), dtype=values.dtype, device=values.device), *fields)
     except Exception as err:  # any backend failure (no compiler, unsupported op, ...) -> eager
         _warn_compile_once(err)
-        return stage, False
+        return step, False
     return compiled, True
 
 
 @dataclass
 class _Integrator:
-    """Everything a run needs: the RK stepper, the CFL step and how it was built."""
+    """Everything a run needs: the step, the CFL step length and how it was built."""
 
-    rk: RungeKutta
+    step: StepFunction
     max_dt: float
     compiled: bool
     scheme: str
     rk_order: int
 
 
-_STAGES: weakref.WeakKeyDictionary[ControlAffineDynamics, dict[tuple[Any, ...], tuple[StageFunction, bool, float]]]
-_STAGES = weakref.WeakKeyDictionary()
-"""Built (and possibly compiled) stages per dynamics object, reused by later solves on the same grid."""
-
-
-def _stage_for(
-    dynamics: ControlAffineDynamics, grid: Grid, settings: SolverSettings, example: Tensor, gamma: float
-) -> tuple[StageFunction, bool, float]:
-    """The fused stage, whether it is compiled, and the CFL step, built once per configuration."""
-    want = settings.wants_compile(grid)
-    key = (grid, settings.resolved_scheme, settings.dissipation, example.dtype, str(example.device), gamma, want)
-    cache = _STAGES.setdefault(dynamics, {})
-    if key not in cache:
-        ham = GridHamiltonian(dynamics, grid, settings.dissipation, example.dtype, example.device)
-        stage = make_stage(ham, grid, settings.resolved_scheme, gamma)
-        compiled = False
-        if want:
-            stage, compiled = compile_stage(stage, example)
-        cache[key] = (stage, compiled, ham.time_step(1.0))
-    return cache[key]
+_STEPS: weakref.WeakKeyDictionary[ControlAffineDynamics, dict[tuple[Any, ...], tuple[StepFunction, bool, float]]]
+_STEPS = weakref.WeakKeyDictionary()
+"""Built (and possibly compiled) steps per dynamics object, reused by later solves on the same grid."""
 
 
 def _integrator(
-    dynamics: ControlAffineDynamics, grid: Grid, settings: SolverSettings, example: Tensor, gamma: float = 0.0
+    dynamics: ControlAffineDynamics,
+    grid: Grid,
+    settings: SolverSettings,
+    post: str,
+    initial: Tensor,
+    fields: Sequence[Tensor],
+    gamma: float = 0.0,
 ) -> _Integrator:
-    stage, compiled, unit_dt = _stage_for(dynamics, grid, settings, example, gamma)
+    """The fused step for this configuration (built and compiled once) and its CFL step."""
+    scheme, order = settings.resolved_scheme, settings.resolved_rk_order
+    want = settings.wants_compile(grid)
+    key = (grid, scheme, order, settings.dissipation, initial.dtype, str(initial.device), gamma, post, want)
+    cache = _STEPS.setdefault(dynamics, {})
+    if key not in cache:
+        ham = GridHamiltonian(dynamics, grid, settings.dissipation, initial.dtype, initial.device)
+        step = make_step(make_rhs(ham, grid, scheme, gamma), order, post)
+        compiled = False
+        if want:
+            step, compiled = compile_step(step, initial, fields)
+        cache[key] = (step, compiled, ham.time_step(1.0))
+    step, compiled, unit_dt = cache[key]
     max_dt = settings.cfl * unit_dt
     if gamma > 0:
         max_dt = min(max_dt, settings.cfl / gamma)
-    order = settings.resolved_rk_order
-    return _Integrator(RungeKutta(stage, order, example), max_dt, compiled, settings.resolved_scheme, order)
+    return _Integrator(step, max_dt, compiled, scheme, order)
 
 
 # ---- runs -------------------------------------------------------------------------------------
@@ -295,7 +311,8 @@ def _run_finite(
     dynamics: ControlAffineDynamics,
     grid: Grid,
     initial: Tensor,
-    postprocess: PostProcess,
+    post: str,
+    fields: Sequence[Tensor],
     horizon: float,
     frame_dt: float,
     settings: SolverSettings,
@@ -305,14 +322,14 @@ def _run_finite(
 ) -> GridValueFunction:
     """Integrate ``horizon`` of time-to-go from ``initial``, storing frames every ``frame_dt``."""
     start = time.perf_counter()
-    integ = _integrator(dynamics, grid, settings, initial)
+    integ = _integrator(dynamics, grid, settings, post, initial, fields)
     taus = _frame_taus(horizon, frame_dt)
     frames = [initial]
     values = initial
     steps = 0
     bar = _progress(horizon, progress, kind)
     for tau0, tau1 in itertools.pairwise(taus):
-        values, n = advance(integ.rk, values, tau1 - tau0, integ.max_dt, postprocess)
+        values, n = advance(integ.step, values, tau1 - tau0, integ.max_dt, fields)
         steps += n
         frames.append(values)
         if bar is not None:
@@ -340,20 +357,20 @@ def _run_converged(
     dynamics: ControlAffineDynamics,
     grid: Grid,
     initial: Tensor,
-    postprocess: PostProcess,
+    floor: Tensor,
     check_dt: float,
     settings: SolverSettings,
     kind: str,
     progress: bool,
     gamma: float = 0.0,
-    frozen_mask: Callable[[Tensor], Tensor] | None = None,
+    freezer: _Freezer | None = None,
 ) -> _Converged:
     """Integrate until the change per unit time over a check interval is below the tolerance.
 
     The interval is ``check_dt`` but at least ``MIN_CHECK_STEPS`` CFL steps: a bounded step-to-step
     chatter (ENO stencil switching at inflow edges) must not read as a large rate of change.
     """
-    integ = _integrator(dynamics, grid, settings, initial, gamma)
+    integ = _integrator(dynamics, grid, settings, "lower", initial, (floor,), gamma)
     check_dt = max(check_dt, MIN_CHECK_STEPS * integ.max_dt)
     values = initial
     tau = 0.0
@@ -363,12 +380,12 @@ def _run_converged(
     bar = _progress(settings.max_horizon, progress, kind)
     while tau < settings.max_horizon - 1e-12:
         interval = min(check_dt, settings.max_horizon - tau)
-        new, n = advance(integ.rk, values, interval, integ.max_dt, postprocess)
+        new, n = advance(integ.step, values, interval, integ.max_dt, (floor,), freezer)
         steps += n
         tau += interval
         change = (new - values).abs()
-        if frozen_mask is not None:
-            frozen = frozen_mask(new)
+        if freezer is not None:
+            frozen = freezer.frozen
             change = change.masked_fill(frozen, 0.0)
         values = new
         if bar is not None:
@@ -433,9 +450,7 @@ def solve_reach_tube(
     _check_times(horizon, frame_dt)
     _check_inputs(grid, dynamics, {"target_values": target_values})
     r = _as_field(target_values, settings)
-    return _run_finite(
-        dynamics, grid, r, lambda v: torch.minimum(v, r), horizon, frame_dt, settings, "reach", progress, meta or {}
-    )
+    return _run_finite(dynamics, grid, r, "upper", (r,), horizon, frame_dt, settings, "reach", progress, meta or {})
 
 
 def solve_avoid(
@@ -452,9 +467,7 @@ def solve_avoid(
     _check_times(horizon, frame_dt)
     _check_inputs(grid, dynamics, {"obstacle_values": obstacle_values})
     c = _as_field(obstacle_values, settings)
-    return _run_finite(
-        dynamics, grid, c, lambda v: torch.maximum(v, c), horizon, frame_dt, settings, "avoid", progress, meta or {}
-    )
+    return _run_finite(dynamics, grid, c, "lower", (c,), horizon, frame_dt, settings, "avoid", progress, meta or {})
 
 
 def solve_reach_avoid(
@@ -477,7 +490,8 @@ def solve_reach_avoid(
         dynamics,
         grid,
         torch.maximum(r, c),
-        lambda v: torch.maximum(c, torch.minimum(r, v)),
+        "between",
+        (r, c),
         horizon,
         frame_dt,
         settings,
@@ -503,9 +517,7 @@ def solve_avoid_forever(
     _check_inputs(grid, dynamics, {"obstacle_values": obstacle_values})
     start = time.perf_counter()
     c = _as_field(obstacle_values, settings)
-    run = _run_converged(
-        dynamics, grid, c, lambda v: torch.maximum(v, c), frame_dt, settings, "avoid_forever", progress
-    )
+    run = _run_converged(dynamics, grid, c, c, frame_dt, settings, "avoid_forever", progress)
     info = _meta(
         {**(meta or {}), "check_interval": run.check_interval},
         "avoid_forever",
@@ -522,21 +534,16 @@ def solve_avoid_forever(
 
 
 class _Freezer:
-    """R-CLVF post-processing ``V <- max(V, h)``, then nodes that ever reach ``cap`` stay frozen at it."""
+    """R-CLVF divergence handling after each step: nodes that ever reach ``cap`` stay frozen at it
+    (the step itself already applied ``V <- max(V, h)``)."""
 
-    def __init__(self, floor: Tensor, cap: float) -> None:
-        self.floor = floor
+    def __init__(self, like: Tensor, cap: float) -> None:
         self.cap = cap
-        self.frozen = torch.zeros_like(floor, dtype=torch.bool)
+        self.frozen = torch.zeros_like(like, dtype=torch.bool)
 
     def __call__(self, values: Tensor) -> Tensor:
-        values = torch.maximum(values, self.floor)
         self.frozen |= values >= self.cap
         return values.masked_fill(self.frozen, self.cap)
-
-    def mask(self, values: Tensor) -> Tensor:
-        """The frozen nodes (their change does not count against convergence)."""
-        return self.frozen
 
 
 def solve_rclvf(
@@ -573,25 +580,16 @@ def solve_rclvf(
     if offset is None:
         first_freezer = _Freezer(dist, cap)
         first = _run_converged(
-            dynamics,
-            grid,
-            dist,
-            first_freezer,
-            frame_dt,
-            settings,
-            "rclvf_offset",
-            progress,
-            frozen_mask=first_freezer.mask,
+            dynamics, grid, dist, dist, frame_dt, settings, "rclvf_offset", progress, freezer=first_freezer
         )
         a = max(float(first.values.min()), 0.0)
         offset_pass = {"computed": True, "converged": first.converged, "converged_at": first.converged_at}
     else:
         a = float(offset)
         offset_pass = {"computed": False}
-    freezer = _Freezer(dist - a, cap)
-    run = _run_converged(
-        dynamics, grid, freezer.floor, freezer, frame_dt, settings, "rclvf", progress, gamma, freezer.mask
-    )
+    h = dist - a
+    freezer = _Freezer(h, cap)
+    run = _run_converged(dynamics, grid, h, h, frame_dt, settings, "rclvf", progress, gamma, freezer)
     outside = int(freezer.frozen.sum())
     extra = {
         "gamma": float(gamma),

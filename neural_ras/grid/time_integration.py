@@ -1,28 +1,31 @@
 """TVD Runge-Kutta time stepping (Shu & Osher 1988) in time-to-go ``tau``, CFL limited.
 
-Every Shu-Osher stage has the form ``V_s+1 = a V_0 + (1 - a) (V_s + dt L(V_s))``; a *stage function*
-``stage(v0, vs, a, b_dt)`` returns ``a v0 + (1 - a) vs + b_dt L(vs)`` with ``b_dt = (1 - a) dt``, so
-the solver can fuse derivatives, Hamiltonian and the stage combination into one compiled call.
-``a`` and ``b_dt`` are 0-d tensors (changing them never triggers a recompilation).
+Every Shu-Osher stage has the form ``V_{s+1} = a V_0 + (1 - a) (V_s + dt L(V_s))`` with
+``a = 0`` (TVD-RK1, forward Euler), ``0, 1/2`` (TVD-RK2) or ``0, 3/4, 1/3`` (TVD-RK3).
+:func:`tvd_rk_step` is a pure function of tensors, so the solver can compile a whole step
+(every stage's derivatives and Hamiltonian, plus the post-processing) into one call; ``dt`` is a
+0-d tensor so that the shortened last step of a frame never triggers a recompilation.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
 
-StageFunction = Callable[[Tensor, Tensor, Tensor, Tensor], Tensor]
-PostProcess = Callable[[Tensor], Tensor]
+RhsFunction = Callable[[Tensor], Tensor]
+"""``L(V)``: node values -> ``dV/dtau`` at every node."""
+StepFunction = Callable[..., Tensor]
+"""``step(values, dt, *fields) -> values`` after one full (post-processed) step."""
 
 RK_STAGE_WEIGHTS: dict[int, tuple[float, ...]] = {
     1: (0.0,),
     2: (0.0, 0.5),
     3: (0.0, 0.75, 1.0 / 3.0),
 }
-"""The ``a`` of each stage for TVD-RK1 (forward Euler), TVD-RK2 (Heun) and TVD-RK3."""
+"""The ``a`` of each stage for TVD-RK1, TVD-RK2 (Heun) and TVD-RK3."""
 
 
 def check_rk_order(order: int) -> int:
@@ -32,30 +35,13 @@ def check_rk_order(order: int) -> int:
     return order
 
 
-class RungeKutta:
-    """One TVD-RK step of a given order built on a stage function.
-
-    Args:
-        stage: the fused stage function (see the module docstring).
-        order: 1, 2 or 3.
-        like: a tensor whose dtype/device the 0-d stage coefficients use.
-    """
-
-    def __init__(self, stage: StageFunction, order: int, like: Tensor) -> None:
-        self.stage = stage
-        self.order = check_rk_order(order)
-        self._weights = [
-            (torch.tensor(a, dtype=like.dtype, device=like.device), 1.0 - a) for a in RK_STAGE_WEIGHTS[order]
-        ]
-        self._like = like
-
-    def step(self, values: Tensor, dt: float) -> Tensor:
-        """Advance ``values`` by ``dt`` of time-to-go."""
-        current = values
-        for a, b in self._weights:
-            b_dt = torch.tensor(b * dt, dtype=self._like.dtype, device=self._like.device)
-            current = self.stage(values, current, a, b_dt)
-        return current
+def tvd_rk_step(rhs: RhsFunction, values: Tensor, dt: Tensor | float, order: int) -> Tensor:
+    """One TVD-RK step of ``dV/dtau = rhs(V)`` of length ``dt``."""
+    current = values
+    for a in RK_STAGE_WEIGHTS[check_rk_order(order)]:
+        euler = current + dt * rhs(current)
+        current = euler if a == 0.0 else a * values + (1.0 - a) * euler
+    return current
 
 
 def substeps(duration: float, max_dt: float) -> list[float]:
@@ -75,22 +61,23 @@ def substeps(duration: float, max_dt: float) -> list[float]:
 
 
 def advance(
-    rk: RungeKutta,
+    step: StepFunction,
     values: Tensor,
     duration: float,
     max_dt: float,
-    postprocess: PostProcess | None = None,
+    fields: Sequence[Tensor] = (),
+    after: Callable[[Tensor], Tensor] | None = None,
 ) -> tuple[Tensor, int]:
-    """Integrate ``duration`` of time-to-go, landing exactly on its end.
+    """Integrate ``duration`` of time-to-go with ``step(values, dt, *fields)``, landing exactly on its end.
 
-    ``postprocess`` (e.g. ``V -> min(V, r)``) is applied after every full RK step.
+    ``after`` (optional) runs on the values after every step (e.g. freezing diverged R-CLVF nodes).
 
     Returns:
         The values at the end and the number of steps taken.
     """
     steps = substeps(duration, max_dt)
     for dt in steps:
-        values = rk.step(values, dt)
-        if postprocess is not None:
-            values = postprocess(values)
+        values = step(values, torch.tensor(dt, dtype=values.dtype, device=values.device), *fields)
+        if after is not None:
+            values = after(values)
     return values, len(steps)

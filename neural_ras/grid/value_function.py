@@ -16,7 +16,8 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Mapping
+import warnings
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,49 @@ STATIONARY_KINDS = ("avoid_forever", "rclvf")
 NPZ_KEYS = ("values", "times", "meta", "lo", "hi", "shape", "periodic_dims")
 
 
+PACK_COMPILE_MIN_NODES = 20_000
+"""Grids with at least this many nodes pack their frames with a compiled kernel (one fused pass)."""
+_PACKERS: dict[tuple[Grid, torch.dtype, str], Callable[[Tensor], Tensor] | None] = {}
+
+
+def _with_gradient(values: Tensor, grid: Grid) -> Tensor:
+    """Functional core of :func:`pack_with_gradient` (any number of leading batch dims)."""
+    lead = values.ndim - grid.ndim
+    channels = [values]
+    for d in range(grid.ndim):
+        axis, size, half = lead + d, grid.shape[d], 0.5 / grid.spacings[d]
+        if grid.is_periodic(d):
+            channels.append((values.roll(-1, axis) - values.roll(1, axis)) * half)
+            continue
+        if size == 2:
+            channels.append(((values.narrow(axis, 1, 1) - values.narrow(axis, 0, 1)) * (2 * half)).expand_as(values))
+            continue
+        v = [values.narrow(axis, k, 1) for k in (0, 1, 2, size - 3, size - 2, size - 1)]
+        inner = (values.narrow(axis, 2, size - 2) - values.narrow(axis, 0, size - 2)) * half
+        low = (4 * v[1] - 3 * v[0] - v[2]) * half
+        high = (3 * v[5] - 4 * v[4] + v[3]) * half
+        channels.append(torch.cat([low, inner, high], dim=axis))
+    return torch.stack(channels, dim=-1)
+
+
+def _packer(grid: Grid, like: Tensor) -> Callable[[Tensor], Tensor] | None:
+    """A compiled per-frame packer for large grids (None: use the eager path)."""
+    if grid.num_nodes < PACK_COMPILE_MIN_NODES:
+        return None
+    key = (grid, like.dtype, str(like.device))
+    if key not in _PACKERS:
+        try:
+            fn = torch.compile(lambda frame: _with_gradient(frame, grid), dynamic=False)
+            fn(like)
+        except Exception as err:  # no compiler / unsupported backend: the eager path gives the same numbers
+            warnings.warn(
+                f"compiling the gradient packer failed ({type(err).__name__}: {err}); using eager", stacklevel=3
+            )
+            fn = None
+        _PACKERS[key] = fn
+    return _PACKERS[key]
+
+
 def pack_with_gradient(values: Tensor, grid: Grid) -> Tensor:
     """Node values ``(..., *shape)`` and their gradient in one tensor ``(..., *shape, 1 + n)``.
 
@@ -38,25 +82,14 @@ def pack_with_gradient(values: Tensor, grid: Grid) -> Tensor:
     second-order one-sided differences at non-periodic edges (first order when a dimension has only
     two nodes), wrapped central differences on periodic dims. Leading dims are batch (frames).
     """
-    lead = values.ndim - grid.ndim
-    packed = values.new_empty(*values.shape, 1 + grid.ndim)
-    packed[..., 0] = values
-    for d in range(grid.ndim):
-        axis, size, half = lead + d, grid.shape[d], 0.5 / grid.spacings[d]
-        out = packed[..., 1 + d]
-        if grid.is_periodic(d):
-            out.copy_((values.roll(-1, axis) - values.roll(1, axis)) * half)
-            continue
-        if size == 2:
-            out.copy_(((values.narrow(axis, 1, 1) - values.narrow(axis, 0, 1)) * (2 * half)).expand_as(values))
-            continue
-        v = [values.narrow(axis, k, 1) for k in (0, 1, 2, size - 3, size - 2, size - 1)]
-        out.narrow(axis, 1, size - 2).copy_(
-            (values.narrow(axis, 2, size - 2) - values.narrow(axis, 0, size - 2)) * half
-        )
-        out.narrow(axis, 0, 1).copy_((4 * v[1] - 3 * v[0] - v[2]) * half)
-        out.narrow(axis, size - 1, 1).copy_((3 * v[5] - 4 * v[4] + v[3]) * half)
-    return packed
+    frames = values.reshape(-1, *grid.shape)
+    packer = _packer(grid, frames[0])
+    if packer is None:
+        return _with_gradient(values, grid)
+    packed = values.new_empty(frames.shape[0], *grid.shape, 1 + grid.ndim)
+    for k in range(frames.shape[0]):
+        packed[k] = packer(frames[k])
+    return packed.reshape(*values.shape, 1 + grid.ndim)
 
 
 def central_gradient(values: Tensor, grid: Grid) -> Tensor:
