@@ -29,6 +29,15 @@ TINY = [
 ]
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small networks train fastest on one intra-op thread (and do not fight other processes for cores)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def _compose(overrides: list[str]):
     with initialize_config_dir(str(config_dir()), version_base="1.3"):
         return compose("train", overrides=overrides)

@@ -1,0 +1,142 @@
+"""Train every shipped experiment config and measure it against ground truth.
+
+    python scripts/bench_train.py                       # all experiments, writes bench_results/train.json
+    python scripts/bench_train.py --only paper_di1_reach_1 --steps 2000
+
+Ground truth: the 1D cart R-CLVF against its closed form (DESIGN.md section 7) on ``|x| <= 0.9``; every
+other value against a fine grid solve (``solve_value``, WENO5 + TVD-RK3, cached as npz under
+``bench_results/refs``), which is also the run's validation reference. Prints a table (wall time of
+``trainer.fit`` and the worst case over the compared value-time slices) and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+from hydra import compose, initialize_config_dir
+
+from neural_ras.cli.train import train
+from neural_ras.grid.solver import SolverSettings, solve_value
+from neural_ras.neural import load_value_function
+from neural_ras.problem import config_dir, load_problem
+
+# experiment -> (ground-truth grid shape, solver accuracy, targets {metric: (op, bound)})
+GROUND_TRUTH = {
+    "cart1d_rclvf": (None, None, {"closed_form_max_error": ("<", 5e-3), "wall_time_s": ("<", 120)}),
+    "paper_di1_reach_1": ((201, 201), "very_high", {"iou": (">=", 0.995), "false_safe": ("<=", 1e-3),
+                                                    "max_error_band": ("<=", 0.01), "wall_time_s": ("<", 300)}),
+    "paper_di1_avoid_forever": ((201, 201), "very_high", {"iou": (">=", 0.995), "wall_time_s": ("<", 300)}),
+    "paper_di1_rclvf": ((101, 101), "very_high", {"iou": (">=", 0.97)}),
+    "paper_di3_rclvf": ((101, 101), "very_high", {"iou": (">=", 0.97)}),
+    "paper_dubins_reach_2": ((71, 71, 36), "high", {"iou": (">=", 0.97), "false_safe": ("<=", 0.01)}),
+}
+
+
+def cart_rclvf_closed_form(z: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Converged 1D-cart R-CLVF with ``h = |x|`` for ``z = |x| < 1`` (DESIGN.md section 7)."""
+    k = (gamma / (1 + gamma)) ** gamma / (1 + gamma)
+    return torch.where(z <= 1 / (1 + gamma), z, k * (1 - z) ** (-gamma))
+
+
+def reference_file(experiment: str, problem_name: str, value: str, refs: Path) -> Path:
+    """Solve (once) and cache the ground-truth grid value of the experiment's value."""
+    shape, accuracy, _ = GROUND_TRUTH[experiment]
+    path = refs / f"{problem_name}_{value}_{'x'.join(map(str, shape))}_{accuracy}.npz"
+    if not path.is_file():
+        problem = load_problem(problem_name, {"shape": list(shape)})
+        start = time.perf_counter()
+        gvf = solve_value(problem, value, SolverSettings.from_config({"accuracy": accuracy}))
+        gvf.save(path)
+        print(f"  ground truth {path.name}: {time.perf_counter() - start:.1f} s", flush=True)
+    return path
+
+
+def check(metrics: dict[str, float], targets: dict[str, tuple[str, float]]) -> dict[str, bool]:
+    ops = {"<": float.__lt__, "<=": float.__le__, ">=": float.__ge__}
+    return {k: bool(ops[op](float(metrics[k]), bound)) for k, (op, bound) in targets.items() if k in metrics}
+
+
+def run_one(name: str, out: Path, refs: Path, extra: list[str]) -> dict:
+    with initialize_config_dir(str(config_dir()), version_base="1.3"):
+        cfg = compose("train", overrides=[f"experiment={name}"])
+    if name == "cart1d_rclvf":
+        overrides = ["validation.reference=none"]
+    else:
+        path = reference_file(name, cfg.problem.name, cfg.value, refs)
+        overrides = ["validation.reference=file", f"validation.path={path}"]
+    with initialize_config_dir(str(config_dir()), version_base="1.3"):
+        cfg = compose("train", overrides=[f"experiment={name}", "trainer.enable_progress_bar=false",
+                                          f"output_dir={out / name}", *overrides, *extra])
+    result = train(cfg)[0]
+    metrics = {"wall_time_s": result.wall_time_s, "steps": result.steps, "final_loss": result.final_loss}
+    if name == "cart1d_rclvf":
+        vf = load_value_function(result.run_dir, which="last")
+        x = torch.linspace(-0.9, 0.9, 1801, dtype=torch.float64).unsqueeze(-1)
+        err = (vf.value(x, 0.0) - cart_rclvf_closed_form(x.abs().squeeze(-1), float(cfg.problem.gamma))).abs()
+        metrics["closed_form_max_error"] = float(err.max())
+        metrics["closed_form_mean_error"] = float(err.mean())
+    else:
+        metrics.update(result.metrics or {})
+        report = json.loads((result.run_dir / "metrics.json").read_text())["verification"]
+        metrics["level"] = report["level"]
+    targets = GROUND_TRUTH[name][2]
+    return {"experiment": name, "run_dir": str(result.run_dir), "metrics": metrics,
+            "targets": {k: f"{op} {b:g}" for k, (op, b) in targets.items()}, "met": check(metrics, targets)}
+
+
+def _fmt(metrics: dict, key: str, spec: str = ".4f") -> str:
+    value = metrics.get(key)
+    return format(value, spec) if isinstance(value, float) and math.isfinite(value) else "-"
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| experiment | steps | fit wall (s) | IoU | false-safe | max err on band | level | other | targets met |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        m = r["metrics"]
+        other = f"closed-form max err {m['closed_form_max_error']:.2e}" if "closed_form_max_error" in m else ""
+        met = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["met"].items())
+        lines.append(
+            f"| {r['experiment']} | {m['steps']} | {m['wall_time_s']:.0f} | {_fmt(m, 'iou')} | "
+            f"{_fmt(m, 'false_safe', '.2%')} | {_fmt(m, 'max_error_band')} | {_fmt(m, 'level', '.3f')} | "
+            f"{other} | {met} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="*", default=list(GROUND_TRUTH), help="experiments to run")
+    parser.add_argument("--steps", type=int, default=None, help="override trainer.max_steps (quick runs)")
+    parser.add_argument("--out", type=Path, default=Path("bench_results"))
+    args = parser.parse_args()
+    unknown = sorted(set(args.only) - set(GROUND_TRUTH))
+    if unknown:
+        raise SystemExit(f"unknown experiments {unknown}; expected some of {sorted(GROUND_TRUTH)}")
+    extra = [] if args.steps is None else [f"trainer.max_steps={args.steps}"]
+    rows = []
+    for name in args.only:
+        print(f"== {name}", flush=True)
+        rows.append(run_one(name, args.out / "train_runs", args.out / "refs", extra))
+        print(json.dumps(rows[-1]["metrics"], indent=None), flush=True)
+    payload = {
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, "
+                   f"torch {torch.__version__}",
+        "command": "python scripts/bench_train.py " + " ".join(f"--only {' '.join(args.only)}".split()),
+        "results": rows,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "train.json").write_text(json.dumps(payload, indent=2))
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main()

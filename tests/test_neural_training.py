@@ -1,0 +1,131 @@
+"""A short training run lowers the residual loss and raises the IoU against the grid reference;
+the sampler is stateless (same points for the same seed, rank and step) and follows its curriculum."""
+
+from __future__ import annotations
+
+import lightning as L
+import pytest
+import torch
+from lightning.pytorch.callbacks import Callback
+
+from neural_ras.grid.solver import SolverSettings, solve_value
+from neural_ras.neural.module import ValueFunctionModule
+from neural_ras.neural.sampling import CollocationSampler
+from neural_ras.problem import load_problem
+from neural_ras.verification import GridReference, compare_on_reference, reference_from_value_function
+
+CART_CFG = {
+    "name": "cart_short",
+    "dynamics": {"system": "cart1d", "params": {"control_bound": 1.0}},
+    "targets": [{"type": "ball", "center": [0.0], "radius": 0.5}],
+    "reach_times": [0.0, 1.0],
+    "poi": [0.0],
+    "gamma": 0.5,
+    "hat_gamma": 0.3,
+    "grid": {"lo": [-2.0], "hi": [2.0], "shape": [201]},
+}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small networks train fastest on one intra-op thread (and do not fight other processes for cores)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+class _Losses(Callback):
+    def __init__(self) -> None:
+        self.losses: list[float] = []
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        self.losses.append(float(outputs["loss"]))
+
+
+def _reference(name: str) -> GridReference:
+    problem = load_problem("cart1d", {"shape": [201]})
+    gvf = solve_value(problem, name, SolverSettings.from_config({"accuracy": "high"}))
+    return reference_from_value_function(gvf, problem.grid, [-1.0, -0.5], name=name)
+
+
+def test_short_training_lowers_loss_and_raises_iou():
+    torch.manual_seed(0)
+    reference = _reference("reach_1")
+    module = ValueFunctionModule(
+        problem=CART_CFG,
+        value="reach_1",
+        model={"width": 32, "depth": 2, "first_omega_0": 10.0, "output_scale": 1.0},
+        sampler={"batch_size": 256, "curriculum_steps": 0, "seed": 0},
+        optim={"lr": 1e-3, "lr_final": 1e-4},
+        reference=reference,
+    )
+    with torch.no_grad():  # start from a wrong value: V = r + 0.5 tau (the tube does not grow)
+        module.net.siren.output.weight.zero_()
+        module.net.siren.output.bias.fill_(0.5)
+    before = compare_on_reference(module.value_function(), reference).summary()
+    losses = _Losses()
+    trainer = L.Trainer(max_steps=300, accelerator="cpu", logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, inference_mode=False,
+                        limit_val_batches=0, callbacks=[losses])
+    trainer.fit(module)
+    after = compare_on_reference(module.value_function(), reference).summary()
+    first = sum(losses.losses[:10]) / 10
+    last = sum(losses.losses[-10:]) / 10
+    assert last < 0.1 * first, (first, last)
+    assert before["iou"] < 0.9 and after["iou"] > 0.97, (before, after)
+    assert after["false_safe"] < before["false_safe"] + 0.01
+
+
+def test_sampler_is_stateless_and_rank_dependent():
+    s = CollocationSampler([-2.0, -1.0], [2.0, 1.0], horizon=3.0, batch_size=128, curriculum_steps=10,
+                           pretrain_steps=2, terminal_fraction=0.25, seed=7)
+    x1, t1 = s.sample(5, rank=0)
+    x2, t2 = s.sample(5, rank=0)
+    assert torch.equal(x1, x2) and torch.equal(t1, t2)
+    x3, _ = s.sample(5, rank=1)
+    x4, _ = s.sample(6, rank=0)
+    assert not torch.equal(x1, x3) and not torch.equal(x1, x4)
+    assert (x1[:, 0].abs() <= 2).all() and (x1[:, 1].abs() <= 1).all()
+    assert s.pretraining(1) and s.tau_max(1) == 0.0 and float(s.sample(1)[1].abs().max()) == 0.0
+    assert s.tau_max(2) == pytest.approx(0.3) and s.tau_max(11) == 3.0 and s.tau_max(500) == 3.0
+    assert (t1[:32] == 0).all() and float(t1.max()) <= s.tau_max(5)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"horizon": -1.0}, "horizon must be > 0"),
+        ({"batch_size": 0}, "batch_size must be >= 1"),
+        ({"terminal_fraction": 1.0}, "terminal_fraction"),
+        ({"curriculum_steps": -1}, "must be >= 0"),
+    ],
+)
+def test_sampler_rejects_bad_settings(kwargs, match):
+    base = {"lo": [0.0], "hi": [1.0], "horizon": 1.0, "batch_size": 4}
+    with pytest.raises(ValueError, match=match):
+        CollocationSampler(**{**base, **kwargs})
+
+
+def test_soft_boundary_pretraining_fits_the_terminal_condition():
+    module = ValueFunctionModule(
+        problem=CART_CFG,
+        value="reach_1",
+        model={"width": 32, "depth": 2, "first_omega_0": 10.0},
+        value_settings={"boundary": "soft"},
+        sampler={"batch_size": 256, "pretrain_steps": 150, "curriculum_steps": 10},
+        optim={"lr": 1e-3},
+    )
+    x = torch.linspace(-2, 2, 101).unsqueeze(-1)
+    zero = torch.zeros(101)
+    with torch.no_grad():
+        start = (module.net(x, zero) - module.spec.terminal(x)).abs().max()
+    trainer = L.Trainer(max_steps=150, accelerator="cpu", logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, inference_mode=False,
+                        limit_val_batches=0)
+    trainer.fit(module)
+    with torch.no_grad():
+        end = (module.net(x, zero) - module.spec.terminal(x)).abs().max()
+    assert end < 0.2 * start
+    with pytest.raises(ValueError, match="boundary=soft"):
+        ValueFunctionModule(problem=CART_CFG, value="reach_1", sampler={"batch_size": 8, "pretrain_steps": 5})
