@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import time
 from datetime import datetime, timezone
@@ -29,10 +30,13 @@ from neural_ras.problem import config_dir, load_problem
 
 # experiment -> (ground-truth grid shape, solver accuracy, targets {metric: (op, bound)})
 GROUND_TRUTH = {
-    "cart1d_rclvf": (None, None, {"closed_form_max_error": ("<", 5e-3), "wall_time_s": ("<", 120)}),
-    "paper_di1_reach_1": ((201, 201), "very_high", {"iou": (">=", 0.995), "false_safe": ("<=", 1e-3),
-                                                    "max_error_band": ("<=", 0.01), "wall_time_s": ("<", 300)}),
-    "paper_di1_avoid_forever": ((201, 201), "very_high", {"iou": (">=", 0.995), "wall_time_s": ("<", 300)}),
+    "cart1d_rclvf": (None, None, {"closed_form_max_error": ("<", 5e-3), "cpu_time_s": ("<", 120)}),
+    "paper_di1_reach_1": (
+        (201, 201),
+        "very_high",
+        {"iou": (">=", 0.995), "false_safe": ("<=", 1e-3), "max_error_band": ("<=", 0.01), "cpu_time_s": ("<", 300)},
+    ),
+    "paper_di1_avoid_forever": ((201, 201), "very_high", {"iou": (">=", 0.995), "cpu_time_s": ("<", 300)}),
     "paper_di1_rclvf": ((101, 101), "very_high", {"iou": (">=", 0.97)}),
     "paper_di3_rclvf": ((101, 101), "very_high", {"iou": (">=", 0.97)}),
     "paper_dubins_reach_2": ((71, 71, 36), "high", {"iou": (">=", 0.97), "false_safe": ("<=", 0.01)}),
@@ -72,10 +76,19 @@ def run_one(name: str, out: Path, refs: Path, extra: list[str]) -> dict:
         path = reference_file(name, cfg.problem.name, cfg.value, refs)
         overrides = ["validation.reference=file", f"validation.path={path}"]
     with initialize_config_dir(str(config_dir()), version_base="1.3"):
-        cfg = compose("train", overrides=[f"experiment={name}", "trainer.enable_progress_bar=false",
-                                          f"output_dir={out / name}", *overrides, *extra])
+        cfg = compose(
+            "train",
+            overrides=[
+                f"experiment={name}",
+                "trainer.enable_progress_bar=false",
+                f"output_dir={out / name}",
+                *overrides,
+                *extra,
+            ],
+        )
     result = train(cfg)[0]
-    metrics = {"wall_time_s": result.wall_time_s, "steps": result.steps, "final_loss": result.final_loss}
+    metrics = {"wall_time_s": result.wall_time_s, "cpu_time_s": result.cpu_time_s, "steps": result.steps,
+               "final_loss": result.final_loss}
     if name == "cart1d_rclvf":
         vf = load_value_function(result.run_dir, which="last")
         x = torch.linspace(-0.9, 0.9, 1801, dtype=torch.float64).unsqueeze(-1)
@@ -87,8 +100,13 @@ def run_one(name: str, out: Path, refs: Path, extra: list[str]) -> dict:
         report = json.loads((result.run_dir / "metrics.json").read_text())["verification"]
         metrics["level"] = report["level"]
     targets = GROUND_TRUTH[name][2]
-    return {"experiment": name, "run_dir": str(result.run_dir), "metrics": metrics,
-            "targets": {k: f"{op} {b:g}" for k, (op, b) in targets.items()}, "met": check(metrics, targets)}
+    return {
+        "experiment": name,
+        "run_dir": str(result.run_dir),
+        "metrics": metrics,
+        "targets": {k: f"{op} {b:g}" for k, (op, b) in targets.items()},
+        "met": check(metrics, targets),
+    }
 
 
 def _fmt(metrics: dict, key: str, spec: str = ".4f") -> str:
@@ -97,14 +115,17 @@ def _fmt(metrics: dict, key: str, spec: str = ".4f") -> str:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| experiment | steps | fit wall (s) | IoU | false-safe | max err on band | level | other | targets met |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| experiment | steps | wall (s) | CPU (s) | IoU | false-safe | band err | level | other | targets met |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         m = r["metrics"]
         other = f"closed-form max err {m['closed_form_max_error']:.2e}" if "closed_form_max_error" in m else ""
         met = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["met"].items())
         lines.append(
-            f"| {r['experiment']} | {m['steps']} | {m['wall_time_s']:.0f} | {_fmt(m, 'iou')} | "
+            f"| {r['experiment']} | {m['steps']} | {m['wall_time_s']:.0f} | {m['cpu_time_s']:.0f} | "
+            f"{_fmt(m, 'iou')} | "
             f"{_fmt(m, 'false_safe', '.2%')} | {_fmt(m, 'max_error_band')} | {_fmt(m, 'level', '.3f')} | "
             f"{other} | {met} |"
         )
@@ -116,26 +137,35 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", default=list(GROUND_TRUTH), help="experiments to run")
     parser.add_argument("--steps", type=int, default=None, help="override trainer.max_steps (quick runs)")
     parser.add_argument("--out", type=Path, default=Path("bench_results"))
+    parser.add_argument("--json", type=Path, default=None, help="JSON path (default <out>/train.json)")
     args = parser.parse_args()
     unknown = sorted(set(args.only) - set(GROUND_TRUTH))
     if unknown:
         raise SystemExit(f"unknown experiments {unknown}; expected some of {sorted(GROUND_TRUTH)}")
     extra = [] if args.steps is None else [f"trainer.max_steps={args.steps}"]
-    rows = []
+    rows: list[dict] = []
     for name in args.only:
         print(f"== {name}", flush=True)
         rows.append(run_one(name, args.out / "train_runs", args.out / "refs", extra))
         print(json.dumps(rows[-1]["metrics"], indent=None), flush=True)
+        write_json(args, rows)
+    print(table(rows))
+
+
+def write_json(args: argparse.Namespace, rows: list[dict]) -> None:
+    """``<out>/train.json`` with the rows so far (rewritten after every experiment)."""
+    command = "python scripts/bench_train.py --only " + " ".join(args.only)
+    if args.steps is not None:
+        command += f" --steps {args.steps}"
     payload = {
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, "
-                   f"torch {torch.__version__}",
-        "command": "python scripts/bench_train.py " + " ".join(f"--only {' '.join(args.only)}".split()),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores (shared), torch {torch.__version__}, "
+                   "1 intra-op thread per run (experiment configs set threads=1)",
+        "command": command,
         "results": rows,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "train.json").write_text(json.dumps(payload, indent=2))
-    print(table(rows))
+    (args.json or args.out / "train.json").write_text(json.dumps(payload, indent=2))
 
 
 if __name__ == "__main__":

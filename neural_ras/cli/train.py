@@ -86,11 +86,12 @@ class DivergenceGuard(Callback):
 
 @dataclass(frozen=True)
 class TrainResult:
-    """One trained value: its run folder, wall time and final metrics (None without a reference)."""
+    """One trained value: its run folder, wall and CPU time of ``fit``, final metrics (None without a reference)."""
 
     name: str
     run_dir: Path
     wall_time_s: float
+    cpu_time_s: float
     steps: int
     final_loss: float
     metrics: dict[str, float] | None
@@ -265,22 +266,22 @@ def train_value(cfg: DictConfig, name: str, run_dir: Path) -> TrainResult:
     trainer = hydra.utils.instantiate(
         cfg.trainer, callbacks=_instantiate_group(callbacks_cfg), logger=_instantiate_group(cfg.logger), **extra_trainer
     )
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     trainer.fit(module, ckpt_path=cfg.ckpt_path)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     trainer.save_checkpoint(run_dir / "checkpoints" / "last.ckpt")
     final_loss = float(trainer.callback_metrics.get("train/loss", torch.tensor(math.nan)))
     report = compare_on_reference(module.value_function(), reference) if reference is not None else None
     if _is_rank_zero():
-        extra = {"value": name, "problem": module.problem.name, "wall_time_s": wall, "steps": trainer.global_step,
-                 "final_loss": final_loss}
+        extra = {"value": name, "problem": module.problem.name, "wall_time_s": wall, "cpu_time_s": cpu,
+                 "steps": trainer.global_step, "final_loss": final_loss}
         write_metrics(run_dir, report, extra)
         if cfg.plot:
             save_figure(module, reference, run_dir)
     metrics = None if report is None else report.summary()
     if metrics is not None:
         log.info("%s: %s", name, ", ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
-    return TrainResult(name, run_dir, wall, trainer.global_step, final_loss, metrics)
+    return TrainResult(name, run_dir, wall, cpu, trainer.global_step, final_loss, metrics)
 
 
 def run_dir_of(cfg: DictConfig) -> Path:
