@@ -1,0 +1,129 @@
+"""Wall time of Algorithm 1 (value functions already computed and loaded) on the paper's sizes.
+
+    python scripts/bench_ras.py                                   # values from outputs/grid/<problem>
+    python scripts/bench_ras.py --values-root /tmp/grid --threads 1 2 --problems paper_di1
+
+Each (problem, threads) runs in a fresh subprocess so its peak memory (ru_maxrss) is its own. The
+values are ``<values-root>/<problem>/<name>.npz`` as written by ``neural-ras-grid`` (the problem's
+grid is taken from the files). Candidates: the DI problems on 401 x 401 states, Dubins on
+71 x 71 x 51 (the problems' candidate grids). Prints a table next to the paper's MATLAB times and
+writes ``bench_results/ras.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PAPER = {
+    "paper_di1": {"seconds": 39.13, "iterations": 144},
+    "paper_di2": {"seconds": 149.40, "iterations": 580},
+    "paper_di3": {"seconds": 153.34, "iterations": 235},
+    "paper_dubins": {"seconds": 189.78, "iterations": 132},
+}
+
+
+def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, dtype: str) -> dict:
+    """Load the values, run Algorithm 1 once; returns the measurements (run in a subprocess)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    from neural_ras.grid.value_function import GridValueFunction
+    from neural_ras.problem import load_problem
+    from neural_ras.propagation import PropagationSettings, propagate
+
+    folder = values_root / problem_name
+    probe = load_problem(problem_name)
+    names = probe.value_names()
+    missing = [n for n in names if not (folder / f"{n}.npz").is_file()]
+    if missing:
+        raise SystemExit(f"{folder} lacks {missing}; run: neural-ras-grid problem={problem_name} output_dir={folder}")
+    values = {n: GridValueFunction.load(folder / f"{n}.npz") for n in names}
+    grid = values[names[0]].grid
+    problem = load_problem(problem_name, {"lo": list(grid.lo), "hi": list(grid.hi), "shape": list(grid.shape)})
+    candidates = problem.candidate_grid()
+    states = candidates.states(torch.float64).reshape(-1, problem.dynamics.state_dim)
+    settings = PropagationSettings(sampling=sampling, dtype=dtype)
+    start = time.perf_counter()
+    result = propagate(problem, values, states, settings)
+    total = time.perf_counter() - start
+    return {
+        "problem": problem_name,
+        "candidates": int(states.shape[0]),
+        "candidate_shape": list(candidates.shape),
+        "value_grid": list(grid.shape),
+        "threads": threads,
+        "sampling": sampling,
+        "dtype": dtype,
+        "iterations": result.iterations,
+        "loop_seconds": result.wall_time,
+        "total_seconds": total,
+        "accepted": int(result.accepted.sum()),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--values-root", type=Path, default=Path("outputs/grid"))
+    parser.add_argument("--problems", nargs="+", default=list(PAPER))
+    parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
+    parser.add_argument("--sampling", default="uniform")
+    parser.add_argument("--dtype", default="float64")
+    parser.add_argument("--out", type=Path, default=Path("bench_results/ras.json"))
+    parser.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.single:
+        print(json.dumps(run_one(args.problems[0], args.values_root, args.threads[0], args.sampling, args.dtype)))
+        return
+    rows = []
+    for name in args.problems:
+        for threads in args.threads:
+            cmd = [
+                sys.executable, __file__, "--single", "--problems", name, "--threads", str(threads),
+                "--values-root", str(args.values_root), "--sampling", args.sampling, "--dtype", args.dtype,
+            ]  # fmt: skip
+            out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            if out.returncode != 0:
+                print(out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"{name} failed", file=sys.stderr)
+                continue
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            paper = PAPER.get(name, {})
+            row["paper_seconds"] = paper.get("seconds")
+            row["paper_iterations"] = paper.get("iterations")
+            row["speedup_vs_paper"] = paper["seconds"] / row["total_seconds"] if paper else None
+            rows.append(row)
+    header = (
+        f"{'problem':<13} {'candidates':>11} {'thr':>3} {'iter':>5} {'paper it':>8} {'seconds':>8} "
+        f"{'paper s':>8} {'speedup':>8} {'accepted':>9} {'peak MB':>8}"
+    )
+    print(header)
+    for r in rows:
+        print(
+            f"{r['problem']:<13} {r['candidates']:>11} {r['threads']:>3} {r['iterations']:>5} "
+            f"{r['paper_iterations'] or '':>8} {r['total_seconds']:>8.2f} {r['paper_seconds'] or '':>8} "
+            f"{r['speedup_vs_paper'] or 0:>7.1f}x {r['accepted']:>9} {r['peak_rss_mb']:>8.0f}"
+        )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    machine = {"platform": platform.platform(), "processor": platform.processor(), "python": platform.python_version()}
+    try:
+        import torch
+
+        machine["torch"] = torch.__version__
+    except ImportError:
+        pass
+    payload = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": machine, "rows": rows}
+    tmp = args.out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    tmp.replace(args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
