@@ -81,14 +81,8 @@ def weno3(values: Tensor, dim: int, spacing: float, periodic: bool) -> Derivativ
     return _weno3_side(v[0], v[1], v[2]), _weno3_side(v[3], v[2], v[1])
 
 
-def _weno5_side(v1: Tensor, v2: Tensor, v3: Tensor, v4: Tensor, v5: Tensor) -> Tensor:
-    """Jiang-Shu WENO5 for ``D^-`` given ``v_{i-2}..v_{i+2}`` (mirror the order for ``D^+``)."""
-    phi1 = v1 / 3.0 - 7.0 / 6.0 * v2 + 11.0 / 6.0 * v3
-    phi2 = -v2 / 6.0 + 5.0 / 6.0 * v3 + v4 / 3.0
-    phi3 = v3 / 3.0 + 5.0 / 6.0 * v4 - v5 / 6.0
-    s1 = 13.0 / 12.0 * (v1 - 2.0 * v2 + v3) ** 2 + 0.25 * (v1 - 4.0 * v2 + 3.0 * v3) ** 2
-    s2 = 13.0 / 12.0 * (v2 - 2.0 * v3 + v4) ** 2 + 0.25 * (v2 - v4) ** 2
-    s3 = 13.0 / 12.0 * (v3 - 2.0 * v4 + v5) ** 2 + 0.25 * (3.0 * v3 - 4.0 * v4 + v5) ** 2
+def _weno5_combine(s1: Tensor, s2: Tensor, s3: Tensor, phi1: Tensor, phi2: Tensor, phi3: Tensor) -> Tensor:
+    """Jiang-Shu weights ``d_k / (S_k + eps)^2`` (``d = 0.1, 0.6, 0.3``) applied to the substencil values."""
     q1 = (s1 + WENO_EPS) ** 2
     q2 = (s2 + WENO_EPS) ** 2
     q3 = (s3 + WENO_EPS) ** 2
@@ -97,9 +91,35 @@ def _weno5_side(v1: Tensor, v2: Tensor, v3: Tensor, v4: Tensor, v5: Tensor) -> T
 
 
 def weno5(values: Tensor, dim: int, spacing: float, periodic: bool) -> DerivativePair:
-    """Fifth-order WENO (Jiang & Shu 1996; Osher & Fedkiw eq. 3.28-3.39)."""
-    v = _divided_differences(values, dim, spacing, periodic, 3)
-    return _weno5_side(v[0], v[1], v[2], v[3], v[4]), _weno5_side(v[5], v[4], v[3], v[2], v[1])
+    """Fifth-order WENO (Jiang & Shu 1996; Osher & Fedkiw eqs. 3.28-3.39).
+
+    With ``v0..v5 = v_{i-2}..v_{i+3}``, ``D^-`` uses ``(v0..v4)`` and ``D^+`` the mirrored ``(v5..v1)``;
+    both sides share the four second differences ``v_k - 2 v_{k+1} + v_{k+2}``. Constant factors are
+    multiplications (a division by a constant is not folded into one and costs a vector division).
+    """
+    v0, v1, v2, v3, v4, v5 = _divided_differences(values, dim, spacing, periodic, 3)
+    c = [
+        (13.0 / 12.0) * d * d for d in (v0 - 2.0 * v1 + v2, v1 - 2.0 * v2 + v3, v2 - 2.0 * v3 + v4, v3 - 2.0 * v4 + v5)
+    ]
+    sixth, third, five_sixths, seven_sixths, eleven_sixths = 1.0 / 6.0, 1.0 / 3.0, 5.0 / 6.0, 7.0 / 6.0, 11.0 / 6.0
+    third2, third3 = third * v2, third * v3
+    left = _weno5_combine(
+        c[0] + 0.25 * (v0 - 4.0 * v1 + 3.0 * v2) ** 2,
+        c[1] + 0.25 * (v1 - v3) ** 2,
+        c[2] + 0.25 * (3.0 * v2 - 4.0 * v3 + v4) ** 2,
+        third * v0 - seven_sixths * v1 + eleven_sixths * v2,
+        five_sixths * v2 - sixth * v1 + third3,
+        third2 + five_sixths * v3 - sixth * v4,
+    )
+    right = _weno5_combine(
+        c[3] + 0.25 * (v5 - 4.0 * v4 + 3.0 * v3) ** 2,
+        c[2] + 0.25 * (v4 - v2) ** 2,
+        c[1] + 0.25 * (3.0 * v3 - 4.0 * v2 + v1) ** 2,
+        third * v5 - seven_sixths * v4 + eleven_sixths * v3,
+        five_sixths * v3 - sixth * v4 + third2,
+        third3 + five_sixths * v2 - sixth * v1,
+    )
+    return left, right
 
 
 @dataclass(frozen=True)
