@@ -172,21 +172,53 @@ def tightened(halfspaces: Sequence[HalfSpace]) -> list[HalfSpace]:
     ]
 
 
-def step_change_bound(
-    dynamics: ControlAffineDynamics, states: Tensor, grad_x: Tensor, grad_t: Tensor, delta: float
-) -> Tensor:
+@dataclass
+class DynamicsTerms:
+    """The dynamics at a batch of states, computed once per step and shared by every half-space.
+
+    Attributes:
+        drift: ``f(x)`` ``(N, n)``; control_matrix: ``G_u`` ``(N, n, m)``; disturbance_matrix:
+        ``G_d`` ``(N, n, k)``; speed: the per-dimension speed bound ``alpha(x)`` ``(N, n)``;
+        d_lo, d_hi: the disturbance box ``(k,)``.
+    """
+
+    drift: Tensor
+    control_matrix: Tensor
+    disturbance_matrix: Tensor
+    speed: Tensor
+    d_lo: Tensor
+    d_hi: Tensor
+
+
+def dynamics_terms(dynamics: ControlAffineDynamics, states: Tensor) -> DynamicsTerms:
+    """Evaluate ``f``, ``G_u``, ``G_d`` and ``alpha`` at ``states`` ``(N, n)``."""
+    d_lo, d_hi = dynamics.box("disturbance", states)
+    return DynamicsTerms(
+        dynamics.drift(states),
+        dynamics.control_matrix(states),
+        dynamics.disturbance_matrix(states),
+        dynamics.max_speed(states),
+        d_lo,
+        d_hi,
+    )
+
+
+def step_change_bound(terms: DynamicsTerms, grad_x: Tensor, grad_t: Tensor, delta: float) -> Tensor:
     """``w = delta * (|dV/dx| . alpha(x) + |dV/dt|)``: a bound on ``|V|``'s change in one step, ``(N,)``."""
-    return delta * ((grad_x.abs() * dynamics.max_speed(states)).sum(-1) + grad_t.abs())
+    return delta * ((grad_x.abs() * terms.speed).sum(-1) + grad_t.abs())
 
 
-def _coefficients(dynamics: ControlAffineDynamics, states: Tensor, grad_x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """``(a, grad V . (f + G_d d*), d*)`` for one value's gradient."""
-    a = dynamics.control_coefficients(states, grad_x)
-    d_star = dynamics.optimal_disturbance(states, grad_x)
-    drift = dynamics.drift(states)
-    if dynamics.disturbance_dim > 0:
-        drift = drift + (dynamics.disturbance_matrix(states) @ d_star.unsqueeze(-1)).squeeze(-1)
-    return a, (grad_x * drift).sum(-1), d_star
+def _coefficients(terms: DynamicsTerms, grad_x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``(a, grad V . (f + G_d d*), d*)`` for one value's gradient; ``d*`` maximises ``grad V . G_d d``
+    (the box centre where the coefficient is 0)."""
+    row = grad_x.unsqueeze(-2)
+    a = (row @ terms.control_matrix).squeeze(-2)
+    drift_term = (grad_x * terms.drift).sum(-1)
+    if terms.disturbance_matrix.shape[-1] == 0:
+        return a, drift_term, grad_x.new_zeros(grad_x.shape[0], 0)
+    e = (row @ terms.disturbance_matrix).squeeze(-2)
+    d_star = torch.where(e > 0, terms.d_hi, torch.where(e < 0, terms.d_lo, 0.5 * (terms.d_lo + terms.d_hi)))
+    return a, drift_term + (e * d_star).sum(-1), d_star
 
 
 def value_halfspace(
@@ -197,6 +229,7 @@ def value_halfspace(
     t: float,
     delta: float,
     settings: ACSSettings,
+    terms: DynamicsTerms | None = None,
 ) -> HalfSpace:
     """The banded reach / avoid / avoid-forever half-space of one value at value time ``t``.
 
@@ -208,14 +241,16 @@ def value_halfspace(
         t: value time (``-horizon <= t <= 0``; ignored by stationary values).
         delta: the sample-and-hold step, sets the band (see :class:`ACSSettings`).
         settings: band and tolerances.
+        terms: the dynamics at ``states`` if already evaluated (:func:`dynamics_terms`).
     """
     if value_function.kind not in BANDED_KINDS:
         raise ValueError(f"value {name!r} has kind {value_function.kind!r}; a banded ACS needs one of {BANDED_KINDS}")
     values = value_function.value(states, t)
     grad_x, grad_t = value_function.gradients(states, t)
-    a, drift_term, d_star = _coefficients(dynamics, states, grad_x)
+    terms = terms or dynamics_terms(dynamics, states)
+    a, drift_term, d_star = _coefficients(terms, grad_x)
     b = -grad_t - drift_term
-    width = step_change_bound(dynamics, states, grad_x, grad_t, delta)
+    width = step_change_bound(terms, grad_x, grad_t, delta)
     if settings.halfspace == "level":
         b = b - (values + settings.level_margin) / delta
     b = b + settings.closed_tol
@@ -232,6 +267,7 @@ def stabilize_halfspace(
     states: Tensor,
     hat_gamma: float,
     settings: ACSSettings,
+    terms: DynamicsTerms | None = None,
 ) -> HalfSpace:
     """The stabilize ACS (eq. SCS_CLVF2) of an R-CLVF: ``a . u < -hat_gamma V - dV/dx . (f + G_d d*)``.
 
@@ -245,7 +281,7 @@ def stabilize_halfspace(
     cap = float(value_function.meta.get("divergence_cap", float("inf")))
     values = value_function.value(states, 0.0)
     grad_x, _ = value_function.gradients(states, 0.0)
-    a, drift_term, d_star = _coefficients(dynamics, states, grad_x)
+    a, drift_term, d_star = _coefficients(terms or dynamics_terms(dynamics, states), grad_x)
     b = -hat_gamma * values - drift_term - settings.strict_margin
     finite = torch.isfinite(values) & torch.isfinite(b) & torch.isfinite(a).all(-1)
     empty = ~finite | (values >= cap)

@@ -40,7 +40,9 @@ from neural_ras.acs import (
     SAMPLING_POLICIES,
     ACSSettings,
     AdmissibleSet,
+    DynamicsTerms,
     HalfSpace,
+    dynamics_terms,
     intersect,
     sample,
     stabilize_halfspace,
@@ -276,30 +278,32 @@ class RASStepper:
 
     # ---- admissible controls ----------------------------------------------------------------
 
-    def stabilize_constraint(self, states: Tensor) -> HalfSpace:
+    def stabilize_constraint(self, states: Tensor, terms: DynamicsTerms | None = None) -> HalfSpace:
         """The R-CLVF's stabilize half-space at ``states``."""
         return stabilize_halfspace(
-            "rclvf", self.dynamics, self.values["rclvf"], states, self.problem.hat_gamma, self.settings.acs
+            "rclvf", self.dynamics, self.values["rclvf"], states, self.problem.hat_gamma, self.settings.acs, terms
         )
 
     def constraints(self, states: Tensor, step: int, stabilize: HalfSpace | None = None) -> list[HalfSpace]:
         """Every half-space of Algorithm 1 at step ``step``, the primary one (reach or stabilize) first."""
         s = step * self.delta
+        terms = dynamics_terms(self.dynamics, states)
         i = self.reach_window(step)
         if i is not None:
             t = s - self.problem.reach_times[i]
-            out = [self._banded(f"reach_{i}", states, t)]
+            out = [self._banded(f"reach_{i}", states, t, terms)]
         else:
-            out = [stabilize if stabilize is not None else self.stabilize_constraint(states)]
+            out = [stabilize if stabilize is not None else self.stabilize_constraint(states, terms)]
         j = self.avoid_window(step)
         if j is not None:
-            out.append(self._banded(f"avoid_{j}", states, s - self.problem.avoid_times[j]))
+            out.append(self._banded(f"avoid_{j}", states, s - self.problem.avoid_times[j], terms))
         if self.problem.forever_obstacle is not None:
-            out.append(self._banded("avoid_forever", states, 0.0))
+            out.append(self._banded("avoid_forever", states, 0.0, terms))
         return out
 
-    def _banded(self, name: str, states: Tensor, t: float) -> HalfSpace:
-        return value_halfspace(name, self.dynamics, self.values[name], states, t, self.delta, self.settings.acs)
+    def _banded(self, name: str, states: Tensor, t: float, terms: DynamicsTerms) -> HalfSpace:
+        acs = self.settings.acs
+        return value_halfspace(name, self.dynamics, self.values[name], states, t, self.delta, acs, terms)
 
     def admissible(self, halfspaces: Sequence[HalfSpace]) -> AdmissibleSet:
         """Intersection of the half-spaces with the control box."""
@@ -560,27 +564,38 @@ def _propagate(
                 break
         halfspaces = stepper.constraints(x, step, stabilize)
         aset = stepper.admissible(halfspaces)
-        remove(aset.empty, Reason.EMPTY_ACS, s)
-        if index.numel() == 0:
-            break
-        keep = ~aset.empty
-        halfspaces = [hs.select(keep) for hs in halfspaces]
-        aset = AdmissibleSet(aset.vertices[keep], aset.valid[keep], aset.empty[keep])
+        empty = aset.empty
+        if 4 * int(empty.sum()) > empty.numel():
+            remove(empty, Reason.EMPTY_ACS, s)
+            if index.numel() == 0:
+                break
+            keep = ~empty
+            halfspaces = [hs.select(keep) for hs in halfspaces]
+            aset = AdmissibleSet(aset.vertices[keep], aset.valid[keep], aset.empty[keep])
+            empty = aset.empty
         u = stepper.choose_control(aset, halfspaces, keys, step)
         d = stepper.disturbance(halfspaces, keys, step)
         points = stepper.hold(x, u, d)
-        hit = stepper.obstacle_hit(x, points, step)
-        for pos in (index >= n_cand).nonzero().flatten().tolist():
+        hit = stepper.obstacle_hit(x, points, step) & ~empty
+        for pos in ((index >= n_cand) & ~empty).nonzero().flatten().tolist():
             tracked_u[int(index[pos])].append(u[pos])
             tracked_path[int(index[pos])].append(points[-1, pos])
         x = points[-1]
         step += 1
-        remove(hit, Reason.HIT_OBSTACLE, s)
-        remove(~problem.grid.contains(x), Reason.LEFT_GRID, step * stepper.delta)
+        code = torch.full_like(index, -1)
+        code[empty] = int(Reason.EMPTY_ACS)
+        code[hit] = int(Reason.HIT_OBSTACLE)
+        code[(code < 0) & ~problem.grid.contains(x)] = int(Reason.LEFT_GRID)
         target = stepper.deadline_target(step - 1)
         if target is not None:
-            missed = problem.targets[target - 1].target_function(x) > 0
-            remove(missed, Reason.MISSED_TARGET, step * stepper.delta)
+            code[(code < 0) & (problem.targets[target - 1].target_function(x) > 0)] = int(Reason.MISSED_TARGET)
+        removed = code >= 0
+        if removed.any():
+            late = (code == int(Reason.LEFT_GRID)) | (code == int(Reason.MISSED_TARGET))
+            reasons[index[removed]] = code[removed]
+            end_times[index[removed]] = torch.where(late[removed], step * stepper.delta, s).to(end_times.dtype)
+            keep = ~removed
+            x, index, keys = x[keep], index[keep], keys[keep]
     wall = time.perf_counter() - start
 
     trajectories = {}

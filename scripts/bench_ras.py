@@ -3,7 +3,9 @@
     python scripts/bench_ras.py                                   # values from outputs/grid/<problem>
     python scripts/bench_ras.py --values-root /tmp/grid --threads 1 2 --problems paper_di1
 
-Each (problem, threads) runs in a fresh subprocess so its peak memory (ru_maxrss) is its own. The
+Each (problem, threads) runs in a fresh subprocess so its peak memory (ru_maxrss) is its own. Wall
+seconds (the speedup uses them) and the process's CPU seconds are both reported, with the 1-minute
+load average: on a shared machine the wall time of a run depends on what else is running. The
 values are ``<values-root>/<problem>/<name>.npz`` as written by ``neural-ras-grid`` (the problem's
 grid is taken from the files). Candidates: the DI problems on 401 x 401 states, Dubins on
 71 x 71 x 51 (the problems' candidate grids). Prints a table next to the paper's MATLAB times and
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import resource
 import subprocess
@@ -50,9 +53,9 @@ def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, d
     candidates = problem.candidate_grid()
     states = candidates.states(torch.float64).reshape(-1, problem.dynamics.state_dim)
     settings = PropagationSettings(sampling=sampling, dtype=dtype)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     result = propagate(problem, values, states, settings)
-    total = time.perf_counter() - start
+    total, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     return {
         "problem": problem_name,
         "candidates": int(states.shape[0]),
@@ -64,6 +67,8 @@ def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, d
         "iterations": result.iterations,
         "loop_seconds": result.wall_time,
         "total_seconds": total,
+        "cpu_seconds": cpu,
+        "load_average_1min": os.getloadavg()[0],
         "accepted": int(result.accepted.sum()),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
@@ -100,15 +105,16 @@ def main() -> None:
             row["speedup_vs_paper"] = paper["seconds"] / row["total_seconds"] if paper else None
             rows.append(row)
     header = (
-        f"{'problem':<13} {'candidates':>11} {'thr':>3} {'iter':>5} {'paper it':>8} {'seconds':>8} "
-        f"{'paper s':>8} {'speedup':>8} {'accepted':>9} {'peak MB':>8}"
+        f"{'problem':<13} {'candidates':>11} {'thr':>3} {'iter':>5} {'paper it':>8} {'seconds':>8} {'cpu s':>7} "
+        f"{'paper s':>8} {'speedup':>8} {'accepted':>9} {'peak MB':>8} {'load':>5}"
     )
     print(header)
     for r in rows:
         print(
             f"{r['problem']:<13} {r['candidates']:>11} {r['threads']:>3} {r['iterations']:>5} "
-            f"{r['paper_iterations'] or '':>8} {r['total_seconds']:>8.2f} {r['paper_seconds'] or '':>8} "
-            f"{r['speedup_vs_paper'] or 0:>7.1f}x {r['accepted']:>9} {r['peak_rss_mb']:>8.0f}"
+            f"{r['paper_iterations'] or '':>8} {r['total_seconds']:>8.2f} {r['cpu_seconds']:>7.2f} "
+            f"{r['paper_seconds'] or '':>8} {r['speedup_vs_paper'] or 0:>7.1f}x {r['accepted']:>9} "
+            f"{r['peak_rss_mb']:>8.0f} {r['load_average_1min']:>5.1f}"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     machine = {"platform": platform.platform(), "processor": platform.processor(), "python": platform.python_version()}

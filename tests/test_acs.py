@@ -9,6 +9,7 @@ from analytic_values import CartAvoid, CartRCLVF, CartReach
 from neural_ras.acs import (
     ACSSettings,
     contains,
+    dynamics_terms,
     intersect,
     sample,
     stabilize_halfspace,
@@ -162,7 +163,7 @@ def test_band_logic_and_step_bound():
     delta = 0.02
     hs = value_halfspace("forever", dyn, vf, x, 0.0, delta, settings)
     grad, grad_t = vf.gradients(x, 0.0)
-    w = step_change_bound(dyn, x, grad, grad_t, delta)
+    w = step_change_bound(dynamics_terms(dyn, x), grad, grad_t, delta)
     assert torch.allclose(w[:3], delta * (x[:3, 0].abs() + 1.0))
     values = vf.value(x, 0.0)
     assert torch.equal(hs.active, (values >= -w) & (values <= 0.1 * w) & ~hs.empty)
