@@ -37,6 +37,7 @@ def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, d
     import torch
 
     torch.set_num_threads(threads)
+    from neural_ras.acs import ACSSettings
     from neural_ras.grid.value_function import GridValueFunction
     from neural_ras.problem import load_problem
     from neural_ras.propagation import PropagationSettings, propagate
@@ -47,12 +48,15 @@ def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, d
     missing = [n for n in names if not (folder / f"{n}.npz").is_file()]
     if missing:
         raise SystemExit(f"{folder} lacks {missing}; run: neural-ras-grid problem={problem_name} output_dir={folder}")
-    values = {n: GridValueFunction.load(folder / f"{n}.npz") for n in names}
+    torch_dtype = {"float64": torch.float64, "float32": torch.float32}[dtype]
+    values = {n: GridValueFunction.load(folder / f"{n}.npz", dtype=torch_dtype) for n in names}
     grid = values[names[0]].grid
     problem = load_problem(problem_name, {"lo": list(grid.lo), "hi": list(grid.hi), "shape": list(grid.shape)})
     candidates = problem.candidate_grid()
     states = candidates.states(torch.float64).reshape(-1, problem.dynamics.state_dim)
-    settings = PropagationSettings(sampling=sampling, dtype=dtype)
+    # float32 cannot resolve the float64 default slack of closed half-spaces (1e-9).
+    acs = ACSSettings(closed_tol=1e-5) if dtype == "float32" else ACSSettings()
+    settings = PropagationSettings(sampling=sampling, dtype=dtype, acs=acs)
     start, cpu_start = time.perf_counter(), time.process_time()
     result = propagate(problem, values, states, settings)
     total, cpu = time.perf_counter() - start, time.process_time() - cpu_start
@@ -80,41 +84,43 @@ def main() -> None:
     parser.add_argument("--problems", nargs="+", default=list(PAPER))
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--sampling", default="uniform")
-    parser.add_argument("--dtype", default="float64")
+    parser.add_argument("--dtypes", nargs="+", default=["float64"], help="float64 and/or float32")
     parser.add_argument("--out", type=Path, default=Path("bench_results/ras.json"))
     parser.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.single:
-        print(json.dumps(run_one(args.problems[0], args.values_root, args.threads[0], args.sampling, args.dtype)))
+        print(json.dumps(run_one(args.problems[0], args.values_root, args.threads[0], args.sampling, args.dtypes[0])))
         return
     rows = []
-    for name in args.problems:
-        for threads in args.threads:
-            cmd = [
-                sys.executable, __file__, "--single", "--problems", name, "--threads", str(threads),
-                "--values-root", str(args.values_root), "--sampling", args.sampling, "--dtype", args.dtype,
-            ]  # fmt: skip
-            out = subprocess.run(cmd, capture_output=True, text=True, check=False)
-            if out.returncode != 0:
-                print(out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"{name} failed", file=sys.stderr)
-                continue
-            row = json.loads(out.stdout.strip().splitlines()[-1])
-            paper = PAPER.get(name, {})
-            row["paper_seconds"] = paper.get("seconds")
-            row["paper_iterations"] = paper.get("iterations")
-            row["speedup_vs_paper"] = paper["seconds"] / row["total_seconds"] if paper else None
-            rows.append(row)
+    runs = [(n, t, d) for n in args.problems for d in args.dtypes for t in args.threads]
+    for name, threads, dtype in runs:
+        cmd = [
+            sys.executable, __file__, "--single", "--problems", name, "--threads", str(threads),
+            "--values-root", str(args.values_root), "--sampling", args.sampling, "--dtypes", dtype,
+        ]  # fmt: skip
+        out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if out.returncode != 0:
+            print(out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"{name} failed", file=sys.stderr)
+            continue
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        paper = PAPER.get(name, {})
+        row["paper_seconds"] = paper.get("seconds")
+        row["paper_iterations"] = paper.get("iterations")
+        row["speedup_vs_paper"] = paper["seconds"] / row["total_seconds"] if paper else None
+        row["cpu_speedup_vs_paper"] = paper["seconds"] / row["cpu_seconds"] if paper else None
+        rows.append(row)
     header = (
-        f"{'problem':<13} {'candidates':>11} {'thr':>3} {'iter':>5} {'paper it':>8} {'seconds':>8} {'cpu s':>7} "
-        f"{'paper s':>8} {'speedup':>8} {'accepted':>9} {'peak MB':>8} {'load':>5}"
+        f"{'problem':<13} {'candidates':>10} {'dtype':>7} {'thr':>3} {'iter':>5} {'paper it':>8} {'wall s':>7} "
+        f"{'cpu s':>6} {'paper s':>7} {'wall x':>7} {'cpu x':>6} {'accepted':>8} {'peak MB':>7} {'load':>5}"
     )
     print(header)
     for r in rows:
         print(
-            f"{r['problem']:<13} {r['candidates']:>11} {r['threads']:>3} {r['iterations']:>5} "
-            f"{r['paper_iterations'] or '':>8} {r['total_seconds']:>8.2f} {r['cpu_seconds']:>7.2f} "
-            f"{r['paper_seconds'] or '':>8} {r['speedup_vs_paper'] or 0:>7.1f}x {r['accepted']:>9} "
-            f"{r['peak_rss_mb']:>8.0f} {r['load_average_1min']:>5.1f}"
+            f"{r['problem']:<13} {r['candidates']:>10} {r['dtype']:>7} {r['threads']:>3} {r['iterations']:>5} "
+            f"{r['paper_iterations'] or '':>8} {r['total_seconds']:>7.2f} {r['cpu_seconds']:>6.2f} "
+            f"{r['paper_seconds'] or '':>7} {r['speedup_vs_paper'] or 0:>6.1f}x "
+            f"{r['cpu_speedup_vs_paper'] or 0:>5.1f}x "
+            f"{r['accepted']:>8} {r['peak_rss_mb']:>7.0f} {r['load_average_1min']:>5.1f}"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     machine = {"platform": platform.platform(), "processor": platform.processor(), "python": platform.python_version()}
