@@ -84,12 +84,14 @@ def cart_figure(out: Path, solver: SolverSettings) -> dict:
         ax.plot(xs, exact_lower, "k:", lw=1)
         ax.set_title(f"gamma = {gamma}, hat_gamma = {hat_gamma}")
         ax.set_xlabel("x")
-        inside = z < 0.98
+        outer = (z > 1 / (1 + gamma)) & (z < 0.98)
         rows.append(
             {
                 "gamma": gamma,
                 "hat_gamma": hat_gamma,
-                "empty_fraction_in_(-0.98,0.98)": float(aset.empty[inside].float().mean()),
+                "empty_fraction_inner": float(aset.empty[z <= 1 / (1 + gamma)].float().mean()),
+                "empty_fraction_outer": float(aset.empty[outer].float().mean()),
+                "closed_form_outer_empty": hat_gamma == gamma,
             }
         )
     axes[0].set_ylabel("u")
@@ -102,7 +104,8 @@ def cart_figure(out: Path, solver: SolverSettings) -> dict:
 
 def load_or_solve(problem: Problem, roots: list[Path], solver: SolverSettings) -> dict[str, GridValueFunction]:
     """Values on ``problem.grid`` from the first root holding them all, else solved into ``roots[-1]``."""
-    names = [*problem.value_names(), "reach_avoid"] if problem.forever_obstacle else problem.value_names()
+    classic = problem.num_targets == 1 and problem.forever_obstacle is not None
+    names = [*problem.value_names(), "reach_avoid"] if classic else problem.value_names()
     for root in roots:
         folder = root / problem.name
         if all((folder / f"{n}.npz").is_file() for n in names):
