@@ -38,7 +38,7 @@ GROUND_TRUTH = {
     ),
     "paper_di1_avoid_forever": ((201, 201), "very_high", {"iou": (">=", 0.995), "cpu_time_s": ("<", 300)}),
     "paper_di1_rclvf": ((101, 101), "very_high", {"iou": (">=", 0.97)}),
-    "paper_di3_rclvf": ((101, 101), "very_high", {"iou": (">=", 0.97)}),
+    "paper_di3_rclvf": ((81, 81), "very_high", {"iou": (">=", 0.97)}),
     "paper_dubins_reach_2": ((71, 71, 36), "high", {"iou": (">=", 0.97), "false_safe": ("<=", 0.01)}),
 }
 
