@@ -262,3 +262,35 @@ def test_bad_solver_inputs_are_rejected_before_work():
         solve_rclvf(CART, CART_GRID, Z, 0.0, 0.1, EAGER)
     with pytest.raises(ValueError, match="non-finite"):
         solve_avoid_forever(CART, CART_GRID, Z / 0.0, 0.1, EAGER)
+
+
+def test_matches_hj_reachability_on_the_double_integrator():
+    """Same discrete scheme as hj_reachability (WENO5, TVD-RK3, CFL 0.75, per-node LF, min(V, r) each step)."""
+    hj = pytest.importorskip("hj_reachability")
+    jax = pytest.importorskip("jax")
+    jax.config.update("jax_enable_x64", True)
+    jnp = jax.numpy
+
+    class DoubleIntegrator(hj.ControlAndDisturbanceAffineDynamics):
+        def open_loop_dynamics(self, x, t):
+            return jnp.array([x[1], 0.0])
+
+        def control_jacobian(self, x, t):
+            return jnp.array([[0.0], [1.0]])
+
+        def disturbance_jacobian(self, x, t):
+            return jnp.zeros((2, 1))
+
+    problem = load_problem("paper_di1", {"shape": [41, 41]})
+    grid = problem.grid
+    r = problem.targets[0].target_function(grid.states())
+    ours = solve_reach_tube(problem.dynamics, grid, r, 0.3, 0.1, SolverSettings(dissipation="local", compile=False))
+    box = hj.sets.Box
+    hj_grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+        box(jnp.array(grid.lo), jnp.array(grid.hi)), grid.shape
+    )
+    target = jnp.array(r.numpy())
+    settings = hj.SolverSettings.with_accuracy("very_high", value_postprocessor=lambda t, v: jnp.minimum(v, target))
+    dynamics = DoubleIntegrator("min", "max", box(jnp.array([-1.0]), jnp.array([1.0])), box(jnp.zeros(1), jnp.zeros(1)))
+    theirs = hj.solve(settings, dynamics, hj_grid, jnp.array([0.0, -0.1, -0.2, -0.3]), target, progress_bar=False)
+    assert np.abs(ours.values.numpy()[::-1] - np.asarray(theirs)).max() < 1e-10
