@@ -17,12 +17,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-import torch
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from neural_ras.grid.grid import Grid
-from neural_ras.plotting.values import OBSTACLE_COLOR, draw_set_outline
+from neural_ras.plotting.values import OBSTACLE_COLOR, draw_set_outline, plane_states
 from neural_ras.problem import Problem
 from neural_ras.propagation import RASResult, Reason
 from neural_ras.value import ValueFunction
@@ -32,22 +31,13 @@ RAS_COLOR = "tab:green"
 IM_COLOR = "magenta"
 
 
-def _plane(grid: Grid, third: float | None) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
-    x, y = (grid.axis(d).numpy() for d in (0, 1))
-    xx, yy = np.meshgrid(x, y, indexing="ij")
-    cols = [torch.from_numpy(xx), torch.from_numpy(yy)]
-    if grid.ndim == 3:
-        cols.append(torch.full_like(cols[0], 0.0 if third is None else third))
-    return xx, yy, torch.stack(cols, dim=-1)
-
-
 def _value_plane(vf: ValueFunction, t: float, grid: Grid, project: bool) -> np.ndarray:
     """Values on the x1-x2 nodes of ``grid`` (min over x3 when ``project``)."""
     if grid.ndim == 3 and project:
         states = grid.states().reshape(-1, 3)
         v = vf.value(states, t).reshape(grid.shape).numpy()
         return np.nanmin(v, axis=2)
-    _, _, states = _plane(grid, None)
+    _, _, states = plane_states(grid, None)
     return vf.value(states.reshape(-1, grid.ndim), t).reshape(grid.shape[:2]).numpy()
 
 
@@ -55,7 +45,7 @@ def draw_value_contours(
     problem: Problem, values: Mapping[str, ValueFunction], grid: Grid, ax: Axes, im_level: float | None = None
 ) -> list:
     """Reach sets (dashed, target colours), the forever avoid set (red dashed), ``I_M`` and the SRCIS."""
-    xx, yy, _ = _plane(grid, None)
+    xx, yy, _ = plane_states(grid, None)
     project = grid.ndim == 3
     artists = []
     for i in range(1, problem.num_targets + 1):
@@ -108,7 +98,7 @@ def plot_ras_plane(
     accepted = result.accepted.reshape(candidates.shape).numpy()
     if candidates.ndim == 3:
         accepted = accepted.any(axis=2)
-    xx, yy, _ = _plane(candidates, None)
+    xx, yy, _ = plane_states(candidates, None)
     if accepted.any():
         ax.contourf(xx, yy, accepted.astype(float), levels=[0.5, 1.5], colors=[RAS_COLOR], alpha=0.45)
     for i, s in enumerate(problem.targets):

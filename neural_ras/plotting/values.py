@@ -24,8 +24,9 @@ TARGET_COLOR = "tab:blue"
 OBSTACLE_COLOR = "tab:red"
 
 
-def _plane_states(grid: Grid, third: float | None) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
-    """Meshes of the first two dims and the matching states (third dim fixed at ``third``)."""
+def plane_states(grid: Grid, third: float | None) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
+    """Meshes ``(shape[0], shape[1])`` of the first two dims and the matching states
+    ``(shape[0], shape[1], n)`` (a 3rd dim fixed at ``third``, default 0)."""
     x, y = (grid.axis(d).numpy() for d in (0, 1))
     xx, yy = np.meshgrid(x, y, indexing="ij")
     cols = [torch.from_numpy(xx), torch.from_numpy(yy)]
@@ -36,7 +37,7 @@ def _plane_states(grid: Grid, third: float | None) -> tuple[np.ndarray, np.ndarr
 
 def draw_set_outline(s: ImplicitSet, grid: Grid, ax: Axes, color: str, third: float | None = None, **kwargs):
     """Draw the boundary ``phi = 0`` of a set in the first two dims of ``grid``; returns the contour set."""
-    xx, yy, states = _plane_states(grid, third)
+    xx, yy, states = plane_states(grid, third)
     phi = s.signed_distance(states).numpy()
     if phi.min() > 0 or phi.max() < 0:
         return None
@@ -82,7 +83,7 @@ def plot_value_plane(values: np.ndarray, grid: Grid, problem: Problem, kind: str
                      third: float | None = None):
     """Zero level set (and R-CLVF sublevels) of 2-D node values ``(shape[0], shape[1])``."""
     ax = ax or plt.figure(figsize=(5, 5)).add_subplot()
-    xx, yy, _ = _plane_states(grid, third)
+    xx, yy, _ = plane_states(grid, third)
     levels = _levels(values, kind)
     masked = np.ma.masked_invalid(values)
     if masked.min() <= 0:
