@@ -66,6 +66,9 @@ class Reason(IntEnum):
     MISSED_TARGET = 3
     HIT_OBSTACLE = 4
     BUDGET_EXHAUSTED = 5
+    GRID_REACH = 6  # removed by a grid cross-check (``checks`` of :func:`propagate`, :mod:`neural_ras.certification`)
+    GRID_AVOID = 7
+    GRID_STABILIZE = 8
 
 
 @dataclass(frozen=True)
@@ -487,6 +490,7 @@ def propagate(
     states: Tensor,
     settings: PropagationSettings | None = None,
     track: Mapping[str, Sequence[float] | Tensor] | None = None,
+    checks: Sequence[Any] = (),
 ) -> RASResult:
     """Run Algorithm 1 on every candidate at once.
 
@@ -497,13 +501,17 @@ def propagate(
         settings: propagation settings (defaults if None).
         track: named initial states whose full trajectories (states and controls) are recorded;
             they are propagated in the same batch but are not part of ``accepted``.
+        checks: extra tests (e.g. :func:`neural_ras.certification.grid_checks`), each with a
+            ``reason`` (:class:`Reason`) and ``removals(stepper, states, step) -> (N,) bool``; at the
+            start of every step, before the acceptance test, the states a check flags are removed
+            with its reason. With none (the default) Algorithm 1 is unchanged.
     """
     settings = settings or PropagationSettings()
     threads = torch.get_num_threads()
     if settings.num_threads is not None:
         torch.set_num_threads(settings.num_threads)
     try:
-        return _propagate(problem, values, states, settings, track)
+        return _propagate(problem, values, states, settings, track, checks)
     finally:
         torch.set_num_threads(threads)
 
@@ -514,6 +522,7 @@ def _propagate(
     states: Tensor,
     settings: PropagationSettings,
     track: Mapping[str, Sequence[float] | Tensor] | None,
+    checks: Sequence[Any] = (),
 ) -> RASResult:
     stepper = RASStepper(problem, values, settings)
     n = problem.dynamics.state_dim
@@ -552,6 +561,10 @@ def _propagate(
     step = 0
     while index.numel() > 0:
         s = step * stepper.delta
+        for check in checks:
+            remove(check.removals(stepper, x, step), check.reason, s)
+        if index.numel() == 0:
+            break
         stabilize = None
         if step >= stepper.stabilize_start:
             stabilize = stepper.stabilize_constraint(x)
