@@ -1,0 +1,346 @@
+"""Certified RAS sets: Algorithm 1 with neural ACSs, cross-checked step by step against grid values.
+
+A trained network may be wrong; what neural_ras certifies must not be. :func:`certify` runs
+Algorithm 1 (:func:`neural_ras.propagation.propagate`) with the admissible control sets of the
+neural value functions and, inside the same batched loop, removes every state whose trajectory
+the grid value functions (the ground truth) do not confirm. At the start of every step, at forward
+time ``s`` and the state ``x = x(s)`` of each remaining trajectory:
+
+* reach (:class:`GridReachCheck`, reason ``GRID_REACH``): for every target ``i`` whose window
+  ``[t_{r,i-1}, t_{r,i}]`` holds ``s`` (its deadline included), ``V_{r,i}(x, s - t_{r,i}) <= tol``;
+* avoid (:class:`GridAvoidCheck`, ``GRID_AVOID``): for the windowed obstacle ``j`` whose window
+  ``[t_{a,j-1}, t_{a,j}]`` holds ``s``, ``V_{a,j}(x, s - t_{a,j}) <= tol``, and for the forever
+  obstacle ``V_a^inf(x) <= tol`` at every step;
+* stabilize (:class:`GridStabilizeCheck`, ``GRID_STABILIZE``): when the neural run is about to
+  accept the state (stabilize block, every avoid window over, neural ``V_gamma(x) < l*_neural``),
+  the grid R-CLVF must agree that ``x`` lies in the grid's ``I_M``: ``V_gamma(x) < l*_grid + tol``
+  with ``V_gamma(x)`` finite and below its divergence cap.
+
+The checks run batched inside :func:`propagate` through its ``checks`` hook: once per check and
+step on the remaining states, no trajectory stored. The real target and obstacle checks of
+Algorithm 1 stay as they are; the grid checks only remove more states. Signs: ``V <= 0`` is good
+for every kind; value time ``t <= 0``. Shapes: states ``(N, n)``, masks ``(N,)``.
+
+Tolerance (:class:`CertificationSettings`): grid values are known at nodes only, and multilinear
+interpolation of a Lipschitz value can be off by up to the value's variation across the cell
+(at a kink), plus the scheme's own error, which is of the same order on the grids used here. The
+tolerance of each check is therefore local,
+``tol(x) = cells * sum_d |dV/dx_d(x)| h_d + abs_tol`` with ``h_d`` the grid spacing and
+``dV/dx`` the grid value's interpolated gradient: ``cells = 1`` (default) accepts a neural claim
+the grid misses by at most one cell's worth of value change. ``cells = 0, abs_tol = 0`` is the
+strict check. The same rule applies to the ``I_M`` level.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.problem import Problem
+from neural_ras.propagation import PropagationSettings, RASResult, RASStepper, Reason, compute_im_level, propagate
+from neural_ras.value import ValueFunction
+
+GRID_REASONS: tuple[Reason, ...] = (Reason.GRID_REACH, Reason.GRID_AVOID, Reason.GRID_STABILIZE)
+
+
+@dataclass(frozen=True)
+class CertificationSettings:
+    """Tolerances of the grid cross-check (see the module docstring).
+
+    Attributes:
+        cells: ``>= 0``, the local tolerance in cells: ``tol(x) = cells * sum_d |dV/dx_d(x)| h_d + abs_tol``.
+        abs_tol: ``>= 0``, an absolute floor of the tolerance (rounding of level-riding trajectories).
+        im_refine: the grid ``I_M`` level ``l*_grid`` is computed (:func:`compute_im_level`) on the
+            problem grid refined this many times per dim (``>= 1``).
+    """
+
+    cells: float = 1.0
+    abs_tol: float = 1e-6
+    im_refine: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("cells", "abs_tol"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"CertificationSettings.{name} must be a finite number >= 0, got {value!r}")
+        if not (isinstance(self.im_refine, int) and self.im_refine >= 1):
+            raise ValueError(f"CertificationSettings.im_refine must be an integer >= 1, got {self.im_refine!r}")
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any] | None) -> CertificationSettings:
+        """Build from a mapping with some of the field names (unknown keys are an error)."""
+        cfg = dict(cfg or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ValueError(f"unknown certification settings {unknown}; expected some of {sorted(known)}")
+        return cls(**cfg)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def grid_tolerance(
+    value_function: GridValueFunction, states: Tensor, t: float, settings: CertificationSettings
+) -> Tensor:
+    """``tol(x) = cells * sum_d |dV/dx_d(x)| h_d + abs_tol``: ``(N, n)`` -> ``(N,)`` (NaN off the grid)."""
+    grad, _ = value_function.gradients(states, t)
+    spacing = torch.tensor(value_function.grid.spacings, dtype=grad.dtype, device=grad.device)
+    return settings.cells * (grad.abs() * spacing).sum(-1) + settings.abs_tol
+
+
+def confirmed(
+    value_function: GridValueFunction, states: Tensor, t: float, level: float, settings: CertificationSettings
+) -> Tensor:
+    """Whether the grid confirms ``V(x, t) <= level`` within the tolerance: ``(N,)`` bool (False off the grid)."""
+    values = value_function.value(states, t)
+    return (values <= level + grid_tolerance(value_function, states, t, settings)).to(states.device)
+
+
+class GridReachCheck:
+    """``V_{r,i}(x(s), s - t_{r,i}) <= tol`` for every target ``i`` whose window (deadline included) holds ``s``."""
+
+    reason = Reason.GRID_REACH
+
+    def __init__(self, values: Mapping[str, GridValueFunction], settings: CertificationSettings) -> None:
+        self.values = values
+        self.settings = settings
+
+    def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
+        """``(N,)`` bool: the states the grid does not confirm at step ``step``."""
+        bad = torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
+        s = step * stepper.delta
+        for i in range(1, len(stepper.reach_steps)):
+            if stepper.reach_steps[i - 1] <= step <= stepper.reach_steps[i]:
+                t = s - stepper.problem.reach_times[i]
+                bad |= ~confirmed(self.values[f"reach_{i}"], states, t, 0.0, self.settings)
+        return bad
+
+
+class GridAvoidCheck:
+    """``V_{a,j}(x(s), s - t_{a,j}) <= tol`` while window ``j`` holds ``s``; ``V_a^inf(x(s)) <= tol`` always."""
+
+    reason = Reason.GRID_AVOID
+
+    def __init__(self, values: Mapping[str, GridValueFunction], settings: CertificationSettings) -> None:
+        self.values = values
+        self.settings = settings
+
+    def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
+        """``(N,)`` bool: the states the grid does not confirm at step ``step``."""
+        bad = torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
+        s = step * stepper.delta
+        for j in range(1, len(stepper.avoid_steps)):
+            if stepper.avoid_steps[j - 1] <= step <= stepper.avoid_steps[j]:
+                t = s - stepper.problem.avoid_times[j]
+                bad |= ~confirmed(self.values[f"avoid_{j}"], states, t, 0.0, self.settings)
+        if stepper.problem.forever_obstacle is not None:
+            bad |= ~confirmed(self.values["avoid_forever"], states, 0.0, 0.0, self.settings)
+        return bad
+
+
+class GridStabilizeCheck:
+    """At the step the run would accept a state (neural ``V_gamma < l*``, every avoid window over),
+    the grid R-CLVF must place it in the grid's ``I_M``: ``V_gamma(x) < l*_grid + tol``, finite, below the cap.
+
+    The acceptance test repeats :func:`neural_ras.propagation.propagate`'s (the same call to the
+    run's R-CLVF, so the same values), because the check runs just before it.
+
+    Args:
+        rclvf: the grid R-CLVF.
+        im_level: ``l*_grid``, the level of the grid's ``I_M``.
+        settings: tolerances.
+    """
+
+    reason = Reason.GRID_STABILIZE
+
+    def __init__(self, rclvf: GridValueFunction, im_level: float, settings: CertificationSettings) -> None:
+        self.rclvf = rclvf
+        self.im_level = float(im_level)
+        self.cap = float(rclvf.meta.get("divergence_cap", math.inf))
+        self.settings = settings
+
+    def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
+        """``(N,)`` bool: the states about to be accepted that the grid does not place in its ``I_M``."""
+        if step < stepper.stabilize_start or stepper.avoid_window(step) is not None:
+            return torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
+        finishing = stepper.values["rclvf"].value(states, 0.0) < stepper.im_level
+        if not bool(finishing.any()):
+            return finishing
+        grid_values = self.rclvf.value(states, 0.0)
+        level = torch.full_like(grid_values, self.im_level)
+        tol = grid_tolerance(self.rclvf, states, 0.0, self.settings)
+        inside = (grid_values < level + tol) & (grid_values < self.cap) & torch.isfinite(grid_values)
+        return finishing & ~inside.to(finishing.device)
+
+
+def grid_checks(
+    problem: Problem,
+    grid_values: Mapping[str, GridValueFunction],
+    settings: CertificationSettings | None = None,
+    dtype: torch.dtype = torch.float64,
+) -> list[GridReachCheck | GridAvoidCheck | GridStabilizeCheck]:
+    """The three checks for ``propagate(..., checks=...)``, from the grid values of every
+    ``problem.value_names()`` (``l*_grid`` computed here)."""
+    settings = settings or CertificationSettings()
+    missing = [name for name in problem.value_names() if name not in grid_values]
+    if missing:
+        raise ValueError(f"grid values {missing} are missing; got {sorted(grid_values)}, need {problem.value_names()}")
+    for name in problem.value_names():
+        if not isinstance(grid_values[name], GridValueFunction):
+            raise ValueError(f"grid value {name!r} must be a GridValueFunction, got {type(grid_values[name]).__name__}")
+    im_level = compute_im_level(problem, grid_values["rclvf"], settings.im_refine, dtype)
+    return [
+        GridReachCheck(grid_values, settings),
+        GridAvoidCheck(grid_values, settings),
+        GridStabilizeCheck(grid_values["rclvf"], im_level, settings),
+    ]
+
+
+def set_overlap(a: Tensor, b: Tensor) -> dict[str, float | int]:
+    """Overlap of two candidate masks ``(N,)``: ``iou`` (1 when both are empty), ``only_a``, ``only_b``, ``both``."""
+    if a.shape != b.shape:
+        raise ValueError(f"masks of shapes {tuple(a.shape)} and {tuple(b.shape)} cannot be compared")
+    a, b = a.bool().cpu(), b.bool().cpu()
+    union = int((a | b).sum())
+    both = int((a & b).sum())
+    return {"iou": both / union if union else 1.0, "only_a": int((a & ~b).sum()), "only_b": int((~a & b).sum()),
+            "both": both}
+
+
+@dataclass
+class CertificationReport:
+    """What the grid cross-check did to a neural RAS set.
+
+    Attributes:
+        candidates: number of candidate states.
+        neural_accepted: states Algorithm 1 accepts with the neural ACSs alone (no grid check).
+        certified: states accepted with the grid check (the certified RAS set).
+        grid_removed: states the neural ACSs alone accept that the grid check removed.
+        grid_removed_reasons: those, per grid reason name.
+        grid_check_removals: every grid-check removal of the certified run per reason name, before
+            Algorithm 1's own tests (most of these states the neural ACSs reject too).
+        grid_im_level: ``l*_grid``; neural_im_level: ``l*`` of the neural R-CLVF.
+        grid_only_accepted, iou, only_certified, only_grid: the certified set against the grid-only
+            RAS set (Algorithm 1 with the grid ACSs), when it was given.
+        settings: the tolerances.
+    """
+
+    candidates: int
+    neural_accepted: int
+    certified: int
+    grid_removed: int
+    grid_removed_reasons: dict[str, int]
+    grid_check_removals: dict[str, int]
+    grid_im_level: float
+    neural_im_level: float
+    settings: CertificationSettings
+    grid_only_accepted: int | None = None
+    iou: float | None = None
+    only_certified: int | None = None
+    only_grid: int | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["settings"] = self.settings.to_dict()
+        return out
+
+
+@dataclass
+class CertifiedRAS:
+    """The outcome of :func:`certify`.
+
+    Attributes:
+        result: the certified run (neural ACSs + grid checks); ``result.accepted`` is the certified set
+            and ``result.reasons`` holds the GRID_* codes of the states the checks removed.
+        neural_accepted: ``(N,)`` bool, accepted by the neural ACSs alone.
+        report: the summary.
+        grid_result: the grid-only run, when given.
+    """
+
+    result: RASResult
+    neural_accepted: Tensor
+    report: CertificationReport
+    grid_result: RASResult | None = None
+
+
+def certify(
+    problem: Problem,
+    neural_values: Mapping[str, ValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
+    states: Tensor,
+    settings: PropagationSettings | None = None,
+    certification: CertificationSettings | None = None,
+    grid_result: RASResult | None = None,
+    neural_result: RASResult | None = None,
+    track: Mapping[str, Sequence[float] | Tensor] | None = None,
+) -> CertifiedRAS:
+    """Algorithm 1 with the ACSs of ``neural_values``, every state cross-checked against ``grid_values``.
+
+    Args:
+        problem: the RAS problem.
+        neural_values: the value functions whose ACSs drive the run (any :class:`ValueFunction`).
+        grid_values: grid value functions of the same names (the ground truth).
+        states: ``(N, n)`` candidate initial states.
+        settings: propagation settings of every run.
+        certification: tolerances of the checks.
+        grid_result: the grid-only run on the same ``states`` (for the overlap figures), optional.
+        neural_result: the neural-alone run (no checks) on the same ``states`` and settings, optional.
+        track: named states whose trajectories the certified run records (their reasons are the
+            certified run's own).
+
+    A grid check runs before Algorithm 1's own tests of a step, so it also catches states the
+    neural ACSs reject later anyway. To report what the check changed, each flagged state gets
+    its neural-alone outcome: from ``neural_result``, else from a run of the flagged states alone
+    without checks (random streams are keyed by the initial state, so that run equals their part
+    of a neural-alone run). In the returned ``result`` a GRID_* reason is then left only on states
+    the neural ACSs alone accept; the others carry their neural-alone reason and removal time.
+    """
+    certification = certification or CertificationSettings()
+    settings = settings or PropagationSettings()
+    checks = grid_checks(problem, grid_values, certification)
+    raw = propagate(problem, neural_values, states, settings, track=track, checks=checks)
+    codes = torch.tensor([int(r) for r in GRID_REASONS], device=raw.reasons.device)
+    flagged = torch.isin(raw.reasons, codes)
+    reasons, times = raw.reasons.clone(), raw.removal_times.clone()
+    neural_accepted = raw.accepted.clone()
+    if bool(flagged.any()):
+        if neural_result is None:
+            alone = propagate(problem, neural_values, raw.states[flagged], settings)
+            alone_accepted, alone_reasons, alone_times = alone.accepted, alone.reasons, alone.removal_times
+        else:
+            if neural_result.states.shape != raw.states.shape or not torch.equal(neural_result.states, raw.states):
+                raise ValueError("neural_result was computed on other candidate states than the certified run")
+            alone_accepted = neural_result.accepted[flagged]
+            alone_reasons, alone_times = neural_result.reasons[flagged], neural_result.removal_times[flagged]
+        neural_accepted[flagged] = alone_accepted
+        reasons[flagged] = torch.where(alone_accepted, raw.reasons[flagged], alone_reasons)
+        times[flagged] = torch.where(alone_accepted, raw.removal_times[flagged], alone_times)
+    result = dataclasses.replace(raw, reasons=reasons, removal_times=times)
+    lost = flagged & neural_accepted
+    raw_counts = raw.reason_counts()
+    report = CertificationReport(
+        candidates=int(result.accepted.numel()),
+        neural_accepted=int(neural_accepted.sum()),
+        certified=int(result.accepted.sum()),
+        grid_removed=int(lost.sum()),
+        grid_removed_reasons={r.name: int((reasons[lost] == int(r)).sum()) for r in GRID_REASONS},
+        grid_check_removals={r.name: raw_counts[r.name] for r in GRID_REASONS},
+        grid_im_level=checks[-1].im_level,
+        neural_im_level=result.im_level,
+        settings=certification,
+    )
+    if grid_result is not None:
+        overlap = set_overlap(result.accepted, grid_result.accepted)
+        report.grid_only_accepted = int(grid_result.accepted.sum())
+        report.iou = float(overlap["iou"])
+        report.only_certified = int(overlap["only_a"])
+        report.only_grid = int(overlap["only_b"])
+    return CertifiedRAS(result, neural_accepted, report, grid_result)
