@@ -10,10 +10,20 @@ defaults:
 
 task_name: ras
 output_dir: ${paths.output_root}/ras/${problem.name}
-# Where the value functions come from. Only `grid` exists so far: <grid_dir>/<name>.npz as written
-# by neural-ras-grid, computed with `solver` (and saved there) when a file is missing.
+# Where the value functions come from. `grid`: <grid_dir>/<name>.npz as written by neural-ras-grid,
+# computed with `solver` (and saved there) when a file is missing. `neural`: the networks in
+# <runs>/<name>/ (one neural-ras-train run per value name, as `neural-ras-train value=all` writes)
+# drive Algorithm 1 and every state is cross-checked against those grid values
+# (neural_ras.certification); report.json gains `certification`.
 values: grid
 grid_dir: ${paths.output_root}/grid/${problem.name}
+runs: null                  # values=neural: the folder of training runs
+checkpoint: best            # values=neural: best (falls back to last) | last
+compare_grid: true          # values=neural: also run the grid-only Algorithm 1 (IoU against it)
+certification:              # values=neural: each grid check allows cells * sum_d |dV/dx_d| h_d + abs_tol
+  cells: 1.0
+  abs_tol: 1.0e-06
+  im_refine: 2              # the grid I_M level from the problem grid refined this many times
 # Overrides of the problem's grid (must match the grid the values were computed on; null keeps it).
 grid:
   lo: null

@@ -52,8 +52,8 @@ def test_cli_writes_ras_npz_report_and_figure(tmp_path):
 
 
 def test_cli_rejects_unknown_value_source_and_mismatched_grid(tmp_path):
-    with pytest.raises(ValueError, match="values='neural' is not available"):
-        run_ras(_cfg(tmp_path, "values=neural"))
+    with pytest.raises(ValueError, match="values='bogus' is not available"):
+        run_ras(_cfg(tmp_path, "values=bogus"))
     run_ras(_cfg(tmp_path, "plot=false"))
     with pytest.raises(ValueError, match="same grid"):
         run_ras(_cfg(tmp_path, "grid.shape=[21,21]", "plot=false"))

@@ -14,6 +14,9 @@ candidates (default ``problem.candidate_grid()``) and writes, each through a tem
   propagation_seconds, reasons (name -> count), settings, trajectories (outcome and reason of
   each named state, next to the paper's expectation), and the robustness re-runs when asked;
 * ``ras.png``: the paper-style figure.
+
+``values=neural runs=<dir>``: the networks of ``<dir>/<name>/`` drive Algorithm 1, every state is
+cross-checked against the grid values, report.json gains ``certification`` (:mod:`neural_ras.neural_ras_run`).
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from neural_ras.propagation import PropagationSettings, RASResult, Reason, propa
 from neural_ras.value import ValueFunction
 
 log = logging.getLogger("neural_ras.ras")
-VALUE_SOURCES = ("grid",)
+VALUE_SOURCES = ("grid", "neural")
 
 
 def load_grid_values(
@@ -94,13 +97,22 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
     settings = PropagationSettings.from_config(OmegaConf.to_container(cfg.ras))
     solver = SolverSettings.from_config(OmegaConf.to_container(cfg.solver))
     candidates = candidate_grid(problem, grid_overrides(OmegaConf.to_container(cfg.candidates)))
+    if source == "neural":
+        from neural_ras.neural_ras_run import certified_from_config, load_neural_values
+
+        neural = load_neural_values(problem, cfg.runs, cfg.checkpoint)
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     values: dict[str, ValueFunction] = dict(load_grid_values(problem, Path(cfg.grid_dir), solver))
     states = candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
     log.info("%s: Algorithm 1 on %d candidates", problem.name, states.shape[0])
-    result = propagate(problem, values, states, settings, track={ns.name: ns.state for ns in problem.named_states})
-    report = ras_report(problem, result, candidates)
+    track = {ns.name: ns.state for ns in problem.named_states}
+    if source == "neural":
+        grid_values, values = values, dict(neural)
+        result, extra = certified_from_config(cfg, problem, values, grid_values, states, settings, track)
+    else:
+        result, extra = propagate(problem, values, states, settings, track=track), {}
+    report = {**ras_report(problem, result, candidates), **extra}
     if int(cfg.robustness.seeds) > 0:
         from neural_ras.robustness import check_robustness
 
