@@ -1,0 +1,131 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+# ---
+
+# %% [markdown]
+# # Dubins car (paper section VI-B): neural value functions against the grid
+#
+# `x1' = cos x3 + d1`, `x2' = sin x3 + d2`, `x3' = u`, `|u| <= 1`, `|d_i| <= 0.2`: reach the disc at
+# (0, 3) within [0, 5] s, then the disc at (3.5, 3.5) within [5, 13] s, stabilize to (3.5, 3.5, any
+# heading), avoiding a disc and a box forever. Four value functions (two reach tubes, the forever
+# avoid set, the R-CLVF on the planar distance), each solved on a grid and learnt by a SIREN
+# (heading encoded as (sin, cos)); then the RAS set with the neural ACSs, certified by the grid.
+#
+# Environment: `NEURAL_RAS_QUICK=1` runs a small, fast version (coarse grid, a few training steps);
+# the default full mode trains longer (the shipped `conf/experiment/paper_dubins_reach_2.yaml` for
+# target 2) and writes its figures to `notebooks/figures/` (`NEURAL_RAS_FIGURES=<folder>`:
+# elsewhere). `NEURAL_RAS_RUNS=<folder>` reuses trained runs `<folder>/<value>/`,
+# `NEURAL_RAS_GRID=<folder>` the grid values `<folder>/<value>.npz` that `neural-ras-grid` wrote.
+# Run it as a script or open it with jupytext.
+
+# %%
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import torch
+
+from neural_ras.grid.grid import Grid
+from neural_ras.grid.solver import SolverSettings, compute_problem_values
+from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.neural_ras_run import certified_run, load_neural_values, train_runs
+from neural_ras.plotting.values import draw_problem_sets, save_figure
+from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
+from neural_ras.problem import load_problem
+from neural_ras.propagation import PropagationSettings, compute_im_level
+from neural_ras.verification import compare_on_reference, reference_from_value_function, slice_times
+
+QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
+PROBLEM = "paper_dubins"
+GRID_SHAPE = [25, 25, 15] if QUICK else [77, 77, 35]
+CANDIDATE_SHAPE = (7, 7, 5) if QUICK else (36, 36, 18)
+ACCURACY = "low" if QUICK else "high"
+HERE = Path(__file__).resolve().parent if "__file__" in globals() else Path.cwd()
+FIGURES = Path(os.environ.get("NEURAL_RAS_FIGURES") or (tempfile.mkdtemp() if QUICK else HERE / "figures"))
+FIGURES.mkdir(parents=True, exist_ok=True)
+torch.set_num_threads(2)
+
+# %% [markdown]
+# ## 1. Grid values (ground truth)
+
+# %%
+grid_dir = Path(os.environ["NEURAL_RAS_GRID"]) if os.environ.get("NEURAL_RAS_GRID") else None
+if grid_dir is not None:
+    grid_values = {p.stem: GridValueFunction.load(p) for p in sorted(grid_dir.glob("*.npz"))}
+    GRID_SHAPE = list(grid_values["rclvf"].grid.shape)
+problem = load_problem(PROBLEM, {"shape": GRID_SHAPE})
+if grid_dir is None:
+    grid_values = compute_problem_values(problem, SolverSettings(accuracy=ACCURACY))
+grid_values = {name: grid_values[name] for name in problem.value_names()}
+for name, vf in grid_values.items():
+    print(f"{name}: {vf.kind}, frames {vf.values.shape[0]}, {vf.meta.get('seconds', 0):.1f} s")
+
+# %% [markdown]
+# ## 2. Networks
+#
+# Quick mode trains each value for a few steps without a validation reference; the R-CLVF offset
+# `a` is taken from the grid R-CLVF, as `neural-ras-train` does when it has a reference.
+
+# %%
+runs = Path(os.environ["NEURAL_RAS_RUNS"]) if os.environ.get("NEURAL_RAS_RUNS") else None
+if runs is None:
+    runs = Path(tempfile.mkdtemp()) / PROBLEM
+    quick = ["trainer.max_steps=30", "trainer.val_check_interval=15", "sampler.batch_size=256",
+             "sampler.curriculum_steps=20", "validation.reference=none", "logger=csv", "plot=false"]
+    common = ["trainer.enable_progress_bar=false", *(quick if QUICK else [])]
+    rclvf = [f"value_settings.rclvf_offset={grid_values['rclvf'].meta['a']}", "value_settings.horizon=20",
+             "value_settings.divergence_cap=30", "model.output_scale=5.0"]
+    per_value = {"rclvf": rclvf, "avoid_forever": ["value_settings.horizon=5"]}
+    train_runs(PROBLEM, runs, problem.value_names(), common, per_value=per_value)
+neural_values = load_neural_values(problem, runs)
+
+# %% [markdown]
+# ## 3. Each network against the grid
+#
+# Level 0 for the reach tubes and the avoid set; for the R-CLVF the `I_M` level of the grid (the
+# largest sublevel set clear of the obstacle). *False safe* is the share of nodes the network
+# calls good and the grid does not.
+
+# %%
+levels = {"rclvf": compute_im_level(problem, grid_values["rclvf"])}
+metrics = {}
+for name, net in neural_values.items():
+    grid_vf = grid_values[name]
+    times = slice_times(grid_vf.horizon, 3)
+    reference = reference_from_value_function(grid_vf, problem.grid, times, level=levels.get(name, 0.0), name=name)
+    report = compare_on_reference(net, reference)
+    metrics[name] = report.summary()
+    neural = torch.stack(
+        [torch.as_tensor(net.value(problem.grid.states().reshape(-1, 3), t)).reshape(problem.grid.shape)
+         for t in reference.times]
+    )
+    save_figure(verification_figure(reference, neural, f"{PROBLEM}: {name}"), FIGURES / f"dubins_{name}.png")
+print(json.dumps(metrics, indent=1))
+
+# %% [markdown]
+# ## 4. RAS sets: neural ACSs certified by the grid, against the grid-only set
+
+# %%
+base = problem.candidate_grid()
+candidates = Grid(base.lo, base.hi, CANDIDATE_SHAPE, base.periodic_dims)
+states = candidates.states().reshape(-1, 3)
+settings = PropagationSettings(stabilize_budget=10.0 if QUICK else 30.0)
+out = certified_run(problem, neural_values, grid_values, states, settings)
+print(json.dumps(out.report.to_json(), indent=1))
+
+fig, ax = plt.subplots(figsize=(5.5, 5))
+plot_ras_overlap(candidates, out.grid_result.accepted, out.result.accepted, ax=ax)
+draw_problem_sets(problem, ax)
+ax.set_title(f"{PROBLEM}: certified neural RAS set vs grid (IoU {out.report.iou:.3f})")
+save_figure(fig, FIGURES / "dubins_ras.png")
+print("figures in", FIGURES)
