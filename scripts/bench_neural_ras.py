@@ -1,0 +1,188 @@
+"""Neural RAS sets against grid-only ones: IoU, grid-check removals, robustness, propagation time.
+
+    python scripts/bench_neural_ras.py --runs outputs/bench_runs --problems paper_di1
+    python scripts/bench_neural_ras.py --runs outputs/bench_runs --train          # train what is missing
+
+For each problem: grid values (solved on ``--grid-shape`` or loaded from ``--grid-dir/<problem>``),
+trained networks from ``<runs>/<problem>/<value>/`` (``--train`` trains the missing ones with the
+shipped experiment configs where there are some), then on the candidate grid (401 x 401 for the
+double integrators, 71 x 71 x 51 for Dubins, or ``--candidates``):
+
+* Algorithm 1 with the grid ACSs (the grid-only RAS set) and with the neural ACSs alone, timed;
+* the certified run (neural ACSs + grid cross-check, :func:`neural_ras.certification.certify`):
+  its IoU with the grid-only set, the states the neural ACSs accept that the grid check removes;
+* the robustness re-runs (:func:`neural_ras.robustness.check_robustness`) of the certified states.
+
+Goals: no certified state fails the robustness re-runs; IoU >= 0.95 on DI problem 1; neural
+propagation within 10x the grid ACS time. Problems without trained runs are reported as not
+measured. Prints a table and writes ``--out`` (JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from neural_ras.certification import CertificationSettings, certify
+from neural_ras.grid.grid import Grid
+from neural_ras.grid.solver import SolverSettings, compute_problem_values
+from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.io import write_json_atomic
+from neural_ras.neural_ras_run import experiment_name, load_neural_values, train_runs
+from neural_ras.problem import Problem, load_problem
+from neural_ras.propagation import PropagationSettings, propagate
+from neural_ras.robustness import check_robustness
+from neural_ras.run_verification import RunInputError
+
+CANDIDATES = {"paper_dubins": (71, 71, 51)}
+DEFAULT_CANDIDATES = (401, 401)
+# Values without a shipped experiment config: converged kinds need a training horizon (and a cap).
+PER_VALUE = {
+    "avoid_forever": ["value_settings.horizon=5.0"],
+    "rclvf": ["value_settings.horizon=20.0", "value_settings.divergence_cap=30.0", "model.output_scale=5.0"],
+}
+
+
+def grid_values_for(problem: Problem, grid_dir: Path | None, accuracy: str) -> dict[str, GridValueFunction]:
+    """Load ``<grid_dir>/<name>.npz`` when all exist, else solve on the problem grid."""
+    if grid_dir is not None and all((grid_dir / f"{n}.npz").is_file() for n in problem.value_names()):
+        return {n: GridValueFunction.load(grid_dir / f"{n}.npz") for n in problem.value_names()}
+    return compute_problem_values(problem, SolverSettings(accuracy=accuracy))
+
+
+def neural_values_for(problem: Problem, runs: Path, train: bool, train_overrides: list[str]):
+    """The trained networks, training the missing values first when ``train``; None when absent."""
+    folder = runs / problem.name
+    missing = [n for n in problem.value_names() if not (folder / n / "checkpoints").is_dir()]
+    if missing and not train:
+        return None, f"no trained runs for {missing} in {folder} (pass --train)"
+    if missing:
+        start = time.perf_counter()
+        coarse = f"validation.grid_shape=[{','.join(str(max(21, s // 4)) for s in problem.grid.shape)}]"
+        per_value = {
+            n: [] if experiment_name(problem.name, n) else [*PER_VALUE.get(n, []), coarse] for n in missing
+        }
+        train_runs(problem.name, folder, missing, ["trainer.enable_progress_bar=false", *train_overrides], per_value)
+        print(f"{problem.name}: trained {missing} in {time.perf_counter() - start:.0f} s")
+    try:
+        return load_neural_values(problem, folder), None
+    except RunInputError as err:
+        return None, str(err)
+
+
+def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
+    overrides = {"shape": args.grid_shape} if args.grid_shape and name != "paper_dubins" else None
+    problem = load_problem(name, overrides)
+    neural, why = neural_values_for(problem, Path(args.runs), args.train, args.train_override)
+    if neural is None:
+        return {"problem": name, "measured": False, "reason": why}
+    grid_dir = Path(args.grid_dir) / name if args.grid_dir else None
+    start = time.perf_counter()
+    grid_values = grid_values_for(problem, grid_dir, args.accuracy)
+    grid_seconds = time.perf_counter() - start
+    base = problem.candidate_grid()
+    shape = tuple(args.candidates) if args.candidates else CANDIDATES.get(name, DEFAULT_CANDIDATES)
+    candidates = Grid(base.lo, base.hi, shape, base.periodic_dims)
+    states = candidates.states().reshape(-1, problem.dynamics.state_dim)
+    settings = PropagationSettings(num_threads=args.threads)
+    grid_run = propagate(problem, grid_values, states, settings)
+    neural_run = propagate(problem, neural, states, settings)
+    start = time.perf_counter()
+    out = certify(problem, neural, grid_values, states, settings, CertificationSettings(), grid_run, neural_run)
+    certify_seconds = time.perf_counter() - start
+    robust = check_robustness(problem, neural, states[out.result.accepted], settings, range(args.seeds))
+    report = out.report
+    return {
+        "problem": name,
+        "measured": True,
+        "grid_shape": list(problem.grid.shape),
+        "candidate_shape": list(shape),
+        "candidates": report.candidates,
+        "grid_accepted": report.grid_only_accepted,
+        "neural_accepted": report.neural_accepted,
+        "certified": report.certified,
+        "grid_removed": report.grid_removed,
+        "grid_removed_reasons": report.grid_removed_reasons,
+        "iou": report.iou,
+        "only_certified": report.only_certified,
+        "only_grid": report.only_grid,
+        "robustness_failed": robust.to_json()["failed_in_any_run"],
+        "robustness_runs": len(robust.runs),
+        "grid_values_seconds": grid_seconds,
+        "grid_acs_seconds": grid_run.wall_time,
+        "neural_acs_seconds": neural_run.wall_time,
+        "time_ratio": neural_run.wall_time / grid_run.wall_time if grid_run.wall_time > 0 else None,
+        "certified_run_seconds": certify_seconds,
+        "iterations": {"grid": grid_run.iterations, "neural": neural_run.iterations},
+        "certification": report.to_json(),
+    }
+
+
+def goals(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    measured = [r for r in rows if r["measured"]]
+    di1 = next((r for r in measured if r["problem"] == "paper_di1"), None)
+    return {
+        "no_certified_state_fails_robustness": all(r["robustness_failed"] == 0 for r in measured) if measured else None,
+        "di1_iou_at_least_0.95": None if di1 is None else bool(di1["grid_accepted"] and di1["iou"] >= 0.95),
+        "neural_within_10x_grid_time": all(r["time_ratio"] is not None and r["time_ratio"] <= 10 for r in measured)
+        if measured else None,
+    }
+
+
+def print_table(rows: list[dict[str, Any]]) -> None:
+    head = (f"{'problem':<14}{'cand.':>8}{'grid':>8}{'neural':>8}{'cert.':>8}{'removed':>9}{'IoU':>7}"
+            f"{'rob.fail':>9}{'t_grid':>9}{'t_neural':>10}{'ratio':>7}")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        if not r["measured"]:
+            print(f"{r['problem']:<14}not measured: {r['reason']}")
+            continue
+        print(f"{r['problem']:<14}{r['candidates']:>8}{r['grid_accepted']:>8}{r['neural_accepted']:>8}"
+              f"{r['certified']:>8}{r['grid_removed']:>9}{r['iou']:>7.3f}{r['robustness_failed']:>9}"
+              f"{r['grid_acs_seconds']:>8.1f}s{r['neural_acs_seconds']:>9.1f}s{r['time_ratio']:>7.2f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--problems", nargs="+", default=["paper_di1", "paper_di2", "paper_di3", "paper_dubins"])
+    parser.add_argument("--runs", default="outputs/bench_runs", help="<runs>/<problem>/<value>/ training runs")
+    parser.add_argument("--train", action="store_true", help="train the missing values first")
+    parser.add_argument("--train-override", nargs="*", default=[], help="Hydra overrides for the training")
+    parser.add_argument("--grid-dir", default=None, help="<grid-dir>/<problem>/<value>.npz from neural-ras-grid")
+    parser.add_argument("--grid-shape", nargs="+", type=int, default=None, help="solver grid of the DI problems")
+    parser.add_argument("--accuracy", default="high", help="solver preset when solving")
+    parser.add_argument("--candidates", nargs="+", type=int, default=None, help="candidate grid shape")
+    parser.add_argument("--seeds", type=int, default=2, help="robustness re-runs per disturbance policy")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads for the propagation")
+    parser.add_argument("--out", default="bench_results/neural_ras.json")
+    args = parser.parse_args()
+    rows = []
+    for name in args.problems:
+        rows.append(bench_problem(args, name))
+        print_table(rows[-1:])
+    print()
+    print_table(rows)
+    result = {
+        "benchmark": "neural_ras",
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "machine": {"platform": platform.platform(), "cpu_threads": torch.get_num_threads(),
+                    "cuda": torch.cuda.is_available()},
+        "args": vars(args),
+        "rows": rows,
+        "goals": goals(rows),
+    }
+    print(json.dumps(result["goals"]))
+    write_json_atomic(args.out, result)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
