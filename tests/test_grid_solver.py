@@ -13,6 +13,8 @@ from torch import Tensor
 from neural_ras.dynamics import Cart1D, ControlAffineDynamics, SingleIntegrator
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.solver import (
+    MIN_CHECK_STEPS,
+    MIN_CHECK_TIME,
     SolverSettings,
     compute_problem_values,
     solve_avoid,
@@ -64,14 +66,24 @@ def test_cart_avoid_matches_the_closed_form():
     assert bool((vf.values >= (Z - 1.0) - 1e-12).all())  # V_a >= c by construction
 
 
+def _cart_rclvf_exact(z: Tensor, gamma: float, a: float) -> Tensor:
+    """DESIGN.md section 7 with ``h = z - a``: ``V = h`` for ``z <= z* = (1 + gamma a) / (1 + gamma)``,
+    ``K (1 - z)^-gamma`` with ``K = (z* - a) (1 - z*)^gamma`` beyond (``a = 0``: the section's ``K``)."""
+    z_star = (1 + gamma * a) / (1 + gamma)
+    k = (z_star - a) * (1 - z_star) ** gamma
+    return torch.where(z_star >= z, z - a, k * (1 - z).clamp(min=1e-12) ** (-gamma))
+
+
 @pytest.mark.parametrize("gamma", [0.5, 0.2])
 def test_cart_rclvf_matches_the_closed_form(gamma):
     settings = SolverSettings(compile=False, convergence_tol=1e-3, divergence_cap=20.0)
     vf = solve_rclvf(CART, CART_GRID, Z, gamma, 0.05, settings, offset=0.0)
     meta = vf.meta
     assert meta["converged"] and meta["a"] == 0.0 and meta["gamma"] == gamma and meta["divergence_cap"] == 20.0
+    assert meta["a_raw"] is None and meta["offset_margin"] is None  # a given: used exactly
     k = (gamma / (1 + gamma)) ** gamma / (1 + gamma)
     exact = torch.where(1 / (1 + gamma) >= Z, Z, k * (1 - Z).clamp(min=1e-12) ** (-gamma))
+    assert torch.allclose(exact, _cart_rclvf_exact(Z, gamma, 0.0))
     mask = _away(Z, [0.0, 1 / (1 + gamma)], 0.1) & (Z < 0.8)
     assert float((vf.values[0] - exact).abs()[mask].max()) < 1.5e-3
     outside = vf.values[0] >= 20.0
@@ -79,13 +91,50 @@ def test_cart_rclvf_matches_the_closed_form(gamma):
     assert bool(outside[Z >= 1.15].all()) and not bool(outside[Z < 0.95].any())  # D_gamma = {|x| < 1}
 
 
+def test_cart_rclvf_with_the_computed_offset_matches_the_closed_form():
+    """The offset pass (gamma = 0, capped like the R-CLVF: the values beyond ``|x| = 1`` run away) finds
+    ``a_raw ~ 0``; the R-CLVF of ``h = z - a`` with ``a = a_raw + 2 dx`` matches its closed form."""
+    gamma = 0.5
+    settings = SolverSettings(compile=False, convergence_tol=1e-3, divergence_cap=20.0)
+    vf = solve_rclvf(CART, CART_GRID, Z, gamma, 0.05, settings)
+    meta, dx = vf.meta, CART_GRID.spacings[0]
+    assert meta["offset_pass"]["computed"] and meta["offset_pass"]["converged"] and meta["converged"]
+    assert 0.0 <= meta["a_raw"] < dx  # exactly 0 in the continuum; O(dx) from dissipation
+    assert meta["offset_margin"] == pytest.approx(2 * dx) and meta["a"] == pytest.approx(meta["a_raw"] + 2 * dx)
+    exact = _cart_rclvf_exact(Z, gamma, meta["a"])
+    mask = _away(Z, [0.0, (1 + gamma * meta["a"]) / (1 + gamma)], 0.1) & (Z < 0.8)
+    assert float((vf.values[0] - exact).abs()[mask].max()) < 1.5e-3
+    outside = vf.values[0] >= 20.0
+    assert bool(outside[Z >= 1.15].all()) and not bool(outside[Z < 0.95].any())
+
+
 def test_rclvf_offset_of_a_stabilizable_poi_is_about_zero():
     grid = Grid((-2.0,), (2.0,), (81,))
     z = grid.axis(0).abs()
-    settings = SolverSettings(compile=False, convergence_tol=1e-3, divergence_cap=10.0, dissipation="local")
+    settings = SolverSettings(
+        compile=False, convergence_tol=1e-3, divergence_cap=10.0, dissipation="local", offset_margin=0.01
+    )
     vf = solve_rclvf(CART, grid, z, 0.5, 0.05, settings)
     assert vf.meta["offset_pass"]["computed"] and vf.meta["offset_pass"]["converged"]
-    assert 0.0 <= vf.meta["a"] < grid.spacings[0]  # exactly 0 in the continuum; O(dx) from dissipation
+    assert 0.0 <= vf.meta["a_raw"] < grid.spacings[0]
+    assert vf.meta["offset_margin"] == 0.01 and vf.meta["a"] == pytest.approx(vf.meta["a_raw"] + 0.01)
+
+
+def test_di3_rclvf_with_the_computed_offset_converges_on_a_region_around_the_poi():
+    """Problem 3's POI is not an equilibrium (``a > 0``). With ``a`` exactly ``min V_0`` the invariant set
+    in ``{||x|| <= a}`` is marginal (on 101^2 dissipation pushes every value to the cap); with the default
+    two-cell allowance the R-CLVF converges, finite on a ball around the POI, with the POI in the SRCIS."""
+    problem = load_problem("paper_di3", {"shape": [61, 61]})
+    states = problem.grid.states(dtype=torch.float64)
+    dist = problem.poi_distance(states)
+    settings = SolverSettings(accuracy="medium", compile=False, max_horizon=40.0)
+    vf = solve_rclvf(problem.dynamics, problem.grid, dist, problem.gamma, problem.frame_dt, settings)
+    meta, dx = vf.meta, max(problem.grid.spacings)
+    assert meta["offset_pass"]["converged"] and meta["converged"]
+    assert 0.15 < meta["a_raw"] < 0.4 and meta["a"] == pytest.approx(meta["a_raw"] + 2 * dx)
+    finite = vf.values[0] < settings.divergence_cap
+    assert bool(finite[dist <= 1.0].all())
+    assert vf.value(torch.zeros(1, 2, dtype=torch.float64), 0.0).item() <= 0.0
 
 
 # ---- single integrator: closed form and convergence orders ----------------------------------
@@ -185,7 +234,7 @@ def test_avoid_forever_reports_convergence():
     x = grid.axis(0)
     vf = solve_avoid_forever(dyn, grid, 0.5 - x.abs(), 0.1, EAGER)
     interval = vf.meta["check_interval"]
-    assert interval == pytest.approx(20 * 0.75 * 0.05)  # MIN_CHECK_STEPS CFL steps, more than frame_dt
+    assert interval == pytest.approx(max(MIN_CHECK_STEPS * 0.75 * 0.05, MIN_CHECK_TIME))  # more than frame_dt
     assert vf.meta["converged"] is True and vf.meta["converged_at"] == pytest.approx(interval)
     assert vf.horizon == math.inf and vf.values.shape == (1, 81)
     diverging = solve_avoid_forever(CART, CART_GRID, Z - 1.0, 0.1, SolverSettings(compile=False, max_horizon=0.5))
@@ -243,6 +292,8 @@ def test_settings_presets_overrides_and_validation():
         ({"compile": "maybe"}, "compile must be True, False or 'auto'"),
         ({"convergence_tol": 0.0}, "convergence_tol must be a finite number > 0"),
         ({"max_horizon": "10"}, "max_horizon must be a number"),
+        ({"offset_margin": -0.1}, "offset_margin must be a finite number >= 0 or None"),
+        ({"offset_margin": "0.1"}, "offset_margin must be a number"),
         ({"device": "gpu0"}, "bad device 'gpu0'"),
         ({"tolerance": 1e-3}, r"unknown keys \['tolerance'\]"),
     ]

@@ -11,11 +11,13 @@ TVD Runge-Kutta steps limited by the CFL number. After every full step:
 * ``reach_avoid``: the paper's HJI-VI (eq. HJIPDE), ``V <- max(c, min(r, V))`` from ``max(r, c)``;
 * ``rclvf``: ``V_tau = H + gamma V``, ``V <- max(V, h)`` from ``V = h`` with ``h = ||x - p|| - a``, run
   until converged; values reaching ``divergence_cap`` are frozen there and count as outside ``D_gamma``.
-  ``a`` is the minimum of the ``gamma = 0`` value of ``l = ||x - p||`` (0 for a stabilizable POI).
+  ``a`` is the minimum of the ``gamma = 0`` value of ``l = ||x - p||`` (0 for a stabilizable POI) plus
+  a numerical allowance ``offset_margin`` (:func:`solve_rclvf`).
 
-A run is *converged* once the sup-norm change of the (non-frozen) values over one check interval
-(``frame_dt``, at least ``MIN_CHECK_STEPS`` CFL steps), divided by that interval, falls below
-``convergence_tol``; ``converged_at`` is the time-to-go reached then.
+A run is *converged* once the sup-norm change of the (non-frozen) values (for the offset pass: of their
+minimum) over one check interval (``frame_dt``, at least ``MIN_CHECK_STEPS`` CFL steps and
+``MIN_CHECK_TIME``), divided by that interval, falls below ``convergence_tol``; ``converged_at`` is the
+time-to-go reached then.
 
 The per-stage work (all dimensions' upwind derivatives, the LF Hamiltonian and the RK stage
 combination) is one function, compiled with ``torch.compile`` when asked (falling back to eager
@@ -55,6 +57,10 @@ ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
 DTYPES: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
 MIN_CHECK_STEPS = 20
 """Converged kinds compare values at least this many CFL steps apart."""
+MIN_CHECK_TIME = 1.0
+"""... and at least this much time-to-go apart: ENO/WENO stencil switching leaves a bounded chatter
+(about ``1e-5`` on the double integrators) that over 20 CFL steps alone reads as a rate above the default
+tolerance, so that a converged R-CLVF ran on to ``max_horizon``."""
 AUTO_COMPILE_MIN_NODES = 20_000
 """``compile="auto"`` compiles grids with at least this many nodes (smaller ones run faster eager)."""
 
@@ -75,6 +81,9 @@ class SolverSettings:
         convergence_tol: sup-norm change per unit time below which converged kinds stop.
         max_horizon: the longest time-to-go a converged kind may run.
         divergence_cap: R-CLVF values reaching it are frozen there (outside ``D_gamma``).
+        offset_margin: the numerical allowance added to a computed R-CLVF offset, ``a = min V_0 +
+            offset_margin`` (see :func:`solve_rclvf`); None uses ``OFFSET_MARGIN_CELLS`` times the grid
+            resolution of ``l``. Not used when the offset is given.
     """
 
     accuracy: str = "very_high"
@@ -88,6 +97,7 @@ class SolverSettings:
     convergence_tol: float = 1e-4
     max_horizon: float = 100.0
     divergence_cap: float = 100.0
+    offset_margin: float | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.dtype, torch.dtype):
@@ -119,6 +129,11 @@ class SolverSettings:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        margin = self.offset_margin
+        if margin is not None and not (
+            isinstance(margin, (int, float)) and not isinstance(margin, bool) and margin >= 0 and math.isfinite(margin)
+        ):
+            raise ValueError(f"offset_margin must be a finite number >= 0 or None, got {margin!r}")
 
     @property
     def resolved_scheme(self) -> str:
@@ -153,7 +168,7 @@ class SolverSettings:
             raise ValueError(f"solver settings have unknown keys {unknown}; expected some of {sorted(known)}")
         if "dtype" in cfg and not isinstance(cfg["dtype"], str):
             raise ValueError(f"dtype must be given as a string {list(DTYPES)}, got {cfg['dtype']!r}")
-        for key in ("cfl", "convergence_tol", "max_horizon", "divergence_cap"):
+        for key in ("cfl", "convergence_tol", "max_horizon", "divergence_cap", "offset_margin"):
             if key in cfg and isinstance(cfg[key], str):
                 raise ValueError(f"{key} must be a number, got the string {cfg[key]!r}")
         return cls(**cfg)
@@ -353,6 +368,27 @@ class _Converged:
     check_interval: float
 
 
+ChangeMeasure = Callable[[Tensor, Tensor, Tensor | None], float]
+"""``measure(new, old, frozen)``: how much a converged run's result moved over one check interval."""
+
+
+def sup_change(new: Tensor, old: Tensor, frozen: Tensor | None) -> float:
+    """Sup-norm change over the nodes that are not frozen (all nodes when ``frozen`` is None)."""
+    change = (new - old).abs()
+    if frozen is not None:
+        change = change.masked_fill(frozen, 0.0)
+    return float(change.max())
+
+
+def min_change(new: Tensor, old: Tensor, frozen: Tensor | None) -> float:
+    """Change of the minimum over the nodes that are not frozen (the R-CLVF offset pass's result)."""
+    if frozen is None or not bool(frozen.any()):
+        return abs(float(new.min()) - float(old.min()))
+    if bool(frozen.all()):
+        return 0.0
+    return abs(float(new[~frozen].min()) - float(old[~frozen].min()))
+
+
 def _run_converged(
     dynamics: ControlAffineDynamics,
     grid: Grid,
@@ -364,14 +400,17 @@ def _run_converged(
     progress: bool,
     gamma: float = 0.0,
     freezer: _Freezer | None = None,
+    measure: ChangeMeasure = sup_change,
 ) -> _Converged:
-    """Integrate until the change per unit time over a check interval is below the tolerance.
+    """Integrate until ``measure`` of the change over a check interval, divided by the interval, is
+    below the tolerance (frozen nodes never count).
 
-    The interval is ``check_dt`` but at least ``MIN_CHECK_STEPS`` CFL steps: a bounded step-to-step
-    chatter (ENO stencil switching at inflow edges) must not read as a large rate of change.
+    The interval is ``check_dt`` but at least ``MIN_CHECK_STEPS`` CFL steps and ``MIN_CHECK_TIME``: a
+    bounded step-to-step chatter (ENO stencil switching at inflow edges) must not read as a large rate
+    of change.
     """
     integ = _integrator(dynamics, grid, settings, "lower", initial, (floor,), gamma)
-    check_dt = max(check_dt, MIN_CHECK_STEPS * integ.max_dt)
+    check_dt = max(check_dt, MIN_CHECK_STEPS * integ.max_dt, MIN_CHECK_TIME)
     values = initial
     tau = 0.0
     steps = 0
@@ -383,14 +422,13 @@ def _run_converged(
         new, n = advance(integ.step, values, interval, integ.max_dt, (floor,), freezer)
         steps += n
         tau += interval
-        change = (new - values).abs()
         if freezer is not None:
             frozen = freezer.frozen
-            change = change.masked_fill(frozen, 0.0)
+        change = measure(new, values, frozen)
         values = new
         if bar is not None:
             bar.update(interval)
-        if float(change.max()) / interval < settings.convergence_tol:
+        if change / interval < settings.convergence_tol:
             converged = True
             break
     if bar is not None:
@@ -546,6 +584,17 @@ class _Freezer:
         return values.masked_fill(self.frozen, self.cap)
 
 
+OFFSET_MARGIN_CELLS = 2.0
+"""Default R-CLVF offset allowance, in grid cells of ``l`` (see :func:`solve_rclvf`)."""
+
+
+def field_resolution(values: Tensor) -> float:
+    """The largest change of a field between neighbouring nodes along any grid dimension: for
+    ``l = ||x - p||`` over ``norm_dims`` this is the largest spacing among those dimensions."""
+    steps = [float(torch.diff(values, dim=d).abs().max()) for d in range(values.ndim) if values.shape[d] > 1]
+    return max(steps, default=0.0)
+
+
 def solve_rclvf(
     dynamics: ControlAffineDynamics,
     grid: Grid,
@@ -559,14 +608,31 @@ def solve_rclvf(
 ) -> GridValueFunction:
     """The R-CLVF ``V_gamma`` of ``h = l - a`` with ``l = ||x - p||`` (over the chosen dims).
 
+    ``offset=None`` computes ``a`` in two parts:
+
+    * ``a_raw = min V_0``, the minimum over the grid of the ``gamma = 0`` value of ``l`` (0 for a
+      stabilizable POI). That pass freezes nodes at ``divergence_cap`` like the R-CLVF pass (outside
+      ``|x| > 1`` the cart runs away and its values grow without bound) and is *converged* once the
+      minimum over the unfrozen nodes stops moving (:func:`min_change`): elsewhere the ``gamma = 0``
+      values may creep on for a long time (nodes approaching the cap from below, extrapolated edges)
+      without changing ``a``.
+    * ``a = a_raw + offset_margin`` (``settings.offset_margin``; default ``OFFSET_MARGIN_CELLS = 2``
+      grid cells of ``l``, see :func:`field_resolution`). With ``a`` exactly ``min V_0`` the robust
+      invariant set inside ``{l <= a}`` is marginal: numerical dissipation lifts the values there above
+      ``h`` by ``O(dx)``, after which ``+gamma V`` makes them grow until the cap, so ``D_gamma`` comes
+      out empty (DI problem 3) or the run never converges (DI problems 1 and 2 with ``a = 0``). Two
+      cells of allowance covers that ``O(dx)`` lift on the paper's double integrators and the cart
+      and vanishes with the grid spacing.
+
     Args:
         distance_values: ``l`` on the grid ``(*shape)``.
         gamma: the decay rate ``> 0``.
-        offset: ``a``; None computes it as ``min`` over the grid of the converged ``gamma = 0`` value of ``l``.
+        offset: ``a`` exactly (no margin added); None computes it as above.
 
     Returns:
         One frame at ``t = 0``; values at ``settings.divergence_cap`` are outside ``D_gamma``. ``meta``
-        holds ``gamma``, ``a``, ``divergence_cap``, ``outside_count`` and ``offset_pass`` (how ``a`` was found).
+        holds ``gamma``, ``a``, ``a_raw`` and ``offset_margin`` (None when ``offset`` was given),
+        ``divergence_cap``, ``outside_count`` and ``offset_pass`` (how ``a`` was found).
     """
     _check_times(None, frame_dt)
     _check_inputs(grid, dynamics, {"distance_values": distance_values})
@@ -577,13 +643,35 @@ def solve_rclvf(
     start = time.perf_counter()
     dist = _as_field(distance_values, settings)
     cap = float(settings.divergence_cap)
+    a_raw: float | None = None
+    margin: float | None = None
     if offset is None:
         first_freezer = _Freezer(dist, cap)
         first = _run_converged(
-            dynamics, grid, dist, dist, frame_dt, settings, "rclvf_offset", progress, freezer=first_freezer
+            dynamics,
+            grid,
+            dist,
+            dist,
+            frame_dt,
+            settings,
+            "rclvf_offset",
+            progress,
+            freezer=first_freezer,
+            measure=min_change,
         )
-        a = max(float(first.values.min()), 0.0)
-        offset_pass = {"computed": True, "converged": first.converged, "converged_at": first.converged_at}
+        unfrozen = first.values[~first_freezer.frozen]
+        a_raw = max(float(unfrozen.min()) if unfrozen.numel() else cap, 0.0)
+        margin = settings.offset_margin
+        if margin is None:
+            margin = OFFSET_MARGIN_CELLS * field_resolution(dist)
+        a = a_raw + float(margin)
+        offset_pass = {
+            "computed": True,
+            "converged": first.converged,
+            "converged_at": first.converged_at,
+            "outside_count": int(first_freezer.frozen.sum()),
+            "seconds": time.perf_counter() - start,
+        }
     else:
         a = float(offset)
         offset_pass = {"computed": False}
@@ -594,6 +682,8 @@ def solve_rclvf(
     extra = {
         "gamma": float(gamma),
         "a": a,
+        "a_raw": a_raw,
+        "offset_margin": margin,
         "divergence_cap": cap,
         "outside_count": outside,
         "offset_pass": offset_pass,
