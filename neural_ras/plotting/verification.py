@@ -86,3 +86,33 @@ def verification_figure(reference: GridReference, neural: Tensor, title: str) ->
     fig.suptitle(f"{title} (level {reference.level:.3g})")
     fig.tight_layout()
     return fig
+
+
+def plot_ras_overlap(candidates: Grid, grid_accepted: Tensor, certified: Tensor, ax: Axes | None = None) -> Axes:
+    """The certified (neural + grid check) RAS set against the grid-only one on the candidate grid.
+
+    ``grid_accepted``, ``certified``: ``(N,)`` bool masks in ``candidates.states()`` order. Colours:
+    green both, orange grid only, blue certified only. 3-D candidates are projected onto the first
+    two dims (a cell is coloured when *some* heading is accepted). Returns the axes.
+    """
+    from matplotlib.colors import ListedColormap
+
+    if candidates.ndim not in (2, 3):
+        raise ValueError(f"plot_ras_overlap draws 2-D or 3-D candidate grids, got {candidates.ndim}-D")
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5, 4.5))
+    g = grid_accepted.bool().cpu().reshape(candidates.shape)
+    c = certified.bool().cpu().reshape(candidates.shape)
+    if candidates.ndim == 3:
+        g, c = g.any(-1), c.any(-1)
+    category = np.where((g & c).numpy(), 3, np.where(g.numpy(), 1, np.where(c.numpy(), 2, 0))).astype(float)
+    colors = ListedColormap(["white", "tab:orange", "tab:blue", "tab:green"])
+    x, y = (candidates.axis(d).numpy() for d in (0, 1))
+    ax.pcolormesh(x, y, category.T, cmap=colors, vmin=-0.5, vmax=3.5, shading="auto")
+    for color, label in (("tab:green", "both"), ("tab:orange", "grid only"), ("tab:blue", "certified only")):
+        ax.plot([], [], "s", color=color, label=label)
+    ax.legend(loc="lower left", fontsize=8)
+    ax.set_xlabel("x1")
+    ax.set_ylabel("x2")
+    ax.set_aspect("equal")
+    return ax
