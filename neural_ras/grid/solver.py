@@ -665,6 +665,13 @@ def solve_rclvf(
         if margin is None:
             margin = OFFSET_MARGIN_CELLS * field_resolution(dist)
         a = a_raw + float(margin)
+        if not first.converged:
+            warnings.warn(
+                f"R-CLVF offset pass (gamma = 0) did not converge within max_horizon {settings.max_horizon}: "
+                f"a_raw = {a_raw:.4g} is the minimum reached (numerical dissipation on closed orbits, e.g. the "
+                "Dubins car on a coarse grid, keeps lifting it); consider a finer grid or problem.rclvf_offset",
+                stacklevel=2,
+            )
         offset_pass = {
             "computed": True,
             "converged": first.converged,
@@ -679,6 +686,12 @@ def solve_rclvf(
     freezer = _Freezer(h, cap)
     run = _run_converged(dynamics, grid, h, h, frame_dt, settings, "rclvf", progress, gamma, freezer)
     outside = int(freezer.frozen.sum())
+    if outside == h.numel():
+        warnings.warn(
+            f"R-CLVF: every node reached divergence_cap {cap} (D_gamma empty on this grid with a = {a:.4g}); "
+            "the grid may be too coarse to hold a robust invariant set in {l <= a}: refine it or raise the offset",
+            stacklevel=2,
+        )
     extra = {
         "gamma": float(gamma),
         "a": a,
