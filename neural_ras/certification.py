@@ -104,6 +104,26 @@ def confirmed(
     return (values <= level + grid_tolerance(value_function, states, t, settings)).to(states.device)
 
 
+def _unconfirmed_in_windows(
+    values: Mapping[str, GridValueFunction],
+    prefix: str,
+    window_steps: Sequence[int],
+    window_times: Sequence[float],
+    stepper: RASStepper,
+    states: Tensor,
+    step: int,
+    settings: CertificationSettings,
+) -> Tensor:
+    """``(N,)`` bool: states where some window ``i`` holding ``step`` (its deadline included) has the grid's
+    ``<prefix>_i`` value, read at ``s - t_i``, not confirmed ``<= 0``."""
+    bad = torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
+    s = step * stepper.delta
+    for i in range(1, len(window_steps)):
+        if window_steps[i - 1] <= step <= window_steps[i]:
+            bad |= ~confirmed(values[f"{prefix}_{i}"], states, s - window_times[i], 0.0, settings)
+    return bad
+
+
 class GridReachCheck:
     """``V_{r,i}(x(s), s - t_{r,i}) <= tol`` for every target ``i`` whose window (deadline included) holds ``s``."""
 
@@ -115,13 +135,9 @@ class GridReachCheck:
 
     def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
         """``(N,)`` bool: the states the grid does not confirm at step ``step``."""
-        bad = torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
-        s = step * stepper.delta
-        for i in range(1, len(stepper.reach_steps)):
-            if stepper.reach_steps[i - 1] <= step <= stepper.reach_steps[i]:
-                t = s - stepper.problem.reach_times[i]
-                bad |= ~confirmed(self.values[f"reach_{i}"], states, t, 0.0, self.settings)
-        return bad
+        return _unconfirmed_in_windows(
+            self.values, "reach", stepper.reach_steps, stepper.problem.reach_times, stepper, states, step, self.settings
+        )
 
 
 class GridAvoidCheck:
@@ -135,12 +151,9 @@ class GridAvoidCheck:
 
     def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
         """``(N,)`` bool: the states the grid does not confirm at step ``step``."""
-        bad = torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
-        s = step * stepper.delta
-        for j in range(1, len(stepper.avoid_steps)):
-            if stepper.avoid_steps[j - 1] <= step <= stepper.avoid_steps[j]:
-                t = s - stepper.problem.avoid_times[j]
-                bad |= ~confirmed(self.values[f"avoid_{j}"], states, t, 0.0, self.settings)
+        bad = _unconfirmed_in_windows(
+            self.values, "avoid", stepper.avoid_steps, stepper.problem.avoid_times, stepper, states, step, self.settings
+        )
         if stepper.problem.forever_obstacle is not None:
             bad |= ~confirmed(self.values["avoid_forever"], states, 0.0, 0.0, self.settings)
         return bad
