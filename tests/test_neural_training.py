@@ -26,13 +26,7 @@ CART_CFG = {
 }
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small networks train fastest on one intra-op thread (and do not fight other processes for cores)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class _Losses(Callback):

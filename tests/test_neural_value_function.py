@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from hydra import compose, initialize_config_dir
+from train_configs import compose_train
 
 from neural_ras.cli.train import train
 from neural_ras.neural import NeuralValueFunction, load_value_function
-from neural_ras.problem import config_dir
 from neural_ras.value import ValueFunction
 
 TINY = [
@@ -29,26 +28,15 @@ TINY = [
 ]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small networks train fastest on one intra-op thread (and do not fight other processes for cores)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-def _compose(overrides: list[str]):
-    with initialize_config_dir(str(config_dir()), version_base="1.3"):
-        return compose("train", overrides=overrides)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
 def run_dirs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
-    reach = train(_compose(["problem=paper_di1", "value=reach_1", f"output_dir={root / 'reach'}", *TINY]))[0]
+    reach = train(compose_train(["problem=paper_di1", "value=reach_1", f"output_dir={root / 'reach'}", *TINY]))[0]
     dubins = train(
-        _compose(
+        compose_train(
             ["problem=paper_dubins", "value=rclvf", "value_settings.horizon=2", "value_settings.rclvf_offset=0.8",
              f"output_dir={root / 'dubins'}", *TINY]
         )

@@ -11,9 +11,9 @@ from pathlib import Path
 import hydra
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from lightning.pytorch.callbacks import Callback
 from omegaconf import OmegaConf, open_dict
+from train_configs import compose_train
 
 from neural_ras.cli.train import DivergenceGuard, TrainingDiverged, train
 from neural_ras.neural.module import ValueFunctionModule
@@ -30,18 +30,7 @@ TINY = [
 EXPERIMENTS = sorted(p.stem for p in (config_dir() / "experiment").glob("*.yaml"))
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small networks train fastest on one intra-op thread (and do not fight other processes for cores)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-def _compose(overrides: list[str]):
-    with initialize_config_dir(str(config_dir()), version_base="1.3"):
-        return compose("train", overrides=overrides)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class StopAt(Callback):
@@ -62,7 +51,7 @@ def _losses(run_dir: Path) -> dict[int, float]:
 
 @pytest.mark.parametrize("name", EXPERIMENTS)
 def test_experiment_configs_compose_and_instantiate(name, tmp_path):
-    cfg = _compose([f"experiment={name}", f"output_dir={tmp_path}"])
+    cfg = compose_train([f"experiment={name}", f"output_dir={tmp_path}"])
     assert cfg.trainer.inference_mode is False
     settings = OmegaConf.to_container(cfg.value_settings, resolve=True)
     if cfg.value == "rclvf" and settings["rclvf_offset"] is None:
@@ -99,7 +88,7 @@ def test_experiment_configs_compose_and_instantiate(name, tmp_path):
     ],
 )
 def test_bad_configs_give_clear_errors(overrides, error, match, tmp_path):
-    cfg = _compose([*TINY, f"output_dir={tmp_path}", "logger={}", *overrides])
+    cfg = compose_train([*TINY, f"output_dir={tmp_path}", "logger={}", *overrides])
     with pytest.raises(error, match=match):
         train(cfg)
 
@@ -107,18 +96,18 @@ def test_bad_configs_give_clear_errors(overrides, error, match, tmp_path):
 def test_run_folder_and_exact_resume(tmp_path):
     common = [*TINY, "problem=cart1d", "value=reach_1", "logger=csv", "trainer.log_every_n_steps=1",
               "trainer.val_check_interval=4", "trainer.max_steps=10"]
-    full = train(_compose([*common, f"output_dir={tmp_path / 'full'}"]))[0]
+    full = train(compose_train([*common, f"output_dir={tmp_path / 'full'}"]))[0]
     assert {"config.yaml", "metrics.json", "checkpoints", "csv"} <= {p.name for p in full.run_dir.iterdir()}
     saved = OmegaConf.load(full.run_dir / "config.yaml")
     assert saved.value == "reach_1" and saved.problem.name == "cart1d"
 
-    cfg = _compose([*common, f"output_dir={tmp_path / 'part'}"])
+    cfg = compose_train([*common, f"output_dir={tmp_path / 'part'}"])
     with open_dict(cfg):
         cfg.callbacks.stop = {"_target_": "test_train_cli.StopAt", "step": 5}
     part = train(cfg)[0]
     assert part.steps == 5
     last = part.run_dir / "checkpoints" / "last.ckpt"
-    resumed = train(_compose([*common, f"output_dir={tmp_path / 'resumed'}", f"ckpt_path={last}"]))[0]
+    resumed = train(compose_train([*common, f"output_dir={tmp_path / 'resumed'}", f"ckpt_path={last}"]))[0]
     assert resumed.steps == 10
     a, b = _losses(full.run_dir), _losses(resumed.run_dir)
     later = sorted(s for s in b if s >= 5)
@@ -128,7 +117,7 @@ def test_run_folder_and_exact_resume(tmp_path):
 
 
 def test_value_all_trains_every_value(tmp_path):
-    results = train(_compose([*TINY, "problem=cart1d", "value=all", "value_settings.horizon=1",
+    results = train(compose_train([*TINY, "problem=cart1d", "value=all", "value_settings.horizon=1",
                               "value_settings.rclvf_offset=0", "trainer.max_steps=2", "logger={}",
                               f"output_dir={tmp_path}"]))
     assert [r.name for r in results] == ["reach_1", "rclvf"]
@@ -162,7 +151,7 @@ class PoisonAt(Callback):
 
 
 def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
-    cfg = _compose([*TINY, "problem=cart1d", "value=reach_1", "logger={}", "trainer.max_steps=40",
+    cfg = compose_train([*TINY, "problem=cart1d", "value=reach_1", "logger={}", "trainer.max_steps=40",
                     "trainer.val_check_interval=2", f"output_dir={tmp_path}"])
     with open_dict(cfg):
         cfg.callbacks.poison = {"_target_": "test_train_cli.PoisonAt", "step": 5}
