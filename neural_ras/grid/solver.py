@@ -590,7 +590,7 @@ OFFSET_MARGIN_CELLS = 2.0
 
 def field_resolution(values: Tensor) -> float:
     """The largest change of a field between neighbouring nodes along any grid dimension: for
-    ``l = ||x - p||`` over ``norm_dims`` this is the largest spacing among those dimensions."""
+    ``l = ||x - p||`` over ``norm_dims`` this is (at most, and nearly) the largest spacing among them."""
     steps = [float(torch.diff(values, dim=d).abs().max()) for d in range(values.ndim) if values.shape[d] > 1]
     return max(steps, default=0.0)
 
