@@ -13,11 +13,11 @@ the success rate over ``--seeds`` control seeds plus the ``value_optimal`` outco
 uniformly sampled CSSP run is random) and, for problem 1, the overlap with the classic reach-avoid
 set. Writes ``<out>/table.md``, ``<out>/results.json`` and one PNG per example.
 
-R-CLVF offsets ``a``: the cart uses ``a = 0`` (the paper's; the solver's gamma = 0 pass does not
-converge for the unstable cart), DI problems 1-2 use the solver's computed ``a`` (about 0.08-0.1
-from numerical diffusion; with ``a = 0`` the grid R-CLVF diverges everywhere), Dubins uses the
-paper's ``a = 0.8``, and DI problem 3 uses ``a = 0.3`` because the computed ``a`` (about 0.25)
-gives an R-CLVF that diverges on the whole grid (see the report).
+R-CLVF offsets ``a``: the cart uses ``a = 0`` (the paper's closed form), DI problems 1-2 the
+solver's computed ``a`` (``min V_0`` plus the solver's two-cell ``offset_margin``; with ``a = 0``
+the grid R-CLVF diverges everywhere), DI problem 3 ``a = 0.3`` (the solver now computes about
+0.32 on 101^2; 0.3 keeps runs comparable), and Dubins the paper's ``a = 0.8`` (the solver's
+gamma = 0 pass does not converge for the Dubins car on affordable grids, see the report).
 """
 
 from __future__ import annotations
