@@ -16,7 +16,21 @@ import torch
 from torch import Tensor
 
 
-class CartReach:
+class _ClosedForm:
+    """``value`` and ``gradients`` from one ``_parts(states, t) -> (V, dV/dx, dV/dt)``."""
+
+    def _parts(self, states: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
+        raise NotImplementedError
+
+    def value(self, states: Tensor, t: float) -> Tensor:
+        return self._parts(states, t)[0]
+
+    def gradients(self, states: Tensor, t: float) -> tuple[Tensor, Tensor]:
+        _, gx, gt = self._parts(states, t)
+        return gx, gt
+
+
+class CartReach(_ClosedForm):
     kind = "reach"
 
     def __init__(self, rho: float, horizon: float):
@@ -32,15 +46,8 @@ class CartReach:
         dt = torch.where((z < 1) & (inner > 0), (1 - z) * e, torch.zeros_like(z))
         return value, (dz * torch.sign(x)).unsqueeze(-1), dt
 
-    def value(self, states: Tensor, t: float) -> Tensor:
-        return self._parts(states, t)[0]
 
-    def gradients(self, states: Tensor, t: float) -> tuple[Tensor, Tensor]:
-        _, gx, gt = self._parts(states, t)
-        return gx, gt
-
-
-class CartAvoid:
+class CartAvoid(_ClosedForm):
     """Finite avoid of ``|x| >= 1`` (``horizon`` finite) or avoid forever (``horizon = inf``, capped)."""
 
     def __init__(self, horizon: float, cap: float = 10.0):
@@ -59,13 +66,6 @@ class CartAvoid:
         dz = torch.where(z <= 1, torch.ones_like(z), torch.full_like(z, e))
         dt = torch.where(z <= 1, torch.zeros_like(z), -(z - 1) * e)
         return value, (dz * torch.sign(x)).unsqueeze(-1), dt
-
-    def value(self, states: Tensor, t: float) -> Tensor:
-        return self._parts(states, t)[0]
-
-    def gradients(self, states: Tensor, t: float) -> tuple[Tensor, Tensor]:
-        _, gx, gt = self._parts(states, t)
-        return gx, gt
 
 
 class CartRCLVF:
