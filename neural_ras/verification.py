@@ -190,14 +190,3 @@ def slice_times(horizon: float, count: int) -> list[float]:
     if count == 1:
         return [-float(horizon)]
     return [-horizon + k * horizon / (count - 1) for k in range(count)]
-
-
-def largest_clear_level(values: Tensor, blocked: Tensor) -> float:
-    """The largest level whose sublevel set ``{V < level}`` contains no ``blocked`` node: ``min V`` over
-    ``blocked`` (``inf`` when nothing is blocked). This is the I_M level with ``blocked`` the
-    forever-obstacle's nodes."""
-    if values.shape != blocked.shape:
-        raise ValueError(f"values {tuple(values.shape)} and blocked {tuple(blocked.shape)} differ in shape")
-    if not bool(blocked.any()):
-        return math.inf
-    return float(values[blocked].min())

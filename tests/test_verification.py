@@ -14,7 +14,6 @@ from neural_ras.verification import (
     GridReference,
     compare_on_reference,
     compare_values,
-    largest_clear_level,
     reference_from_value_function,
     slice_times,
 )
@@ -80,11 +79,7 @@ def test_report_slices_summary_and_json():
         GridReference("bad", grid, [0.0], torch.zeros(2, 41, 41))
 
 
-def test_largest_clear_level_and_converged_slices():
-    values = torch.tensor([0.1, 0.4, 0.3, 0.9], dtype=torch.float64)
-    blocked = torch.tensor([False, True, True, False])
-    assert largest_clear_level(values, blocked) == pytest.approx(0.3)
-    assert largest_clear_level(values, torch.zeros(4, dtype=torch.bool)) == math.inf
+def test_converged_slices():
     assert slice_times(math.inf, 5) == [0.0]
     with pytest.raises(ValueError, match="count must be >= 1"):
         slice_times(1.0, 0)

@@ -13,6 +13,7 @@ TensorBoard logs, ``metrics.json`` (final metrics against the grid reference) an
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -33,11 +34,11 @@ from neural_ras.io import atomic_path
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.neural.residuals import value_spec
 from neural_ras.problem import Problem, config_dir
+from neural_ras.propagation import compute_im_level
 from neural_ras.verification import (
     GridReference,
     VerificationReport,
     compare_on_reference,
-    largest_clear_level,
     reference_from_value_function,
     slice_times,
 )
@@ -180,8 +181,7 @@ def build_reference(
         mask = inside
         if level == "auto":
             if problem.forever_obstacle is not None:
-                blocked = problem.forever_obstacle.contains(grid.states(torch.float64))
-                level = largest_clear_level(frames.values[0], blocked)
+                level = compute_im_level(dataclasses.replace(problem, grid=grid), ref_vf)
             else:
                 level = float(frames.values[0][inside].median())
     level = 0.0 if level == "auto" else float(level)
