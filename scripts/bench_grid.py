@@ -21,7 +21,6 @@ both zero-sublevel volumes at the earliest frame.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
@@ -37,6 +36,7 @@ import torch
 
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.solver import SolverSettings, solve_avoid_forever, solve_reach_tube
+from neural_ras.io import write_json_atomic
 from neural_ras.problem import Problem, load_problem
 
 
@@ -272,10 +272,7 @@ def main(argv: list[str] | None = None) -> None:
         "settings": "WENO5, TVD-RK3, CFL 0.75, float64; neural_ras dissipation=local (= hj global_lax_friedrichs)",
         "cases": rows,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, args.out)
+    write_json_atomic(args.out, result)
     print(f"\nwrote {args.out}")
 
 

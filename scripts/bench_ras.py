@@ -24,6 +24,8 @@ import sys
 import time
 from pathlib import Path
 
+from neural_ras.io import write_json_atomic
+
 PAPER = {
     "paper_di1": {"seconds": 39.13, "iterations": 144},
     "paper_di2": {"seconds": 149.40, "iterations": 580},
@@ -131,9 +133,7 @@ def main() -> None:
     except ImportError:
         pass
     payload = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": machine, "rows": rows}
-    tmp = args.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(payload, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_json_atomic(args.out, payload)
     print(f"wrote {args.out}")
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -26,6 +25,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.grid.grid import Grid
+from neural_ras.io import atomic_path
 from neural_ras.value import VALUE_KINDS
 
 STATIONARY_KINDS = ("avoid_forever", "rclvf")
@@ -221,7 +221,6 @@ class GridValueFunction:
         """Write an npz (``values``, ``times``, ``axis_i``, ``meta`` JSON, ``lo``, ``hi``, ``shape``,
         ``periodic_dims``, ``kind``) through a temporary file renamed into place."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         arrays: dict[str, np.ndarray] = {
             "values": self.values.detach().to("cpu", torch.float64).numpy(),
             "times": self.times.numpy(),
@@ -234,13 +233,8 @@ class GridValueFunction:
         }
         for d in range(self.grid.ndim):
             arrays[f"axis_{d}"] = self.grid.axis(d).numpy()
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            with tmp.open("wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        with atomic_path(path) as tmp, tmp.open("wb") as fh:
+            np.savez(fh, **arrays)
         return path
 
     @classmethod
