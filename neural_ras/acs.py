@@ -245,8 +245,7 @@ def value_halfspace(
     """
     if value_function.kind not in BANDED_KINDS:
         raise ValueError(f"value {name!r} has kind {value_function.kind!r}; a banded ACS needs one of {BANDED_KINDS}")
-    values = value_function.value(states, t)
-    grad_x, grad_t = value_function.gradients(states, t)
+    values, grad_x, grad_t = value_function.evaluate(states, t)
     terms = terms or dynamics_terms(dynamics, states)
     a, drift_term, d_star = _coefficients(terms, grad_x)
     b = -grad_t - drift_term
@@ -279,8 +278,7 @@ def stabilize_halfspace(
     if not hat_gamma >= 0:
         raise ValueError(f"hat_gamma must be >= 0, got {hat_gamma}")
     cap = float(value_function.meta.get("divergence_cap", float("inf")))
-    values = value_function.value(states, 0.0)
-    grad_x, _ = value_function.gradients(states, 0.0)
+    values, grad_x, _ = value_function.evaluate(states, 0.0)
     a, drift_term, d_star = _coefficients(terms or dynamics_terms(dynamics, states), grad_x)
     b = -hat_gamma * values - drift_term - settings.strict_margin
     finite = torch.isfinite(values) & torch.isfinite(b) & torch.isfinite(a).all(-1)

@@ -1,7 +1,9 @@
 """The ``ValueFunction`` protocol: what admissible control sets and Algorithm 1 consume.
 
 Grid value functions (:class:`neural_ras.grid.value_function.GridValueFunction`) and neural ones
-implement it; nothing downstream may depend on where a value function came from.
+implement it; nothing downstream may depend on where a value function came from. Callers that need
+the value and its gradients at the same states use ``evaluate`` (one pass) rather than ``value``
+followed by ``gradients``.
 
 Conventions:
     * value time ``t <= 0`` with terminal time 0 (the paper's); a value of horizon ``T`` is defined
@@ -41,4 +43,13 @@ class ValueFunction(Protocol):
 
     def gradients(self, states: Tensor, t: float) -> tuple[Tensor, Tensor]:
         """``(dV/dx, dV/dt)`` at ``(states, t)``: ``(N, n)`` and ``(N,)``."""
+        ...
+
+    def evaluate(self, states: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
+        """``(V, dV/dx, dV/dt)`` at ``(states, t)`` in one call: ``(N,)``, ``(N, n)``, ``(N,)``.
+
+        Must equal ``(value(states, t), *gradients(states, t))`` exactly; it exists so that an
+        implementation can share the work (one interpolation stencil, one network pass) when a
+        caller needs all three, as every admissible control set does.
+        """
         ...

@@ -17,7 +17,7 @@ from torch import Tensor
 
 
 class _ClosedForm:
-    """``value`` and ``gradients`` from one ``_parts(states, t) -> (V, dV/dx, dV/dt)``."""
+    """``value``, ``gradients`` and ``evaluate`` from one ``_parts(states, t) -> (V, dV/dx, dV/dt)``."""
 
     def _parts(self, states: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
         raise NotImplementedError
@@ -28,6 +28,9 @@ class _ClosedForm:
     def gradients(self, states: Tensor, t: float) -> tuple[Tensor, Tensor]:
         _, gx, gt = self._parts(states, t)
         return gx, gt
+
+    def evaluate(self, states: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
+        return self._parts(states, t)
 
 
 class CartReach(_ClosedForm):
@@ -96,3 +99,7 @@ class CartRCLVF:
     def gradients(self, states: Tensor, t: float) -> tuple[Tensor, Tensor]:
         _, gx = self._parts(states)
         return gx, torch.zeros_like(gx[:, 0])
+
+    def evaluate(self, states: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
+        value, gx = self._parts(states)
+        return value, gx, torch.zeros_like(gx[:, 0])

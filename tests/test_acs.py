@@ -38,6 +38,9 @@ class Quadratic:
         y = states - self.c
         return y @ (self.p + self.p.T), torch.full((states.shape[0],), self.slope, dtype=DT)
 
+    def evaluate(self, states, t):
+        return self.value(states, t), *self.gradients(states, t)
+
 
 @pytest.mark.parametrize(
     ("gamma", "hat_gamma"),

@@ -62,6 +62,10 @@ class Shifted:
     def gradients(self, states, t):
         return self.vf.gradients(states, t)
 
+    def evaluate(self, states, t):
+        values, grad, dvdt = self.vf.evaluate(states, t)
+        return values + self.shift, grad, dvdt
+
 
 class Squashed:
     """``V(x1, f x2)`` for ``x2 < 0``: the same obstacle-side values, a sublevel set stretched 1/f away from it."""
@@ -81,6 +85,11 @@ class Squashed:
         m = self._scale(states)
         grad, dvdt = self.vf.gradients(states * m, t)
         return grad * m, dvdt
+
+    def evaluate(self, states, t):
+        m = self._scale(states)
+        values, grad, dvdt = self.vf.evaluate(states * m, t)
+        return values, grad * m, dvdt
 
 
 def tolerance(vf, states, t, cells=1.0, abs_tol=1e-6):

@@ -146,3 +146,80 @@ def test_construction_errors_and_dtype_conversion():
     assert single.dtype == torch.float32 and single.value(_random_states(GRID_2D, 3), 0.0).dtype == torch.float32
     with pytest.raises(ValueError, match=r"states must be \(N, 2\)"):
         vf.value(torch.zeros(3), 0.0)
+
+
+def _queries(grid: Grid, count: int, seed: int) -> torch.Tensor:
+    """Random states, a quarter of them off the grid, plus NaN states and the corners."""
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = torch.tensor(grid.lo, dtype=torch.float64), torch.tensor(grid.hi, dtype=torch.float64)
+    states = lo - 0.15 * (hi - lo) + 1.3 * (hi - lo) * torch.rand(count, grid.ndim, dtype=torch.float64, generator=g)
+    nan = states[:3].clone()
+    nan[0, 0] = math.nan
+    nan[1, -1] = math.nan
+    nan[2] = math.nan
+    return torch.cat([states, nan, lo[None], hi[None]])
+
+
+@pytest.mark.parametrize("grid", [GRID_2D, GRID_3D], ids=["2d", "3d_periodic"])
+def test_evaluate_equals_value_and_gradients_exactly(grid):
+    times = torch.tensor([-1.0, -0.6, -0.25, 0.0], dtype=torch.float64)
+    g = torch.Generator().manual_seed(5)
+    frames = torch.randn(len(times), *grid.shape, dtype=torch.float64, generator=g)
+    states = _queries(grid, 400, seed=6)
+    cases = [
+        (GridValueFunction(grid, frames, times, "reach"), (-2.0, -1.0, -0.8, -0.6, -0.3, 0.0, 0.5)),
+        (GridValueFunction(grid, frames[-1:], torch.zeros(1), "rclvf"), (0.0, -3.0)),
+    ]
+    for vf, value_times in cases:
+        for dtype in (torch.float64, torch.float32):
+            typed = vf.to(dtype=dtype)
+            for t in value_times:
+                values, grad, dv_dt = typed.evaluate(states, t)
+                assert values.shape == (len(states),) and grad.shape == (len(states), grid.ndim)
+                assert values.dtype == dtype
+                torch.testing.assert_close(values, typed.value(states, t), rtol=0, atol=0, equal_nan=True)
+                ref_grad, ref_dv_dt = typed.gradients(states, t)
+                torch.testing.assert_close(grad, ref_grad, rtol=0, atol=0, equal_nan=True)
+                torch.testing.assert_close(dv_dt, ref_dv_dt, rtol=0, atol=0, equal_nan=True)
+                off = ~grid.contains(states) | states.isnan().any(-1)
+                assert bool(values[off].isnan().all()) and not bool(values[~off].isnan().any())
+
+
+def _brute_force_interpolate(grid: Grid, data: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    """Multilinear interpolation of ``data (*shape, c)`` at one state, corner by corner."""
+    cell, frac = [], []
+    for d in range(grid.ndim):
+        s = (float(state[d]) - grid.lo[d]) / grid.spacings[d]
+        n_d = grid.shape[d]
+        s = s % n_d if grid.is_periodic(d) else s
+        i = min(max(math.floor(s), 0), n_d - (1 if grid.is_periodic(d) else 2))
+        cell.append(i)
+        frac.append(s - i)
+    out = torch.zeros(data.shape[-1], dtype=data.dtype)
+    for corner in range(2**grid.ndim):
+        node, weight = [], 1.0
+        for d in range(grid.ndim):
+            up = (corner >> d) & 1
+            node.append((cell[d] + up) % grid.shape[d])
+            weight *= frac[d] if up else 1 - frac[d]
+        out += weight * data[tuple(node)]
+    return out
+
+
+@pytest.mark.parametrize("grid", [Grid((0.5,), (2.0,), (6,)), GRID_2D, GRID_3D], ids=["1d", "2d", "3d_periodic"])
+def test_stencil_gather_matches_a_per_state_loop_and_channels_are_independent(grid):
+    g = torch.Generator().manual_seed(7)
+    data = torch.randn(*grid.shape, 3, dtype=torch.float64, generator=g)
+    states = _queries(grid, 60, seed=8)
+    together = grid.interpolate(data, states)
+    inside = grid.contains(states) & ~states.isnan().any(-1)
+    for row in inside.nonzero().flatten().tolist():
+        expected = _brute_force_interpolate(grid, data, states[row])
+        assert torch.allclose(together[row], expected, atol=1e-12, rtol=0)
+    assert bool(together[~inside].isnan().all())
+    stencil = grid.stencil(states)
+    for c in range(3):
+        alone = grid.gather(data[..., c].reshape(-1, 1), stencil)[:, 0]
+        torch.testing.assert_close(together[:, c], alone, rtol=0, atol=0, equal_nan=True)
+    with pytest.raises(ValueError, match=r"rows must be"):
+        grid.gather(data.reshape(-1), stencil)

@@ -85,6 +85,24 @@ def test_batched_equals_unbatched_and_numpy_roundtrip(run_dirs):
 
 
 @pytest.mark.parametrize("which", ["reach", "dubins"])
+def test_evaluate_equals_value_and_gradients_exactly(run_dirs, which):
+    vf = load_value_function(run_dirs[which])
+    n = vf.network.encoding.state_dim
+    gen = torch.Generator().manual_seed(4)
+    states = (torch.rand(300, n, generator=gen, dtype=torch.float64) - 0.5) * 5  # off the domain, periodic wraps
+    for t in (0.0, -0.4, -1.0):
+        for chunked in (vf, NeuralValueFunction(vf.network, vf.spec, chunk_size=64)):
+            values, dvdx, dvdt = chunked.evaluate(states, t)
+            assert values.shape == (300,) and dvdx.shape == (300, n) and values.dtype == torch.float64
+            assert torch.equal(values, vf.value(states, t))
+            ref_dvdx, ref_dvdt = vf.gradients(states, t)
+            assert torch.equal(dvdx, ref_dvdx) and torch.equal(dvdt, ref_dvdt)
+    as_numpy = vf.evaluate(states.numpy(), -0.4)
+    assert all(isinstance(a, np.ndarray) for a in as_numpy)
+    assert np.array_equal(as_numpy[0], vf.value(states.numpy(), -0.4))
+
+
+@pytest.mark.parametrize("which", ["reach", "dubins"])
 def test_autograd_gradients_match_finite_differences(run_dirs, which):
     vf = _double(load_value_function(run_dirs[which]))
     n = vf.network.encoding.state_dim

@@ -19,6 +19,23 @@ from torch import Tensor
 
 
 @dataclass(frozen=True)
+class Stencil:
+    """Where ``N`` states sit in a grid: the ``2**n`` corner nodes of each state's cell and their
+    multilinear weights (see :meth:`Grid.stencil`).
+
+    Attributes:
+        index: ``(2**n * N,)`` flat node indices, corner-major (corner ``k`` of every state, then
+            corner ``k + 1``); bit ``d`` of ``k`` selects the upper node in dimension ``d``.
+        weights: ``(2**n, N, 1)`` the weight of each corner (products over dims in order ``0..n-1``).
+        outside: ``(N,)`` bool, states outside ``[lo, hi]`` in a non-periodic dimension.
+    """
+
+    index: Tensor
+    weights: Tensor
+    outside: Tensor
+
+
+@dataclass(frozen=True)
 class Grid:
     """Axis-aligned grid.
 
@@ -112,6 +129,51 @@ class Grid:
             out[..., d] = torch.remainder(states[..., d] - self.lo[d], period) + self.lo[d]
         return out
 
+    def stencil(self, states: Tensor, dtype: torch.dtype = torch.float64) -> Stencil:
+        """The multilinear interpolation stencil of ``states`` ``(N, n)``, computed in ``dtype``.
+
+        Build it once and :meth:`gather` any number of node arrays with it (several frames, value
+        and gradient channels): the corner indices and weights are shared.
+        """
+        if states.ndim != 2 or states.shape[-1] != self.ndim:
+            raise ValueError(f"states must be (N, {self.ndim}), got {tuple(states.shape)}")
+        states = states.to(dtype=dtype)
+        index = torch.zeros(1, states.shape[0], dtype=torch.long, device=states.device)
+        weights = torch.ones(1, states.shape[0], dtype=dtype, device=states.device)
+        stride = self.num_nodes
+        for d in range(self.ndim):
+            n_d = self.shape[d]
+            stride //= n_d
+            periodic = self.is_periodic(d)
+            s = (states[:, d] - self.lo[d]) / self.spacings[d]
+            if periodic:
+                s = torch.remainder(s, n_d)
+            # clamp to the cells; fmax / fmin also send NaN coordinates to one (their weights stay NaN)
+            i0 = torch.fmin(torch.fmax(torch.floor(s), s.new_zeros(())), s.new_full((), n_d - (1 if periodic else 2)))
+            lower = i0.long()
+            step: Tensor | int = (torch.remainder(lower + 1, n_d) - lower) * stride if periodic else stride
+            lower = lower * stride
+            w = s - i0
+            index = torch.cat([index + lower, index + lower + step])
+            weights = torch.cat([weights * (1 - w), weights * w])
+        return Stencil(index.reshape(-1), weights.unsqueeze(-1), ~self.contains(states))
+
+    def gather(self, rows: Tensor, stencil: Stencil) -> Tensor:
+        """Interpolate node data ``rows`` ``(num_nodes, c)`` (flat, C order) with a :meth:`stencil`:
+        ``(N, c)``, NaN rows for states outside a non-periodic bound.
+
+        Corners are accumulated in a fixed order, so each channel's result does not depend on the
+        other channels: gathering ``[V, dV/dx]`` together gives the same ``V`` as gathering ``V`` alone.
+        """
+        if rows.ndim != 2 or rows.shape[0] != self.num_nodes:
+            raise ValueError(f"rows must be ({self.num_nodes}, c), got {tuple(rows.shape)}")
+        corners = stencil.weights.shape[0]
+        terms = rows.index_select(0, stencil.index).view(corners, -1, rows.shape[1]) * stencil.weights
+        result = terms[0] + terms[1]
+        for k in range(2, corners):
+            result += terms[k]
+        return result.masked_fill_(stencil.outside.unsqueeze(-1), math.nan)
+
     def interpolate(self, values: Tensor, states: Tensor) -> Tensor:
         """Multilinear interpolation of node data at arbitrary states.
 
@@ -127,38 +189,8 @@ class Grid:
         if states.ndim != 2 or states.shape[-1] != self.ndim:
             raise ValueError(f"states must be (N, {self.ndim}), got {tuple(states.shape)}")
         channels = values.shape[self.ndim :]
-        flat = values.reshape(self.num_nodes, -1)
-        states = states.to(dtype=values.dtype, device=values.device)
-        lower: list[Tensor] = []
-        upper: list[Tensor] = []
-        weights: list[Tensor] = []
-        for d in range(self.ndim):
-            s = (states[:, d] - self.lo[d]) / self.spacings[d]
-            n_d = self.shape[d]
-            if self.is_periodic(d):
-                s = torch.remainder(s, n_d)
-                i0 = torch.floor(s).clamp(0, n_d - 1)
-                i1 = torch.remainder(i0 + 1, n_d)
-            else:
-                i0 = torch.floor(s).clamp(0, n_d - 2)
-                i1 = i0 + 1
-            weights.append(s - i0)
-            lower.append(i0.long())
-            upper.append(i1.long())
-        strides = [math.prod(self.shape[d + 1 :]) for d in range(self.ndim)]
-        result = torch.zeros(states.shape[0], flat.shape[1], dtype=values.dtype, device=values.device)
-        for corner in range(2**self.ndim):
-            index = torch.zeros(states.shape[0], dtype=torch.long, device=values.device)
-            weight = torch.ones(states.shape[0], dtype=values.dtype, device=values.device)
-            for d in range(self.ndim):
-                if (corner >> d) & 1:
-                    index += upper[d] * strides[d]
-                    weight = weight * weights[d]
-                else:
-                    index += lower[d] * strides[d]
-                    weight = weight * (1 - weights[d])
-            result += weight.unsqueeze(-1) * flat[index]
-        result[~self.contains(states)] = torch.nan
+        stencil = self.stencil(states.to(device=values.device), values.dtype)
+        result = self.gather(values.reshape(self.num_nodes, -1), stencil)
         return result.reshape(states.shape[0], *channels)
 
     @classmethod

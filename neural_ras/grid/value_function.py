@@ -194,26 +194,38 @@ class GridValueFunction:
 
     # ---- ValueFunction protocol ---------------------------------------------------------------
 
+    def _interpolated(self, states: Tensor, frames: tuple[int, ...]) -> list[Tensor]:
+        """Packed ``[V, dV/dx]`` ``(N, 1 + n)`` of each frame in ``frames`` at ``states``, from one stencil."""
+        stencil = self.grid.stencil(self._check_states(states), self.dtype)
+        rows = self._packed.reshape(self._packed.shape[0], self.grid.num_nodes, 1 + self.grid.ndim)
+        return [self.grid.gather(rows[k], stencil) for k in frames]
+
     def value(self, states: Tensor, t: float) -> Tensor:
         """``V(x, t)``: ``(N, n)`` -> ``(N,)``; NaN off the grid."""
-        states = self._check_states(states)
         k0, k1, w = self._bracket(t)
-        v0 = self.grid.interpolate(self.values[k0], states)
         if w == 0.0:
-            return v0
-        return (1 - w) * v0 + w * self.grid.interpolate(self.values[k1], states)
+            return self._interpolated(states, (k0,))[0][:, 0]
+        p0, p1 = self._interpolated(states, (k0, k1))
+        return (1 - w) * p0[:, 0] + w * p1[:, 0]
 
     def gradients(self, states: Tensor, t: float) -> tuple[Tensor, Tensor]:
         """``(dV/dx (N, n), dV/dt (N,))`` at value time ``t``; NaN rows off the grid."""
-        states = self._check_states(states)
+        _, grad, dv_dt = self.evaluate(states, t)
+        return grad, dv_dt
+
+    def evaluate(self, states: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
+        """``(V (N,), dV/dx (N, n), dV/dt (N,))`` at value time ``t`` from one stencil; NaN rows off
+        the grid. Equal to :meth:`value` and :meth:`gradients`, at the cost of one stencil and one
+        gather per frame (two frames for a time-dependent value, one for a stationary one)."""
         k0, k1, w = self._bracket(t)
-        p0 = self.grid.interpolate(self._packed[k0], states)
         if k0 == k1:
-            return p0[:, 1:], p0[:, 0] * 0.0  # 0, NaN off the grid
-        p1 = self.grid.interpolate(self._packed[k1], states)
+            (p0,) = self._interpolated(states, (k0,))
+            return p0[:, 0], p0[:, 1:], p0[:, 0] * 0.0  # dV/dt: 0, NaN off the grid
+        p0, p1 = self._interpolated(states, (k0, k1))
+        values = p0[:, 0] if w == 0.0 else (1 - w) * p0[:, 0] + w * p1[:, 0]
         grad = (1 - w) * p0[:, 1:] + w * p1[:, 1:]
         dv_dt = (p1[:, 0] - p0[:, 0]) / (self._time_list[k1] - self._time_list[k0])
-        return grad, dv_dt
+        return values, grad, dv_dt
 
     # ---- files --------------------------------------------------------------------------------
 

@@ -78,9 +78,9 @@ class NeuralValueFunction:
             x = chunk.to(device=param.device, dtype=param.dtype)
             tau = torch.full((x.shape[0],), tau_value, device=param.device, dtype=param.dtype)
             if grads:
-                _, dvdx, dvdtau = self.network.with_gradients(x, tau)
+                values, dvdx, dvdtau = self.network.with_gradients(x, tau)
                 dvdt = torch.zeros_like(dvdtau) if self.spec.stationary else -dvdtau
-                out.append((dvdx.detach(), dvdt.detach()))
+                out.append((values.detach(), dvdx.detach(), dvdt.detach()))
             else:
                 with torch.no_grad():
                     out.append((self.network(x, tau),))
@@ -95,11 +95,18 @@ class NeuralValueFunction:
 
     def gradients(self, states: Tensor | np.ndarray, t: float = 0.0) -> tuple[Tensor, Tensor] | tuple[np.ndarray, ...]:
         """``(dV/dx (N, n), dV/dt (N,))`` by autograd (``dV/dt = -dV/dtau``; 0 for converged values)."""
+        _, dvdx, dvdt = self.evaluate(states, t)
+        return dvdx, dvdt
+
+    def evaluate(
+        self, states: Tensor | np.ndarray, t: float = 0.0
+    ) -> tuple[Tensor, Tensor, Tensor] | tuple[np.ndarray, ...]:
+        """``(V (N,), dV/dx (N, n), dV/dt (N,))`` from one forward pass and one backward pass per
+        chunk; equal to :meth:`value` and :meth:`gradients`."""
         tensor, is_numpy, dtype, device = self._prepare(states)
         parts = self._chunks(tensor, t, grads=True)
-        dvdx = torch.cat([p[0] for p in parts]).to(device=device, dtype=dtype)
-        dvdt = torch.cat([p[1] for p in parts]).to(device=device, dtype=dtype)
-        return (dvdx.numpy(), dvdt.numpy()) if is_numpy else (dvdx, dvdt)
+        out = tuple(torch.cat([p[k] for p in parts]).to(device=device, dtype=dtype) for k in range(3))
+        return tuple(o.numpy() for o in out) if is_numpy else out
 
 
 def find_checkpoint(run_dir: str | Path, which: str = "best") -> Path:
