@@ -24,6 +24,14 @@ certification:              # values=neural: each grid check allows cells * sum_
   cells: 1.0
   abs_tol: 1.0e-06
   im_refine: 2              # the grid I_M level from the problem grid refined this many times
+# values=neural: the sampling buffer of the neural runs (neural_ras.neural_ras_run.NeuralMargin):
+# ras.band_lower and ras.sample_margin are raised to K = factor * max |V_net - V_grid| / w_net on the
+# nodes with |V_grid| < band, so sampling aims the networks' worst value error inside their level
+# sets. It changes only which control is sampled (membership and every check stay), so it is sound
+# for any factor; factor: null keeps ras.* as given. The grid-only comparison run keeps ras.*.
+neural_margin:
+  factor: 1.0
+  band: 0.1                 # the neural-ras-verify band (max_error_band)
 # Overrides of the problem's grid (must match the grid the values were computed on; null keeps it).
 grid:
   lo: null

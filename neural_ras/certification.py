@@ -42,6 +42,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from neural_ras.acs import dynamics_terms, intersect, step_change_bound
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, RASStepper, Reason, compute_im_level, propagate
@@ -357,3 +358,168 @@ def certify(
         report.only_certified = int(overlap["only_a"])
         report.only_grid = int(overlap["only_b"])
     return CertifiedRAS(result, neural_accepted, report, grid_result)
+
+
+@dataclass
+class RejectionTable:
+    """Why Algorithm 1 with ``values`` removed some candidates, state by state (:func:`explain_rejections`).
+
+    At the removal (forward time ``s``, step ``k = s / delta``) the step's half-spaces are rebuilt
+    from ``values`` at the removal point ``x(s)`` and compared with the ``reference`` values
+    (e.g. the grid) of the same name and value time. Rows are the explained states; every field
+    is a tensor ``(N,)`` unless noted.
+
+    Attributes:
+        states: ``(N, n)`` the initial states.
+        reasons: :class:`Reason` codes; removal_times: ``s``.
+        points: ``(N, n)`` the removal points ``x(s)``.
+        culprit: name of the half-space blamed (a list of N strings): the first one that is empty
+            on its own, ``"intersection"`` when each alone leaves controls but together they
+            leave none, ``""`` when the ACS is not empty (the removal has another reason).
+        mode: a list of N strings: ``"above_band"`` (``V > band_upper * w``, or outside ``D_gamma``
+            for the R-CLVF), ``"halfspace"`` (``V`` in the band, ``a . u <= b`` misses the control
+            box), ``"intersection"``, or ``""``.
+        value, reference_value: the culprit's ``V`` at ``x(s)`` from ``values`` and from ``reference``
+            (NaN without a culprit; for ``"intersection"`` the first active half-space's).
+        band_upper: ``band_upper * w``, the culprit's empty-above level (NaN for the R-CLVF).
+        slack: ``b - min_{u in box} a . u`` of the culprit (``< 0``: the half-space misses the box).
+        reference_slack: the same from the reference value at the same point and time.
+        grad_error: ``|dV/dx - dV_ref/dx|`` (Euclidean) at ``x(s)``.
+    """
+
+    states: Tensor
+    reasons: Tensor
+    removal_times: Tensor
+    points: Tensor
+    culprit: list[str]
+    mode: list[str]
+    value: Tensor
+    reference_value: Tensor
+    band_upper: Tensor
+    slack: Tensor
+    reference_slack: Tensor
+    grad_error: Tensor
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One JSON-ready dict per state."""
+        out = []
+        for i in range(self.reasons.numel()):
+            out.append({
+                "state": self.states[i].tolist(),
+                "reason": Reason(int(self.reasons[i])).name,
+                "removal_time": float(self.removal_times[i]),
+                "point": self.points[i].tolist(),
+                "culprit": self.culprit[i],
+                "mode": self.mode[i],
+                **{k: float(getattr(self, k)[i]) for k in (
+                    "value", "reference_value", "band_upper", "slack", "reference_slack", "grad_error")},
+            })
+        return out
+
+    def summary(self) -> list[dict[str, Any]]:
+        """Counts per ``(reason, culprit, mode)``, with the median removal time, ``V``, ``V_ref``,
+        ``band_upper * w``, slacks and gradient error of each group, largest group first."""
+        groups: dict[tuple[str, str, str], list[int]] = {}
+        for i in range(self.reasons.numel()):
+            key = (Reason(int(self.reasons[i])).name, self.culprit[i], self.mode[i])
+            groups.setdefault(key, []).append(i)
+        out = []
+        for (reason, culprit, mode), rows in sorted(groups.items(), key=lambda kv: -len(kv[1])):
+            idx = torch.tensor(rows)
+            entry: dict[str, Any] = {"reason": reason, "culprit": culprit, "mode": mode, "count": len(rows)}
+            for k in ("removal_times", "value", "reference_value", "band_upper", "slack", "reference_slack",
+                      "grad_error"):
+                column = getattr(self, k)[idx].double()
+                column = column[torch.isfinite(column)]
+                entry[f"median_{k}"] = float(column.median()) if column.numel() else math.nan
+            out.append(entry)
+        return out
+
+
+def _min_over_box(a: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
+    """``min_{u in [lo, hi]} a . u``: ``(N, m)`` -> ``(N,)``."""
+    return torch.minimum(a * lo, a * hi).sum(-1)
+
+
+def explain_rejections(
+    problem: Problem,
+    values: Mapping[str, ValueFunction],
+    reference: Mapping[str, ValueFunction],
+    states: Tensor,
+    settings: PropagationSettings | None = None,
+) -> RejectionTable:
+    """Re-run Algorithm 1 with ``values`` on ``states`` ``(N, n)``, recording each trajectory, and
+    explain every removal against ``reference`` (see :class:`RejectionTable`).
+
+    The trajectories equal those of any batch holding these states (random streams are keyed by
+    the initial state), so the states a larger run rejected can be explained on their own.
+    """
+    settings = settings or PropagationSettings()
+    states = torch.as_tensor(states, dtype=torch.float64)
+    if states.ndim != 2 or states.shape[0] == 0:
+        raise ValueError(f"explain_rejections needs a non-empty (N, n) array of states, got {tuple(states.shape)}")
+    track = {str(i): states[i] for i in range(states.shape[0])}
+    run = propagate(problem, values, states[:1], settings, track=track)
+    stepper = RASStepper(problem, values, settings, run.im_level)
+    ref_stepper = RASStepper(problem, reference, settings, run.im_level)
+    trajectories = [run.trajectories[str(i)] for i in range(states.shape[0])]
+    reasons = torch.tensor([int(tr.reason) for tr in trajectories])
+    times = torch.tensor([tr.end_time for tr in trajectories], dtype=torch.float64)
+    steps = torch.round(times / stepper.delta).long()
+    points = torch.stack([tr.states[min(int(k), tr.states.shape[0] - 1)] for tr, k in zip(trajectories, steps)])
+    n = states.shape[0]
+    nan = torch.full((n,), math.nan, dtype=torch.float64)
+    table = RejectionTable(states, reasons, times, points, [""] * n, [""] * n, nan.clone(), nan.clone(),
+                           nan.clone(), nan.clone(), nan.clone(), nan.clone())
+    for k in sorted(set(steps[reasons != int(Reason.ACCEPTED)].tolist())):
+        rows = ((steps == k) & (reasons != int(Reason.ACCEPTED))).nonzero().flatten()
+        _explain_step(stepper, ref_stepper, points[rows].to(stepper.dtype), int(k), rows, table)
+    return table
+
+
+def _explain_step(
+    stepper: RASStepper, ref_stepper: RASStepper, x: Tensor, step: int, rows: Tensor, table: RejectionTable
+) -> None:
+    """Fill ``table`` at ``rows`` for the removal points ``x`` ``(R, n)`` of step ``step``."""
+    halfspaces = stepper.constraints(x, step)
+    reference = ref_stepper.constraints(x, step)
+    lo, hi = stepper.u_lo, stepper.u_hi
+    empty = stepper.admissible(halfspaces).empty
+    alone = [intersect([h], lo, hi, stepper.settings.acs).empty for h in halfspaces]
+    s = step * stepper.delta
+    for r in range(x.shape[0]):
+        if not bool(empty[r]):
+            continue
+        pick = next((i for i, e in enumerate(alone) if bool(e[r])), None)
+        row = int(rows[r])
+        if pick is None:
+            table.culprit[row], table.mode[row] = "intersection", "intersection"
+            pick = next((i for i, h in enumerate(halfspaces) if bool(h.active[r])), 0)
+        else:
+            table.culprit[row] = halfspaces[pick].name
+            table.mode[row] = "above_band" if bool(halfspaces[pick].empty[r]) else "halfspace"
+        h, ref = halfspaces[pick], reference[pick]
+        table.value[row] = float(h.values[r])
+        table.reference_value[row] = float(ref.values[r])
+        table.slack[row] = float(h.b[r] - _min_over_box(h.a[r : r + 1], lo, hi)[0])
+        table.reference_slack[row] = float(ref.b[r] - _min_over_box(ref.a[r : r + 1], lo, hi)[0])
+        t = _value_time(stepper, h.name, s)
+        grad, grad_t = stepper.values[h.name].gradients(x[r : r + 1], t)
+        ref_grad = ref_stepper.values[h.name].gradients(x[r : r + 1], t)[0]
+        table.grad_error[row] = float((grad - ref_grad.to(grad)).norm())
+        if h.name != "rclvf":
+            terms = dynamics_terms(stepper.dynamics, x[r : r + 1])
+            width = step_change_bound(terms, grad.to(x), grad_t.to(x), stepper.delta)
+            table.band_upper[row] = float(stepper.settings.acs.band_upper * width[0])
+
+
+def _value_time(stepper: RASStepper, name: str, s: float) -> float:
+    """The value time at which Algorithm 1 reads value ``name`` at forward time ``s``."""
+    family, _, index = name.rpartition("_")
+    if not index.isdigit():
+        return 0.0
+    if family == "reach":
+        return s - stepper.problem.reach_times[int(index)]
+    if family == "avoid":
+        return s - stepper.problem.avoid_times[int(index)]
+    return 0.0

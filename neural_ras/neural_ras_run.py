@@ -11,23 +11,42 @@ truth) come from ``grid_dir`` as for ``values=grid`` (solved and saved there whe
 :func:`certified_run` runs :func:`neural_ras.certification.certify` (neural ACSs, every state
 cross-checked against the grid values) and, with ``compare_grid``, the grid-only Algorithm 1 on the
 same candidates for the overlap figures.
+
+Neural sampling buffer (:class:`NeuralMargin`). A network's zero level set and gradient are off by
+up to its value error, so a trajectory that rides the network's level set (Algorithm 1's uniform
+sampling drives interior states to the band and along it) leaves the true tube or runs its own ACS
+empty near the deadline (the diagnosis in BENCHMARKS.md, "Neural RAS sets"). The neural runs
+therefore keep a buffer: ``band_lower = sample_margin = K`` (in units of the step bound ``w``, see
+:class:`neural_ras.acs.ACSSettings`), so that sampling aims ``K w`` inside the network's level
+set where it can and falls back to the value-optimal control where it cannot. ``K`` is derived from
+the networks' error against the grid values: ``K = factor * max |V_net - V_grid| / w_net`` over the
+nodes of the verification band ``|V_grid| < band`` (every banded value, ``slices`` value times per
+window); with ``factor = 1`` (default) the buffer covers the networks' worst value error there.
+The buffer changes only which control is sampled; which states have an empty ACS (the RAS
+membership) is decided by the untightened ACS, and every accepted state still passes Algorithm 1's
+real target and obstacle checks and the grid cross-check, so any ``K`` is sound.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import torch
 from torch import Tensor
 
+from neural_ras.acs import BANDED_KINDS, dynamics_terms, step_change_bound
 from neural_ras.certification import CertificationSettings, CertifiedRAS, certify
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, propagate
 from neural_ras.run_verification import RunInputError, load_run
+from neural_ras.value import ValueFunction
 
 
 def load_neural_values(
@@ -65,6 +84,99 @@ def load_neural_values(
     return out
 
 
+@dataclass(frozen=True)
+class NeuralMargin:
+    """The sampling buffer of the neural ACSs (see the module docstring).
+
+    Attributes:
+        factor: ``K = factor * max(error_ratio.values())``.
+        band: the verification band ``|V_grid| < band`` the error is measured on.
+        error_ratio: per banded value, ``max |V_net - V_grid| / w_net`` on the band.
+        margin: ``K``, in units of the step bound ``w``.
+    """
+
+    factor: float
+    band: float
+    error_ratio: dict[str, float]
+    margin: float
+
+    def apply(self, settings: PropagationSettings) -> PropagationSettings:
+        """``settings`` with ``band_lower`` and ``sample_margin`` raised to at least ``K``."""
+        acs = dataclasses.replace(
+            settings.acs,
+            band_lower=max(settings.acs.band_lower, self.margin),
+            sample_margin=max(settings.acs.sample_margin, self.margin),
+        )
+        return dataclasses.replace(settings, acs=acs)
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _window_times(problem: Problem, name: str, slices: int) -> list[float]:
+    """``slices`` value times spanning the window in which Algorithm 1 reads value ``name``."""
+    family, _, index = name.rpartition("_")
+    if not index.isdigit():
+        return [0.0]
+    horizon = problem.reach_horizon(int(index)) if family == "reach" else problem.avoid_horizon(int(index))
+    return [-horizon * k / (slices - 1) for k in range(slices)]
+
+
+def neural_error_ratio(
+    problem: Problem,
+    neural_values: Mapping[str, ValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
+    delta: float,
+    band: float = 0.1,
+    slices: int = 11,
+    max_nodes: int = 40000,
+) -> dict[str, float]:
+    """``max |V_net - V_grid| / w_net`` over the grid nodes in ``|V_grid| < band`` (every
+    ``stride``-th node per dim so at most about ``max_nodes``), per banded value of the problem,
+    at ``slices`` value times of its window; ``w_net = delta * (|dV/dx| . alpha + |dV/dt|)`` from
+    the network (what its ACS uses). 0 for a value with no node in the band."""
+    if not (band > 0 and slices >= 2 and max_nodes >= 1 and delta > 0):
+        raise ValueError(f"need band > 0, slices >= 2, max_nodes >= 1, delta > 0; got {band}, {slices}, "
+                         f"{max_nodes}, {delta}")
+    grid = problem.grid
+    stride = max(1, math.ceil((math.prod(grid.shape) / max_nodes) ** (1.0 / grid.ndim)))
+    nodes = grid.states(torch.float64)[tuple(slice(None, None, stride) for _ in grid.shape)]
+    nodes = nodes.reshape(-1, grid.ndim)
+    out: dict[str, float] = {}
+    for name in problem.value_names():
+        if neural_values[name].kind not in BANDED_KINDS:
+            continue
+        worst = 0.0
+        for t in _window_times(problem, name, slices):
+            reference = grid_values[name].value(nodes, t)
+            near = torch.isfinite(reference) & (reference.abs() < band)
+            if not bool(near.any()):
+                continue
+            x = nodes[near]
+            grad_x, grad_t = neural_values[name].gradients(x, t)
+            width = step_change_bound(dynamics_terms(problem.dynamics, x), grad_x.to(x), grad_t.to(x), delta)
+            error = (neural_values[name].value(x, t).to(x) - reference[near]).abs()
+            worst = max(worst, float((error / width.clamp_min(1e-12)).max()))
+        out[name] = worst
+    return out
+
+
+def neural_margin(
+    problem: Problem,
+    neural_values: Mapping[str, ValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
+    settings: PropagationSettings,
+    factor: float = 1.0,
+    band: float = 0.1,
+) -> NeuralMargin:
+    """The :class:`NeuralMargin` of these networks against these grid values (at ``settings``' step)."""
+    if not (math.isfinite(factor) and factor >= 0):
+        raise ValueError(f"the neural margin factor must be a finite number >= 0, got {factor!r}")
+    delta = float(settings.delta if settings.delta is not None else problem.frame_dt)
+    ratio = neural_error_ratio(problem, neural_values, grid_values, delta, band)
+    return NeuralMargin(float(factor), float(band), ratio, factor * max(ratio.values(), default=0.0))
+
+
 def certified_run(
     problem: Problem,
     neural_values: Mapping[str, NeuralValueFunction],
@@ -74,10 +186,17 @@ def certified_run(
     certification: CertificationSettings | None = None,
     compare_grid: bool = True,
     track: Mapping[str, Sequence[float] | Tensor] | None = None,
+    margin: NeuralMargin | None = None,
 ) -> CertifiedRAS:
-    """:func:`certify` on ``states`` (``(N, n)``), with the grid-only run for the overlap when ``compare_grid``."""
+    """:func:`certify` on ``states`` (``(N, n)``), with the grid-only run for the overlap when ``compare_grid``.
+
+    The grid-only run uses ``settings``; the neural runs use ``margin.apply(settings)`` when a
+    ``margin`` is given (the certified result's ``settings`` say which).
+    """
     grid_result = propagate(problem, grid_values, states, settings) if compare_grid else None
-    return certify(problem, neural_values, grid_values, states, settings, certification, grid_result, track=track)
+    neural_settings = margin.apply(settings) if margin is not None else settings
+    return certify(problem, neural_values, grid_values, states, neural_settings, certification, grid_result,
+                   track=track)
 
 
 def certified_from_config(
@@ -90,13 +209,24 @@ def certified_from_config(
     track: Mapping[str, Sequence[float] | Tensor] | None = None,
 ) -> tuple[RASResult, dict[str, Any]]:
     """``neural-ras-ras values=neural``: the certified run as configured (``cfg.certification``,
-    ``cfg.compare_grid``); returns the certified :class:`RASResult` and the report's extra fields
-    (``certification``: :class:`CertificationReport` as JSON)."""
+    ``cfg.compare_grid``, ``cfg.neural_margin``: ``factor`` null keeps ``ras``' band and sampling
+    margin); returns the certified :class:`RASResult` (its ``settings`` are the neural runs') and the
+    report's extra fields (``certification``: :class:`CertificationReport` as JSON, ``neural_margin``)."""
     certification = CertificationSettings.from_config(dict(cfg["certification"]))
+    margin_cfg = dict(cfg.get("neural_margin") or {})
+    unknown = sorted(set(margin_cfg) - {"factor", "band"})
+    if unknown:
+        raise ValueError(f"unknown neural_margin settings {unknown}; expected some of ['band', 'factor']")
+    margin = None
+    if margin_cfg.get("factor") is not None:
+        margin = neural_margin(problem, neural_values, grid_values, settings, float(margin_cfg["factor"]),
+                               float(margin_cfg.get("band", 0.1)))
     out = certified_run(
-        problem, neural_values, grid_values, states, settings, certification, bool(cfg["compare_grid"]), track
+        problem, neural_values, grid_values, states, settings, certification, bool(cfg["compare_grid"]), track, margin
     )
-    return out.result, {"values": "neural", "runs": str(cfg["runs"]), "certification": out.report.to_json()}
+    extra = {"values": "neural", "runs": str(cfg["runs"]), "certification": out.report.to_json(),
+             "neural_margin": margin.to_json() if margin is not None else None}
+    return out.result, extra
 
 
 def experiment_name(problem_name: str, value: str) -> str | None:

@@ -2,6 +2,7 @@
 
     python scripts/bench_neural_ras.py --runs outputs/bench_runs --problems paper_di1
     python scripts/bench_neural_ras.py --runs outputs/bench_runs --train          # train what is missing
+    python scripts/bench_neural_ras.py --problems paper_di1 --diagnose bench_results/neural_ras_diagnosis.json
 
 For each problem: grid values (solved on ``--grid-shape`` or loaded from ``--grid-dir/<problem>``),
 trained networks from ``<runs>/<problem>/<value>/`` (``--train`` trains the missing ones with the
@@ -12,6 +13,13 @@ double integrators, 71 x 71 x 51 for Dubins, or ``--candidates``):
 * the certified run (neural ACSs + grid cross-check, :func:`neural_ras.certification.certify`):
   its IoU with the grid-only set, the states the neural ACSs accept that the grid check removes;
 * the robustness re-runs (:func:`neural_ras.robustness.check_robustness`) of the certified states.
+
+The neural runs sample with the buffer of :class:`neural_ras.neural_ras_run.NeuralMargin`
+(``--margin-factor``, 0 = the grid run's settings); the grid-only run keeps the default settings.
+``--diagnose PATH`` explains every state the grid-only run accepts and the certified run rejects
+(:func:`neural_ras.certification.explain_rejections`: reason, removal time, the half-space that
+emptied, neural against grid value, slack and gradient there), prints the grouped table and writes
+the per-state rows to PATH.
 
 Goals: no certified state fails the robustness re-runs; IoU >= 0.95 on DI problem 1; neural
 propagation within 10x the grid ACS time. Problems without trained runs are reported as not
@@ -30,12 +38,12 @@ from typing import Any
 
 import torch
 
-from neural_ras.certification import CertificationSettings, certify
+from neural_ras.certification import CertificationSettings, certify, explain_rejections
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.solver import SolverSettings, compute_problem_values
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import write_json_atomic
-from neural_ras.neural_ras_run import experiment_name, load_neural_values, train_runs
+from neural_ras.neural_ras_run import experiment_name, load_neural_values, neural_margin, train_runs
 from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation import PropagationSettings, propagate
 from neural_ras.robustness import check_robustness
@@ -92,13 +100,25 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     candidates = Grid(base.lo, base.hi, shape, base.periodic_dims)
     states = candidates.states().reshape(-1, problem.dynamics.state_dim)
     settings = PropagationSettings(num_threads=args.threads)
+    margin = neural_margin(problem, neural, grid_values, settings, args.margin_factor)
+    neural_settings = margin.apply(settings)
     grid_run = propagate(problem, grid_values, states, settings)
-    neural_run = propagate(problem, neural, states, settings)
+    neural_run = propagate(problem, neural, states, neural_settings)
     start = time.perf_counter()
-    out = certify(problem, neural, grid_values, states, settings, CertificationSettings(), grid_run, neural_run)
+    out = certify(problem, neural, grid_values, states, neural_settings, CertificationSettings(), grid_run, neural_run)
     certify_seconds = time.perf_counter() - start
-    robust = check_robustness(problem, neural, states[out.result.accepted], settings, range(args.seeds))
+    robust = check_robustness(problem, neural, states[out.result.accepted], neural_settings, range(args.seeds))
     report = out.report
+    diagnosis = None
+    if args.diagnose:
+        lost = grid_run.accepted & ~out.result.accepted
+        if bool(lost.any()):
+            table = explain_rejections(problem, neural, grid_values, states[lost], neural_settings)
+            diagnosis = table.summary()
+            print_diagnosis(name, diagnosis)
+            path = Path(args.diagnose)
+            write_json_atomic(path.with_name(f"{path.stem}_{name}{path.suffix}"),
+                              {"problem": name, "summary": diagnosis, "rows": table.rows()})
     return {
         "problem": name,
         "measured": True,
@@ -122,7 +142,23 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
         "certified_run_seconds": certify_seconds,
         "iterations": {"grid": grid_run.iterations, "neural": neural_run.iterations},
         "certification": report.to_json(),
+        "neural_margin": margin.to_json(),
+        "neural_settings": neural_settings.to_dict(),
+        "diagnosis": diagnosis,
     }
+
+
+def print_diagnosis(name: str, summary: list[dict[str, Any]]) -> None:
+    """The grouped rejection table of :meth:`RejectionTable.summary`."""
+    print(f"{name}: states the grid-only run accepts and the certified run rejects")
+    head = (f"{'reason':<16}{'culprit':<15}{'mode':<14}{'count':>6}{'t_rm':>6}{'V_net':>9}{'V_grid':>9}"
+            f"{'0.1w':>8}{'slack':>8}{'slack_g':>8}{'|dV err|':>9}")
+    print(head)
+    for g in summary:
+        print(f"{g['reason']:<16}{g['culprit'] or '-':<15}{g['mode'] or '-':<14}{g['count']:>6}"
+              f"{g['median_removal_times']:>6.2f}{g['median_value']:>9.4f}{g['median_reference_value']:>9.4f}"
+              f"{g['median_band_upper']:>8.4f}{g['median_slack']:>8.3f}{g['median_reference_slack']:>8.3f}"
+              f"{g['median_grad_error']:>9.3f}")
 
 
 def goals(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -162,6 +198,10 @@ def main() -> None:
     parser.add_argument("--candidates", nargs="+", type=int, default=None, help="candidate grid shape")
     parser.add_argument("--seeds", type=int, default=2, help="robustness re-runs per disturbance policy")
     parser.add_argument("--threads", type=int, default=None, help="torch threads for the propagation")
+    parser.add_argument("--margin-factor", type=float, default=1.0,
+                        help="neural sampling buffer K = factor * the networks' error in units of w (0: none)")
+    parser.add_argument("--diagnose", default=None,
+                        help="explain the states only the grid-only run accepts; rows to PATH_<problem>.json")
     parser.add_argument("--out", default="bench_results/neural_ras.json")
     args = parser.parse_args()
     rows = []

@@ -7,17 +7,20 @@ import math
 import pytest
 import torch
 
+from neural_ras.acs import ACSSettings
 from neural_ras.certification import (
     GRID_REASONS,
     CertificationSettings,
     certify,
+    explain_rejections,
     grid_checks,
     set_overlap,
 )
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.solver import SolverSettings, compute_problem_values
+from neural_ras.neural_ras_run import neural_error_ratio, neural_margin
 from neural_ras.problem import Problem
-from neural_ras.propagation import PropagationSettings, Reason, compute_im_level, propagate
+from neural_ras.propagation import PropagationSettings, RASStepper, Reason, compute_im_level, propagate
 
 SETTINGS = PropagationSettings(stabilize_budget=4.0, sampling="center")
 
@@ -225,3 +228,95 @@ def test_grid_checks_need_every_grid_value(setup):
         grid_checks(problem, {k: v for k, v in values.items() if k != "rclvf"})
     with pytest.raises(ValueError, match="GridValueFunction"):
         grid_checks(problem, {**values, "reach_1": Shifted(values["reach_1"], 0.0)})
+
+
+def test_explain_rejections_matches_the_run_and_names_the_biased_value(setup):
+    problem, values, states, _ = setup
+    shift = 0.05
+    wrong = {**values, "reach_1": Shifted(values["reach_1"], shift)}
+    run = propagate(problem, wrong, states, SETTINGS)
+    rejected = ~run.accepted
+    table = explain_rejections(problem, wrong, values, states[rejected], SETTINGS)
+    # batched == per state: the explained trajectories end as in the full run
+    assert torch.equal(table.reasons, run.reasons[rejected])
+    assert torch.allclose(table.removal_times, run.removal_times[rejected].to(table.removal_times))
+    empty = table.reasons == int(Reason.EMPTY_ACS)
+    assert bool(empty.any())
+    for row in range(table.reasons.numel()):
+        assert (table.culprit[row] != "") == bool(empty[row])
+        if table.mode[row] == "above_band":
+            assert float(table.value[row]) > float(table.band_upper[row])
+        elif table.mode[row] == "halfspace":
+            assert float(table.slack[row]) < 0
+    # the biased reach "network" is blamed where it empties the ACS, off the grid value by exactly the bias
+    reach = [r for r in range(len(table.culprit)) if table.culprit[r] == "reach_1"]
+    assert reach and any(table.mode[r] == "above_band" for r in reach)
+    for r in reach:
+        assert float(table.value[r] - table.reference_value[r]) == pytest.approx(shift, abs=1e-9)
+        assert float(table.grad_error[r]) == pytest.approx(0.0, abs=1e-12)
+    groups = table.summary()
+    assert sum(g["count"] for g in groups) == table.reasons.numel()
+    assert [g["count"] for g in groups] == sorted((g["count"] for g in groups), reverse=True)
+    assert table.rows()[0]["reason"] == Reason(int(table.reasons[0])).name
+
+
+def test_neural_error_ratio_closed_form(setup):
+    problem, values, _, _ = setup
+    delta = problem.frame_dt
+    assert neural_error_ratio(problem, values, values, delta) == {"reach_1": 0.0, "avoid_forever": 0.0}
+    shift = 0.01
+    wrong = {**values, "reach_1": Shifted(values["reach_1"], shift)}
+    ratio = neural_error_ratio(problem, wrong, values, delta, band=0.1, slices=3)
+    nodes = problem.grid.states(torch.float64).reshape(-1, 2)
+    speed = problem.dynamics.max_speed(nodes)
+    smallest = math.inf
+    for t in (-1.0, -0.5, 0.0):
+        near = values["reach_1"].value(nodes, t).abs() < 0.1
+        grad, dvdt = values["reach_1"].gradients(nodes[near], t)
+        w = delta * ((grad.abs() * speed[near]).sum(-1) + dvdt.abs())
+        smallest = min(smallest, float(w.min()))
+    assert ratio["reach_1"] == pytest.approx(shift / smallest, rel=1e-9)
+    assert ratio["avoid_forever"] == 0.0
+    margin = neural_margin(problem, wrong, values, SETTINGS, factor=1.5)
+    assert margin.margin == pytest.approx(1.5 * max(margin.error_ratio.values()))
+    applied = margin.apply(SETTINGS)
+    assert applied.acs.band_lower == pytest.approx(max(SETTINGS.acs.band_lower, margin.margin))
+    assert applied.acs.sample_margin == pytest.approx(max(SETTINGS.acs.sample_margin, margin.margin))
+    full = neural_error_ratio(problem, wrong, values, delta)  # 11 slices, a superset of the 3 above
+    assert full["reach_1"] >= ratio["reach_1"] and margin.error_ratio == full
+    wide = neural_margin(problem, wrong, values, SETTINGS, factor=100.0).apply(SETTINGS)
+    assert wide.acs.band_lower == wide.acs.sample_margin == pytest.approx(100.0 * full["reach_1"])
+    assert applied.sampling == SETTINGS.sampling and applied.acs.band_upper == SETTINGS.acs.band_upper
+    with pytest.raises(ValueError, match="factor"):
+        neural_margin(problem, wrong, values, SETTINGS, factor=-1.0)
+
+
+def test_sampling_buffer_leaves_acs_membership_unchanged(setup):
+    """Raising band_lower / sample_margin changes which control is drawn, never which states have an empty ACS."""
+    problem, values, _, _ = setup
+    states = Grid(problem.grid.lo, problem.grid.hi, (41, 41)).states().reshape(-1, 2)
+    buffered = PropagationSettings(sampling="center", acs=ACSSettings(band_lower=20.0, sample_margin=20.0))
+    plain = RASStepper(problem, values, SETTINGS)
+    wide = RASStepper(problem, values, buffered, plain.im_level)
+    for step in (0, 10, 19, 25):
+        a = plain.admissible(plain.constraints(states, step)).empty
+        b = wide.admissible(wide.constraints(states, step)).empty
+        assert torch.equal(a, b)
+        assert 0 < int(a.sum()) < a.numel()
+
+
+def test_buffered_optimistic_network_is_still_certified_by_the_grid(setup):
+    """A reach "network" too optimistic near its zero level set, run with the margin it earns: the grid
+    check removes the states it misleads, and every certified state starts inside the grid's reach tube."""
+    problem, values, states, grid_run = setup
+    wrong = {**values, "reach_1": Shifted(values["reach_1"], -0.1)}
+    margin = neural_margin(problem, wrong, values, SETTINGS)
+    assert margin.margin > SETTINGS.acs.sample_margin
+    out = certify(problem, wrong, values, states, margin.apply(SETTINGS), grid_result=grid_run)
+    assert out.report.grid_check_removals["GRID_REACH"] > 0
+    certified = out.result.accepted
+    assert bool(certified.any()) and bool((certified <= out.neural_accepted).all())
+    reach = values["reach_1"]
+    start = reach.value(states[certified], -1.0)
+    assert bool((start <= tolerance(reach, states[certified], -1.0)).all())
+    assert not bool((certified & ~grid_run.accepted).any())

@@ -17,7 +17,7 @@ import torch
 
 from neural_ras.certification import set_overlap
 from neural_ras.cli.ras import load_grid_values
-from neural_ras.neural_ras_run import load_neural_values, train_runs
+from neural_ras.neural_ras_run import load_neural_values, neural_margin, train_runs
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, propagate
 from neural_ras.run_verification import RunInputError
@@ -74,7 +74,13 @@ def test_neural_ras_cli_report_matches_independent_runs(runs: Path, tmp_path: Pa
     settings = PropagationSettings(stabilize_budget=5.0)
     grid_values = load_grid_values(problem, grid_dir)
     grid_only = propagate(problem, grid_values, states, settings)
-    neural_alone = propagate(problem, load_neural_values(problem, runs), states, settings)
+    neural = load_neural_values(problem, runs)
+    margin = neural_margin(problem, neural, grid_values, settings)
+    assert report["neural_margin"]["error_ratio"] == pytest.approx(margin.error_ratio)
+    assert report["neural_margin"]["margin"] == pytest.approx(margin.margin)
+    neural_settings = margin.apply(settings)
+    assert report["settings"]["sample_margin"] == pytest.approx(neural_settings.acs.sample_margin)
+    neural_alone = propagate(problem, neural, states, neural_settings)
     assert cert["neural_accepted"] == int(neural_alone.accepted.sum())
     assert cert["grid_only_accepted"] == int(grid_only.accepted.sum())
     overlap = set_overlap(accepted, grid_only.accepted)

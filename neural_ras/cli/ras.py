@@ -16,7 +16,8 @@ candidates (default ``problem.candidate_grid()``) and writes, each through a tem
 * ``ras.png``: the paper-style figure.
 
 ``values=neural runs=<dir>``: the networks of ``<dir>/<name>/`` drive Algorithm 1, every state is
-cross-checked against the grid values, report.json gains ``certification`` (:mod:`neural_ras.neural_ras_run`).
+cross-checked against the grid values, report.json gains ``certification`` and ``neural_margin``
+(:mod:`neural_ras.neural_ras_run`); the robustness re-runs use the neural runs' settings.
 """
 
 from __future__ import annotations
@@ -120,7 +121,7 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
             problem,
             values,
             states[result.accepted],
-            settings,
+            result.settings,
             range(int(cfg.robustness.seeds)),
             list(cfg.robustness.policies),
         )
