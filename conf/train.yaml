@@ -37,6 +37,13 @@ sampler:
   pretrain_steps: 0
   terminal_fraction: 0.0
   seed: ${seed}
+  # Importance sampling (stateless: every batch is a function of (seed, rank, step) and the network):
+  focus_lo: null             # a sub-box of the domain [focus_lo, focus_hi] ...
+  focus_hi: null
+  focus_fraction: 0.0        # ... holding this share of every batch
+  band_fraction: 0.0         # share of every batch chosen near V = band_level ...
+  band_pool: 4               # ... as the closest of band_pool x as many uniform candidates
+  band_level: 0.0
 optim:
   lr: 1.0e-4
   lr_final: 1.0e-5

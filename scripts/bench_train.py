@@ -2,11 +2,13 @@
 
     python scripts/bench_train.py                       # all experiments, writes bench_results/train.json
     python scripts/bench_train.py --only paper_di1_reach_1 --steps 2000
+    python scripts/bench_train.py --only cart1d_rclvf --set sampler.batch_size=2048   # extra Hydra overrides
 
 Ground truth: the 1D cart R-CLVF against its closed form (DESIGN.md section 7) on ``|x| <= 0.9``; every
 other value against a fine grid solve (``solve_value``, WENO5 + TVD-RK3, cached as npz under
-``bench_results/refs``), which is also the run's validation reference. Prints a table (wall time of
-``trainer.fit`` and the worst case over the compared value-time slices) and writes JSON.
+``bench_results/refs``), which is also the run's validation reference. Prints a table (wall and CPU time
+of ``trainer.fit`` and the worst case over the compared value-time slices) and writes it as
+``<out>/train.md`` next to ``<out>/train.json`` (both atomically, through ``neural_ras.io``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from hydra import compose, initialize_config_dir
 
 from neural_ras.cli.train import train
 from neural_ras.grid.solver import SolverSettings, solve_value
+from neural_ras.io import atomic_path, write_json_atomic
 from neural_ras.neural import load_value_function
 from neural_ras.problem import config_dir, load_problem
 
@@ -86,6 +89,7 @@ def run_one(name: str, out: Path, refs: Path, extra: list[str]) -> dict:
                 *extra,
             ],
         )
+    load_start = os.getloadavg()[1]
     result = train(cfg)[0]
     metrics = {"wall_time_s": result.wall_time_s, "cpu_time_s": result.cpu_time_s, "steps": result.steps,
                "final_loss": result.final_loss}
@@ -106,6 +110,7 @@ def run_one(name: str, out: Path, refs: Path, extra: list[str]) -> dict:
         "metrics": metrics,
         "targets": {k: f"{op} {b:g}" for k, (op, b) in targets.items()},
         "met": check(metrics, targets),
+        "load_average_5min": {"start": load_start, "end": os.getloadavg()[1]},
     }
 
 
@@ -116,15 +121,18 @@ def _fmt(metrics: dict, key: str, spec: str = ".4f") -> str:
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| experiment | steps | wall (s) | CPU (s) | IoU | false-safe | band err | level | other | targets met |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| experiment | steps | wall (s) | CPU (s) | load (5 min) | IoU | false-safe | band err | level | other "
+        "| targets met |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         m = r["metrics"]
         other = f"closed-form max err {m['closed_form_max_error']:.2e}" if "closed_form_max_error" in m else ""
         met = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["met"].items())
+        load = r["load_average_5min"]
         lines.append(
             f"| {r['experiment']} | {m['steps']} | {m['wall_time_s']:.0f} | {m['cpu_time_s']:.0f} | "
+            f"{load['start']:.1f}-{load['end']:.1f} | "
             f"{_fmt(m, 'iou')} | "
             f"{_fmt(m, 'false_safe', '.2%')} | {_fmt(m, 'max_error_band')} | {_fmt(m, 'level', '.3f')} | "
             f"{other} | {met} |"
@@ -138,11 +146,16 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="override trainer.max_steps (quick runs)")
     parser.add_argument("--out", type=Path, default=Path("bench_results"))
     parser.add_argument("--json", type=Path, default=None, help="JSON path (default <out>/train.json)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="extra Hydra overrides for every experiment, e.g. sampler.band_fraction=0.25")
     args = parser.parse_args()
+    bad = [o for o in args.set if "=" not in o]
+    if bad:
+        raise SystemExit(f"--set expects KEY=VALUE overrides, got {bad}")
     unknown = sorted(set(args.only) - set(GROUND_TRUTH))
     if unknown:
         raise SystemExit(f"unknown experiments {unknown}; expected some of {sorted(GROUND_TRUTH)}")
-    extra = [] if args.steps is None else [f"trainer.max_steps={args.steps}"]
+    extra = ([] if args.steps is None else [f"trainer.max_steps={args.steps}"]) + list(args.set)
     rows: list[dict] = []
     for name in args.only:
         print(f"== {name}", flush=True)
@@ -150,6 +163,8 @@ def main() -> None:
         print(json.dumps(rows[-1]["metrics"], indent=None), flush=True)
         write_json(args, rows)
     print(table(rows))
+    with atomic_path(args.out / "train.md") as tmp:
+        tmp.write_text(table(rows) + "\n")
 
 
 def write_json(args: argparse.Namespace, rows: list[dict]) -> None:
@@ -157,6 +172,8 @@ def write_json(args: argparse.Namespace, rows: list[dict]) -> None:
     command = "python scripts/bench_train.py --only " + " ".join(args.only)
     if args.steps is not None:
         command += f" --steps {args.steps}"
+    if args.set:
+        command += " --set " + " ".join(args.set)
     payload = {
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores (shared), torch {torch.__version__}, "
@@ -164,8 +181,7 @@ def write_json(args: argparse.Namespace, rows: list[dict]) -> None:
         "command": command,
         "results": rows,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.json or args.out / "train.json").write_text(json.dumps(payload, indent=2))
+    write_json_atomic(args.json or args.out / "train.json", payload)
 
 
 if __name__ == "__main__":

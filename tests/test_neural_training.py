@@ -10,7 +10,7 @@ from lightning.pytorch.callbacks import Callback
 
 from neural_ras.grid.solver import SolverSettings, solve_value
 from neural_ras.neural.module import ValueFunctionModule
-from neural_ras.neural.sampling import CollocationSampler
+from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.problem import load_problem
 from neural_ras.verification import GridReference, compare_on_reference, reference_from_value_function
 
@@ -93,12 +93,62 @@ def test_sampler_is_stateless_and_rank_dependent():
         ({"batch_size": 0}, "batch_size must be >= 1"),
         ({"terminal_fraction": 1.0}, "terminal_fraction"),
         ({"curriculum_steps": -1}, "must be >= 0"),
+        ({"focus_lo": [0.2]}, "both focus_lo and focus_hi"),
+        ({"focus_fraction": 0.5}, "needs a focus box"),
+        ({"focus_lo": [0.5], "focus_hi": [1.5], "focus_fraction": 0.5}, "sub-box of the domain"),
+        ({"focus_lo": [0.5], "focus_hi": [0.5], "focus_fraction": 0.5}, "sub-box of the domain"),
+        ({"band_fraction": 1.0}, "band_fraction must be in"),
+        ({"band_pool": 0}, "band_pool must be an integer"),
+        ({"band_fraction": 0.5, "focus_lo": [0.0], "focus_hi": [0.5], "focus_fraction": 0.5}, "no uniform point"),
     ],
 )
 def test_sampler_rejects_bad_settings(kwargs, match):
     base = {"lo": [0.0], "hi": [1.0], "horizon": 1.0, "batch_size": 4}
     with pytest.raises(ValueError, match=match):
         CollocationSampler(**{**base, **kwargs})
+
+
+def test_focus_share_lies_in_its_box_and_leaves_the_rest_uniform():
+    base = {"lo": [-2.0, -1.0], "hi": [2.0, 1.0], "horizon": 1.0, "batch_size": 400, "seed": 3}
+    plain = CollocationSampler(**base)
+    focused = CollocationSampler(**base, focus_lo=[-0.5, 0.0], focus_hi=[0.5, 0.25], focus_fraction=0.25)
+    x, t = focused.sample(4)
+    x0, t0 = plain.sample(4)
+    assert x.shape == (400, 2) and focused.focus_count == 100
+    inner = x[300:]
+    assert (inner[:, 0].abs() <= 0.5).all() and (inner[:, 1] >= 0).all() and (inner[:, 1] <= 0.25).all()
+    assert float(inner[:, 0].std()) == pytest.approx(1 / 3**0.5 * 0.5, rel=0.2)  # uniform on [-0.5, 0.5]
+    assert torch.equal(x[:300], x0[:300]) and torch.equal(t, t0)  # the uniform share is the plain sampler's
+    assert torch.equal(focused.sample(4)[0], x)
+
+
+def test_select_band_keeps_the_values_closest_to_the_level():
+    values = torch.tensor([0.3, -0.05, 2.0, 0.1, -0.1, 0.1, 0.5])
+    keep = select_band(values, 0.1, 3)
+    assert keep.tolist() == [1, 3, 5]
+    brute = sorted(range(7), key=lambda i: (abs(float(values[i]) - 0.1), i))[:3]
+    assert sorted(brute) == keep.tolist()
+    with pytest.raises(ValueError, match="cannot select 8 of 7"):
+        select_band(values, 0.0, 8)
+
+
+def test_band_share_concentrates_near_the_level_and_is_stateless():
+    sampler = {"batch_size": 256, "curriculum_steps": 0, "band_fraction": 0.5, "band_pool": 8, "band_level": 0.2}
+    module = ValueFunctionModule(problem=CART_CFG, value="reach_1", model={"width": 16, "depth": 2},
+                                 sampler=sampler)
+    states, tau = module.collocation_points(7)
+    assert states.shape == (256, 1) and tau.shape == (256,)
+    with torch.no_grad():
+        gap = (module.net(states, tau) - 0.2).abs()
+        pool_x, pool_tau = module.sampler.band_candidates(7)
+        pool_gap = (module.net(pool_x, pool_tau) - 0.2).abs()
+    band, uniform = gap[128:], gap[:128]
+    # the band share is the 128 closest of 1024 candidates: none of the others is closer than its farthest
+    assert int((pool_gap < band.max()).sum()) <= 128 and band.max() <= torch.sort(pool_gap).values[127] + 1e-6
+    assert band.mean() < 0.5 * uniform.mean()
+    again = module.collocation_points(7)
+    assert torch.equal(again[0], states) and torch.equal(again[1], tau)
+    assert not torch.equal(module.collocation_points(7, rank=1)[0], states)
 
 
 def test_soft_boundary_pretraining_fits_the_terminal_condition():

@@ -85,6 +85,8 @@ def test_experiment_configs_compose_and_instantiate(name, tmp_path):
         (["validation.reference=grid"], ValueError, "validation.reference must be"),
         (["trainer.max_steps=0"], ValueError, "max_steps must be >= 1"),
         (["+model.colour=red"], ValueError, "model has unknown keys"),
+        (["sampler.focus_fraction=0.5", "trainer.max_steps=1"], ValueError, "needs a focus box"),
+        (["sampler.band_fraction=0.5", "sampler.band_pool=0", "trainer.max_steps=1"], ValueError, "band_pool"),
     ],
 )
 def test_bad_configs_give_clear_errors(overrides, error, match, tmp_path):
@@ -94,8 +96,10 @@ def test_bad_configs_give_clear_errors(overrides, error, match, tmp_path):
 
 
 def test_run_folder_and_exact_resume(tmp_path):
+    # the band share depends on the network, so exact resumption also checks that it is restored state
     common = [*TINY, "problem=cart1d", "value=reach_1", "logger=csv", "trainer.log_every_n_steps=1",
-              "trainer.val_check_interval=4", "trainer.max_steps=10"]
+              "trainer.val_check_interval=4", "trainer.max_steps=10", "sampler.band_fraction=0.25",
+              "sampler.focus_lo=[-1]", "sampler.focus_hi=[1]", "sampler.focus_fraction=0.25"]
     full = train(compose_train([*common, f"output_dir={tmp_path / 'full'}"]))[0]
     assert {"config.yaml", "metrics.json", "checkpoints", "csv"} <= {p.name for p in full.run_dir.iterdir()}
     saved = OmegaConf.load(full.run_dir / "config.yaml")

@@ -8,7 +8,9 @@ construction by the training CLI).
 Each training step draws its collocation points from
 :class:`neural_ras.neural.sampling.CollocationSampler` keyed on ``(seed, global_rank, global_step)``:
 the data loader only yields step tokens and holds no state, so resuming is exact and DDP ranks
-draw different points.
+draw different points. The optional band share of a batch (``sampler.band_fraction``) is chosen
+from the sampler's candidates by the current network (:meth:`ValueFunctionModule.collocation_points`),
+so it is a pure function of the step key and the parameters, both restored on resume.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from torch import Tensor
 from torch.utils.data import DataLoader, IterableDataset
 
 from neural_ras.neural.residuals import ValueSpec, hji_residual, value_spec
-from neural_ras.neural.sampling import CollocationSampler
+from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
@@ -31,7 +33,10 @@ from neural_ras.verification import GridReference, compare_on_reference
 
 MODEL_KEYS = ("width", "depth", "omega_0", "first_omega_0", "output_scale")
 VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary")
-SAMPLER_KEYS = ("batch_size", "curriculum_steps", "pretrain_steps", "terminal_fraction", "seed")
+SAMPLER_KEYS = (
+    "batch_size", "curriculum_steps", "pretrain_steps", "terminal_fraction", "seed",
+    "focus_lo", "focus_hi", "focus_fraction", "band_fraction", "band_pool", "band_level",
+)
 OPTIM_KEYS = ("lr", "lr_final", "weight_decay")
 LOSS_KEYS = ("norm", "terminal_weight")
 
@@ -76,7 +81,8 @@ class ValueFunctionModule(L.LightningModule):
         value_settings: ``horizon`` (stationary kinds), ``rclvf_offset``, ``divergence_cap``,
             ``boundary`` (``exact`` | ``soft``).
         sampler: :class:`CollocationSampler` settings (``batch_size``, ``curriculum_steps``,
-            ``pretrain_steps``, ``terminal_fraction``, ``seed``).
+            ``pretrain_steps``, ``terminal_fraction``, ``seed``, ``focus_lo``, ``focus_hi``,
+            ``focus_fraction``, ``band_fraction``, ``band_pool``, ``band_level``).
         optim: Adam ``lr``, cosine decay to ``lr_final`` over ``trainer.max_steps``, ``weight_decay``.
         loss: ``norm`` (``l2`` mean square or ``l1`` mean absolute residual), ``terminal_weight``
             (soft boundary only).
@@ -130,9 +136,20 @@ class ValueFunctionModule(L.LightningModule):
     def _penalty(self, res: Tensor) -> Tensor:
         return res.abs().mean() if self.norm == "l1" else res.square().mean()
 
+    def collocation_points(self, step: int, rank: int = 0) -> tuple[Tensor, Tensor]:
+        """``(states (B, n), tau (B,))`` of ``step`` on ``rank``: the sampler's batch followed by its band
+        share, the ``band_count`` candidates whose current ``V`` is closest to ``band_level``."""
+        states, tau = self.sampler.sample(step, rank, device=self.device)
+        if self.sampler.band_count == 0:
+            return states, tau
+        pool_x, pool_tau = self.sampler.band_candidates(step, rank, device=self.device)
+        with torch.no_grad():
+            keep = select_band(self.net(pool_x, pool_tau), self.sampler.band_level, self.sampler.band_count)
+        return torch.cat([states, pool_x[keep]]), torch.cat([tau, pool_tau[keep]])
+
     def training_step(self, batch: Any, batch_idx: int) -> Tensor:
         step = int(self.global_step)
-        states, tau = self.sampler.sample(step, self.global_rank, device=self.device)
+        states, tau = self.collocation_points(step, self.global_rank)
         if self.sampler.pretraining(step):
             loss = self._penalty(self.net(states, tau) - self.spec.terminal(states))
         else:

@@ -7,6 +7,15 @@ draws its own points. States are uniform over the domain box; time-to-go ``tau``
 ``curriculum_steps`` steps after an optional pretraining phase (``pretrain_steps``, all ``tau = 0``,
 for fitting the terminal condition when it is not imposed exactly). A fraction
 ``terminal_fraction`` of every batch sits at ``tau = 0``.
+
+Two optional importance-sampling shares (both keep the batch a pure function of ``(seed, rank, step)``
+and, for the band, of the network's current parameters, which a checkpoint restores):
+
+* ``focus_fraction`` of the batch is drawn uniformly from a sub-box ``[focus_lo, focus_hi]`` of the
+  domain (where the value matters most, e.g. away from an R-CLVF's divergence);
+* ``band_fraction`` of the batch is chosen near the level set ``V = band_level``: the sampler draws
+  ``band_pool`` times as many uniform candidates (:meth:`CollocationSampler.band_candidates`) and
+  :func:`select_band` keeps those with the smallest ``|V - band_level|`` under the current network.
 """
 
 from __future__ import annotations
@@ -31,6 +40,12 @@ class CollocationSampler:
         pretrain_steps: leading steps with every ``tau = 0``.
         terminal_fraction: share of each batch at ``tau = 0``, in ``[0, 1)``.
         seed: base seed.
+        focus_lo, focus_hi: a sub-box of the domain (both or neither), ``n`` entries.
+        focus_fraction: share of each batch drawn uniformly from the focus box, in ``[0, 1)``.
+        band_fraction: share of each batch chosen near ``V = band_level``, in ``[0, 1)``; with
+            ``focus_fraction`` it must leave at least one uniform point.
+        band_pool: candidates per band point (``>= 1``; 1 means no selection, just uniform points).
+        band_level: the level the band share concentrates on (0 for reach/avoid zero level sets).
     """
 
     lo: Sequence[float]
@@ -41,6 +56,12 @@ class CollocationSampler:
     pretrain_steps: int = 0
     terminal_fraction: float = 0.0
     seed: int = 0
+    focus_lo: Sequence[float] | None = None
+    focus_hi: Sequence[float] | None = None
+    focus_fraction: float = 0.0
+    band_fraction: float = 0.0
+    band_pool: int = 4
+    band_level: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "lo", tuple(float(v) for v in self.lo))
@@ -57,6 +78,44 @@ class CollocationSampler:
             )
         if not 0.0 <= self.terminal_fraction < 1.0:
             raise ValueError(f"terminal_fraction must be in [0, 1), got {self.terminal_fraction}")
+        self._check_focus()
+        if not 0.0 <= self.band_fraction < 1.0:
+            raise ValueError(f"band_fraction must be in [0, 1), got {self.band_fraction}")
+        if not isinstance(self.band_pool, int) or isinstance(self.band_pool, bool) or self.band_pool < 1:
+            raise ValueError(f"band_pool must be an integer >= 1, got {self.band_pool!r}")
+        if self.focus_count + self.band_count >= self.batch_size:
+            raise ValueError(
+                f"focus_fraction {self.focus_fraction} + band_fraction {self.band_fraction} leave no uniform point "
+                f"in a batch of {self.batch_size}"
+            )
+
+    def _check_focus(self) -> None:
+        if (self.focus_lo is None) != (self.focus_hi is None):
+            raise ValueError("sampler focus needs both focus_lo and focus_hi (or neither)")
+        if self.focus_lo is None:
+            if self.focus_fraction != 0.0:
+                raise ValueError(f"focus_fraction {self.focus_fraction} needs a focus box (focus_lo, focus_hi)")
+            return
+        object.__setattr__(self, "focus_lo", tuple(float(v) for v in self.focus_lo))
+        object.__setattr__(self, "focus_hi", tuple(float(v) for v in self.focus_hi))
+        box = list(zip(self.focus_lo, self.focus_hi))
+        if len(box) != len(self.lo) or any(not (lo <= a < b <= hi) for (a, b), lo, hi in zip(box, self.lo, self.hi)):
+            raise ValueError(
+                f"focus box lo {list(self.focus_lo)}, hi {list(self.focus_hi)} must be a non-empty sub-box of the "
+                f"domain lo {list(self.lo)}, hi {list(self.hi)}"
+            )
+        if not 0.0 <= self.focus_fraction < 1.0:
+            raise ValueError(f"focus_fraction must be in [0, 1), got {self.focus_fraction}")
+
+    @property
+    def focus_count(self) -> int:
+        """Points per batch drawn from the focus box."""
+        return int(self.focus_fraction * self.batch_size)
+
+    @property
+    def band_count(self) -> int:
+        """Points per batch chosen near ``V = band_level`` (the rest of :meth:`sample`'s batch)."""
+        return int(self.band_fraction * self.batch_size)
 
     def pretraining(self, step: int) -> bool:
         """Whether ``step`` belongs to the terminal-condition pretraining phase."""
@@ -70,21 +129,49 @@ class CollocationSampler:
             return self.horizon
         return self.horizon * min(1.0, (step - self.pretrain_steps + 1) / self.curriculum_steps)
 
-    def generator(self, step: int, rank: int = 0) -> torch.Generator:
-        """The CPU generator of ``(seed, rank, step)`` (independent streams for every triple)."""
-        state = np.random.SeedSequence([int(self.seed), int(rank), int(step)]).generate_state(2, dtype=np.uint32)
+    def generator(self, step: int, rank: int = 0, stream: int = 0) -> torch.Generator:
+        """The CPU generator of ``(seed, rank, step)`` (independent streams for every triple; ``stream`` 1
+        is the band candidates')."""
+        key = [int(self.seed), int(rank), int(step)] + ([int(stream)] if stream else [])
+        state = np.random.SeedSequence(key).generate_state(2, dtype=np.uint32)
         return torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
+
+    def _uniform(self, gen: torch.Generator, count: int, lo: Sequence[float], hi: Sequence[float]) -> Tensor:
+        lo_t = torch.tensor(lo, dtype=torch.float64)
+        hi_t = torch.tensor(hi, dtype=torch.float64)
+        return lo_t + (hi_t - lo_t) * torch.rand(count, len(lo), generator=gen, dtype=torch.float64)
 
     def sample(
         self, step: int, rank: int = 0, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
     ) -> tuple[Tensor, Tensor]:
-        """``(states (B, n), tau (B,))`` for ``step`` on ``rank``; the first ``terminal_fraction``
-        share of the batch has ``tau = 0``."""
+        """``(states (B, n), tau (B,))`` for ``step`` on ``rank``, ``B = batch_size - band_count`` (the band
+        share comes from :meth:`band_candidates`). The first ``terminal_fraction`` share of the batch has
+        ``tau = 0``; the last ``focus_count`` states lie in the focus box."""
         gen = self.generator(step, rank)
-        n = len(self.lo)
-        lo = torch.tensor(self.lo, dtype=torch.float64)
-        hi = torch.tensor(self.hi, dtype=torch.float64)
-        states = lo + (hi - lo) * torch.rand(self.batch_size, n, generator=gen, dtype=torch.float64)
-        tau = self.tau_max(step) * torch.rand(self.batch_size, generator=gen, dtype=torch.float64)
+        count = self.batch_size - self.band_count
+        states = self._uniform(gen, count, self.lo, self.hi)
+        tau = self.tau_max(step) * torch.rand(count, generator=gen, dtype=torch.float64)
         tau[: int(self.terminal_fraction * self.batch_size)] = 0.0
+        if self.focus_count:
+            states[count - self.focus_count :] = self._uniform(gen, self.focus_count, self.focus_lo, self.focus_hi)
         return states.to(device=device, dtype=dtype), tau.to(device=device, dtype=dtype)
+
+    def band_candidates(
+        self, step: int, rank: int = 0, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+    ) -> tuple[Tensor, Tensor]:
+        """``band_pool * band_count`` uniform candidates ``(states, tau)`` for the band share of ``step``
+        (their own stream, so the uniform batch does not depend on the band settings)."""
+        gen = self.generator(step, rank, stream=1)
+        count = self.band_pool * self.band_count
+        states = self._uniform(gen, count, self.lo, self.hi)
+        tau = self.tau_max(step) * torch.rand(count, generator=gen, dtype=torch.float64)
+        return states.to(device=device, dtype=dtype), tau.to(device=device, dtype=dtype)
+
+
+def select_band(values: Tensor, level: float, count: int) -> Tensor:
+    """Indices ``(count,)`` of the ``count`` entries of ``values (N,)`` closest to ``level``, in index order
+    (ties broken by index, so the choice is deterministic)."""
+    if not 0 <= count <= values.shape[0]:
+        raise ValueError(f"cannot select {count} of {values.shape[0]} candidates")
+    order = torch.sort((values - level).abs(), stable=True).indices[:count]
+    return torch.sort(order).values
