@@ -138,24 +138,29 @@ class Grid:
         if states.ndim != 2 or states.shape[-1] != self.ndim:
             raise ValueError(f"states must be (N, {self.ndim}), got {tuple(states.shape)}")
         states = states.to(dtype=dtype)
-        index = torch.zeros(1, states.shape[0], dtype=torch.long, device=states.device)
-        weights = torch.ones(1, states.shape[0], dtype=dtype, device=states.device)
+        index: Tensor | None = None
+        weights: Tensor | None = None
         stride = self.num_nodes
         for d in range(self.ndim):
             n_d = self.shape[d]
             stride //= n_d
             periodic = self.is_periodic(d)
+            top = n_d - (1 if periodic else 2)
             s = (states[:, d] - self.lo[d]) / self.spacings[d]
             if periodic:
                 s = torch.remainder(s, n_d)
-            # clamp to the cells; fmax / fmin also send NaN coordinates to one (their weights stay NaN)
-            i0 = torch.fmin(torch.fmax(torch.floor(s), s.new_zeros(())), s.new_full((), n_d - (1 if periodic else 2)))
-            lower = i0.long()
+            i0 = torch.floor(s).clamp_(0, top)
+            lower = i0.long().clamp_(0, top)  # the second clamp sends NaN coordinates to a cell (weights stay NaN)
             step: Tensor | int = (torch.remainder(lower + 1, n_d) - lower) * stride if periodic else stride
-            lower = lower * stride
+            lower *= stride
             w = s - i0
-            index = torch.cat([index + lower, index + lower + step])
-            weights = torch.cat([weights * (1 - w), weights * w])
+            pair_index = torch.stack([lower, lower + step])
+            pair_weights = torch.stack([1 - w, w])
+            # corner k + 2**d * bit: the corners so far, then the same corners one node up in dim d
+            index = pair_index if index is None else (pair_index.unsqueeze(1) + index).flatten(0, 1)
+            weights = pair_weights if weights is None else (pair_weights.unsqueeze(1) * weights).flatten(0, 1)
+        if index is None or weights is None:
+            raise ValueError("a grid has at least one dimension")
         return Stencil(index.reshape(-1), weights.unsqueeze(-1), ~self.contains(states))
 
     def gather(self, rows: Tensor, stencil: Stencil) -> Tensor:
@@ -168,7 +173,7 @@ class Grid:
         if rows.ndim != 2 or rows.shape[0] != self.num_nodes:
             raise ValueError(f"rows must be ({self.num_nodes}, c), got {tuple(rows.shape)}")
         corners = stencil.weights.shape[0]
-        terms = rows.index_select(0, stencil.index).view(corners, -1, rows.shape[1]) * stencil.weights
+        terms = rows.index_select(0, stencil.index).view(corners, -1, rows.shape[1]).mul_(stencil.weights)
         result = terms[0] + terms[1]
         for k in range(2, corners):
             result += terms[k]

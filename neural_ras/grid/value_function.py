@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from neural_ras.grid.grid import Grid
+from neural_ras.grid.grid import Grid, Stencil
 from neural_ras.io import atomic_path
 from neural_ras.value import VALUE_KINDS
 
@@ -95,6 +95,32 @@ def pack_with_gradient(values: Tensor, grid: Grid) -> Tensor:
 def central_gradient(values: Tensor, grid: Grid) -> Tensor:
     """``dV/dx`` of node values ``(..., *shape)`` -> ``(..., *shape, n)`` (see :func:`pack_with_gradient`)."""
     return pack_with_gradient(values, grid)[..., 1:]
+
+
+class _StencilMemo:
+    """The interpolation stencil of the most recent query, shared by every grid value function.
+
+    Algorithm 1 reads all of a problem's values (one grid) at the same states tensor within a step,
+    and a stencil depends only on the grid, the states and the dtype, so it is computed once. A hit
+    needs the very same tensor object, unmodified since (its version counter), on an equal grid in the
+    same dtype; anything else recomputes. Only the last query is kept.
+    """
+
+    def __init__(self) -> None:
+        self._states: Tensor | None = None
+        self._key: tuple[Grid, torch.dtype, int] | None = None
+        self._stencil: Stencil | None = None
+
+    def get(self, grid: Grid, states: Tensor, dtype: torch.dtype) -> Stencil:
+        if states.is_inference():  # no version counter to tell whether it changed
+            return grid.stencil(states, dtype)
+        key = (grid, dtype, states._version)
+        if self._stencil is None or self._states is not states or self._key != key:
+            self._states, self._key, self._stencil = states, key, grid.stencil(states, dtype)
+        return self._stencil
+
+
+_STENCILS = _StencilMemo()
 
 
 class GridValueFunction:
@@ -196,7 +222,7 @@ class GridValueFunction:
 
     def _interpolated(self, states: Tensor, frames: tuple[int, ...]) -> list[Tensor]:
         """Packed ``[V, dV/dx]`` ``(N, 1 + n)`` of each frame in ``frames`` at ``states``, from one stencil."""
-        stencil = self.grid.stencil(self._check_states(states), self.dtype)
+        stencil = _STENCILS.get(self.grid, self._check_states(states), self.dtype)
         rows = self._packed.reshape(self._packed.shape[0], self.grid.num_nodes, 1 + self.grid.ndim)
         return [self.grid.gather(rows[k], stencil) for k in frames]
 
@@ -214,18 +240,19 @@ class GridValueFunction:
         return grad, dv_dt
 
     def evaluate(self, states: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
-        """``(V (N,), dV/dx (N, n), dV/dt (N,))`` at value time ``t`` from one stencil; NaN rows off
-        the grid. Equal to :meth:`value` and :meth:`gradients`, at the cost of one stencil and one
-        gather per frame (two frames for a time-dependent value, one for a stationary one)."""
+        """``(V (N,), dV/dx (N, n), dV/dt (N,))`` at value time ``t``; NaN rows off the grid. Equal to
+        :meth:`value` and :meth:`gradients`, at the cost of one stencil (shared with the other values
+        on this grid queried at the same states tensor) and one gather per frame (two frames for a
+        time-dependent value, one for a stationary one)."""
         k0, k1, w = self._bracket(t)
         if k0 == k1:
             (p0,) = self._interpolated(states, (k0,))
             return p0[:, 0], p0[:, 1:], p0[:, 0] * 0.0  # dV/dt: 0, NaN off the grid
         p0, p1 = self._interpolated(states, (k0, k1))
-        values = p0[:, 0] if w == 0.0 else (1 - w) * p0[:, 0] + w * p1[:, 0]
-        grad = (1 - w) * p0[:, 1:] + w * p1[:, 1:]
+        mixed = (1 - w) * p0 + w * p1  # channel 0 is what value() returns for w != 0
+        values = p0[:, 0] if w == 0.0 else mixed[:, 0]
         dv_dt = (p1[:, 0] - p0[:, 0]) / (self._time_list[k1] - self._time_list[k0])
-        return values, grad, dv_dt
+        return values, mixed[:, 1:], dv_dt
 
     # ---- files --------------------------------------------------------------------------------
 
