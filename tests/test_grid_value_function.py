@@ -223,3 +223,17 @@ def test_stencil_gather_matches_a_per_state_loop_and_channels_are_independent(gr
         torch.testing.assert_close(together[:, c], alone, rtol=0, atol=0, equal_nan=True)
     with pytest.raises(ValueError, match=r"rows must be"):
         grid.gather(data.reshape(-1), stencil)
+
+
+def test_shared_stencil_follows_in_place_changes_and_the_grid():
+    g = torch.Generator().manual_seed(9)
+    first = GridValueFunction(GRID_2D, torch.randn(1, *GRID_2D.shape, generator=g), torch.zeros(1), "avoid_forever")
+    second = GridValueFunction(GRID_2D, torch.randn(1, *GRID_2D.shape, generator=g), torch.zeros(1), "rclvf")
+    other_grid = Grid((-2.0, -1.0), (2.0, 3.0), (9, 13))
+    third = GridValueFunction(other_grid, torch.randn(1, *other_grid.shape, generator=g), torch.zeros(1), "rclvf")
+    states = _random_states(GRID_2D, 50, seed=10)
+    first.evaluate(states, 0.0)
+    for vf in (second, third):  # same grid: the shared stencil; another grid: its own
+        torch.testing.assert_close(vf.value(states, 0.0), vf.value(states.clone(), 0.0), rtol=0, atol=0, equal_nan=True)
+    states.mul_(0.5)  # same tensor, new contents
+    assert torch.equal(first.value(states, 0.0), first.value(states.clone(), 0.0))
