@@ -232,8 +232,11 @@ def test_shared_stencil_follows_in_place_changes_and_the_grid():
     other_grid = Grid((-2.0, -1.0), (2.0, 3.0), (9, 13))
     third = GridValueFunction(other_grid, torch.randn(1, *other_grid.shape, generator=g), torch.zeros(1), "rclvf")
     states = _random_states(GRID_2D, 50, seed=10)
+    expected = [vf.value(states.clone(), 0.0) for vf in (second, third)]
+    halved = first.value(states.clone().mul_(0.5), 0.0)
+    for vf, want in zip((second, third), expected):  # same grid: the shared stencil; another grid: its own
+        first.evaluate(states, 0.0)
+        torch.testing.assert_close(vf.value(states, 0.0), want, rtol=0, atol=0, equal_nan=True)
     first.evaluate(states, 0.0)
-    for vf in (second, third):  # same grid: the shared stencil; another grid: its own
-        torch.testing.assert_close(vf.value(states, 0.0), vf.value(states.clone(), 0.0), rtol=0, atol=0, equal_nan=True)
     states.mul_(0.5)  # same tensor, new contents
-    assert torch.equal(first.value(states, 0.0), first.value(states.clone(), 0.0))
+    torch.testing.assert_close(first.value(states, 0.0), halved, rtol=0, atol=0, equal_nan=True)
