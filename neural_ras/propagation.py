@@ -196,6 +196,13 @@ def compute_im_level(
     boundary, so ``{V_gamma < l*}`` meets neither the obstacle nor the domain edge (nodes outside
     ``D_gamma`` bind no level below the cap). With no binding node it is the largest finite node
     value below the divergence cap.
+
+    Raises:
+        ValueError: when ``l* <= 0``, i.e. the SRCIS ``{V_gamma <= 0}`` itself meets the obstacle or
+            the domain edge. A sublevel set below 0 is not invariant under the stabilize ACS (inside
+            the SRCIS ``dV/dt < -hat_gamma V`` lets ``V`` rise towards 0), so no ``I_M`` exists and
+            Algorithm 1 could certify nothing; a too large offset ``a`` (e.g. one inflated by a
+            coarse grid) is the usual cause.
     """
     grid = problem.grid
     fine = Grid(
@@ -223,6 +230,12 @@ def compute_im_level(
         if hit.any():
             binding_min = min(binding_min, float(values[hit].min()))
     if math.isfinite(binding_min):
+        if binding_min <= 0:
+            raise ValueError(
+                f"I_M is empty: the R-CLVF's SRCIS {{V <= 0}} meets the forever obstacle or the domain edge "
+                f"(smallest value there {binding_min:.4g} <= 0, offset a = {rclvf.meta.get('a')}); lower the "
+                "R-CLVF offset a or refine the grid"
+            )
         return binding_min
     if not math.isfinite(finite_max):
         raise ValueError("the R-CLVF has no finite value below its divergence cap on the grid: I_M is empty")

@@ -1,6 +1,7 @@
 """Algorithm 1: batched == a per-state reference loop, real constraints along accepted trajectories,
 problem 1 against the classic reach-avoid set, the paper's named trajectories, bad inputs."""
 
+import dataclasses
 import math
 
 import pytest
@@ -223,6 +224,14 @@ def test_bad_inputs_raise_clear_errors():
         Problem(**{**problem.__dict__, "reach_times": (0.5, 1.0)})
     with pytest.raises(ValueError, match="reach_times"):
         Problem(**{**problem.__dict__, "reach_times": (0.0,)})
+
+
+def test_srcis_meeting_the_obstacle_leaves_no_im():
+    """The POI inside the forever obstacle: the smallest R-CLVF value there is V(0) = 0, so no
+    invariant sublevel set clears the obstacle and Algorithm 1 refuses before propagating."""
+    problem = dataclasses.replace(cart_problem(), forever_obstacle=Ball([0.0], 0.05))
+    with pytest.raises(ValueError, match="I_M is empty"):
+        propagate(problem, cart_values(), torch.zeros(1, 1, dtype=DT))
 
 
 def test_settings_round_trip():
