@@ -5,16 +5,19 @@
 
 Each (problem, threads) runs in a fresh subprocess so its peak memory (ru_maxrss) is its own. Wall
 seconds (the speedup uses them) and the process's CPU seconds are both reported, with the 1-minute
-load average: on a shared machine the wall time of a run depends on what else is running. The
-values are ``<values-root>/<problem>/<name>.npz`` as written by ``neural-ras-grid`` (the problem's
-grid is taken from the files). Candidates: the DI problems on 401 x 401 states, Dubins on
-71 x 71 x 51 (the problems' candidate grids). Prints a table next to the paper's MATLAB times and
-writes ``bench_results/ras.json``.
+load average at the start and the end of the run: on a shared machine the wall time of a run depends
+on what else is running. ``result_digest`` hashes every candidate's removal reason and time, so two
+code versions that must give the same result can be compared by it. The values are
+``<values-root>/<problem>/<name>.npz`` as written by ``neural-ras-grid`` (the problem's grid is
+taken from the files). Candidates: the DI problems on 401 x 401 states, Dubins on 71 x 71 x 51 (the
+problems' candidate grids). Prints a table next to the paper's MATLAB times and writes
+``bench_results/ras.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -59,9 +62,11 @@ def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, d
     # float32 cannot resolve the float64 default slack of closed half-spaces (1e-9).
     acs = ACSSettings(closed_tol=1e-5) if dtype == "float32" else ACSSettings()
     settings = PropagationSettings(sampling=sampling, dtype=dtype, acs=acs)
+    load_start = os.getloadavg()[0]
     start, cpu_start = time.perf_counter(), time.process_time()
     result = propagate(problem, values, states, settings)
     total, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    digest = hashlib.sha256(result.reasons.numpy().tobytes() + result.removal_times.numpy().tobytes()).hexdigest()
     return {
         "problem": problem_name,
         "candidates": int(states.shape[0]),
@@ -74,9 +79,11 @@ def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, d
         "loop_seconds": result.wall_time,
         "total_seconds": total,
         "cpu_seconds": cpu,
+        "load_average_1min_start": load_start,
         "load_average_1min": os.getloadavg()[0],
         "accepted": int(result.accepted.sum()),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "result_digest": digest[:16],
     }
 
 
@@ -113,7 +120,8 @@ def main() -> None:
         rows.append(row)
     header = (
         f"{'problem':<13} {'candidates':>10} {'dtype':>7} {'thr':>3} {'iter':>5} {'paper it':>8} {'wall s':>7} "
-        f"{'cpu s':>6} {'paper s':>7} {'wall x':>7} {'cpu x':>6} {'accepted':>8} {'peak MB':>7} {'load':>5}"
+        f"{'cpu s':>6} {'paper s':>7} {'wall x':>7} {'cpu x':>6} {'accepted':>8} {'peak MB':>7} {'load':>9} "
+        f"{'digest':>16}"
     )
     print(header)
     for r in rows:
@@ -122,7 +130,8 @@ def main() -> None:
             f"{r['paper_iterations'] or '':>8} {r['total_seconds']:>7.2f} {r['cpu_seconds']:>6.2f} "
             f"{r['paper_seconds'] or '':>7} {r['speedup_vs_paper'] or 0:>6.1f}x "
             f"{r['cpu_speedup_vs_paper'] or 0:>5.1f}x "
-            f"{r['accepted']:>8} {r['peak_rss_mb']:>7.0f} {r['load_average_1min']:>5.1f}"
+            f"{r['accepted']:>8} {r['peak_rss_mb']:>7.0f} "
+            f"{r['load_average_1min_start']:>4.1f}-{r['load_average_1min']:<4.1f} {r['result_digest']:>16}"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     machine = {"platform": platform.platform(), "processor": platform.processor(), "python": platform.python_version()}
