@@ -373,12 +373,13 @@ class RejectionTable:
         states: ``(N, n)`` the initial states.
         reasons: :class:`Reason` codes; removal_times: ``s``.
         points: ``(N, n)`` the removal points ``x(s)``.
-        culprit: name of the half-space blamed (a list of N strings): the first one that is empty
-            on its own, ``"intersection"`` when each alone leaves controls but together they
-            leave none, ``""`` when the ACS is not empty (the removal has another reason).
+        culprit: name of the half-space blamed (a list of N strings): for EMPTY_ACS the first one
+            that is empty on its own, ``"intersection"`` when each alone leaves controls but
+            together they leave none; ``"rclvf"`` for GRID_STABILIZE; ``""`` for other reasons.
         mode: a list of N strings: ``"above_band"`` (``V > band_upper * w``, or outside ``D_gamma``
             for the R-CLVF), ``"halfspace"`` (``V`` in the band, ``a . u <= b`` misses the control
-            box), ``"intersection"``, or ``""``.
+            box), ``"intersection"``, ``"grid_check"`` (GRID_STABILIZE), ``"not_reproduced"`` (an
+            EMPTY_ACS set that rounding in another batch leaves non-empty), or ``""``.
         value, reference_value: the culprit's ``V`` at ``x(s)`` from ``values`` and from ``reference``
             (NaN without a culprit; for ``"intersection"`` the first active half-space's).
         band_upper: ``band_upper * w``, the culprit's empty-above level (NaN for the R-CLVF).
@@ -447,9 +448,11 @@ def explain_rejections(
     reference: Mapping[str, ValueFunction],
     states: Tensor,
     settings: PropagationSettings | None = None,
+    checks: Sequence[Any] = (),
 ) -> RejectionTable:
-    """Re-run Algorithm 1 with ``values`` on ``states`` ``(N, n)``, recording each trajectory, and
-    explain every removal against ``reference`` (see :class:`RejectionTable`).
+    """Re-run Algorithm 1 with ``values`` (and ``checks``, e.g. :func:`grid_checks`, to explain a
+    certified run) on ``states`` ``(N, n)``, recording each trajectory, and explain every removal
+    against ``reference`` (see :class:`RejectionTable`).
 
     The trajectories equal those of any batch holding these states (random streams are keyed by
     the initial state), so the states a larger run rejected can be explained on their own.
@@ -459,7 +462,7 @@ def explain_rejections(
     if states.ndim != 2 or states.shape[0] == 0:
         raise ValueError(f"explain_rejections needs a non-empty (N, n) array of states, got {tuple(states.shape)}")
     track = {str(i): states[i] for i in range(states.shape[0])}
-    run = propagate(problem, values, states[:1], settings, track=track)
+    run = propagate(problem, values, states[:1], settings, track=track, checks=checks)
     stepper = RASStepper(problem, values, settings, run.im_level)
     ref_stepper = RASStepper(problem, reference, settings, run.im_level)
     trajectories = [run.trajectories[str(i)] for i in range(states.shape[0])]
@@ -471,9 +474,15 @@ def explain_rejections(
     nan = torch.full((n,), math.nan, dtype=torch.float64)
     table = RejectionTable(states, reasons, times, points, [""] * n, [""] * n, nan.clone(), nan.clone(),
                            nan.clone(), nan.clone(), nan.clone(), nan.clone())
-    for k in sorted(set(steps[reasons != int(Reason.ACCEPTED)].tolist())):
-        rows = ((steps == k) & (reasons != int(Reason.ACCEPTED))).nonzero().flatten()
+    empty = reasons == int(Reason.EMPTY_ACS)
+    for k in sorted(set(steps[empty].tolist())):
+        rows = ((steps == k) & empty).nonzero().flatten()
         _explain_step(stepper, ref_stepper, points[rows].to(stepper.dtype), int(k), rows, table)
+    for row in (reasons == int(Reason.GRID_STABILIZE)).nonzero().flatten().tolist():
+        x = points[row : row + 1].to(stepper.dtype)
+        table.culprit[row], table.mode[row] = "rclvf", "grid_check"
+        table.value[row] = float(values["rclvf"].value(x, 0.0)[0])
+        table.reference_value[row] = float(reference["rclvf"].value(x, 0.0)[0])
     return table
 
 
@@ -488,7 +497,8 @@ def _explain_step(
     alone = [intersect([h], lo, hi, stepper.settings.acs).empty for h in halfspaces]
     s = step * stepper.delta
     for r in range(x.shape[0]):
-        if not bool(empty[r]):
+        if not bool(empty[r]):  # a borderline set flipped by batch-dependent rounding of the values
+            table.mode[int(rows[r])] = "not_reproduced"
             continue
         pick = next((i for i, e in enumerate(alone) if bool(e[r])), None)
         row = int(rows[r])

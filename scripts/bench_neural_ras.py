@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -38,7 +39,7 @@ from typing import Any
 
 import torch
 
-from neural_ras.certification import CertificationSettings, certify, explain_rejections
+from neural_ras.certification import CertificationSettings, certify, explain_rejections, grid_checks
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.solver import SolverSettings, compute_problem_values
 from neural_ras.grid.value_function import GridValueFunction
@@ -102,8 +103,13 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     settings = PropagationSettings(num_threads=args.threads)
     margin = neural_margin(problem, neural, grid_values, settings, args.margin_factor)
     neural_settings = margin.apply(settings)
+    load_start = os.getloadavg()[0]
+    cpu = time.process_time()
     grid_run = propagate(problem, grid_values, states, settings)
+    grid_cpu = time.process_time() - cpu
+    cpu = time.process_time()
     neural_run = propagate(problem, neural, states, neural_settings)
+    neural_cpu = time.process_time() - cpu
     start = time.perf_counter()
     out = certify(problem, neural, grid_values, states, neural_settings, CertificationSettings(), grid_run, neural_run)
     certify_seconds = time.perf_counter() - start
@@ -113,7 +119,8 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     if args.diagnose:
         lost = grid_run.accepted & ~out.result.accepted
         if bool(lost.any()):
-            table = explain_rejections(problem, neural, grid_values, states[lost], neural_settings)
+            checks = grid_checks(problem, grid_values, CertificationSettings())
+            table = explain_rejections(problem, neural, grid_values, states[lost], neural_settings, checks)
             diagnosis = table.summary()
             print_diagnosis(name, diagnosis)
             path = Path(args.diagnose)
@@ -139,6 +146,10 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
         "grid_acs_seconds": grid_run.wall_time,
         "neural_acs_seconds": neural_run.wall_time,
         "time_ratio": neural_run.wall_time / grid_run.wall_time if grid_run.wall_time > 0 else None,
+        "grid_acs_cpu_seconds": grid_cpu,
+        "neural_acs_cpu_seconds": neural_cpu,
+        "cpu_ratio": neural_cpu / grid_cpu if grid_cpu > 0 else None,
+        "load_average": [load_start, os.getloadavg()[0]],
         "certified_run_seconds": certify_seconds,
         "iterations": {"grid": grid_run.iterations, "neural": neural_run.iterations},
         "certification": report.to_json(),
@@ -174,7 +185,7 @@ def goals(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def print_table(rows: list[dict[str, Any]]) -> None:
     head = (f"{'problem':<14}{'cand.':>8}{'grid':>8}{'neural':>8}{'cert.':>8}{'removed':>9}{'IoU':>7}"
-            f"{'rob.fail':>9}{'t_grid':>9}{'t_neural':>10}{'ratio':>7}")
+            f"{'rob.fail':>9}{'t_grid':>9}{'t_neural':>10}{'ratio':>7}{'cpu_grid':>10}{'cpu_neural':>11}")
     print(head)
     print("-" * len(head))
     for r in rows:
@@ -183,7 +194,8 @@ def print_table(rows: list[dict[str, Any]]) -> None:
             continue
         print(f"{r['problem']:<14}{r['candidates']:>8}{r['grid_accepted']:>8}{r['neural_accepted']:>8}"
               f"{r['certified']:>8}{r['grid_removed']:>9}{r['iou']:>7.3f}{r['robustness_failed']:>9}"
-              f"{r['grid_acs_seconds']:>8.1f}s{r['neural_acs_seconds']:>9.1f}s{r['time_ratio']:>7.2f}")
+              f"{r['grid_acs_seconds']:>8.1f}s{r['neural_acs_seconds']:>9.1f}s{r['time_ratio']:>7.2f}"
+              f"{r['grid_acs_cpu_seconds']:>9.1f}s{r['neural_acs_cpu_seconds']:>10.1f}s")
 
 
 def main() -> None:

@@ -243,7 +243,7 @@ def test_explain_rejections_matches_the_run_and_names_the_biased_value(setup):
     empty = table.reasons == int(Reason.EMPTY_ACS)
     assert bool(empty.any())
     for row in range(table.reasons.numel()):
-        assert (table.culprit[row] != "") == bool(empty[row])
+        assert (table.culprit[row] != "") == bool(empty[row]) and table.mode[row] != "not_reproduced"
         if table.mode[row] == "above_band":
             assert float(table.value[row]) > float(table.band_upper[row])
         elif table.mode[row] == "halfspace":
@@ -320,3 +320,16 @@ def test_buffered_optimistic_network_is_still_certified_by_the_grid(setup):
     start = reach.value(states[certified], -1.0)
     assert bool((start <= tolerance(reach, states[certified], -1.0)).all())
     assert not bool((certified & ~grid_run.accepted).any())
+
+
+def test_explain_rejections_of_a_certified_run_shows_the_grid_removals(setup):
+    problem, values, states, _ = setup
+    wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
+    out = certify(problem, wrong, values, states, SETTINGS)
+    removed = out.result.reasons == int(Reason.GRID_STABILIZE)
+    table = explain_rejections(problem, wrong, values, states[removed], SETTINGS, grid_checks(problem, values))
+    assert bool((table.reasons == int(Reason.GRID_STABILIZE)).all())
+    assert set(table.mode) == {"grid_check"} and set(table.culprit) == {"rclvf"}
+    neural_level = compute_im_level(problem, wrong["rclvf"], 2)
+    grid_level = compute_im_level(problem, values["rclvf"], 2)
+    assert bool((table.value < neural_level).all()) and bool((table.reference_value >= grid_level).all())
