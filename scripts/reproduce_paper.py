@@ -38,10 +38,11 @@ import torch
 from neural_ras.acs import ACSSettings, intersect, stabilize_halfspace
 from neural_ras.grid.solver import SolverSettings, solve_value
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.io import atomic_path, write_json_atomic
 from neural_ras.plotting.ras import ras_figure
 from neural_ras.plotting.values import save_figure
 from neural_ras.problem import Problem, load_problem
-from neural_ras.propagation import PropagationSettings, Reason, propagate
+from neural_ras.propagation import PropagationSettings, Reason, compute_im_level, propagate
 
 PAPER = {
     "paper_di1": {"iterations": 144, "seconds": 39.13, "candidates": "401x401"},
@@ -49,11 +50,11 @@ PAPER = {
     "paper_di3": {"iterations": 235, "seconds": 153.34, "candidates": "401x401"},
     "paper_dubins": {"iterations": 132, "seconds": 189.78, "candidates": "71x71x51"},
 }
-OFFSETS = {"cart1d": 0.0, "paper_di1": None, "paper_di2": None, "paper_di3": 0.3, "paper_dubins": 0.8}
+OFFSETS = {"cart1d": 0.0, "paper_di1": None, "paper_di2": None, "paper_di3": None, "paper_dubins": 0.8}
 QUICK_GRIDS = {
     "paper_di1": {"shape": [101, 101]},
     "paper_di2": {"shape": [101, 101]},
-    "paper_di3": {"shape": [101, 101]},
+    "paper_di3": {"shape": [201, 201]},
     "paper_dubins": {"shape": [57, 57, 31]},
 }
 QUICK_CANDIDATES = {"paper_dubins": (36, 36, 26)}
@@ -138,6 +139,17 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
     candidates = problem.candidate_grid()
     states = candidates.states(torch.float64).reshape(-1, problem.dynamics.state_dim)
     settings = PropagationSettings(num_threads=args.threads)
+    try:
+        compute_im_level(problem, values["rclvf"], settings.im_refine)
+    except ValueError as err:
+        return {
+            "problem": name,
+            "value_grid": list(problem.grid.shape),
+            "candidates": list(candidates.shape),
+            "rclvf_a": a,
+            "no_im": str(err),
+            "paper": PAPER[name],
+        }
     track = {ns.name: ns.state for ns in problem.named_states}
     start = time.perf_counter()
     result = propagate(problem, values, states, settings, track=track)
@@ -198,6 +210,11 @@ def table(rows: list[dict]) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        if "no_im" in r:
+            lines.append(
+                f"| {r['problem']} | {'x'.join(map(str, r['candidates']))} | - | - | no I_M: {r['no_im']} | | |"
+            )
+            continue
         named = "; ".join(
             f"{k} {v['ours']} ({v['reason']}) / {v['paper']} ({v['success_rate_over_seeds']:.0%}, {v['value_optimal']})"
             for k, v in r["named"].items()
@@ -242,8 +259,9 @@ def main() -> None:
         print(json.dumps(results["examples"][name], default=str)[:600], flush=True)
     text = table(rows)
     print(text)
-    (args.out / "table.md").write_text(text)
-    (args.out / "results.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
+    with atomic_path(args.out / "table.md") as tmp:
+        tmp.write_text(text)
+    write_json_atomic(args.out / "results.json", results)
 
 
 if __name__ == "__main__":

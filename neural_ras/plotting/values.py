@@ -17,6 +17,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from neural_ras.grid.grid import Grid
+from neural_ras.io import atomic_path
 from neural_ras.problem import Problem
 from neural_ras.sets import ImplicitSet
 
@@ -122,7 +123,8 @@ def value_figure(values: torch.Tensor, grid: Grid, problem: Problem, kind: str, 
 
 
 def save_figure(fig: Figure, path) -> None:
-    """Save and close a figure."""
-    fig.savefig(path, dpi=110)
+    """Save (through a temporary file, so an existing figure is never left half-written) and close a figure."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
