@@ -29,6 +29,12 @@ tolerance of each check is therefore local,
 ``dV/dx`` the grid value's interpolated gradient: ``cells = 1`` (default) accepts a neural claim
 the grid misses by at most one cell's worth of value change. ``cells = 0, abs_tol = 0`` is the
 strict check. The same rule applies to the ``I_M`` level.
+
+Diagnosis: :func:`explain_rejections` re-runs chosen states (e.g. those the grid-only run accepts
+and the certified run rejects) with their trajectories recorded and tabulates, per state, the
+reason and time of the removal, the half-space that emptied and how (above the band, an infeasible
+half-space, their intersection), and the neural against the grid value, slack and gradient there
+(:class:`RejectionTable`; ``scripts/bench_neural_ras.py --diagnose``).
 """
 
 from __future__ import annotations
