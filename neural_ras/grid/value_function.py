@@ -107,17 +107,18 @@ class _StencilMemo:
     """
 
     def __init__(self) -> None:
-        self._states: Tensor | None = None
-        self._key: tuple[Grid, torch.dtype, int] | None = None
-        self._stencil: Stencil | None = None
+        self._entry: tuple[Tensor, tuple[Grid, torch.dtype, int], Stencil] | None = None
 
     def get(self, grid: Grid, states: Tensor, dtype: torch.dtype) -> Stencil:
         if states.is_inference():  # no version counter to tell whether it changed
             return grid.stencil(states, dtype)
         key = (grid, dtype, states._version)
-        if self._stencil is None or self._states is not states or self._key != key:
-            self._states, self._key, self._stencil = states, key, grid.stencil(states, dtype)
-        return self._stencil
+        entry = self._entry  # one read and one write of the entry: safe if threads share the memo
+        if entry is not None and entry[0] is states and entry[1] == key:
+            return entry[2]
+        stencil = grid.stencil(states, dtype)
+        self._entry = (states, key, stencil)
+        return stencil
 
 
 _STENCILS = _StencilMemo()
