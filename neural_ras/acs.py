@@ -203,9 +203,23 @@ def dynamics_terms(dynamics: ControlAffineDynamics, states: Tensor) -> DynamicsT
     )
 
 
+def row_dot(x: Tensor, y: Tensor) -> Tensor:
+    """``sum_j x[:, j] y[:, j]`` for ``(N, c)`` tensors with a short last dim, as ``(N,)``.
+
+    Adds the columns one by one: on CPU, torch's reduction over a last dimension of 2-3 entries
+    costs about 20x the column adds at Algorithm 1's batch sizes (a profile of DI problem 2 found
+    these sums among its hot spots).
+    """
+    prod = x * y
+    total = prod[:, 0]
+    for j in range(1, prod.shape[-1]):
+        total = total + prod[:, j]
+    return total
+
+
 def step_change_bound(terms: DynamicsTerms, grad_x: Tensor, grad_t: Tensor, delta: float) -> Tensor:
     """``w = delta * (|dV/dx| . alpha(x) + |dV/dt|)``: a bound on ``|V|``'s change in one step, ``(N,)``."""
-    return delta * ((grad_x.abs() * terms.speed).sum(-1) + grad_t.abs())
+    return delta * (row_dot(grad_x.abs(), terms.speed) + grad_t.abs())
 
 
 def _coefficients(terms: DynamicsTerms, grad_x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -213,12 +227,12 @@ def _coefficients(terms: DynamicsTerms, grad_x: Tensor) -> tuple[Tensor, Tensor,
     (the box centre where the coefficient is 0)."""
     row = grad_x.unsqueeze(-2)
     a = (row @ terms.control_matrix).squeeze(-2)
-    drift_term = (grad_x * terms.drift).sum(-1)
+    drift_term = row_dot(grad_x, terms.drift)
     if terms.disturbance_matrix.shape[-1] == 0:
         return a, drift_term, grad_x.new_zeros(grad_x.shape[0], 0)
     e = (row @ terms.disturbance_matrix).squeeze(-2)
     d_star = torch.where(e > 0, terms.d_hi, torch.where(e < 0, terms.d_lo, 0.5 * (terms.d_lo + terms.d_hi)))
-    return a, drift_term + (e * d_star).sum(-1), d_star
+    return a, drift_term + row_dot(e, d_star), d_star
 
 
 def value_halfspace(
