@@ -46,8 +46,8 @@ from neural_ras.propagation import PropagationSettings, compute_im_level
 from neural_ras.verification import compare_on_reference, reference_from_value_function, slice_times
 
 QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
-PROBLEM = "paper_dubins"
-GRID_SHAPE = [25, 25, 15] if QUICK else [77, 77, 35]
+PROBLEM = "paper_dubins_pi"  # |u| <= pi as in the authors' code; with |u| <= 1 CPU grids give no I_M (see its YAML)
+GRID_SHAPE = [25, 25, 15] if QUICK else None  # full mode: the problem's 113 x 113 x 51
 CANDIDATE_SHAPE = (7, 7, 5) if QUICK else (36, 36, 18)
 ACCURACY = "low" if QUICK else "high"
 HERE = Path(__file__).resolve().parent if "__file__" in globals() else Path.cwd()
@@ -63,7 +63,7 @@ grid_dir = Path(os.environ["NEURAL_RAS_GRID"]) if os.environ.get("NEURAL_RAS_GRI
 if grid_dir is not None:
     grid_values = {p.stem: GridValueFunction.load(p) for p in sorted(grid_dir.glob("*.npz"))}
     GRID_SHAPE = list(grid_values["rclvf"].grid.shape)
-problem = load_problem(PROBLEM, {"shape": GRID_SHAPE})
+problem = load_problem(PROBLEM, {"shape": GRID_SHAPE} if GRID_SHAPE else None)
 if grid_dir is None:
     grid_values = compute_problem_values(problem, SolverSettings(accuracy=ACCURACY))
 grid_values = {name: grid_values[name] for name in problem.value_names()}
@@ -97,7 +97,12 @@ neural_values = load_neural_values(problem, runs)
 # calls good and the grid does not.
 
 # %%
-levels = {"rclvf": compute_im_level(problem, grid_values["rclvf"])}
+try:
+    im_level = compute_im_level(problem, grid_values["rclvf"])
+except ValueError as err:  # a grid too coarse for the R-CLVF loses its SRCIS (quick mode): no I_M, no RAS set
+    im_level = None
+    print(err)
+levels = {"rclvf": 0.0 if im_level is None else im_level}
 metrics = {}
 for name, net in neural_values.items():
     grid_vf = grid_values[name]
@@ -116,16 +121,23 @@ print(json.dumps(metrics, indent=1))
 # ## 4. RAS sets: neural ACSs certified by the grid, against the grid-only set
 
 # %%
-base = problem.candidate_grid()
-candidates = Grid(base.lo, base.hi, CANDIDATE_SHAPE, base.periodic_dims)
-states = candidates.states().reshape(-1, 3)
-settings = PropagationSettings(stabilize_budget=10.0 if QUICK else 30.0)
-out = certified_run(problem, neural_values, grid_values, states, settings)
-print(json.dumps(out.report.to_json(), indent=1))
-
-fig, ax = plt.subplots(figsize=(5.5, 5))
-plot_ras_overlap(candidates, out.grid_result.accepted, out.result.accepted, ax=ax)
-draw_problem_sets(problem, ax)
-ax.set_title(f"{PROBLEM}: certified neural RAS set vs grid (IoU {out.report.iou:.3f})")
-save_figure(fig, FIGURES / "dubins_ras.png")
+out = None
+if im_level is None:
+    print("no I_M on this grid, so Algorithm 1 certifies nothing: refine the grid")
+else:
+    base = problem.candidate_grid()
+    candidates = Grid(base.lo, base.hi, CANDIDATE_SHAPE, base.periodic_dims)
+    states = candidates.states().reshape(-1, 3)
+    settings = PropagationSettings(stabilize_budget=10.0 if QUICK else 30.0)
+    try:
+        out = certified_run(problem, neural_values, grid_values, states, settings)
+    except ValueError as err:  # e.g. quick mode's few-step networks: their R-CLVF has no I_M either
+        print(err)
+if out is not None:
+    print(json.dumps(out.report.to_json(), indent=1))
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    plot_ras_overlap(candidates, out.grid_result.accepted, out.result.accepted, ax=ax)
+    draw_problem_sets(problem, ax)
+    ax.set_title(f"{PROBLEM}: certified neural RAS set vs grid (IoU {out.report.iou:.3f})")
+    save_figure(fig, FIGURES / "dubins_ras.png")
 print("figures in", FIGURES)

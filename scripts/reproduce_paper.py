@@ -13,11 +13,21 @@ the success rate over ``--seeds`` control seeds plus the ``value_optimal`` outco
 uniformly sampled CSSP run is random) and, for problem 1, the overlap with the classic reach-avoid
 set. Writes ``<out>/table.md``, ``<out>/results.json`` and one PNG per example.
 
-R-CLVF offsets ``a``: the cart uses ``a = 0`` (the paper's closed form), DI problems 1-2 the
+R-CLVF offsets ``a``: the cart uses ``a = 0`` (the paper's closed form), DI problems 1-3 the
 solver's computed ``a`` (``min V_0`` plus the solver's two-cell ``offset_margin``; with ``a = 0``
-the grid R-CLVF diverges everywhere), DI problem 3 ``a = 0.3`` (the solver now computes about
-0.32 on 101^2; 0.3 keeps runs comparable), and Dubins the paper's ``a = 0.8`` (the solver's
-gamma = 0 pass does not converge for the Dubins car on affordable grids, see the report).
+the grid R-CLVF diverges everywhere; problem 3 gets about 0.27 on 201^2), and the Dubins car the
+paper's ``a = 0.8``. With the paper's ``|u| <= 1`` no disc of radius below 1 around the POI is
+robustly invariant (at a point of largest distance ``rho`` from the POI a path has curvature
+``>= 1/rho``), so ``a = 0.8`` has an empty SRCIS and the grid R-CLVF rightly diverges; the solver's
+gamma = 0 pass does not converge for the Dubins car (the scheme's dissipation acts like noise on
+its neutrally stable orbits) and every ``a`` that keeps an SRCIS on a CPU grid (``a >= ~2``) makes
+the SRCIS meet the obstacle box, so that example reports "no I_M". ``paper_dubins_pi`` (the authors'
+code's ``|u| <= pi``, ``a = 1.2``) runs the 3-D pipeline end to end.
+
+``--quick`` grids: DI problem 3 stays at 201^2 because on 101^2 the R-CLVF's valley near the
+obstacle side of the SRCIS is too coarse for ``hat_gamma = 0.1`` and every stabilize ACS empties.
+Problems with a disturbance also get a robustness re-run of their accepted states
+(``--robustness-seeds`` uniform and bang-bang disturbance sequences).
 """
 
 from __future__ import annotations
@@ -43,21 +53,31 @@ from neural_ras.plotting.ras import ras_figure
 from neural_ras.plotting.values import save_figure
 from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation import PropagationSettings, Reason, compute_im_level, propagate
+from neural_ras.robustness import check_robustness
 
 PAPER = {
     "paper_di1": {"iterations": 144, "seconds": 39.13, "candidates": "401x401"},
     "paper_di2": {"iterations": 580, "seconds": 149.40, "candidates": "401x401"},
     "paper_di3": {"iterations": 235, "seconds": 153.34, "candidates": "401x401"},
     "paper_dubins": {"iterations": 132, "seconds": 189.78, "candidates": "71x71x51"},
+    "paper_dubins_pi": {"iterations": 132, "seconds": 189.78, "candidates": "71x71x51"},
 }
-OFFSETS = {"cart1d": 0.0, "paper_di1": None, "paper_di2": None, "paper_di3": None, "paper_dubins": 0.8}
+OFFSETS = {
+    "cart1d": 0.0,
+    "paper_di1": None,
+    "paper_di2": None,
+    "paper_di3": None,
+    "paper_dubins": 0.8,
+    "paper_dubins_pi": 1.2,
+}
 QUICK_GRIDS = {
     "paper_di1": {"shape": [101, 101]},
     "paper_di2": {"shape": [101, 101]},
     "paper_di3": {"shape": [201, 201]},
     "paper_dubins": {"shape": [57, 57, 31]},
+    "paper_dubins_pi": {"shape": [57, 57, 31]},
 }
-QUICK_CANDIDATES = {"paper_dubins": (36, 36, 26)}
+QUICK_CANDIDATES = {"paper_dubins": (36, 36, 26), "paper_dubins_pi": (36, 36, 26)}
 
 
 def cart_figure(out: Path, solver: SolverSettings) -> dict:
@@ -191,6 +211,13 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
         "paper": PAPER[name],
         "figure": f"{name}.png",
     }
+    if args.robustness_seeds > 0 and problem.dynamics.disturbance_dim > 0:
+        robust = check_robustness(problem, values, states[result.accepted], settings, range(args.robustness_seeds))
+        row["robustness"] = {
+            "states": int(robust.states.shape[0]),
+            "failed_in_any_run": int(robust.failed_any.sum()),
+            "runs": robust.runs,
+        }
     if "reach_avoid" in values and problem.num_targets == 1:
         ra = values["reach_avoid"].value(states, -problem.reach_horizon(1)) <= 0
         both = int((ra & result.accepted).sum())
@@ -225,6 +252,13 @@ def table(rows: list[dict]) -> str:
             f"{r['seconds']:.2f} ({p['seconds']}) | {r['accepted']} | {r['accepted_area']:.3f} | {named} |"
         )
     for r in rows:
+        if "robustness" in r:
+            rob = r["robustness"]
+            runs = ", ".join(f"{run['policy']} seed {run['seed']}: {run['failed']}" for run in rob["runs"])
+            lines.append(
+                f"\n{r['problem']} robustness: {rob['failed_in_any_run']} of {rob['states']} accepted states fail in "
+                f"at least one re-run with another realised disturbance ({runs})."
+            )
         if "classic_ra" in r:
             c = r["classic_ra"]
             lines.append(
@@ -243,6 +277,13 @@ def main() -> None:
     parser.add_argument("--accuracy", default=None, help="solver accuracy (default: high if --quick, else very_high)")
     parser.add_argument("--seeds", type=int, default=5, help="control seeds for the named-trajectory success rate")
     parser.add_argument("--threads", type=int, default=1, help="torch threads in Algorithm 1")
+    parser.add_argument(
+        "--robustness-seeds",
+        type=int,
+        default=3,
+        help="disturbance seeds per policy (uniform, bang_bang) for re-running the accepted states of problems "
+        "with a disturbance (0: skip)",
+    )
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     solver = SolverSettings(accuracy=args.accuracy or ("high" if args.quick else "very_high"))

@@ -17,7 +17,7 @@ def _cfg(tmp_path, *overrides):
             overrides=[
                 "problem=paper_di1",
                 "grid.shape=[31,31]",
-                "solver.accuracy=low",
+                "solver.accuracy=medium",
                 f"grid_dir={tmp_path}/grid",
                 f"output_dir={tmp_path}/ras",
                 *overrides,

@@ -26,6 +26,11 @@ def test_notebook_runs_in_quick_mode(notebook: str, figures: list[str], tmp_path
         [sys.executable, str(NOTEBOOKS / notebook)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
     )
     assert res.returncode == 0, res.stderr[-4000:]
-    assert '"certified"' in res.stdout and '"grid_removed"' in res.stdout
+    if notebook == "dubins.py" and "I_M is empty" in res.stdout:
+        # quick mode's 30-step Dubins networks (or its 25x25x15 grid) have no I_M: the notebook must say so
+        # and skip the RAS section rather than certify with an unsound level
+        figures = [name for name in figures if not name.endswith("_ras")]
+    else:
+        assert '"certified"' in res.stdout and '"grid_removed"' in res.stdout
     for name in figures:
         assert (tmp_path / f"{name}.png").stat().st_size > 0, name

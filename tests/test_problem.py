@@ -11,7 +11,7 @@ import yaml
 from neural_ras.grid.grid import Grid
 from neural_ras.problem import Problem, config_dir, load_problem
 
-SHIPPED = ["cart1d", "paper_di1", "paper_di2", "paper_di3", "paper_dubins"]
+SHIPPED = ["cart1d", "paper_di1", "paper_di2", "paper_di3", "paper_dubins", "paper_dubins_pi"]
 
 
 @pytest.fixture()
@@ -44,6 +44,20 @@ def test_paper_parameters() -> None:
     assert dubins.reach_horizon(2) == 8.0
     x = torch.tensor([[3.5, 3.5, 1.0]], dtype=torch.float64)
     assert dubins.poi_distance(x).item() == 0.0
+
+
+def test_dubins_code_variant_differs_only_in_turn_rate_and_offset() -> None:
+    paper, code = load_problem("paper_dubins"), load_problem("paper_dubins_pi")
+    assert code.dynamics.control_hi == pytest.approx((torch.pi,))
+    assert (paper.rclvf_offset, code.rclvf_offset) == (None, 1.2)
+    x = code.grid.states(dtype=torch.float64).reshape(-1, 3)[::97]
+    for field in ("reach_times", "avoid_times", "poi", "norm_dims", "gamma", "hat_gamma", "frame_dt", "grid"):
+        assert getattr(paper, field) == getattr(code, field), field
+    assert code.candidate_grid() == paper.candidate_grid()
+    for a, b in zip(paper.targets, code.targets):
+        assert torch.equal(a.target_function(x), b.target_function(x))
+    assert torch.equal(paper.forever_obstacle.obstacle_function(x), code.forever_obstacle.obstacle_function(x))
+    assert torch.equal(paper.dynamics.drift(x), code.dynamics.drift(x))
 
 
 def test_grid_overrides_apply(di2_cfg: dict) -> None:
