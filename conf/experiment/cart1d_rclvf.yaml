@@ -1,6 +1,10 @@
 # @package _global_
 # 1D cart R-CLVF (gamma 0.5), the paper's Fig. 1 example. Target: max error < 5e-3 against the closed form
 # on |x| <= 0.9 within 2 minutes on 2 CPU cores.  neural-ras-train experiment=cart1d_rclvf
+# What gets there (BENCHMARKS.md, "Neural training"): 3/4 of every batch in |x| <= 0.95, where the R-CLVF is
+# finite and measured (outside it runs into the divergence cap along a moving front that otherwise dominates
+# the loss), and an L1 residual loss, which drives the residual to exactly 0 where V = h (|x| <= 2/3) instead
+# of spreading a +-5e-3 ripple over the interval as the mean-square loss does.
 defaults:
   - override /problem: cart1d
 value: rclvf
@@ -16,11 +20,16 @@ model:
 sampler:
   batch_size: 1024
   curriculum_steps: 1500
+  focus_lo: [-0.95]
+  focus_hi: [0.95]
+  focus_fraction: 0.75
 optim:
   lr: 3.0e-4
   lr_final: 1.0e-6
+loss:
+  norm: l1
 trainer:
-  max_steps: 12000
+  max_steps: 9000
   val_check_interval: 2000
 validation:
   grid_shape: [401]
