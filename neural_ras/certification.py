@@ -461,7 +461,9 @@ def explain_rejections(
     against ``reference`` (see :class:`RejectionTable`).
 
     The trajectories equal those of any batch holding these states (random streams are keyed by
-    the initial state), so the states a larger run rejected can be explained on their own.
+    the initial state), so the states a larger run rejected can be explained on their own. Every
+    trajectory is kept in memory (a few small tensors per state and step): explain a few thousand
+    states, not a whole candidate grid.
     """
     settings = settings or PropagationSettings()
     states = torch.as_tensor(states, dtype=torch.float64)

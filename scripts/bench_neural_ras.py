@@ -19,7 +19,8 @@ The neural runs sample with the buffer of :class:`neural_ras.neural_ras_run.Neur
 ``--diagnose PATH`` explains every state the grid-only run accepts and the certified run rejects
 (:func:`neural_ras.certification.explain_rejections`: reason, removal time, the half-space that
 emptied, neural against grid value, slack and gradient there), prints the grouped table and writes
-the per-state rows to PATH.
+the per-state rows to PATH; every k-th of them when there are more than ``--diagnose-limit`` (the
+recorded trajectories cost memory: 23000 DI2 states over up to 3000 steps were killed for memory at 22 GB).
 
 Goals: no certified state fails the robustness re-runs; IoU >= 0.95 on DI problem 1; neural
 propagation within 10x the grid ACS time. Problems without trained runs are reported as not
@@ -119,8 +120,11 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     if args.diagnose:
         lost = grid_run.accepted & ~out.result.accepted
         if bool(lost.any()):
+            rows = lost.nonzero().flatten()
+            rows = rows[:: max(1, -(-rows.numel() // args.diagnose_limit))]
+            print(f"{name}: explaining {rows.numel()} of {int(lost.sum())} states only the grid-only run accepts")
             checks = grid_checks(problem, grid_values, CertificationSettings())
-            table = explain_rejections(problem, neural, grid_values, states[lost], neural_settings, checks)
+            table = explain_rejections(problem, neural, grid_values, states[rows], neural_settings, checks)
             diagnosis = table.summary()
             print_diagnosis(name, diagnosis)
             path = Path(args.diagnose)
@@ -214,6 +218,8 @@ def main() -> None:
                         help="neural sampling buffer K = factor * the networks' error in units of w (0: none)")
     parser.add_argument("--diagnose", default=None,
                         help="explain the states only the grid-only run accepts; rows to PATH_<problem>.json")
+    parser.add_argument("--diagnose-limit", type=int, default=2000,
+                        help="explain at most this many states (every k-th; trajectories are kept in memory)")
     parser.add_argument("--out", default="bench_results/neural_ras.json")
     args = parser.parse_args()
     rows = []
