@@ -34,6 +34,7 @@ PAPER = {
     "paper_di2": {"seconds": 149.40, "iterations": 580},
     "paper_di3": {"seconds": 153.34, "iterations": 235},
     "paper_dubins": {"seconds": 189.78, "iterations": 132},
+    "paper_dubins_pi": {"seconds": 189.78, "iterations": 132},  # the paper's Dubins figure used the code's |u| <= pi
 }
 
 
