@@ -153,9 +153,9 @@ def neural_error_ratio(
             if not bool(near.any()):
                 continue
             x = nodes[near]
-            grad_x, grad_t = neural_values[name].gradients(x, t)
+            values, grad_x, grad_t = neural_values[name].evaluate(x, t)
             width = step_change_bound(dynamics_terms(problem.dynamics, x), grad_x.to(x), grad_t.to(x), delta)
-            error = (neural_values[name].value(x, t).to(x) - reference[near]).abs()
+            error = (values.to(x) - reference[near]).abs()
             worst = max(worst, float((error / width.clamp_min(1e-12)).max()))
         out[name] = worst
     return out

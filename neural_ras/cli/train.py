@@ -222,9 +222,8 @@ def save_figure(module: ValueFunctionModule, reference: GridReference | None, ru
     ref_values = None if reference is None else reference.values[0]
     title = f"{module.problem.name} {module.spec.name} t={t:g}"
     plot_neural_vs_grid(grid, neural, ref_values, level, ax=ax, title=title)
-    path = run_dir / "figures" / f"{module.spec.name}.png"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    with atomic_path(run_dir / "figures" / f"{module.spec.name}.png") as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 

@@ -31,6 +31,16 @@ def _as_bound(values: Sequence[float] | float, size: int, name: str) -> tuple[fl
     return out
 
 
+def apply_matrix(matrix: Tensor, inputs: Tensor) -> Tensor:
+    """``G v`` for ``G`` ``(..., n, c)`` and ``v`` ``(..., c)`` -> ``(..., n)``, as a sum of ``c`` scaled
+    columns: with the 1-3 inputs of control-affine systems this is several times faster on CPU than a
+    batched matmul of tiny matrices (Algorithm 1 evaluates the dynamics at every RK4 stage)."""
+    out = matrix[..., 0] * inputs[..., 0:1]
+    for j in range(1, matrix.shape[-1]):
+        out = out + matrix[..., j] * inputs[..., j : j + 1]
+    return out
+
+
 class ControlAffineDynamics(abc.ABC):
     """Base class: subclasses set the dimensions and boxes and implement the three matrices.
 
@@ -107,9 +117,9 @@ class ControlAffineDynamics(abc.ABC):
     def dynamics(self, states: Tensor, controls: Tensor, disturbances: Tensor | None = None) -> Tensor:
         """``x' = f + G_u u + G_d d``: states ``(..., n)``, controls ``(..., m)``,
         disturbances ``(..., k)`` or None for zero -> ``(..., n)``."""
-        dx = self.drift(states) + (self.control_matrix(states) @ controls.unsqueeze(-1)).squeeze(-1)
+        dx = self.drift(states) + apply_matrix(self.control_matrix(states), controls)
         if disturbances is not None and self.disturbance_dim > 0:
-            dx = dx + (self.disturbance_matrix(states) @ disturbances.unsqueeze(-1)).squeeze(-1)
+            dx = dx + apply_matrix(self.disturbance_matrix(states), disturbances)
         return dx
 
     def control_coefficients(self, states: Tensor, grad_values: Tensor) -> Tensor:
