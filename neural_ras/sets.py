@@ -57,6 +57,14 @@ def _vector(values: Sequence[float], name: str) -> tuple[float, ...]:
     return out
 
 
+def _select_dims(states: Tensor, dims: tuple[int, ...]) -> Tensor:
+    """``states[..., dims]``: a view when ``dims`` is ``0 .. len - 1`` (the common case, and several times
+    cheaper than the copying advanced index that any other subset needs)."""
+    if dims == tuple(range(len(dims))):
+        return states[..., : len(dims)]
+    return states[..., list(dims)]
+
+
 class Ball(ImplicitSet):
     """``||x[dims] - center||_2 <= radius``; over a subset of dims it is a cylinder.
 
@@ -80,7 +88,7 @@ class Ball(ImplicitSet):
 
     def signed_distance(self, states: Tensor) -> Tensor:
         center = torch.tensor(self.center, dtype=states.dtype, device=states.device)
-        return torch.linalg.vector_norm(states[..., list(self._dims)] - center, dim=-1) - self.radius
+        return torch.linalg.vector_norm(_select_dims(states, self._dims) - center, dim=-1) - self.radius
 
     def __repr__(self) -> str:
         return f"Ball(center={list(self.center)}, radius={self.radius}, dims={list(self._dims)})"
@@ -104,7 +112,7 @@ class Box(ImplicitSet):
     def signed_distance(self, states: Tensor) -> Tensor:
         lo = torch.tensor(self.lo, dtype=states.dtype, device=states.device)
         hi = torch.tensor(self.hi, dtype=states.dtype, device=states.device)
-        q = (states[..., list(self._dims)] - 0.5 * (lo + hi)).abs() - 0.5 * (hi - lo)
+        q = (_select_dims(states, self._dims) - 0.5 * (lo + hi)).abs() - 0.5 * (hi - lo)
         outside = torch.linalg.vector_norm(q.clamp(min=0), dim=-1)
         inside = q.max(dim=-1).values.clamp(max=0)
         return outside + inside
