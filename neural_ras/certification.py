@@ -94,21 +94,22 @@ class CertificationSettings:
         return asdict(self)
 
 
-def grid_tolerance(
+def value_and_tolerance(
     value_function: GridValueFunction, states: Tensor, t: float, settings: CertificationSettings
-) -> Tensor:
-    """``tol(x) = cells * sum_d |dV/dx_d(x)| h_d + abs_tol``: ``(N, n)`` -> ``(N,)`` (NaN off the grid)."""
-    grad, _ = value_function.gradients(states, t)
+) -> tuple[Tensor, Tensor]:
+    """``(V(x, t), tol(x))`` from one :meth:`~GridValueFunction.evaluate`, with
+    ``tol(x) = cells * sum_d |dV/dx_d(x)| h_d + abs_tol``: ``(N, n)`` -> ``(N,)``, ``(N,)`` (NaN off the grid)."""
+    values, grad, _ = value_function.evaluate(states, t)
     spacing = torch.tensor(value_function.grid.spacings, dtype=grad.dtype, device=grad.device)
-    return settings.cells * (grad.abs() * spacing).sum(-1) + settings.abs_tol
+    return values, settings.cells * (grad.abs() * spacing).sum(-1) + settings.abs_tol
 
 
 def confirmed(
     value_function: GridValueFunction, states: Tensor, t: float, level: float, settings: CertificationSettings
 ) -> Tensor:
     """Whether the grid confirms ``V(x, t) <= level`` within the tolerance: ``(N,)`` bool (False off the grid)."""
-    values = value_function.value(states, t)
-    return (values <= level + grid_tolerance(value_function, states, t, settings)).to(states.device)
+    values, tol = value_and_tolerance(value_function, states, t, settings)
+    return (values <= level + tol).to(states.device)
 
 
 def _unconfirmed_in_windows(
@@ -194,10 +195,8 @@ class GridStabilizeCheck:
         finishing = stepper.values["rclvf"].value(states, 0.0) < stepper.im_level
         if not bool(finishing.any()):
             return finishing
-        grid_values = self.rclvf.value(states, 0.0)
-        level = torch.full_like(grid_values, self.im_level)
-        tol = grid_tolerance(self.rclvf, states, 0.0, self.settings)
-        inside = (grid_values < level + tol) & (grid_values < self.cap) & torch.isfinite(grid_values)
+        grid_values, tol = value_and_tolerance(self.rclvf, states, 0.0, self.settings)
+        inside = (grid_values < self.im_level + tol) & (grid_values < self.cap) & torch.isfinite(grid_values)
         return finishing & ~inside.to(finishing.device)
 
 
