@@ -520,7 +520,7 @@ def _explain_step(
         table.reference_value[row] = float(ref.values[r])
         table.slack[row] = float(h.b[r] - _min_over_box(h.a[r : r + 1], lo, hi)[0])
         table.reference_slack[row] = float(ref.b[r] - _min_over_box(ref.a[r : r + 1], lo, hi)[0])
-        t = _value_time(stepper, h.name, s)
+        t = stepper.value_time(h.name, s)
         grad, grad_t = stepper.values[h.name].gradients(x[r : r + 1], t)
         ref_grad = ref_stepper.values[h.name].gradients(x[r : r + 1], t)[0]
         table.grad_error[row] = float((grad - ref_grad.to(grad)).norm())
@@ -528,15 +528,3 @@ def _explain_step(
             terms = dynamics_terms(stepper.dynamics, x[r : r + 1])
             width = step_change_bound(terms, grad.to(x), grad_t.to(x), stepper.delta)
             table.band_upper[row] = float(stepper.settings.acs.band_upper * width[0])
-
-
-def _value_time(stepper: RASStepper, name: str, s: float) -> float:
-    """The value time at which Algorithm 1 reads value ``name`` at forward time ``s``."""
-    family, _, index = name.rpartition("_")
-    if not index.isdigit():
-        return 0.0
-    if family == "reach":
-        return s - stepper.problem.reach_times[int(index)]
-    if family == "avoid":
-        return s - stepper.problem.avoid_times[int(index)]
-    return 0.0

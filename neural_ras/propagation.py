@@ -306,19 +306,29 @@ class RASStepper:
         terms = dynamics_terms(self.dynamics, states)
         i = self.reach_window(step)
         if i is not None:
-            t = s - self.problem.reach_times[i]
-            out = [self._banded(f"reach_{i}", states, t, terms)]
+            out = [self._banded(f"reach_{i}", states, s, terms)]
         else:
             out = [stabilize if stabilize is not None else self.stabilize_constraint(states, terms)]
         j = self.avoid_window(step)
         if j is not None:
-            out.append(self._banded(f"avoid_{j}", states, s - self.problem.avoid_times[j], terms))
+            out.append(self._banded(f"avoid_{j}", states, s, terms))
         if self.problem.forever_obstacle is not None:
-            out.append(self._banded("avoid_forever", states, 0.0, terms))
+            out.append(self._banded("avoid_forever", states, s, terms))
         return out
 
-    def _banded(self, name: str, states: Tensor, t: float, terms: DynamicsTerms) -> HalfSpace:
+    def value_time(self, name: str, s: float) -> float:
+        """The value time at which value ``name`` is read at forward time ``s``: ``s - t_{r,i}`` for
+        ``reach_i``, ``s - t_{a,j}`` for ``avoid_j``, 0 for the stationary ones."""
+        family, _, index = name.rpartition("_")
+        if family == "reach" and index.isdigit():
+            return s - self.problem.reach_times[int(index)]
+        if family == "avoid" and index.isdigit():
+            return s - self.problem.avoid_times[int(index)]
+        return 0.0
+
+    def _banded(self, name: str, states: Tensor, s: float, terms: DynamicsTerms) -> HalfSpace:
         acs = self.settings.acs
+        t = self.value_time(name, s)
         return value_halfspace(name, self.dynamics, self.values[name], states, t, self.delta, acs, terms)
 
     def admissible(self, halfspaces: Sequence[HalfSpace]) -> AdmissibleSet:
@@ -504,6 +514,7 @@ def propagate(
     settings: PropagationSettings | None = None,
     track: Mapping[str, Sequence[float] | Tensor] | None = None,
     checks: Sequence[Any] = (),
+    im_level: float | None = None,
 ) -> RASResult:
     """Run Algorithm 1 on every candidate at once.
 
@@ -518,13 +529,16 @@ def propagate(
             ``reason`` (:class:`Reason`) and ``removals(stepper, states, step) -> (N,) bool``; at the
             start of every step, before the acceptance test, the states a check flags are removed
             with its reason. With none (the default) Algorithm 1 is unchanged.
+        im_level: ``I_M``'s level when already known (e.g. ``RASResult.im_level`` of an earlier run
+            on the same values and settings, when re-running other seeds or states); None computes it
+            with :func:`compute_im_level`.
     """
     settings = settings or PropagationSettings()
     threads = torch.get_num_threads()
     if settings.num_threads is not None:
         torch.set_num_threads(settings.num_threads)
     try:
-        return _propagate(problem, values, states, settings, track, checks)
+        return _propagate(problem, values, states, settings, track, checks, im_level)
     finally:
         torch.set_num_threads(threads)
 
@@ -536,8 +550,9 @@ def _propagate(
     settings: PropagationSettings,
     track: Mapping[str, Sequence[float] | Tensor] | None,
     checks: Sequence[Any] = (),
+    im_level: float | None = None,
 ) -> RASResult:
-    stepper = RASStepper(problem, values, settings)
+    stepper = RASStepper(problem, values, settings, im_level)
     n = problem.dynamics.state_dim
     states = torch.as_tensor(states, dtype=stepper.dtype, device=stepper.device)
     if states.ndim != 2 or states.shape[-1] != n or states.shape[0] == 0:
