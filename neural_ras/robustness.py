@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.problem import Problem
-from neural_ras.propagation import PropagationSettings, Reason, propagate
+from neural_ras.propagation import PropagationSettings, RASStepper, Reason, propagate
 from neural_ras.value import ValueFunction
 
 
@@ -62,11 +62,14 @@ def check_robustness(
     settings: PropagationSettings | None = None,
     seeds: Sequence[int] = range(5),
     policies: Sequence[str] = ("uniform", "bang_bang"),
+    im_level: float | None = None,
 ) -> RobustnessReport:
     """Re-run Algorithm 1 on ``states`` (``(N, n)``, normally the accepted ones) per policy and seed.
 
     The control seed and every other setting stay those of ``settings``; only the realised
-    disturbance (``policies``, each with ``disturbance_seed`` in ``seeds``) changes.
+    disturbance (``policies``, each with ``disturbance_seed`` in ``seeds``) changes. ``im_level``
+    (e.g. the original run's ``RASResult.im_level``) spares every re-run computing ``I_M`` again;
+    None computes it once here for all of them.
     """
     settings = settings or PropagationSettings()
     states = torch.as_tensor(states)
@@ -75,10 +78,12 @@ def check_robustness(
         report.failed_any = torch.zeros(0, dtype=torch.bool)
         return report
     failed_any = torch.zeros(states.shape[0], dtype=torch.bool)
+    if im_level is None:
+        im_level = RASStepper(problem, values, settings).im_level
     for policy in policies:
         for seed in seeds:
             run_settings = dataclasses.replace(settings, disturbance=policy, disturbance_seed=int(seed))
-            result = propagate(problem, values, states, run_settings)
+            result = propagate(problem, values, states, run_settings, im_level=im_level)
             failed = ~result.accepted.cpu()
             failed_any |= failed
             counts = {k: v for k, v in result.reason_counts().items() if v and k != Reason.ACCEPTED.name}

@@ -114,7 +114,9 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     start = time.perf_counter()
     out = certify(problem, neural, grid_values, states, neural_settings, CertificationSettings(), grid_run, neural_run)
     certify_seconds = time.perf_counter() - start
-    robust = check_robustness(problem, neural, states[out.result.accepted], neural_settings, range(args.seeds))
+    robust = check_robustness(
+        problem, neural, states[out.result.accepted], neural_settings, range(args.seeds), im_level=out.result.im_level
+    )
     report = out.report
     diagnosis = None
     if args.diagnose:

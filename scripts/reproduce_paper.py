@@ -159,8 +159,9 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
     candidates = problem.candidate_grid()
     states = candidates.states(torch.float64).reshape(-1, problem.dynamics.state_dim)
     settings = PropagationSettings(num_threads=args.threads)
+    start = time.perf_counter()
     try:
-        compute_im_level(problem, values["rclvf"], settings.im_refine)
+        im_level = compute_im_level(problem, values["rclvf"], settings.im_refine)
     except ValueError as err:
         return {
             "problem": name,
@@ -171,8 +172,7 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
             "paper": PAPER[name],
         }
     track = {ns.name: ns.state for ns in problem.named_states}
-    start = time.perf_counter()
-    result = propagate(problem, values, states, settings, track=track)
+    result = propagate(problem, values, states, settings, track=track, im_level=im_level)
     seconds = time.perf_counter() - start
     fig = ras_figure(problem, result, candidates, values)
     save_figure(fig, out / f"{name}.png")
@@ -181,11 +181,11 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
     for ns in problem.named_states:
         successes = 0
         for seed in range(args.seeds):
-            r = propagate(problem, values, probe, dataclasses.replace(settings, seed=seed), track={ns.name: ns.state})
+            seeded = dataclasses.replace(settings, seed=seed)
+            r = propagate(problem, values, probe, seeded, track={ns.name: ns.state}, im_level=im_level)
             successes += r.trajectories[ns.name].reason == Reason.ACCEPTED
-        opt = propagate(
-            problem, values, probe, dataclasses.replace(settings, sampling="value_optimal"), {ns.name: ns.state}
-        )
+        optimal = dataclasses.replace(settings, sampling="value_optimal")
+        opt = propagate(problem, values, probe, optimal, {ns.name: ns.state}, im_level=im_level)
         tr = result.trajectories[ns.name]
         named[ns.name] = {
             "state": list(ns.state),
@@ -212,7 +212,9 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
         "figure": f"{name}.png",
     }
     if args.robustness_seeds > 0 and problem.dynamics.disturbance_dim > 0:
-        robust = check_robustness(problem, values, states[result.accepted], settings, range(args.robustness_seeds))
+        robust = check_robustness(
+            problem, values, states[result.accepted], settings, range(args.robustness_seeds), im_level=im_level
+        )
         row["robustness"] = {
             "states": int(robust.states.shape[0]),
             "failed_in_any_run": int(robust.failed_any.sum()),

@@ -124,6 +124,7 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
             result.settings,
             range(int(cfg.robustness.seeds)),
             list(cfg.robustness.policies),
+            im_level=result.im_level,
         )
         report["robustness"] = rob.to_json()
     save_npz_atomic(
