@@ -141,6 +141,10 @@ def test_cart_accepts_reach_set_and_rejects_the_rest():
     assert not bool((result.accepted & ~reach_set).any()), "accepted outside the 1 s reach set"
     assert float(result.accepted[reach_set].double().mean()) > 0.85
     assert result.reason_counts()["ACCEPTED"] == int(result.accepted.sum())
+    again = propagate(problem, cart_values(), states, PropagationSettings(), im_level=result.im_level)
+    assert torch.equal(again.reasons, result.reasons) and torch.equal(again.removal_times, result.removal_times)
+    lower = propagate(problem, cart_values(), states, PropagationSettings(), im_level=0.5 * result.im_level)
+    assert lower.im_level == 0.5 * result.im_level  # a given level is used, not recomputed
 
 
 @pytest.fixture(scope="module")
