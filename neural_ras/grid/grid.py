@@ -24,8 +24,8 @@ class Stencil:
     multilinear weights (see :meth:`Grid.stencil`).
 
     Attributes:
-        index: ``(2**n * N,)`` flat node indices, corner-major (corner ``k`` of every state, then
-            corner ``k + 1``); bit ``d`` of ``k`` selects the upper node in dimension ``d``.
+        index: ``(2**n, N)`` flat node indices of each corner; bit ``d`` of corner ``k`` selects the
+            upper node in dimension ``d``.
         weights: ``(2**n, N, 1)`` the weight of each corner (products over dims in order ``0..n-1``).
         outside: ``(N,)`` bool, states outside ``[lo, hi]`` in a non-periodic dimension.
     """
@@ -161,22 +161,22 @@ class Grid:
             weights = pair_weights if weights is None else (pair_weights.unsqueeze(1) * weights).flatten(0, 1)
         if index is None or weights is None:
             raise ValueError("a grid has at least one dimension")
-        return Stencil(index.reshape(-1), weights.unsqueeze(-1), ~self.contains(states))
+        return Stencil(index, weights.unsqueeze(-1), ~self.contains(states))
 
     def gather(self, rows: Tensor, stencil: Stencil) -> Tensor:
         """Interpolate node data ``rows`` ``(num_nodes, c)`` (flat, C order) with a :meth:`stencil`:
         ``(N, c)``, NaN rows for states outside a non-periodic bound.
 
-        Corners are accumulated in a fixed order, so each channel's result does not depend on the
-        other channels: gathering ``[V, dV/dx]`` together gives the same ``V`` as gathering ``V`` alone.
+        Corners are accumulated in a fixed order, one fused multiply-add per corner over the ``(N, c)``
+        rows it gathers (a corner-major ``(2**n, N, c)`` gather, scaled and summed, moves several
+        times the memory), so each channel's result does not depend on the other channels: gathering
+        ``[V, dV/dx]`` together gives the same ``V`` as gathering ``V`` alone.
         """
         if rows.ndim != 2 or rows.shape[0] != self.num_nodes:
             raise ValueError(f"rows must be ({self.num_nodes}, c), got {tuple(rows.shape)}")
-        corners = stencil.weights.shape[0]
-        terms = rows.index_select(0, stencil.index).view(corners, -1, rows.shape[1]).mul_(stencil.weights)
-        result = terms[0] + terms[1]
-        for k in range(2, corners):
-            result += terms[k]
+        result = rows.index_select(0, stencil.index[0]).mul_(stencil.weights[0])
+        for k in range(1, stencil.index.shape[0]):
+            result.addcmul_(rows.index_select(0, stencil.index[k]), stencil.weights[k])
         return result.masked_fill_(stencil.outside.unsqueeze(-1), math.nan)
 
     def interpolate(self, values: Tensor, states: Tensor) -> Tensor:
