@@ -54,6 +54,17 @@ def test_hamiltonian_equals_min_max_over_box_vertices(dyn: ControlAffineDynamics
 
 
 @pytest.mark.parametrize("dyn", ALL, ids=repr)
+def test_closed_form_dynamics_equal_the_generic_affine_form(dyn: ControlAffineDynamics) -> None:
+    """Systems that override ``dynamics`` for speed must give exactly ``f + G_u u + G_d d``."""
+    states = torch.randn(5, 7, dyn.state_dim, dtype=torch.float64)
+    controls = torch.randn(5, 7, dyn.control_dim, dtype=torch.float64)
+    disturbances = torch.randn(5, 7, dyn.disturbance_dim, dtype=torch.float64)
+    for d in (disturbances, None):
+        generic = ControlAffineDynamics.dynamics(dyn, states, controls, d)
+        torch.testing.assert_close(dyn.dynamics(states, controls, d), generic, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("dyn", ALL, ids=repr)
 def test_max_speed_bounds_every_vertex_velocity(dyn: ControlAffineDynamics) -> None:
     states = torch.randn(32, dyn.state_dim, dtype=torch.float64)
     speed = dyn.max_speed(states)

@@ -32,12 +32,22 @@ def _as_bound(values: Sequence[float] | float, size: int, name: str) -> tuple[fl
 
 
 def apply_matrix(matrix: Tensor, inputs: Tensor) -> Tensor:
-    """``G v`` for ``G`` ``(..., n, c)`` and ``v`` ``(..., c)`` -> ``(..., n)``, as a sum of ``c`` scaled
-    columns: with the 1-3 inputs of control-affine systems this is several times faster on CPU than a
-    batched matmul of tiny matrices (Algorithm 1 evaluates the dynamics at every RK4 stage)."""
+    """``G v`` for ``G`` ``(..., n, c)`` and ``v`` ``(..., c)`` (or ``(c,)``) -> ``(..., n)``, as a sum of
+    ``c`` scaled columns: with the 1-3 inputs of control-affine systems this is several times faster
+    on CPU than a batched matmul of tiny matrices (Algorithm 1 evaluates the dynamics at every RK4
+    stage)."""
     out = matrix[..., 0] * inputs[..., 0:1]
     for j in range(1, matrix.shape[-1]):
         out = out + matrix[..., j] * inputs[..., j : j + 1]
+    return out
+
+
+def apply_transpose(matrix: Tensor, row: Tensor) -> Tensor:
+    """``p . G`` (``G^T p``) for ``G`` ``(..., n, c)`` and ``p`` ``(..., n)`` -> ``(..., c)``, as a sum of
+    ``n`` scaled rows (the coefficients of ``u`` and ``d`` in ``dV/dt``; see :func:`apply_matrix`)."""
+    out = row[..., 0:1] * matrix[..., 0, :]
+    for i in range(1, matrix.shape[-2]):
+        out = out + row[..., i : i + 1] * matrix[..., i, :]
     return out
 
 
@@ -116,7 +126,10 @@ class ControlAffineDynamics(abc.ABC):
 
     def dynamics(self, states: Tensor, controls: Tensor, disturbances: Tensor | None = None) -> Tensor:
         """``x' = f + G_u u + G_d d``: states ``(..., n)``, controls ``(..., m)``,
-        disturbances ``(..., k)`` or None for zero -> ``(..., n)``."""
+        disturbances ``(..., k)`` or None for zero -> ``(..., n)``.
+
+        Algorithm 1 calls this at every RK4 stage of every held step; a system may override it with
+        its closed form (no matrices built) as long as it equals this generic one."""
         dx = self.drift(states) + apply_matrix(self.control_matrix(states), controls)
         if disturbances is not None and self.disturbance_dim > 0:
             dx = dx + apply_matrix(self.disturbance_matrix(states), disturbances)
@@ -124,11 +137,11 @@ class ControlAffineDynamics(abc.ABC):
 
     def control_coefficients(self, states: Tensor, grad_values: Tensor) -> Tensor:
         """``grad V . G_u(x)``, the linear coefficient of ``u`` in ``dV/dt``: ``(..., m)``."""
-        return (grad_values.unsqueeze(-2) @ self.control_matrix(states)).squeeze(-2)
+        return apply_transpose(self.control_matrix(states), grad_values)
 
     def disturbance_coefficients(self, states: Tensor, grad_values: Tensor) -> Tensor:
         """``grad V . G_d(x)``: ``(..., k)``."""
-        return (grad_values.unsqueeze(-2) @ self.disturbance_matrix(states)).squeeze(-2)
+        return apply_transpose(self.disturbance_matrix(states), grad_values)
 
     def optimal_control(self, states: Tensor, grad_values: Tensor) -> Tensor:
         """``argmin_u grad V . G_u u`` over the box (bang-bang; the box centre where the
@@ -168,11 +181,11 @@ class ControlAffineDynamics(abc.ABC):
         """
         lo, hi = self.box("control", states)
         u_mag = torch.maximum(lo.abs(), hi.abs())
-        speed = self.drift(states).abs() + (self.control_matrix(states).abs() * u_mag).sum(-1)
+        speed = self.drift(states).abs() + apply_matrix(self.control_matrix(states).abs(), u_mag)
         if self.disturbance_dim > 0:
             dlo, dhi = self.box("disturbance", states)
             d_mag = torch.maximum(dlo.abs(), dhi.abs())
-            speed = speed + (self.disturbance_matrix(states).abs() * d_mag).sum(-1)
+            speed = speed + apply_matrix(self.disturbance_matrix(states).abs(), d_mag)
         return speed
 
     def __repr__(self) -> str:

@@ -33,3 +33,10 @@ class DoubleIntegrator(ControlAffineDynamics):
         if self.disturbance_dim:
             g[..., 0, 0] = 1.0
         return g
+
+    def dynamics(self, states: Tensor, controls: Tensor, disturbances: Tensor | None = None) -> Tensor:
+        """``(x2 + d, u)`` directly (same values as the generic ``f + G_u u + G_d d``)."""
+        velocity = states[..., 1]
+        if disturbances is not None and self.disturbance_dim:
+            velocity = velocity + disturbances[..., 0]
+        return torch.stack([velocity, controls[..., 0]], dim=-1)

@@ -36,3 +36,14 @@ class Dubins3D(ControlAffineDynamics):
             g[..., 0, 0] = 1.0
             g[..., 1, 1] = 1.0
         return g
+
+    def dynamics(self, states: Tensor, controls: Tensor, disturbances: Tensor | None = None) -> Tensor:
+        """``(v cos x3 + d1, v sin x3 + d2, u)`` directly (same values as the generic
+        ``f + G_u u + G_d d``)."""
+        heading = states[..., 2]
+        vx = self.speed * torch.cos(heading)
+        vy = self.speed * torch.sin(heading)
+        if disturbances is not None and self.disturbance_dim:
+            vx = vx + disturbances[..., 0]
+            vy = vy + disturbances[..., 1]
+        return torch.stack([vx, vy, controls[..., 0]], dim=-1)
