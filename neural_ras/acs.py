@@ -33,6 +33,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.dynamics import ControlAffineDynamics
+from neural_ras.dynamics.base import apply_transpose
 from neural_ras.value import ValueFunction
 
 SAMPLING_POLICIES: tuple[str, ...] = ("uniform", "center", "value_optimal")
@@ -225,12 +226,11 @@ def step_change_bound(terms: DynamicsTerms, grad_x: Tensor, grad_t: Tensor, delt
 def _coefficients(terms: DynamicsTerms, grad_x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """``(a, grad V . (f + G_d d*), d*)`` for one value's gradient; ``d*`` maximises ``grad V . G_d d``
     (the box centre where the coefficient is 0)."""
-    row = grad_x.unsqueeze(-2)
-    a = (row @ terms.control_matrix).squeeze(-2)
+    a = apply_transpose(terms.control_matrix, grad_x)
     drift_term = row_dot(grad_x, terms.drift)
     if terms.disturbance_matrix.shape[-1] == 0:
         return a, drift_term, grad_x.new_zeros(grad_x.shape[0], 0)
-    e = (row @ terms.disturbance_matrix).squeeze(-2)
+    e = apply_transpose(terms.disturbance_matrix, grad_x)
     d_star = torch.where(e > 0, terms.d_hi, torch.where(e < 0, terms.d_lo, 0.5 * (terms.d_lo + terms.d_hi)))
     return a, drift_term + row_dot(e, d_star), d_star
 
@@ -402,30 +402,48 @@ def sample(aset: AdmissibleSet, policy: str, uniforms: Tensor, direction: Tensor
         uniforms: ``(N, V)`` independent uniform(0, 1) numbers (used by ``uniform``).
         direction: ``(N, m)``, required by ``value_optimal``.
     """
+    if policy not in SAMPLING_POLICIES:
+        raise ValueError(f"unknown sampling policy {policy!r}; expected one of {SAMPLING_POLICIES}")
+    if policy == "value_optimal" and direction is None:
+        raise ValueError("sampling policy 'value_optimal' needs the primary value's direction a")
+    if aset.vertices.shape[-1] == 1:
+        return _sample_interval(aset, policy, uniforms, direction)
     valid = aset.valid
     weights_dtype = aset.vertices.dtype
     if policy == "uniform":
-        if aset.vertices.shape[-1] == 1:
-            lower, upper = aset.vertices[:, 0, 0], aset.vertices[:, 1, 0]
-            u = lower + uniforms[:, 0] * (upper - lower)
-            return torch.where(aset.empty, torch.zeros_like(u), u).unsqueeze(-1)
         weights = -torch.log(uniforms.clamp_min(1e-300))
     elif policy == "center":
         weights = torch.ones_like(valid, dtype=weights_dtype)
-    elif policy == "value_optimal":
-        if direction is None:
-            raise ValueError("sampling policy 'value_optimal' needs the primary value's direction a")
+    else:
         score = (aset.vertices * direction.unsqueeze(1)).sum(-1)
         score = torch.where(valid, score, torch.full_like(score, float("inf")))
         best = score.min(-1, keepdim=True).values
-        tie = valid & (score <= best + 1e-12 * best.abs().clamp_min(1.0))
-        weights = tie.to(weights_dtype)
-    else:
-        raise ValueError(f"unknown sampling policy {policy!r}; expected one of {SAMPLING_POLICIES}")
+        weights = (valid & (score <= best + _TIE * best.abs().clamp_min(1.0))).to(weights_dtype)
     weights = torch.where(valid, weights, torch.zeros_like(weights))
     total = weights.sum(-1, keepdim=True)
     weights = weights / torch.where(total > 0, total, torch.ones_like(total))
     return (weights.unsqueeze(-1) * aset.vertices).sum(1)
+
+
+_TIE = 1e-12  # relative tolerance under which two vertices' scores tie for ``value_optimal``
+
+
+def _sample_interval(aset: AdmissibleSet, policy: str, uniforms: Tensor, direction: Tensor | None) -> Tensor:
+    """:func:`sample` for a scalar control, whose ACS is the interval ``[L, U]`` of its two vertices:
+    the same controls as the vertex weighting, without its reductions. ``(N, 1)``."""
+    lower, upper = aset.vertices[:, 0, 0], aset.vertices[:, 1, 0]
+    midpoint = 0.5 * lower + 0.5 * upper
+    if policy == "uniform":
+        u = lower + uniforms[:, 0] * (upper - lower)
+    elif policy == "center":
+        u = midpoint
+    else:
+        score_lower, score_upper = lower * direction[:, 0], upper * direction[:, 0]
+        best = torch.minimum(score_lower, score_upper)
+        tolerance = _TIE * best.abs().clamp_min(1.0)
+        lower_ties, upper_ties = score_lower <= best + tolerance, score_upper <= best + tolerance
+        u = torch.where(lower_ties & upper_ties, midpoint, torch.where(lower_ties, lower, upper))
+    return torch.where(aset.empty, torch.zeros_like(u), u).unsqueeze(-1)
 
 
 def contains(halfspaces: Sequence[HalfSpace], controls: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
