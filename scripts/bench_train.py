@@ -42,6 +42,13 @@ GROUND_TRUTH = {
     "paper_di1_avoid_forever": ((201, 201), "very_high", {"iou": (">=", 0.995), "cpu_time_s": ("<", 300)}),
     "paper_di1_rclvf": ((101, 101), "very_high", {"iou": (">=", 0.97)}),
     "paper_di3_rclvf": ((81, 81), "very_high", {"iou": (">=", 0.97)}),
+    # the networks of DI problems 2 and 3's neural RAS sets (no targets of their own; measured and reported)
+    **{
+        f"paper_di{k}_{value}": ((201, 201), "very_high", {})
+        for k in (2, 3)
+        for value in ("reach_1", "reach_2", "avoid_forever")
+    },
+    "paper_di2_rclvf": ((101, 101), "very_high", {}),
     "paper_dubins_reach_2": ((71, 71, 36), "high", {"iou": (">=", 0.97), "false_safe": ("<=", 0.01)}),
 }
 

@@ -1,0 +1,24 @@
+# @package _global_
+# Double integrator problem 3 (|d| <= 0.2 on x1'), reach tube of target 2 (||x - (-0.5, -1)|| <= 0.5) over 1 s (its window [1, 2] s).
+# The settings of paper_di2_reach_2.yaml; the disturbance enters the Hamiltonian (worst case against the controller).
+defaults:
+  - override /problem: paper_di3
+value: reach_2
+threads: 1
+model:
+  width: 64
+  depth: 3
+  first_omega_0: 10.0
+sampler:
+  batch_size: 4096
+  curriculum_steps: 2000
+optim:
+  lr: 3.0e-4
+  lr_final: 1.0e-6
+trainer:
+  max_steps: 12000
+  val_check_interval: 2000
+validation:
+  grid_shape: [101, 101]
+  accuracy: very_high
+  slices: 5
