@@ -11,15 +11,35 @@ time ``s`` and the state ``x = x(s)`` of each remaining trajectory:
 * avoid (:class:`GridAvoidCheck`, ``GRID_AVOID``): for the windowed obstacle ``j`` whose window
   ``[t_{a,j-1}, t_{a,j}]`` holds ``s``, ``V_{a,j}(x, s - t_{a,j}) <= tol``, and for the forever
   obstacle ``V_a^inf(x) <= tol`` at every step;
-* stabilize (:class:`GridStabilizeCheck`, ``GRID_STABILIZE``): when the neural run is about to
-  accept the state (stabilize block, every avoid window over, neural ``V_gamma(x) < l*_neural``),
-  the grid R-CLVF must agree that ``x`` lies in the grid's ``I_M``: ``V_gamma(x) < l*_grid + tol``
-  with ``V_gamma(x)`` finite and below its divergence cap.
+* finish (:attr:`CertificationSettings.finish`): a state is accepted only where the grid R-CLVF
+  places it in the grid's ``I_M``: ``V_gamma(x) < l*_grid + tol`` with ``V_gamma(x)`` finite and
+  below its divergence cap (in the stabilize block, every avoid window over).
+
+  - ``finish = "grid"`` (default, :class:`GridFinishCheck`, reason ``ACCEPTED``): the grid decides
+    when a state finishes, at the first step it places the state in its ``I_M``; the neural
+    R-CLVF only drives the stabilize ACS (the run's own ``I_M`` test is switched off,
+    ``im_level = -inf``). A state the neural R-CLVF calls finished but the grid does not keeps
+    propagating within the step budget instead of being removed.
+  - ``finish = "neural"`` (:class:`GridStabilizeCheck`, ``GRID_STABILIZE``): Algorithm 1's own
+    test, neural ``V_gamma(x) < l*_neural``, finishes the state, and the grid removes the finished
+    states outside its ``I_M``. The neural ``l*`` is the network's smallest value on the obstacle
+    and domain-edge nodes, so one bad node or a network trained with another offset ``a`` (DI problem
+    2's: ``a = 0.12`` against the grid's 0.01, its values about 0.11 lower) moves it, and a state
+    the grid does not confirm at that step is lost.
+
+  Both accept only states the grid places in its ``I_M``. ``grid`` certifies every state ``neural``
+  certifies (their trajectories agree up to the step ``neural`` accepts it, where ``grid``'s test
+  holds too), at that step or earlier. :class:`GridFinishCheck` uses :func:`propagate`'s ``checks``
+  hook with the reason ``ACCEPTED``: the states it flags leave the candidate set accepted.
 
 The checks run batched inside :func:`propagate` through its ``checks`` hook: once per check and
-step on the remaining states, no trajectory stored. The real target and obstacle checks of
-Algorithm 1 stay as they are; the grid checks only remove more states. Signs: ``V <= 0`` is good
-for every kind; value time ``t <= 0``. Shapes: states ``(N, n)``, masks ``(N,)``.
+step on the remaining states, no trajectory stored; the finish check runs last, after the reach
+and avoid checks of the same step. The real target and obstacle checks of Algorithm 1 stay as they
+are. Signs: ``V <= 0`` is good for every kind; value time ``t <= 0``. Shapes: states ``(N, n)``,
+masks ``(N,)``.
+
+Robustness: :func:`certified_robustness` re-runs the certified procedure (neural ACSs and the grid
+checks, the finish rule included) on the certified states under other disturbance realisations.
 
 Tolerance (:class:`CertificationSettings`): grid values are known at nodes only, and multilinear
 interpolation of a Lipschitz value can be off by up to the value's variation across the cell
@@ -52,9 +72,11 @@ from neural_ras.acs import dynamics_terms, intersect, step_change_bound
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, RASStepper, Reason, compute_im_level, propagate
+from neural_ras.robustness import RobustnessReport, check_robustness
 from neural_ras.value import ValueFunction
 
 GRID_REASONS: tuple[Reason, ...] = (Reason.GRID_REACH, Reason.GRID_AVOID, Reason.GRID_STABILIZE)
+FINISH_RULES: tuple[str, ...] = ("grid", "neural")
 
 
 @dataclass(frozen=True)
@@ -66,11 +88,14 @@ class CertificationSettings:
         abs_tol: ``>= 0``, an absolute floor of the tolerance (rounding of level-riding trajectories).
         im_refine: the grid ``I_M`` level ``l*_grid`` is computed (:func:`compute_im_level`) on the
             problem grid refined this many times per dim (``>= 1``).
+        finish: ``"grid"`` (the grid's ``I_M`` test finishes a state) or ``"neural"`` (the neural
+            ``I_M`` test finishes it and the grid removes the unconfirmed ones), see the module docstring.
     """
 
     cells: float = 1.0
     abs_tol: float = 1e-6
     im_refine: int = 2
+    finish: str = "grid"
 
     def __post_init__(self) -> None:
         for name in ("cells", "abs_tol"):
@@ -79,6 +104,14 @@ class CertificationSettings:
                 raise ValueError(f"CertificationSettings.{name} must be a finite number >= 0, got {value!r}")
         if not (isinstance(self.im_refine, int) and self.im_refine >= 1):
             raise ValueError(f"CertificationSettings.im_refine must be an integer >= 1, got {self.im_refine!r}")
+        if self.finish not in FINISH_RULES:
+            raise ValueError(f"CertificationSettings.finish must be one of {FINISH_RULES}, got {self.finish!r}")
+
+    @property
+    def run_im_level(self) -> float | None:
+        """The ``im_level`` the certified :func:`propagate` runs with: ``-inf`` for ``finish = "grid"``
+        (no neural ``I_M`` test; :class:`GridFinishCheck` accepts), None (the neural ``l*``) for ``"neural"``."""
+        return -math.inf if self.finish == "grid" else None
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any] | None) -> CertificationSettings:
@@ -167,12 +200,21 @@ class GridAvoidCheck:
         return bad
 
 
-class GridStabilizeCheck:
-    """At the step the run would accept a state (neural ``V_gamma < l*``, every avoid window over),
-    the grid R-CLVF must place it in the grid's ``I_M``: ``V_gamma(x) < l*_grid + tol``, finite, below the cap.
+def in_grid_im(rclvf: GridValueFunction, states: Tensor, im_level: float, settings: CertificationSettings) -> Tensor:
+    """Whether the grid R-CLVF places ``states`` ``(N, n)`` in its ``I_M``: ``V_gamma(x) < l*_grid + tol(x)``,
+    finite and below ``meta['divergence_cap']``; ``(N,)`` bool (False off the grid)."""
+    cap = float(rclvf.meta.get("divergence_cap", math.inf))
+    values, tol = value_and_tolerance(rclvf, states, 0.0, settings)
+    return ((values < im_level + tol) & (values < cap) & torch.isfinite(values)).to(states.device)
 
-    The acceptance test repeats :func:`neural_ras.propagation.propagate`'s (the same call to the
-    run's R-CLVF, so the same values), because the check runs just before it.
+
+def _stabilizing(stepper: RASStepper, step: int) -> bool:
+    """Whether step ``step`` may finish states: the stabilize block, every avoid window over."""
+    return step >= stepper.stabilize_start and stepper.avoid_window(step) is None
+
+
+class _GridIMCheck:
+    """What both finish rules' checks hold: the grid R-CLVF and the level of its ``I_M``.
 
     Args:
         rclvf: the grid R-CLVF.
@@ -180,24 +222,47 @@ class GridStabilizeCheck:
         settings: tolerances.
     """
 
-    reason = Reason.GRID_STABILIZE
-
     def __init__(self, rclvf: GridValueFunction, im_level: float, settings: CertificationSettings) -> None:
         self.rclvf = rclvf
         self.im_level = float(im_level)
-        self.cap = float(rclvf.meta.get("divergence_cap", math.inf))
         self.settings = settings
+
+
+class GridFinishCheck(_GridIMCheck):
+    """``finish = "grid"``: accept (reason ``ACCEPTED``) the states the grid places in its ``I_M``
+    (:func:`in_grid_im`) at a step of the stabilize block after every avoid window.
+
+    Must run after the reach and avoid checks (as in :func:`grid_checks`), so a state is accepted
+    only at a step whose reach check (the last deadline included) and avoid check it passed.
+    """
+
+    reason = Reason.ACCEPTED
+
+    def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
+        """``(N,)`` bool: the states that finish at step ``step``."""
+        if not _stabilizing(stepper, step):
+            return torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
+        return in_grid_im(self.rclvf, states, self.im_level, self.settings)
+
+
+class GridStabilizeCheck(_GridIMCheck):
+    """``finish = "neural"``: at the step the run would accept a state (neural ``V_gamma < l*``, every
+    avoid window over), the grid R-CLVF must place it in the grid's ``I_M`` (:func:`in_grid_im`).
+
+    The acceptance test repeats :func:`neural_ras.propagation.propagate`'s (the same call to the
+    run's R-CLVF, so the same values), because the check runs just before it.
+    """
+
+    reason = Reason.GRID_STABILIZE
 
     def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
         """``(N,)`` bool: the states about to be accepted that the grid does not place in its ``I_M``."""
-        if step < stepper.stabilize_start or stepper.avoid_window(step) is not None:
+        if not _stabilizing(stepper, step):
             return torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
         finishing = stepper.values["rclvf"].value(states, 0.0) < stepper.im_level
         if not bool(finishing.any()):
             return finishing
-        grid_values, tol = value_and_tolerance(self.rclvf, states, 0.0, self.settings)
-        inside = (grid_values < self.im_level + tol) & (grid_values < self.cap) & torch.isfinite(grid_values)
-        return finishing & ~inside.to(finishing.device)
+        return finishing & ~in_grid_im(self.rclvf, states, self.im_level, self.settings).to(finishing.device)
 
 
 def grid_checks(
@@ -205,9 +270,10 @@ def grid_checks(
     grid_values: Mapping[str, GridValueFunction],
     settings: CertificationSettings | None = None,
     dtype: torch.dtype = torch.float64,
-) -> list[GridReachCheck | GridAvoidCheck | GridStabilizeCheck]:
-    """The three checks for ``propagate(..., checks=...)``, from the grid values of every
-    ``problem.value_names()`` (``l*_grid`` computed here)."""
+) -> list[GridReachCheck | GridAvoidCheck | GridFinishCheck | GridStabilizeCheck]:
+    """The three checks for ``propagate(..., checks=..., im_level=settings.run_im_level)``, from the grid
+    values of every ``problem.value_names()`` (``l*_grid`` computed here): reach, avoid, and the
+    finish rule's (:class:`GridFinishCheck` or :class:`GridStabilizeCheck`), in that order."""
     settings = settings or CertificationSettings()
     missing = [name for name in problem.value_names() if name not in grid_values]
     if missing:
@@ -216,10 +282,11 @@ def grid_checks(
         if not isinstance(grid_values[name], GridValueFunction):
             raise ValueError(f"grid value {name!r} must be a GridValueFunction, got {type(grid_values[name]).__name__}")
     im_level = compute_im_level(problem, grid_values["rclvf"], settings.im_refine, dtype)
+    finish = GridFinishCheck if settings.finish == "grid" else GridStabilizeCheck
     return [
         GridReachCheck(grid_values, settings),
         GridAvoidCheck(grid_values, settings),
-        GridStabilizeCheck(grid_values["rclvf"], im_level, settings),
+        finish(grid_values["rclvf"], im_level, settings),
     ]
 
 
@@ -242,11 +309,18 @@ class CertificationReport:
         candidates: number of candidate states.
         neural_accepted: states Algorithm 1 accepts with the neural ACSs alone (no grid check).
         certified: states accepted with the grid check (the certified RAS set).
-        grid_removed: states the neural ACSs alone accept that the grid check removed.
+        grid_removed: states the neural ACSs alone accept that a grid check removed.
         grid_removed_reasons: those, per grid reason name.
+        removed_otherwise: states the neural ACSs alone accept that the certified run removes for an
+            Algorithm 1 reason (``finish = "grid"`` only: a state the neural ``I_M`` test finishes
+            while the grid does not yet, whose ACS then empties).
+        gained: certified states the neural ACSs alone reject (``finish = "grid"`` only: finished by
+            the grid before the neural run loses them). ``neural_accepted - grid_removed -
+            removed_otherwise + gained == certified``.
         grid_check_removals: every grid-check removal of the certified run per reason name, before
             Algorithm 1's own tests (most of these states the neural ACSs reject too).
-        grid_im_level: ``l*_grid``; neural_im_level: ``l*`` of the neural R-CLVF.
+        grid_im_level: ``l*_grid``; neural_im_level: ``l*`` of the neural R-CLVF (the neural-alone
+            run's; with ``finish = "grid"`` the certified run does not use it).
         grid_only_accepted, iou, only_certified, only_grid: the certified set against the grid-only
             RAS set (Algorithm 1 with the grid ACSs), when it was given.
         settings: the tolerances.
@@ -257,6 +331,8 @@ class CertificationReport:
     certified: int
     grid_removed: int
     grid_removed_reasons: dict[str, int]
+    removed_otherwise: int
+    gained: int
     grid_check_removals: dict[str, int]
     grid_im_level: float
     neural_im_level: float
@@ -278,7 +354,8 @@ class CertifiedRAS:
 
     Attributes:
         result: the certified run (neural ACSs + grid checks); ``result.accepted`` is the certified set
-            and ``result.reasons`` holds the GRID_* codes of the states the checks removed.
+            and ``result.reasons`` holds the GRID_* codes of the states the checks removed;
+            ``result.im_level`` is the level of the ``I_M`` that finished the states.
         neural_accepted: ``(N,)`` bool, accepted by the neural ACSs alone.
         report: the summary.
         grid_result: the grid-only run, when given.
@@ -304,45 +381,60 @@ def certify(
     """Algorithm 1 with the ACSs of ``neural_values``, every state cross-checked against ``grid_values``.
 
     Args:
-        problem: the RAS problem.
+        problem: the RAS problem (of the neural runs: its ``hat_gamma`` sets the neural stabilize ACS).
         neural_values: the value functions whose ACSs drive the run (any :class:`ValueFunction`).
         grid_values: grid value functions of the same names (the ground truth).
         states: ``(N, n)`` candidate initial states.
         settings: propagation settings of every run.
-        certification: tolerances of the checks.
+        certification: tolerances of the checks and the finish rule.
         grid_result: the grid-only run on the same ``states`` (for the overlap figures), optional.
-        neural_result: the neural-alone run (no checks) on the same ``states`` and settings, optional.
+        neural_result: the neural-alone run (no checks) on the same ``states``, ``problem`` and
+            ``settings``, optional.
         track: named states whose trajectories the certified run records (their reasons are the
             certified run's own).
 
     A grid check runs before Algorithm 1's own tests of a step, so it also catches states the
     neural ACSs reject later anyway. To report what the check changed, each flagged state gets
-    its neural-alone outcome: from ``neural_result``, else from a run of the flagged states alone
-    without checks (random streams are keyed by the initial state, so that run equals their part
-    of a neural-alone run). In the returned ``result`` a GRID_* reason is then left only on states
-    the neural ACSs alone accept; the others carry their neural-alone reason and removal time.
+    its neural-alone outcome: from ``neural_result``, else (``finish = "neural"``) from a run of the
+    flagged states alone without checks (random streams are keyed by the initial state, so that run
+    equals their part of a neural-alone run). In the returned ``result`` a GRID_* reason is then left
+    only on states the neural ACSs alone accept; the others carry their neural-alone reason and
+    removal time. With ``finish = "grid"`` the certified set is no subset of the neural-alone one
+    (the grid finishes states the neural ``I_M`` test misses), so without ``neural_result`` the
+    neural-alone run is made on every state, and ``result.im_level`` is ``l*_grid`` (the ``I_M`` that
+    finished the states; the run itself had no neural ``I_M`` test, ``run_im_level``).
     """
     certification = certification or CertificationSettings()
     settings = settings or PropagationSettings()
     checks = grid_checks(problem, grid_values, certification)
-    raw = propagate(problem, neural_values, states, settings, track=track, checks=checks)
+    raw = propagate(
+        problem, neural_values, states, settings, track=track, checks=checks, im_level=certification.run_im_level
+    )
     codes = torch.tensor([int(r) for r in GRID_REASONS], device=raw.reasons.device)
     flagged = torch.isin(raw.reasons, codes)
     reasons, times = raw.reasons.clone(), raw.removal_times.clone()
-    neural_accepted = raw.accepted.clone()
-    if bool(flagged.any()):
-        if neural_result is None:
-            alone = propagate(problem, neural_values, raw.states[flagged], settings)
+    if neural_result is None and certification.finish == "grid":
+        neural_result = propagate(problem, neural_values, raw.states, settings)
+    if neural_result is not None:
+        if neural_result.states.shape != raw.states.shape or not torch.equal(neural_result.states, raw.states):
+            raise ValueError("neural_result was computed on other candidate states than the certified run")
+        neural_accepted = neural_result.accepted.clone()
+        alone_accepted = neural_result.accepted[flagged]
+        alone_reasons, alone_times = neural_result.reasons[flagged], neural_result.removal_times[flagged]
+        neural_im_level = neural_result.im_level
+    else:
+        neural_accepted = raw.accepted.clone()
+        neural_im_level = raw.im_level
+        alone_accepted = alone_reasons = alone_times = None
+        if bool(flagged.any()):
+            alone = propagate(problem, neural_values, raw.states[flagged], settings, im_level=raw.im_level)
             alone_accepted, alone_reasons, alone_times = alone.accepted, alone.reasons, alone.removal_times
-        else:
-            if neural_result.states.shape != raw.states.shape or not torch.equal(neural_result.states, raw.states):
-                raise ValueError("neural_result was computed on other candidate states than the certified run")
-            alone_accepted = neural_result.accepted[flagged]
-            alone_reasons, alone_times = neural_result.reasons[flagged], neural_result.removal_times[flagged]
-        neural_accepted[flagged] = alone_accepted
+            neural_accepted[flagged] = alone_accepted
+    if alone_accepted is not None:
         reasons[flagged] = torch.where(alone_accepted, raw.reasons[flagged], alone_reasons)
         times[flagged] = torch.where(alone_accepted, raw.removal_times[flagged], alone_times)
-    result = dataclasses.replace(raw, reasons=reasons, removal_times=times)
+    im_level = checks[-1].im_level if certification.finish == "grid" else raw.im_level
+    result = dataclasses.replace(raw, reasons=reasons, removal_times=times, im_level=im_level)
     lost = flagged & neural_accepted
     raw_counts = raw.reason_counts()
     report = CertificationReport(
@@ -351,9 +443,11 @@ def certify(
         certified=int(result.accepted.sum()),
         grid_removed=int(lost.sum()),
         grid_removed_reasons={r.name: int((reasons[lost] == int(r)).sum()) for r in GRID_REASONS},
+        removed_otherwise=int((neural_accepted & ~result.accepted & ~flagged).sum()),
+        gained=int((result.accepted & ~neural_accepted).sum()),
         grid_check_removals={r.name: raw_counts[r.name] for r in GRID_REASONS},
         grid_im_level=checks[-1].im_level,
-        neural_im_level=result.im_level,
+        neural_im_level=neural_im_level,
         settings=certification,
     )
     if grid_result is not None:
@@ -363,6 +457,29 @@ def certify(
         report.only_certified = int(overlap["only_a"])
         report.only_grid = int(overlap["only_b"])
     return CertifiedRAS(result, neural_accepted, report, grid_result)
+
+
+def certified_robustness(
+    problem: Problem,
+    neural_values: Mapping[str, ValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
+    states: Tensor,
+    settings: PropagationSettings | None = None,
+    certification: CertificationSettings | None = None,
+    seeds: Sequence[int] = range(5),
+    policies: Sequence[str] = ("uniform", "bang_bang"),
+) -> RobustnessReport:
+    """:func:`neural_ras.robustness.check_robustness` for the certified procedure: re-run the neural
+    ACSs with the grid checks and the finish rule on ``states`` ``(N, n)`` (normally the certified
+    ones), per disturbance policy and seed (``disturbance_seed``; every other setting, the control
+    seed included, stays ``settings``'). A state fails when a re-run does not accept it."""
+    certification = certification or CertificationSettings()
+    settings = settings or PropagationSettings()
+    im_level = certification.run_im_level
+    if im_level is None:
+        im_level = RASStepper(problem, neural_values, settings).im_level
+    checks = grid_checks(problem, grid_values, certification)
+    return check_robustness(problem, neural_values, states, settings, seeds, policies, im_level, checks)
 
 
 @dataclass
@@ -454,10 +571,11 @@ def explain_rejections(
     states: Tensor,
     settings: PropagationSettings | None = None,
     checks: Sequence[Any] = (),
+    im_level: float | None = None,
 ) -> RejectionTable:
-    """Re-run Algorithm 1 with ``values`` (and ``checks``, e.g. :func:`grid_checks`, to explain a
-    certified run) on ``states`` ``(N, n)``, recording each trajectory, and explain every removal
-    against ``reference`` (see :class:`RejectionTable`).
+    """Re-run Algorithm 1 with ``values`` (and ``checks``, e.g. :func:`grid_checks`, with ``im_level =
+    CertificationSettings.run_im_level``, to explain a certified run) on ``states`` ``(N, n)``,
+    recording each trajectory, and explain every removal against ``reference`` (see :class:`RejectionTable`).
 
     The trajectories equal those of any batch holding these states (random streams are keyed by
     the initial state), so the states a larger run rejected can be explained on their own. Every
@@ -469,7 +587,7 @@ def explain_rejections(
     if states.ndim != 2 or states.shape[0] == 0:
         raise ValueError(f"explain_rejections needs a non-empty (N, n) array of states, got {tuple(states.shape)}")
     track = {str(i): states[i] for i in range(states.shape[0])}
-    run = propagate(problem, values, states[:1], settings, track=track, checks=checks)
+    run = propagate(problem, values, states[:1], settings, track=track, checks=checks, im_level=im_level)
     stepper = RASStepper(problem, values, settings, run.im_level)
     ref_stepper = RASStepper(problem, reference, settings, run.im_level)
     trajectories = [run.trajectories[str(i)] for i in range(states.shape[0])]

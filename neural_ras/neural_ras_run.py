@@ -12,6 +12,18 @@ truth) come from ``grid_dir`` as for ``values=grid`` (solved and saved there whe
 cross-checked against the grid values) and, with ``compare_grid``, the grid-only Algorithm 1 on the
 same candidates for the overlap figures.
 
+Neural stabilize rate (:func:`neural_problem`). The stabilize ACS demands ``dV_gamma/ds <
+-hat_gamma V_gamma`` of the neural R-CLVF, whose gradient is off by its error: DI problem 2's
+network's ``|dV/dx_2|`` is too small near ``x_2 = 0`` left of the origin, where every trajectory
+coming from target 2 crosses, and the ACS there is empty at ``hat_gamma = 0.1`` though the grid's
+has slack 0.05 (BENCHMARKS.md, "Neural RAS sets"). The neural runs may therefore demand the slower
+rate ``stabilize_rate * hat_gamma`` (``stabilize_rate >= 0``: 1 is the problem's rate, 0 still
+demands a strict decrease; DI problem 2 needs ``<= 0.8``, the benchmark uses 0.5). This is sound
+for any rate: the rate only shapes the path into ``I_M``; a state is accepted only where the grid
+places it in the grid's ``I_M`` (whose invariance under the grid's stabilize ACS at the problem's
+``hat_gamma`` is what the RAS set rests on), after passing Algorithm 1's real target and obstacle
+checks and the grid reach and avoid checks on the way.
+
 Neural sampling buffer (:class:`NeuralMargin`). A network's zero level set and gradient are off by
 up to its value error, so a trajectory that rides the network's level set (Algorithm 1's uniform
 sampling drives interior states to the band and along it) leaves the true tube or runs its own ACS
@@ -40,11 +52,12 @@ import torch
 from torch import Tensor
 
 from neural_ras.acs import BANDED_KINDS, dynamics_terms, step_change_bound
-from neural_ras.certification import CertificationSettings, CertifiedRAS, certify
+from neural_ras.certification import CertificationSettings, CertifiedRAS, certified_robustness, certify
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, propagate
+from neural_ras.robustness import RobustnessReport
 from neural_ras.run_verification import RunInputError, load_run
 from neural_ras.value import ValueFunction
 
@@ -177,6 +190,14 @@ def neural_margin(
     return NeuralMargin(float(factor), float(band), ratio, factor * max(ratio.values(), default=0.0))
 
 
+def neural_problem(problem: Problem, stabilize_rate: float) -> Problem:
+    """``problem`` for the neural runs: ``hat_gamma`` scaled by ``stabilize_rate`` (finite, ``>= 0``;
+    see the module docstring), everything else unchanged."""
+    if not (math.isfinite(stabilize_rate) and stabilize_rate >= 0):
+        raise ValueError(f"the neural stabilize rate must be a finite number >= 0, got {stabilize_rate!r}")
+    return dataclasses.replace(problem, hat_gamma=stabilize_rate * problem.hat_gamma)
+
+
 def certified_run(
     problem: Problem,
     neural_values: Mapping[str, NeuralValueFunction],
@@ -187,16 +208,18 @@ def certified_run(
     compare_grid: bool = True,
     track: Mapping[str, Sequence[float] | Tensor] | None = None,
     margin: NeuralMargin | None = None,
+    stabilize_rate: float = 1.0,
 ) -> CertifiedRAS:
     """:func:`certify` on ``states`` (``(N, n)``), with the grid-only run for the overlap when ``compare_grid``.
 
-    The grid-only run uses ``settings``; the neural runs use ``margin.apply(settings)`` when a
-    ``margin`` is given (the certified result's ``settings`` say which).
+    The grid-only run uses ``problem`` and ``settings``; the neural runs use
+    ``neural_problem(problem, stabilize_rate)`` and ``margin.apply(settings)`` when a ``margin`` is
+    given (the certified result's ``settings`` say which).
     """
     grid_result = propagate(problem, grid_values, states, settings) if compare_grid else None
     neural_settings = margin.apply(settings) if margin is not None else settings
-    return certify(problem, neural_values, grid_values, states, neural_settings, certification, grid_result,
-                   track=track)
+    return certify(neural_problem(problem, stabilize_rate), neural_values, grid_values, states, neural_settings,
+                   certification, grid_result, track=track)
 
 
 def certified_from_config(
@@ -210,8 +233,9 @@ def certified_from_config(
 ) -> tuple[RASResult, dict[str, Any]]:
     """``neural-ras-ras values=neural``: the certified run as configured (``cfg.certification``,
     ``cfg.compare_grid``, ``cfg.neural_margin``: ``factor`` null keeps ``ras``' band and sampling
-    margin); returns the certified :class:`RASResult` (its ``settings`` are the neural runs') and the
-    report's extra fields (``certification``: :class:`CertificationReport` as JSON, ``neural_margin``)."""
+    margin; ``cfg.neural_stabilize_rate``, null = 1); returns the certified :class:`RASResult` (its
+    ``settings`` are the neural runs') and the report's extra fields (``certification``:
+    :class:`CertificationReport` as JSON, ``neural_margin``, ``neural_stabilize_rate``)."""
     certification = CertificationSettings.from_config(dict(cfg["certification"]))
     margin_cfg = dict(cfg.get("neural_margin") or {})
     unknown = sorted(set(margin_cfg) - {"factor", "band"})
@@ -221,11 +245,13 @@ def certified_from_config(
     if margin_cfg.get("factor") is not None:
         margin = neural_margin(problem, neural_values, grid_values, settings, float(margin_cfg["factor"]),
                                float(margin_cfg.get("band", 0.1)))
+    rate = stabilize_rate_from_config(cfg)
     out = certified_run(
-        problem, neural_values, grid_values, states, settings, certification, bool(cfg["compare_grid"]), track, margin
+        problem, neural_values, grid_values, states, settings, certification, bool(cfg["compare_grid"]), track, margin,
+        rate,
     )
     extra = {"values": "neural", "runs": str(cfg["runs"]), "certification": out.report.to_json(),
-             "neural_margin": margin.to_json() if margin is not None else None}
+             "neural_margin": margin.to_json() if margin is not None else None, "neural_stabilize_rate": rate}
     return out.result, extra
 
 
@@ -266,3 +292,34 @@ def train_runs(
         train(cfg)
         out[name] = runs_dir / name
     return out
+
+
+def stabilize_rate_from_config(cfg: Mapping[str, Any]) -> float:
+    """``cfg.neural_stabilize_rate`` (null or absent = 1, the problem's ``hat_gamma``)."""
+    rate = cfg.get("neural_stabilize_rate")
+    return 1.0 if rate is None else float(rate)
+
+
+def certified_robustness_from_config(
+    cfg: Mapping[str, Any],
+    problem: Problem,
+    neural_values: Mapping[str, NeuralValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
+    states: Tensor,
+    settings: PropagationSettings,
+) -> RobustnessReport:
+    """The robustness re-runs of ``neural-ras-ras values=neural``: the certified procedure as
+    configured (the neural problem at ``cfg.neural_stabilize_rate``, the grid checks and finish rule of
+    ``cfg.certification``) re-run on ``states`` ``(N, n)`` under ``cfg.robustness``' disturbance
+    policies and seeds (:func:`neural_ras.certification.certified_robustness`); ``settings`` are the
+    neural runs' (``RASResult.settings`` of the certified run)."""
+    return certified_robustness(
+        neural_problem(problem, stabilize_rate_from_config(cfg)),
+        neural_values,
+        grid_values,
+        states,
+        settings,
+        CertificationSettings.from_config(dict(cfg["certification"])),
+        range(int(cfg["robustness"]["seeds"])),
+        list(cfg["robustness"]["policies"]),
+    )

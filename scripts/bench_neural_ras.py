@@ -10,12 +10,20 @@ shipped experiment configs where there are some), then on the candidate grid (40
 double integrators, 71 x 71 x 51 for Dubins, or ``--candidates``):
 
 * Algorithm 1 with the grid ACSs (the grid-only RAS set) and with the neural ACSs alone, timed;
-* the certified run (neural ACSs + grid cross-check, :func:`neural_ras.certification.certify`):
-  its IoU with the grid-only set, the states the neural ACSs accept that the grid check removes;
-* the robustness re-runs (:func:`neural_ras.robustness.check_robustness`) of the certified states.
+* the certified run (neural ACSs + grid cross-check, :func:`neural_ras.certification.certify`,
+  finish rule ``--finish``), timed: its IoU with the grid-only set, the states the neural ACSs
+  accept that the grid check removes;
+* the grid-only run with the neural runs' settings (buffer, stabilize rate): the IoU of the
+  certified set with it (``iou_same_settings``) separates the networks' error from the sampling
+  choice, which moves the grid-only set too;
+* the robustness re-runs of the certified procedure (:func:`neural_ras.certification.certified_robustness`:
+  neural ACSs with the grid checks) on the certified states.
 
 The neural runs sample with the buffer of :class:`neural_ras.neural_ras_run.NeuralMargin`
-(``--margin-factor``, 0 = the grid run's settings); the grid-only run keeps the default settings.
+(``--margin-factor``, 0 = the grid run's settings) and demand the stabilize rate
+``--stabilize-rate * hat_gamma`` (:func:`neural_ras.neural_ras_run.neural_problem`); the grid-only
+run keeps the default settings and the problem's ``hat_gamma``. ``--finish neural --stabilize-rate 1``
+gives the earlier certification (neural ``I_M`` test, grid check at acceptance).
 ``--diagnose PATH`` explains every state the grid-only run accepts and the certified run rejects
 (:func:`neural_ras.certification.explain_rejections`: reason, removal time, the half-space that
 emptied, neural against grid value, slack and gradient there), prints the grouped table and writes
@@ -23,7 +31,8 @@ the per-state rows to PATH; every k-th of them when there are more than ``--diag
 recorded trajectories cost memory: 23000 DI2 states over up to 3000 steps were killed for memory at 22 GB).
 
 Goals: no certified state fails the robustness re-runs; IoU >= 0.95 on DI problem 1; neural
-propagation within 10x the grid ACS time. Problems without trained runs are reported as not
+propagation within 10x the grid ACS time (wall and CPU seconds; the certified run's CPU seconds,
+grid checks included, are reported next to them). Problems without trained runs are reported as not
 measured. Prints a table and writes ``--out`` (JSON).
 """
 
@@ -40,15 +49,22 @@ from typing import Any
 
 import torch
 
-from neural_ras.certification import CertificationSettings, certify, explain_rejections, grid_checks
+from neural_ras.certification import (
+    FINISH_RULES,
+    CertificationSettings,
+    certified_robustness,
+    certify,
+    explain_rejections,
+    grid_checks,
+    set_overlap,
+)
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.solver import SolverSettings, compute_problem_values
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import write_json_atomic
-from neural_ras.neural_ras_run import experiment_name, load_neural_values, neural_margin, train_runs
+from neural_ras.neural_ras_run import experiment_name, load_neural_values, neural_margin, neural_problem, train_runs
 from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation import PropagationSettings, propagate
-from neural_ras.robustness import check_robustness
 from neural_ras.run_verification import RunInputError
 
 CANDIDATES = {"paper_dubins": (71, 71, 51)}
@@ -104,18 +120,22 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     settings = PropagationSettings(num_threads=args.threads)
     margin = neural_margin(problem, neural, grid_values, settings, args.margin_factor)
     neural_settings = margin.apply(settings)
+    net_problem = neural_problem(problem, args.stabilize_rate)
+    certification = CertificationSettings(finish=args.finish)
     load_start = os.getloadavg()[0]
     cpu = time.process_time()
     grid_run = propagate(problem, grid_values, states, settings)
     grid_cpu = time.process_time() - cpu
     cpu = time.process_time()
-    neural_run = propagate(problem, neural, states, neural_settings)
+    neural_run = propagate(net_problem, neural, states, neural_settings)
     neural_cpu = time.process_time() - cpu
-    start = time.perf_counter()
-    out = certify(problem, neural, grid_values, states, neural_settings, CertificationSettings(), grid_run, neural_run)
-    certify_seconds = time.perf_counter() - start
-    robust = check_robustness(
-        problem, neural, states[out.result.accepted], neural_settings, range(args.seeds), im_level=out.result.im_level
+    start, cpu = time.perf_counter(), time.process_time()
+    out = certify(net_problem, neural, grid_values, states, neural_settings, certification, grid_run, neural_run)
+    certify_seconds, certify_cpu = time.perf_counter() - start, time.process_time() - cpu
+    grid_same = propagate(net_problem, grid_values, states, neural_settings)
+    same = set_overlap(out.result.accepted, grid_same.accepted)
+    robust = certified_robustness(
+        net_problem, neural, grid_values, states[out.result.accepted], neural_settings, certification, range(args.seeds)
     )
     report = out.report
     diagnosis = None
@@ -125,8 +145,9 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
             rows = lost.nonzero().flatten()
             rows = rows[:: max(1, -(-rows.numel() // args.diagnose_limit))]
             print(f"{name}: explaining {rows.numel()} of {int(lost.sum())} states only the grid-only run accepts")
-            checks = grid_checks(problem, grid_values, CertificationSettings())
-            table = explain_rejections(problem, neural, grid_values, states[rows], neural_settings, checks)
+            checks = grid_checks(net_problem, grid_values, certification)
+            table = explain_rejections(net_problem, neural, grid_values, states[rows], neural_settings, checks,
+                                       certification.run_im_level)
             diagnosis = table.summary()
             print_diagnosis(name, diagnosis)
             path = Path(args.diagnose)
@@ -143,9 +164,14 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
         "certified": report.certified,
         "grid_removed": report.grid_removed,
         "grid_removed_reasons": report.grid_removed_reasons,
+        "removed_otherwise": report.removed_otherwise,
+        "gained": report.gained,
         "iou": report.iou,
         "only_certified": report.only_certified,
         "only_grid": report.only_grid,
+        "grid_same_settings_accepted": int(grid_same.accepted.sum()),
+        "iou_same_settings": same["iou"],
+        "grid_same_settings_iou_with_grid": set_overlap(grid_same.accepted, grid_run.accepted)["iou"],
         "robustness_failed": robust.to_json()["failed_in_any_run"],
         "robustness_runs": len(robust.runs),
         "grid_values_seconds": grid_seconds,
@@ -157,6 +183,10 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
         "cpu_ratio": neural_cpu / grid_cpu if grid_cpu > 0 else None,
         "load_average": [load_start, os.getloadavg()[0]],
         "certified_run_seconds": certify_seconds,
+        "certified_run_cpu_seconds": certify_cpu,
+        "certified_cpu_ratio": certify_cpu / grid_cpu if grid_cpu > 0 else None,
+        "stabilize_rate": args.stabilize_rate,
+        "neural_hat_gamma": net_problem.hat_gamma,
         "iterations": {"grid": grid_run.iterations, "neural": neural_run.iterations},
         "certification": report.to_json(),
         "neural_margin": margin.to_json(),
@@ -186,12 +216,15 @@ def goals(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "di1_iou_at_least_0.95": None if di1 is None else bool(di1["grid_accepted"] and di1["iou"] >= 0.95),
         "neural_within_10x_grid_time": all(r["time_ratio"] is not None and r["time_ratio"] <= 10 for r in measured)
         if measured else None,
+        "neural_within_10x_grid_cpu": all(r["cpu_ratio"] is not None and r["cpu_ratio"] <= 10 for r in measured)
+        if measured else None,
     }
 
 
 def print_table(rows: list[dict[str, Any]]) -> None:
     head = (f"{'problem':<14}{'cand.':>8}{'grid':>8}{'neural':>8}{'cert.':>8}{'removed':>9}{'IoU':>7}"
-            f"{'rob.fail':>9}{'t_grid':>9}{'t_neural':>10}{'ratio':>7}{'cpu_grid':>10}{'cpu_neural':>11}")
+            f"{'rob.fail':>9}{'t_grid':>9}{'t_neural':>10}{'ratio':>7}{'cpu_grid':>10}{'cpu_neural':>11}"
+            f"{'cpu_cert':>10}")
     print(head)
     print("-" * len(head))
     for r in rows:
@@ -201,7 +234,8 @@ def print_table(rows: list[dict[str, Any]]) -> None:
         print(f"{r['problem']:<14}{r['candidates']:>8}{r['grid_accepted']:>8}{r['neural_accepted']:>8}"
               f"{r['certified']:>8}{r['grid_removed']:>9}{r['iou']:>7.3f}{r['robustness_failed']:>9}"
               f"{r['grid_acs_seconds']:>8.1f}s{r['neural_acs_seconds']:>9.1f}s{r['time_ratio']:>7.2f}"
-              f"{r['grid_acs_cpu_seconds']:>9.1f}s{r['neural_acs_cpu_seconds']:>10.1f}s")
+              f"{r['grid_acs_cpu_seconds']:>9.1f}s{r['neural_acs_cpu_seconds']:>10.1f}s"
+              f"{r['certified_run_cpu_seconds']:>9.1f}s")
 
 
 def main() -> None:
@@ -218,6 +252,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads for the propagation")
     parser.add_argument("--margin-factor", type=float, default=1.0,
                         help="neural sampling buffer K = factor * the networks' error in units of w (0: none)")
+    parser.add_argument("--stabilize-rate", type=float, default=0.5,
+                        help="the neural stabilize ACS demands rate stabilize_rate * hat_gamma (1: the problem's)")
+    parser.add_argument("--finish", choices=FINISH_RULES, default="grid",
+                        help="grid: the grid's I_M test finishes a state; neural: the network's, then the grid check")
     parser.add_argument("--diagnose", default=None,
                         help="explain the states only the grid-only run accepts; rows to PATH_<problem>.json")
     parser.add_argument("--diagnose-limit", type=int, default=2000,

@@ -1,6 +1,7 @@
 """The grid cross-check of neural RAS sets: exact agreement with identical values, removals of
 deliberately wrong "networks" (wrapped grid values) checked state by state against independent
-computations, the report's fields, bad inputs."""
+computations, both finish rules (the grid's I_M test never accepts a state outside the grid's I_M),
+the neural stabilize rate, the certified robustness re-runs, the report's fields, bad inputs."""
 
 import math
 
@@ -11,6 +12,9 @@ from neural_ras.acs import ACSSettings
 from neural_ras.certification import (
     GRID_REASONS,
     CertificationSettings,
+    GridFinishCheck,
+    GridStabilizeCheck,
+    certified_robustness,
     certify,
     explain_rejections,
     grid_checks,
@@ -18,11 +22,12 @@ from neural_ras.certification import (
 )
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.solver import SolverSettings, compute_problem_values
-from neural_ras.neural_ras_run import neural_error_ratio, neural_margin
+from neural_ras.neural_ras_run import certified_run, neural_error_ratio, neural_margin, neural_problem
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASStepper, Reason, compute_im_level, propagate
 
 SETTINGS = PropagationSettings(stabilize_budget=4.0, sampling="center")
+NEURAL_FINISH = CertificationSettings(finish="neural")
 
 
 def si_problem() -> Problem:
@@ -102,7 +107,7 @@ def tolerance(vf, states, t, cells=1.0, abs_tol=1e-6):
 
 def test_identical_values_change_nothing(setup):
     problem, values, states, grid_run = setup
-    out = certify(problem, values, values, states, SETTINGS, grid_result=grid_run)
+    out = certify(problem, values, values, states, SETTINGS, NEURAL_FINISH, grid_result=grid_run)
     report = out.report
     assert torch.equal(out.result.accepted, grid_run.accepted)
     assert torch.equal(out.neural_accepted, grid_run.accepted)
@@ -112,7 +117,20 @@ def test_identical_values_change_nothing(setup):
     assert report.grid_im_level == pytest.approx(report.neural_im_level)
     data = report.to_json()
     assert set(data["grid_removed_reasons"]) == {r.name for r in GRID_REASONS}
-    assert data["settings"] == CertificationSettings().to_dict()
+    assert data["settings"] == NEURAL_FINISH.to_dict()
+
+
+def test_grid_finish_with_identical_values_accepts_the_same_states_no_later(setup):
+    """The grid's I_M test with its tolerance holds wherever the run's own (V < l*) does, so with the
+    grid values driving the run every grid-only state is accepted, at the same step or earlier."""
+    problem, values, states, grid_run = setup
+    out = certify(problem, values, values, states, SETTINGS, grid_result=grid_run)
+    assert bool((grid_run.accepted <= out.result.accepted).all()) and out.report.certified > 0
+    both = grid_run.accepted
+    assert bool((out.result.removal_times[both] <= grid_run.removal_times[both] + 1e-12).all())
+    assert torch.equal(out.neural_accepted, grid_run.accepted)
+    assert out.report.grid_removed == 0 and out.report.neural_im_level == pytest.approx(grid_run.im_level)
+    assert out.result.im_level == pytest.approx(out.report.grid_im_level)
 
 
 def test_reach_check_at_the_start_matches_an_independent_evaluation(setup):
@@ -126,25 +144,34 @@ def test_reach_check_at_the_start_matches_an_independent_evaluation(setup):
     assert int(expected.sum()) > 0
 
 
-def test_biased_reach_network_loses_the_states_it_misleads(setup):
+@pytest.mark.parametrize("finish", ["grid", "neural"])
+def test_biased_reach_network_loses_the_states_it_misleads(setup, finish):
     problem, values, states, grid_run = setup
     wrong = {**values, "reach_1": Shifted(values["reach_1"], -0.3)}
-    out = certify(problem, wrong, values, states, SETTINGS, grid_result=grid_run)
-    assert out.report.grid_check_removals["GRID_REACH"] > 0
-    # whatever is certified, the grid accepts as well here (the wrong net only adds optimism)
-    assert not bool((out.result.accepted & ~grid_run.accepted).any())
-    assert bool((out.result.accepted <= out.neural_accepted).all())
+    out = certify(problem, wrong, values, states, SETTINGS, CertificationSettings(finish=finish), grid_result=grid_run)
+    report = out.report
+    assert report.grid_check_removals["GRID_REACH"] > 0
+    # every certified state starts inside the grid's reach tube (the wrong net only adds optimism)
+    reach = values["reach_1"]
+    certified = out.result.accepted
+    assert bool(certified.any())
+    assert bool((reach.value(states[certified], -1.0) <= tolerance(reach, states[certified], -1.0)).all())
+    assert report.neural_accepted - report.grid_removed - report.removed_otherwise + report.gained == report.certified
+    assert report.gained == int((certified & ~out.neural_accepted).sum())
+    if finish == "neural":
+        assert bool((certified <= out.neural_accepted).all()) and report.gained == report.removed_otherwise == 0
 
 
 def test_wrong_rclvf_is_caught_at_acceptance(setup):
     problem, values, states, grid_run = setup
     wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
-    out = certify(problem, wrong, values, states, SETTINGS, grid_result=grid_run)
+    out = certify(problem, wrong, values, states, SETTINGS, NEURAL_FINISH, grid_result=grid_run)
     report = out.report
     removed = out.result.reasons == int(Reason.GRID_STABILIZE)
     assert report.grid_removed == int(removed.sum()) == report.grid_removed_reasons["GRID_STABILIZE"] > 0
     assert bool(out.neural_accepted[removed].all()) and not bool(out.result.accepted[removed].any())
     assert report.neural_accepted == report.certified + report.grid_removed
+    assert report.removed_otherwise == report.gained == 0
     assert report.certified == int(out.result.accepted.sum())
     overlap = set_overlap(out.result.accepted, grid_run.accepted)
     assert report.iou == pytest.approx(overlap["iou"]) and report.only_grid == overlap["only_b"]
@@ -161,38 +188,48 @@ def test_wrong_rclvf_is_caught_at_acceptance(setup):
         assert float(rclvf.value(end, 0.0)) >= grid_level + float(tolerance(rclvf, end, 0.0))
 
     # the certified ones: every point of the trajectory passes every grid check, the end lies in the grid I_M
-    delta = problem.frame_dt
     for row in out.result.accepted.nonzero().flatten()[:3].tolist():
         checked = propagate(problem, wrong, states[row : row + 1], SETTINGS, track={"s": states[row]})
-        path = checked.trajectories["s"].states
-        for k, x in enumerate(path):
-            x = x.reshape(1, -1)
-            if k * delta <= 1.0 + 1e-9:
-                t = k * delta - 1.0
-                assert float(values["reach_1"].value(x, t)) <= float(tolerance(values["reach_1"], x, t))
-            avoid = values["avoid_forever"]
-            assert float(avoid.value(x, 0.0)) <= float(tolerance(avoid, x, 0.0))
-        end = path[-1:]
-        assert float(rclvf.value(end, 0.0)) < grid_level + float(tolerance(rclvf, end, 0.0))
+        assert_grid_confirms(problem, values, checked.trajectories["s"].states, grid_level)
 
 
-def test_given_neural_result_equals_the_rerun(setup):
+def assert_grid_confirms(problem, values, path, grid_level, first_accept=False):
+    """Every point of a certified trajectory ``path`` ``(K + 1, n)`` passes the grid's reach and avoid
+    checks and its end lies in the grid's I_M; with ``first_accept`` no earlier stabilize point does."""
+    delta = problem.frame_dt
+    rclvf, avoid, reach = values["rclvf"], values["avoid_forever"], values["reach_1"]
+    for k, x in enumerate(path):
+        x = x.reshape(1, -1)
+        if k * delta <= 1.0 + 1e-9:
+            t = k * delta - 1.0
+            assert float(reach.value(x, t)) <= float(tolerance(reach, x, t))
+        assert float(avoid.value(x, 0.0)) <= float(tolerance(avoid, x, 0.0))
+        if first_accept and k * delta >= 1.0 - 1e-9 and k < path.shape[0] - 1:
+            assert float(rclvf.value(x, 0.0)) >= grid_level + float(tolerance(rclvf, x, 0.0))
+    end = path[-1:]
+    assert float(rclvf.value(end, 0.0)) < grid_level + float(tolerance(rclvf, end, 0.0))
+
+
+@pytest.mark.parametrize("finish", ["grid", "neural"])
+def test_given_neural_result_equals_the_rerun(setup, finish):
     problem, values, states, _ = setup
     wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
     alone = propagate(problem, wrong, states, SETTINGS)
-    a = certify(problem, wrong, values, states, SETTINGS)
-    b = certify(problem, wrong, values, states, SETTINGS, neural_result=alone)
+    cert = CertificationSettings(finish=finish)
+    a = certify(problem, wrong, values, states, SETTINGS, cert)
+    b = certify(problem, wrong, values, states, SETTINGS, cert, neural_result=alone)
     assert torch.equal(a.neural_accepted, alone.accepted) and torch.equal(b.neural_accepted, alone.accepted)
     assert torch.equal(a.result.reasons, b.result.reasons)
     assert a.report.to_json() == b.report.to_json()
     with pytest.raises(ValueError, match="other candidate states"):
-        certify(problem, wrong, values, states[:5], SETTINGS, neural_result=alone)
+        certify(problem, wrong, values, states[:5], SETTINGS, cert, neural_result=alone)
 
 
 def test_strict_tolerance_removes_at_least_as_much(setup):
     problem, values, states, grid_run = setup
-    loose = certify(problem, values, values, states, SETTINGS, CertificationSettings(cells=2.0))
-    strict = certify(problem, values, values, states, SETTINGS, CertificationSettings(cells=0.0, abs_tol=0.0))
+    loose = certify(problem, values, values, states, SETTINGS, CertificationSettings(cells=2.0, finish="neural"))
+    strict = certify(problem, values, values, states, SETTINGS,
+                     CertificationSettings(cells=0.0, abs_tol=0.0, finish="neural"))
     assert bool((strict.result.accepted <= loose.result.accepted).all())
     assert bool((loose.result.accepted <= grid_run.accepted).all())
 
@@ -209,7 +246,8 @@ def test_set_overlap_closed_form():
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"cells": -1.0}, "cells"), ({"abs_tol": math.nan}, "abs_tol"), ({"im_refine": 0}, "im_refine")],
+    [({"cells": -1.0}, "cells"), ({"abs_tol": math.nan}, "abs_tol"), ({"im_refine": 0}, "im_refine"),
+     ({"finish": "network"}, "finish")],
 )
 def test_settings_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -312,7 +350,7 @@ def test_buffered_optimistic_network_is_still_certified_by_the_grid(setup):
     wrong = {**values, "reach_1": Shifted(values["reach_1"], -0.1)}
     margin = neural_margin(problem, wrong, values, SETTINGS)
     assert margin.margin > SETTINGS.acs.sample_margin
-    out = certify(problem, wrong, values, states, margin.apply(SETTINGS), grid_result=grid_run)
+    out = certify(problem, wrong, values, states, margin.apply(SETTINGS), NEURAL_FINISH, grid_result=grid_run)
     assert out.report.grid_check_removals["GRID_REACH"] > 0
     certified = out.result.accepted
     assert bool(certified.any()) and bool((certified <= out.neural_accepted).all())
@@ -325,11 +363,95 @@ def test_buffered_optimistic_network_is_still_certified_by_the_grid(setup):
 def test_explain_rejections_of_a_certified_run_shows_the_grid_removals(setup):
     problem, values, states, _ = setup
     wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
-    out = certify(problem, wrong, values, states, SETTINGS)
+    out = certify(problem, wrong, values, states, SETTINGS, NEURAL_FINISH)
     removed = out.result.reasons == int(Reason.GRID_STABILIZE)
-    table = explain_rejections(problem, wrong, values, states[removed], SETTINGS, grid_checks(problem, values))
+    table = explain_rejections(problem, wrong, values, states[removed], SETTINGS,
+                               grid_checks(problem, values, NEURAL_FINISH))
     assert bool((table.reasons == int(Reason.GRID_STABILIZE)).all())
     assert set(table.mode) == {"grid_check"} and set(table.culprit) == {"rclvf"}
     neural_level = compute_im_level(problem, wrong["rclvf"], 2)
     grid_level = compute_im_level(problem, values["rclvf"], 2)
     assert bool((table.value < neural_level).all()) and bool((table.reference_value >= grid_level).all())
+
+
+def test_grid_checks_pick_the_finish_rule(setup):
+    problem, values, _, _ = setup
+    assert isinstance(grid_checks(problem, values)[-1], GridFinishCheck)
+    assert isinstance(grid_checks(problem, values, NEURAL_FINISH)[-1], GridStabilizeCheck)
+    assert CertificationSettings().run_im_level == -math.inf and NEURAL_FINISH.run_im_level is None
+
+
+@pytest.mark.parametrize("factor", [0.5, 0.2])
+def test_grid_finish_never_accepts_outside_the_grid_im(setup, factor):
+    """An R-CLVF "network" whose I_M claims states the grid denies (squashed): the grid's I_M test
+    accepts each state at the first stabilize step the grid places it in its I_M and nowhere else,
+    no GRID_STABILIZE removal, and it certifies every state the neural finish rule certifies (same
+    trajectories up to that step) and more."""
+    problem, values, states, grid_run = setup
+    wrong = {**values, "rclvf": Squashed(values["rclvf"], factor)}
+    out = certify(problem, wrong, values, states, SETTINGS, grid_result=grid_run)
+    old = certify(problem, wrong, values, states, SETTINGS, NEURAL_FINISH)
+    assert out.report.grid_check_removals["GRID_STABILIZE"] == 0 and old.report.grid_removed > 0
+    assert bool((old.result.accepted <= out.result.accepted).all())
+    assert out.report.certified > old.report.certified
+    grid_level = compute_im_level(problem, values["rclvf"], 2)
+    assert out.report.grid_im_level == pytest.approx(grid_level)
+    rows = out.result.accepted.nonzero().flatten()
+    for row in rows[:: max(1, rows.numel() // 4)].tolist():
+        tracked = propagate(problem, wrong, states[row : row + 1], SETTINGS, track={"s": states[row]},
+                            checks=grid_checks(problem, values), im_level=-math.inf)
+        trajectory = tracked.trajectories["s"]
+        assert trajectory.reason == Reason.ACCEPTED
+        assert trajectory.end_time == pytest.approx(float(out.result.removal_times[row]))
+        assert_grid_confirms(problem, values, trajectory.states, grid_level, first_accept=True)
+
+
+def test_neural_stabilize_rate_changes_only_the_stabilize_halfspace(setup):
+    problem, values, states, _ = setup
+    slow = neural_problem(problem, 0.25)
+    assert slow.hat_gamma == pytest.approx(0.25 * problem.hat_gamma) and slow.targets == problem.targets
+    a, b = RASStepper(problem, values, SETTINGS), RASStepper(slow, values, SETTINGS, im_level=0.3)
+    reach_a, reach_b = a.constraints(states, 0), b.constraints(states, 0)
+    assert all(torch.equal(x.b, y.b) for x, y in zip(reach_a, reach_b))
+    stab_a, stab_b = a.stabilize_constraint(states), b.stabilize_constraint(states)
+    finite = torch.isfinite(stab_a.b)
+    expected = stab_a.b + 0.75 * problem.hat_gamma * stab_a.values
+    assert torch.allclose(stab_b.b[finite], expected[finite]) and torch.equal(stab_a.a, stab_b.a)
+    for bad in (-0.1, math.inf):
+        with pytest.raises(ValueError, match="stabilize rate"):
+            neural_problem(problem, bad)
+
+
+def test_slow_stabilize_rate_is_still_certified_by_the_grid(setup):
+    """A squashed R-CLVF run at stabilize rate 0: the certified states' trajectories (under the neural
+    problem) pass every grid check and end, at their first chance, in the grid's I_M."""
+    problem, values, states, _ = setup
+    wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
+    out = certified_run(problem, wrong, values, states, SETTINGS, stabilize_rate=0.0)
+    slow = neural_problem(problem, 0.0)
+    assert out.grid_result is not None and out.report.certified > 0
+    grid_level = compute_im_level(problem, values["rclvf"], 2)
+    rows = out.result.accepted.nonzero().flatten()
+    for row in rows[:: max(1, rows.numel() // 3)].tolist():
+        tracked = propagate(slow, wrong, states[row : row + 1], SETTINGS, track={"s": states[row]},
+                            checks=grid_checks(slow, values), im_level=-math.inf)
+        assert tracked.trajectories["s"].reason == Reason.ACCEPTED
+        assert_grid_confirms(problem, values, tracked.trajectories["s"].states, grid_level, first_accept=True)
+
+
+@pytest.mark.parametrize("finish", ["grid", "neural"])
+def test_certified_robustness_reruns_the_certified_procedure(setup, finish):
+    """Without a disturbance input every re-run repeats the certified run: its states all pass, the
+    states it rejected all fail; Algorithm 1 alone at ``im_level = -inf`` accepts nothing."""
+    problem, values, states, _ = setup
+    wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
+    cert = CertificationSettings(finish=finish)
+    out = certify(problem, wrong, values, states, SETTINGS, cert)
+    accepted = out.result.accepted
+    passed = certified_robustness(problem, wrong, values, states[accepted], SETTINGS, cert, seeds=[0, 1])
+    assert passed.to_json()["failed_in_any_run"] == 0 and len(passed.runs) == 4
+    rejected = certified_robustness(problem, wrong, values, states[~accepted][:20], SETTINGS, cert, seeds=[0],
+                                    policies=["uniform"])
+    assert bool(rejected.failed_any.all())
+    empty = certified_robustness(problem, wrong, values, states[:0], SETTINGS, cert)
+    assert empty.failed_any.numel() == 0 and not empty.runs
