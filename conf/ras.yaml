@@ -24,6 +24,13 @@ certification:              # values=neural: each grid check allows cells * sum_
   cells: 1.0
   abs_tol: 1.0e-06
   im_refine: 2              # the grid I_M level from the problem grid refined this many times
+  # When a state finishes (neural_ras.certification): grid = at the first stabilize step the grid
+  # R-CLVF places it in the grid's I_M (the neural R-CLVF only drives the stabilize ACS; the library
+  # default, better on DI problem 2, BENCHMARKS.md); neural = when the network's R-CLVF is below its
+  # own I_M level, and the grid removes the finished states outside its I_M (GRID_STABILIZE). Both
+  # are sound; the robustness re-runs re-run the same certified procedure
+  # (neural_ras.certification.certified_robustness).
+  finish: grid
 # values=neural: the sampling buffer of the neural runs (neural_ras.neural_ras_run.NeuralMargin):
 # ras.band_lower and ras.sample_margin are raised to K = factor * max |V_net - V_grid| / w_net on the
 # nodes with |V_grid| < band, so sampling aims the networks' worst value error inside their level
@@ -32,6 +39,11 @@ certification:              # values=neural: each grid check allows cells * sum_
 neural_margin:
   factor: 1.0
   band: 0.1                 # the neural-ras-verify band (max_error_band)
+# values=neural: the neural stabilize ACS demands dV/ds < -rate * hat_gamma * V of the network's R-CLVF
+# (neural_ras.neural_ras_run.neural_problem): a rate < 1 absorbs the network's gradient error (DI
+# problem 2 needs <= 0.8, the benchmarks use 0.5). Sound for any rate >= 0: acceptance needs the grid's
+# I_M and every check on the way. null = 1 (the problem's hat_gamma).
+neural_stabilize_rate: 0.5
 # Overrides of the problem's grid (must match the grid the values were computed on; null keeps it).
 grid:
   lo: null

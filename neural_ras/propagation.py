@@ -528,7 +528,9 @@ def propagate(
         checks: extra tests (e.g. :func:`neural_ras.certification.grid_checks`), each with a
             ``reason`` (:class:`Reason`) and ``removals(stepper, states, step) -> (N,) bool``; at the
             start of every step, before the acceptance test, the states a check flags are removed
-            with its reason. With none (the default) Algorithm 1 is unchanged.
+            with its reason; a check whose reason is ``ACCEPTED`` finishes them instead (e.g.
+            :class:`neural_ras.certification.GridFinishCheck`). With none (the default) Algorithm 1
+            is unchanged.
         im_level: ``I_M``'s level when already known (e.g. ``RASResult.im_level`` of an earlier run
             on the same values and settings, when re-running other seeds or states); None computes it
             with :func:`compute_im_level`.

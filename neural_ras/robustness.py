@@ -63,13 +63,16 @@ def check_robustness(
     seeds: Sequence[int] = range(5),
     policies: Sequence[str] = ("uniform", "bang_bang"),
     im_level: float | None = None,
+    checks: Sequence[Any] = (),
 ) -> RobustnessReport:
     """Re-run Algorithm 1 on ``states`` (``(N, n)``, normally the accepted ones) per policy and seed.
 
     The control seed and every other setting stay those of ``settings``; only the realised
     disturbance (``policies``, each with ``disturbance_seed`` in ``seeds``) changes. ``im_level``
     (e.g. the original run's ``RASResult.im_level``) spares every re-run computing ``I_M`` again;
-    None computes it once here for all of them.
+    None computes it once here for all of them. ``checks`` go to every re-run as to
+    :func:`neural_ras.propagation.propagate` (the certified procedure re-runs its grid checks, see
+    :func:`neural_ras.certification.certified_robustness`).
     """
     settings = settings or PropagationSettings()
     states = torch.as_tensor(states)
@@ -83,7 +86,7 @@ def check_robustness(
     for policy in policies:
         for seed in seeds:
             run_settings = dataclasses.replace(settings, disturbance=policy, disturbance_seed=int(seed))
-            result = propagate(problem, values, states, run_settings, im_level=im_level)
+            result = propagate(problem, values, states, run_settings, checks=checks, im_level=im_level)
             failed = ~result.accepted.cpu()
             failed_any |= failed
             counts = {k: v for k, v in result.reason_counts().items() if v and k != Reason.ACCEPTED.name}

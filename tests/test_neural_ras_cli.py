@@ -17,7 +17,7 @@ import torch
 
 from neural_ras.certification import set_overlap
 from neural_ras.cli.ras import load_grid_values
-from neural_ras.neural_ras_run import load_neural_values, neural_margin, train_runs
+from neural_ras.neural_ras_run import load_neural_values, neural_margin, neural_problem, train_runs
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, propagate
 from neural_ras.run_verification import RunInputError
@@ -54,7 +54,7 @@ def test_neural_ras_cli_report_matches_independent_runs(runs: Path, tmp_path: Pa
     out, grid_dir = tmp_path / "out", tmp_path / "grid"
     common = ["problem=cart1d", "grid.shape=[101]", "candidates.shape=[21]", f"grid_dir={grid_dir}",
               "solver.accuracy=medium", "ras.stabilize_budget=5.0"]
-    res = ras([*common, "values=neural", f"runs={runs}", f"output_dir={out}"], tmp_path)
+    res = ras([*common, "values=neural", f"runs={runs}", f"output_dir={out}", "robustness.seeds=1"], tmp_path)
     assert res.returncode == 0, res.stderr[-4000:]
     report = json.loads((out / "report.json").read_text())
     cert = report["certification"]
@@ -65,10 +65,13 @@ def test_neural_ras_cli_report_matches_independent_runs(runs: Path, tmp_path: Pa
         names = [str(n) for n in data["reason_names"]]
         reasons = data["reason"]
     assert int(accepted.sum()) == cert["certified"] == report["accepted"]
+    # no disturbance: re-running the certified procedure (grid checks included) accepts every certified state
+    assert [run["failed"] for run in report["robustness"]["runs"]] == [0, 0]
     assert {"GRID_REACH", "GRID_AVOID", "GRID_STABILIZE"} <= set(names)
     grid_removed = int(np.isin(reasons, [names.index(n) for n in ("GRID_REACH", "GRID_AVOID", "GRID_STABILIZE")]).sum())
     assert grid_removed == cert["grid_removed"] == sum(cert["grid_removed_reasons"].values())
-    assert cert["neural_accepted"] == cert["certified"] + cert["grid_removed"]
+    assert (cert["neural_accepted"] - cert["grid_removed"] - cert["removed_otherwise"] + cert["gained"]
+            == cert["certified"])
 
     problem = load_problem("cart1d", {"shape": [101]})
     settings = PropagationSettings(stabilize_budget=5.0)
@@ -80,13 +83,14 @@ def test_neural_ras_cli_report_matches_independent_runs(runs: Path, tmp_path: Pa
     assert report["neural_margin"]["margin"] == pytest.approx(margin.margin)
     neural_settings = margin.apply(settings)
     assert report["settings"]["sample_margin"] == pytest.approx(neural_settings.acs.sample_margin)
-    neural_alone = propagate(problem, neural, states, neural_settings)
+    assert report["neural_stabilize_rate"] == 0.5  # conf/ras.yaml
+    neural_alone = propagate(neural_problem(problem, 0.5), neural, states, neural_settings)
     assert cert["neural_accepted"] == int(neural_alone.accepted.sum())
     assert cert["grid_only_accepted"] == int(grid_only.accepted.sum())
     overlap = set_overlap(accepted, grid_only.accepted)
     assert cert["iou"] == pytest.approx(overlap["iou"])
     assert cert["only_certified"] == overlap["only_a"] and cert["only_grid"] == overlap["only_b"]
-    assert bool((accepted <= neural_alone.accepted).all())
+    assert int((accepted & ~neural_alone.accepted).sum()) == cert["gained"]
     assert (out / "ras.png").stat().st_size > 0
 
     same = ras([*common, f"output_dir={tmp_path / 'grid_out'}"], tmp_path)

@@ -99,7 +99,11 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
     solver = SolverSettings.from_config(OmegaConf.to_container(cfg.solver))
     candidates = candidate_grid(problem, grid_overrides(OmegaConf.to_container(cfg.candidates)))
     if source == "neural":
-        from neural_ras.neural_ras_run import certified_from_config, load_neural_values
+        from neural_ras.neural_ras_run import (
+            certified_from_config,
+            certified_robustness_from_config,
+            load_neural_values,
+        )
 
         neural = load_neural_values(problem, cfg.runs, cfg.checkpoint)
     out = Path(cfg.output_dir)
@@ -114,7 +118,11 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
     else:
         result, extra = propagate(problem, values, states, settings, track=track), {}
     report = {**ras_report(problem, result, candidates), **extra}
-    if int(cfg.robustness.seeds) > 0:
+    if int(cfg.robustness.seeds) > 0 and source == "neural":
+        accepted = states[result.accepted]
+        rob = certified_robustness_from_config(cfg, problem, values, grid_values, accepted, result.settings)
+        report["robustness"] = rob.to_json()
+    elif int(cfg.robustness.seeds) > 0:
         from neural_ras.robustness import check_robustness
 
         rob = check_robustness(
