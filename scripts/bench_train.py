@@ -14,6 +14,7 @@ of ``trainer.fit`` and the worst case over the compared value-time slices) and w
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -59,12 +60,16 @@ def cart_rclvf_closed_form(z: torch.Tensor, gamma: float) -> torch.Tensor:
     return torch.where(z <= 1 / (1 + gamma), z, k * (1 - z) ** (-gamma))
 
 
-def reference_file(experiment: str, problem_name: str, value: str, refs: Path) -> Path:
-    """Solve (once) and cache the ground-truth grid value of the experiment's value."""
+def reference_file(experiment: str, problem_name: str, value: str, refs: Path, offset: float | None = None) -> Path:
+    """Solve (once) and cache the ground-truth grid value of the experiment's value (an R-CLVF with the
+    network's offset ``a`` when the run sets one)."""
     shape, accuracy, _ = GROUND_TRUTH[experiment]
-    path = refs / f"{problem_name}_{value}_{'x'.join(map(str, shape))}_{accuracy}.npz"
+    tag = "" if offset is None else f"_a{offset:.6g}"
+    path = refs / f"{problem_name}_{value}_{'x'.join(map(str, shape))}_{accuracy}{tag}.npz"
     if not path.is_file():
         problem = load_problem(problem_name, {"shape": list(shape)})
+        if offset is not None:
+            problem = dataclasses.replace(problem, rclvf_offset=offset)
         start = time.perf_counter()
         gvf = solve_value(problem, value, SolverSettings.from_config({"accuracy": accuracy}))
         gvf.save(path)
@@ -79,11 +84,12 @@ def check(metrics: dict[str, float], targets: dict[str, tuple[str, float]]) -> d
 
 def run_one(name: str, out: Path, refs: Path, extra: list[str]) -> dict:
     with initialize_config_dir(str(config_dir()), version_base="1.3"):
-        cfg = compose("train", overrides=[f"experiment={name}"])
+        cfg = compose("train", overrides=[f"experiment={name}", *extra])
     if name == "cart1d_rclvf":
         overrides = ["validation.reference=none"]
     else:
-        path = reference_file(name, cfg.problem.name, cfg.value, refs)
+        offset = cfg.value_settings.get("rclvf_offset") if cfg.value == "rclvf" else None
+        path = reference_file(name, cfg.problem.name, cfg.value, refs, offset)
         overrides = ["validation.reference=file", f"validation.path={path}"]
     with initialize_config_dir(str(config_dir()), version_base="1.3"):
         cfg = compose(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 import subprocess
 import sys
@@ -179,3 +180,20 @@ def test_ddp_two_cpu_processes(tmp_path):
     assert len(runs) == 1, runs
     ckpt = torch.load(runs[0] / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     assert ckpt["global_step"] == 4
+
+
+def test_rclvf_reference_must_have_the_trained_offset(tmp_path):
+    """An R-CLVF reference solved with another offset ``a`` is another function: a clear error, before training."""
+    from neural_ras.grid.solver import SolverSettings, solve_value
+    from neural_ras.problem import load_problem
+
+    problem = load_problem("cart1d", {"shape": [41]})
+    path = solve_value(dataclasses.replace(problem, rclvf_offset=0.0), "rclvf", SolverSettings.from_config(
+        {"accuracy": "low"})).save(tmp_path / "rclvf.npz")
+    base = [*TINY, f"output_dir={tmp_path / 'run'}", "logger={}", "problem=cart1d", "value=rclvf",
+            "value_settings.horizon=2", "value_settings.divergence_cap=10", "trainer.max_steps=1",
+            "validation.reference=file", f"validation.path={path}"]
+    with pytest.raises(ValueError, match=r"offset a = 0.0, but the network is trained with .*rclvf_offset = 0.3"):
+        train(compose_train([*base, "value_settings.rclvf_offset=0.3"]))
+    result = train(compose_train([*base, "value_settings.rclvf_offset=0.0"]))[0]
+    assert result.steps == 1

@@ -8,6 +8,7 @@ threads: 1
 value_settings:
   horizon: 20.0
   divergence_cap: 10.0
+  rclvf_offset: 0.01          # the 401^2 grid R-CLVF's a, which certifies the network's RAS runs (a 101^2 reference gives 0.12)
 model:
   width: 64
   depth: 3

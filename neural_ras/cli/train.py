@@ -141,14 +141,25 @@ def check_config(cfg: DictConfig) -> list[str]:
     return selected
 
 
-def _reference_value_function(cfg: DictConfig, problem_cfg: Mapping[str, Any], name: str):
+def _reference_value_function(cfg: DictConfig, problem_cfg: Mapping[str, Any], name: str, offset: float | None):
+    """The grid reference of value ``name``; for the R-CLVF with a given ``offset`` (``a``) it is solved
+    with that offset, and a reference file must have been solved with it."""
     from neural_ras.grid.value_function import GridValueFunction
 
     if cfg.validation.reference == "file":
-        return GridValueFunction.load(cfg.validation.path)
+        ref_vf = GridValueFunction.load(cfg.validation.path)
+        ref_offset = ref_vf.meta.get("a")
+        if name == "rclvf" and offset is not None and ref_offset is not None and abs(ref_offset - offset) > 1e-9:
+            raise ValueError(
+                f"validation.path {cfg.validation.path} is an R-CLVF with offset a = {ref_offset}, but the network "
+                f"is trained with value_settings.rclvf_offset = {offset}; they must be the same function"
+            )
+        return ref_vf
     from neural_ras.grid.solver import SolverSettings, solve_value
 
     overrides = {"shape": list(cfg.validation.grid_shape)} if cfg.validation.grid_shape else None
+    if name == "rclvf" and offset is not None:
+        problem_cfg = {**problem_cfg, "rclvf_offset": offset}
     problem = Problem.from_config(problem_cfg, overrides)
     settings = SolverSettings.from_config({"accuracy": cfg.validation.accuracy})
     return solve_value(problem, name, settings)
@@ -162,7 +173,7 @@ def build_reference(
     if cfg.validation.reference == "none":
         return None, settings
     problem_cfg = _plain(cfg.problem)
-    ref_vf = _reference_value_function(cfg, problem_cfg, name)
+    ref_vf = _reference_value_function(cfg, problem_cfg, name, settings.get("rclvf_offset"))
     grid = ref_vf.grid
     problem = Problem.from_config(problem_cfg)
     settings = dict(settings)
