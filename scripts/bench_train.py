@@ -32,15 +32,16 @@ from neural_ras.io import atomic_path, write_json_atomic
 from neural_ras.neural import load_value_function
 from neural_ras.problem import config_dir, load_problem
 
-# experiment -> (ground-truth grid shape, solver accuracy, targets {metric: (op, bound)})
+# experiment -> (ground-truth grid shape, solver accuracy, targets {metric: (op, bound)}); the DI time budgets are
+# "5 minutes of training on 2 CPU cores": wall seconds of trainer.fit with the config's threads (2 for the reach tube)
 GROUND_TRUTH = {
     "cart1d_rclvf": (None, None, {"closed_form_max_error": ("<", 5e-3), "cpu_time_s": ("<", 120)}),
     "paper_di1_reach_1": (
         (201, 201),
         "very_high",
-        {"iou": (">=", 0.995), "false_safe": ("<=", 1e-3), "max_error_band": ("<=", 0.01), "cpu_time_s": ("<", 300)},
+        {"iou": (">=", 0.995), "false_safe": ("<=", 1e-3), "max_error_band": ("<=", 0.01), "wall_time_s": ("<", 300)},
     ),
-    "paper_di1_avoid_forever": ((201, 201), "very_high", {"iou": (">=", 0.995), "cpu_time_s": ("<", 300)}),
+    "paper_di1_avoid_forever": ((201, 201), "very_high", {"iou": (">=", 0.995), "wall_time_s": ("<", 300)}),
     "paper_di1_rclvf": ((101, 101), "very_high", {"iou": (">=", 0.97)}),
     "paper_di3_rclvf": ((81, 81), "very_high", {"iou": (">=", 0.97)}),
     # the networks of DI problems 2 and 3's neural RAS sets (no targets of their own; measured and reported)

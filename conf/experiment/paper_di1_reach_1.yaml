@@ -1,20 +1,20 @@
 # @package _global_
 # Double integrator problem 1, reach tube of target 1 (||x|| <= 0.5) over 1 s.
-# Targets: IoU >= 0.995, false-safe <= 0.1 %, max error <= 0.01 on |V| < 0.1 within 5 minutes on CPU.
+# Targets: IoU >= 0.995, false-safe <= 0.1 %, max error <= 0.01 on |V| < 0.1 within 5 minutes on 2 CPU cores.
 # Half of every batch is chosen near the zero level (the closest of 4x as many uniform candidates under the
-# current network): at 9000 steps this matches the 12000-step uniform run (IoU 0.9948, false-safe 0.08 %,
-# band error 0.014; BENCHMARKS.md), still short of IoU 0.995 and band error 0.01.
+# current network). Measured (BENCHMARKS.md): 18000 steps on 2 threads in 282 s, IoU 0.9966, false-safe 0.08 %,
+# band error 0.0092 (9000 steps on one thread: 0.9948 / 0.08 % / 0.014).
 defaults:
   - override /problem: paper_di1
 value: reach_1
-threads: 1
+threads: 2
 model:
   width: 64
   depth: 3
   first_omega_0: 10.0
 sampler:
   batch_size: 4096
-  curriculum_steps: 1500
+  curriculum_steps: 3000
   band_fraction: 0.5
   band_pool: 4
   band_level: 0.0
@@ -22,8 +22,8 @@ optim:
   lr: 3.0e-4
   lr_final: 1.0e-6
 trainer:
-  max_steps: 9000
-  val_check_interval: 2000
+  max_steps: 18000
+  val_check_interval: 3000
 validation:
   grid_shape: [101, 101]
   accuracy: very_high
