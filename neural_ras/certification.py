@@ -68,7 +68,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from neural_ras.acs import dynamics_terms, intersect, step_change_bound
+from neural_ras.acs import dynamics_terms, intersect, row_dot, step_change_bound
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, RASStepper, Reason, compute_im_level, propagate
@@ -134,7 +134,7 @@ def value_and_tolerance(
     ``tol(x) = cells * sum_d |dV/dx_d(x)| h_d + abs_tol``: ``(N, n)`` -> ``(N,)``, ``(N,)`` (NaN off the grid)."""
     values, grad, _ = value_function.evaluate(states, t)
     spacing = torch.tensor(value_function.grid.spacings, dtype=grad.dtype, device=grad.device)
-    return values, settings.cells * (grad.abs() * spacing).sum(-1) + settings.abs_tol
+    return values, settings.cells * row_dot(grad.abs(), spacing) + settings.abs_tol
 
 
 def confirmed(
@@ -474,12 +474,10 @@ def certified_robustness(
     ones), per disturbance policy and seed (``disturbance_seed``; every other setting, the control
     seed included, stays ``settings``'). A state fails when a re-run does not accept it."""
     certification = certification or CertificationSettings()
-    settings = settings or PropagationSettings()
-    im_level = certification.run_im_level
-    if im_level is None:
-        im_level = RASStepper(problem, neural_values, settings).im_level
     checks = grid_checks(problem, grid_values, certification)
-    return check_robustness(problem, neural_values, states, settings, seeds, policies, im_level, checks)
+    return check_robustness(
+        problem, neural_values, states, settings, seeds, policies, certification.run_im_level, checks
+    )
 
 
 @dataclass
