@@ -205,7 +205,7 @@ def dynamics_terms(dynamics: ControlAffineDynamics, states: Tensor) -> DynamicsT
 
 
 def row_dot(x: Tensor, y: Tensor) -> Tensor:
-    """``sum_j x[:, j] y[:, j]`` for ``(N, c)`` tensors with a short last dim, as ``(N,)``.
+    """``sum_j x[:, j] y[:, j]`` for ``(N, c)`` tensors with a short last dim (``y`` may be ``(c,)``), as ``(N,)``.
 
     Adds the columns one by one: on CPU, torch's reduction over a last dimension of 2-3 entries
     costs about 20x the column adds at Algorithm 1's batch sizes (a profile of DI problem 2 found
