@@ -141,6 +141,11 @@ class CollocationSampler:
         hi_t = torch.tensor(hi, dtype=torch.float64)
         return lo_t + (hi_t - lo_t) * torch.rand(count, len(lo), generator=gen, dtype=torch.float64)
 
+    def _domain_points(self, gen: torch.Generator, count: int, step: int) -> tuple[Tensor, Tensor]:
+        """``count`` uniform states of the domain and their ``tau`` in ``[0, tau_max(step)]`` (float64)."""
+        states = self._uniform(gen, count, self.lo, self.hi)
+        return states, self.tau_max(step) * torch.rand(count, generator=gen, dtype=torch.float64)
+
     def sample(
         self, step: int, rank: int = 0, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
     ) -> tuple[Tensor, Tensor]:
@@ -149,8 +154,7 @@ class CollocationSampler:
         ``tau = 0``; the last ``focus_count`` states lie in the focus box."""
         gen = self.generator(step, rank)
         count = self.batch_size - self.band_count
-        states = self._uniform(gen, count, self.lo, self.hi)
-        tau = self.tau_max(step) * torch.rand(count, generator=gen, dtype=torch.float64)
+        states, tau = self._domain_points(gen, count, step)
         tau[: int(self.terminal_fraction * self.batch_size)] = 0.0
         if self.focus_count:
             states[count - self.focus_count :] = self._uniform(gen, self.focus_count, self.focus_lo, self.focus_hi)
@@ -161,10 +165,7 @@ class CollocationSampler:
     ) -> tuple[Tensor, Tensor]:
         """``band_pool * band_count`` uniform candidates ``(states, tau)`` for the band share of ``step``
         (their own stream, so the uniform batch does not depend on the band settings)."""
-        gen = self.generator(step, rank, stream=1)
-        count = self.band_pool * self.band_count
-        states = self._uniform(gen, count, self.lo, self.hi)
-        tau = self.tau_max(step) * torch.rand(count, generator=gen, dtype=torch.float64)
+        states, tau = self._domain_points(self.generator(step, rank, stream=1), self.band_pool * self.band_count, step)
         return states.to(device=device, dtype=dtype), tau.to(device=device, dtype=dtype)
 
 
