@@ -215,11 +215,7 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
         robust = check_robustness(
             problem, values, states[result.accepted], settings, range(args.robustness_seeds), im_level=im_level
         )
-        row["robustness"] = {
-            "states": int(robust.states.shape[0]),
-            "failed_in_any_run": int(robust.failed_any.sum()),
-            "runs": robust.runs,
-        }
+        row["robustness"] = robust.to_json()
     if "reach_avoid" in values and problem.num_targets == 1:
         ra = values["reach_avoid"].value(states, -problem.reach_horizon(1)) <= 0
         both = int((ra & result.accepted).sum())
