@@ -53,6 +53,7 @@ from torch import Tensor
 
 from neural_ras.acs import BANDED_KINDS, dynamics_terms, step_change_bound
 from neural_ras.certification import CertificationSettings, CertifiedRAS, certified_robustness, certify
+from neural_ras.grid.solver import SolverSettings, solve_value
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
@@ -174,6 +175,32 @@ def neural_error_ratio(
     return out
 
 
+def rclvf_at_network_offset(
+    problem: Problem,
+    grid_values: Mapping[str, GridValueFunction],
+    neural_values: Mapping[str, NeuralValueFunction],
+    settings: SolverSettings,
+) -> dict[str, GridValueFunction]:
+    """``grid_values`` with the grid R-CLVF solved again (on its grid, with ``settings``) at the offset
+    ``a`` of the network's when the two differ by more than 1e-9, so that they compare one function.
+
+    ``h = ||x - p|| - a``: R-CLVFs of two offsets differ by about the offsets' difference everywhere,
+    and so do their ``I_M`` levels, which makes a sublevel-set comparison at one level meaningless.
+    A network keeps the offset of the reference it was trained against (``neural-ras-train``), which a
+    grid of another resolution need not share.
+    """
+    out = dict(grid_values)
+    if "rclvf" not in grid_values or "rclvf" not in neural_values:
+        return out
+    offset = float(neural_values["rclvf"].spec.offset)
+    grid_offset = grid_values["rclvf"].meta.get("a")
+    if grid_offset is None or abs(float(grid_offset) - offset) <= 1e-9:
+        return out
+    rclvf_problem = dataclasses.replace(problem, grid=grid_values["rclvf"].grid, rclvf_offset=offset)
+    out["rclvf"] = solve_value(rclvf_problem, "rclvf", settings)
+    return out
+
+
 def neural_margin(
     problem: Problem,
     neural_values: Mapping[str, ValueFunction],
@@ -237,6 +264,26 @@ def certified_from_config(
     ``settings`` are the neural runs') and the report's extra fields (``certification``:
     :class:`CertificationReport` as JSON, ``neural_margin``, ``neural_stabilize_rate``)."""
     certification = CertificationSettings.from_config(dict(cfg["certification"]))
+    margin, rate = neural_options_from_config(cfg, problem, neural_values, grid_values, settings)
+    out = certified_run(
+        problem, neural_values, grid_values, states, settings, certification, bool(cfg["compare_grid"]), track, margin,
+        rate,
+    )
+    extra = {"values": "neural", "runs": str(cfg["runs"]), "certification": out.report.to_json(),
+             "neural_margin": margin.to_json() if margin is not None else None, "neural_stabilize_rate": rate}
+    return out.result, extra
+
+
+def neural_options_from_config(
+    cfg: Mapping[str, Any],
+    problem: Problem,
+    neural_values: Mapping[str, NeuralValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
+    settings: PropagationSettings,
+) -> tuple[NeuralMargin | None, float]:
+    """The neural runs' sampling buffer and stabilize rate of a ``ras`` config (``cfg.neural_margin``:
+    ``factor`` null = no buffer; ``cfg.neural_stabilize_rate``, null = 1). ``OmegaConf.load(config_dir() /
+    "ras.yaml")`` gives the CLI's defaults, which the notebooks use."""
     margin_cfg = dict(cfg.get("neural_margin") or {})
     unknown = sorted(set(margin_cfg) - {"factor", "band"})
     if unknown:
@@ -245,14 +292,7 @@ def certified_from_config(
     if margin_cfg.get("factor") is not None:
         margin = neural_margin(problem, neural_values, grid_values, settings, float(margin_cfg["factor"]),
                                float(margin_cfg.get("band", 0.1)))
-    rate = stabilize_rate_from_config(cfg)
-    out = certified_run(
-        problem, neural_values, grid_values, states, settings, certification, bool(cfg["compare_grid"]), track, margin,
-        rate,
-    )
-    extra = {"values": "neural", "runs": str(cfg["runs"]), "certification": out.report.to_json(),
-             "neural_margin": margin.to_json() if margin is not None else None, "neural_stabilize_rate": rate}
-    return out.result, extra
+    return margin, stabilize_rate_from_config(cfg)
 
 
 def experiment_name(problem_name: str, value: str) -> str | None:

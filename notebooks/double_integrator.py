@@ -38,14 +38,21 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
+from omegaconf import OmegaConf
 
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.solver import SolverSettings, compute_problem_values
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.neural_ras_run import certified_run, load_neural_values, train_runs
+from neural_ras.neural_ras_run import (
+    certified_run,
+    load_neural_values,
+    neural_options_from_config,
+    rclvf_at_network_offset,
+    train_runs,
+)
 from neural_ras.plotting.values import draw_problem_sets, save_figure
 from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
-from neural_ras.problem import load_problem
+from neural_ras.problem import config_dir, load_problem
 from neural_ras.propagation import PropagationSettings, compute_im_level
 from neural_ras.verification import compare_on_reference, reference_from_value_function, slice_times
 
@@ -90,6 +97,10 @@ if runs is None:
     offset = [f"value_settings.rclvf_offset={grid_values['rclvf'].meta['a']}"]
     train_runs(PROBLEM, runs, problem.value_names(), common, per_value={"rclvf": offset})
 neural_values = load_neural_values(problem, runs)
+# reused networks keep the R-CLVF offset a of their training reference: the grid R-CLVF is solved again
+# at that a when it differs, so that the comparison below is of one function
+grid_values = rclvf_at_network_offset(problem, grid_values, neural_values, SolverSettings(accuracy=ACCURACY))
+print(f"R-CLVF offset a = {grid_values['rclvf'].meta['a']:.4g}")
 
 # %% [markdown]
 # ## 3. Each network against the grid
@@ -121,7 +132,10 @@ print(json.dumps(metrics, indent=1))
 candidates = Grid(problem.grid.lo, problem.grid.hi, CANDIDATE_SHAPE)
 states = candidates.states().reshape(-1, 2)
 settings = PropagationSettings(stabilize_budget=10.0 if QUICK else 30.0)
-out = certified_run(problem, neural_values, grid_values, states, settings)
+# the sampling buffer and neural stabilize rate of `neural-ras-ras values=neural` (conf/ras.yaml)
+margin, rate = neural_options_from_config(OmegaConf.load(config_dir() / "ras.yaml"), problem, neural_values,
+                                          grid_values, settings)
+out = certified_run(problem, neural_values, grid_values, states, settings, margin=margin, stabilize_rate=rate)
 print(json.dumps(out.report.to_json(), indent=1))
 
 fig, ax = plt.subplots(figsize=(5.5, 5))

@@ -10,15 +10,17 @@
 # %% [markdown]
 # # Dubins car (paper section VI-B): neural value functions against the grid
 #
-# `x1' = cos x3 + d1`, `x2' = sin x3 + d2`, `x3' = u`, `|u| <= 1`, `|d_i| <= 0.2`: reach the disc at
+# `x1' = cos x3 + d1`, `x2' = sin x3 + d2`, `x3' = u`, `|u| <= pi` (the bound of the authors' code: with
+# the paper's `|u| <= 1` CPU grids give the R-CLVF no `I_M`, see `conf/problem/paper_dubins_pi.yaml`),
+# `|d_i| <= 0.2`: reach the disc at
 # (0, 3) within [0, 5] s, then the disc at (3.5, 3.5) within [5, 13] s, stabilize to (3.5, 3.5, any
 # heading), avoiding a disc and a box forever. Four value functions (two reach tubes, the forever
 # avoid set, the R-CLVF on the planar distance), each solved on a grid and learnt by a SIREN
 # (heading encoded as (sin, cos)); then the RAS set with the neural ACSs, certified by the grid.
 #
 # Environment: `NEURAL_RAS_QUICK=1` runs a small, fast version (coarse grid, a few training steps);
-# the default full mode trains longer (the shipped `conf/experiment/paper_dubins_reach_2.yaml` for
-# target 2) and writes its figures to `notebooks/figures/` (`NEURAL_RAS_FIGURES=<folder>`:
+# the default full mode trains with the shipped `conf/experiment/paper_dubins_pi_*.yaml` (about 15
+# CPU minutes each) and writes its figures to `notebooks/figures/` (`NEURAL_RAS_FIGURES=<folder>`:
 # elsewhere). `NEURAL_RAS_RUNS=<folder>` reuses trained runs `<folder>/<value>/`,
 # `NEURAL_RAS_GRID=<folder>` the grid values `<folder>/<value>.npz` that `neural-ras-grid` wrote.
 # Run it as a script or open it with jupytext.
@@ -34,14 +36,21 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
+from omegaconf import OmegaConf
 
 from neural_ras.grid.grid import Grid
 from neural_ras.grid.solver import SolverSettings, compute_problem_values
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.neural_ras_run import certified_run, load_neural_values, train_runs
+from neural_ras.neural_ras_run import (
+    certified_run,
+    load_neural_values,
+    neural_options_from_config,
+    rclvf_at_network_offset,
+    train_runs,
+)
 from neural_ras.plotting.values import draw_problem_sets, save_figure
 from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
-from neural_ras.problem import load_problem
+from neural_ras.problem import config_dir, load_problem
 from neural_ras.propagation import PropagationSettings, compute_im_level
 from neural_ras.verification import compare_on_reference, reference_from_value_function, slice_times
 
@@ -73,8 +82,10 @@ for name, vf in grid_values.items():
 # %% [markdown]
 # ## 2. Networks
 #
-# Quick mode trains each value for a few steps without a validation reference; the R-CLVF offset
-# `a` is taken from the grid R-CLVF, as `neural-ras-train` does when it has a reference.
+# Each value trains with its shipped experiment config (`conf/experiment/paper_dubins_pi_<value>.yaml`;
+# the R-CLVF with the problem's offset a = 1.2). Quick mode cuts it to a few steps without a
+# validation reference; full mode validates against the grid values of `NEURAL_RAS_GRID` when given
+# (else each config solves its own reference).
 
 # %%
 runs = Path(os.environ["NEURAL_RAS_RUNS"]) if os.environ.get("NEURAL_RAS_RUNS") else None
@@ -83,11 +94,16 @@ if runs is None:
     quick = ["trainer.max_steps=30", "trainer.val_check_interval=15", "sampler.batch_size=256",
              "sampler.curriculum_steps=20", "validation.reference=none", "logger=csv", "plot=false"]
     common = ["trainer.enable_progress_bar=false", *(quick if QUICK else [])]
-    rclvf = [f"value_settings.rclvf_offset={grid_values['rclvf'].meta['a']}", "value_settings.horizon=20",
-             "value_settings.divergence_cap=30", "model.output_scale=5.0"]
-    per_value = {"rclvf": rclvf, "avoid_forever": ["value_settings.horizon=5"]}
+    per_value = None
+    if grid_dir is not None and not QUICK:
+        per_value = {n: ["validation.reference=file", f"validation.path={grid_dir / f'{n}.npz'}"]
+                     for n in problem.value_names()}
     train_runs(PROBLEM, runs, problem.value_names(), common, per_value=per_value)
 neural_values = load_neural_values(problem, runs)
+# reused networks keep the R-CLVF offset a of their training reference: the grid R-CLVF is solved again
+# at that a when it differs, so that the comparison below is of one function
+grid_values = rclvf_at_network_offset(problem, grid_values, neural_values, SolverSettings(accuracy=ACCURACY))
+print(f"R-CLVF offset a = {grid_values['rclvf'].meta['a']:.4g}")
 
 # %% [markdown]
 # ## 3. Each network against the grid
@@ -130,7 +146,11 @@ else:
     states = candidates.states().reshape(-1, 3)
     settings = PropagationSettings(stabilize_budget=10.0 if QUICK else 30.0)
     try:
-        out = certified_run(problem, neural_values, grid_values, states, settings)
+        # the sampling buffer and neural stabilize rate of `neural-ras-ras values=neural` (conf/ras.yaml)
+        margin, rate = neural_options_from_config(OmegaConf.load(config_dir() / "ras.yaml"), problem,
+                                                  neural_values, grid_values, settings)
+        out = certified_run(problem, neural_values, grid_values, states, settings, margin=margin,
+                            stabilize_rate=rate)
     except ValueError as err:  # e.g. quick mode's few-step networks: their R-CLVF has no I_M either
         print(err)
 if out is not None:

@@ -3,7 +3,9 @@ deliberately wrong "networks" (wrapped grid values) checked state by state again
 computations, both finish rules (the grid's I_M test never accepts a state outside the grid's I_M),
 the neural stabilize rate, the certified robustness re-runs, the report's fields, bad inputs."""
 
+import dataclasses
 import math
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -21,8 +23,14 @@ from neural_ras.certification import (
     set_overlap,
 )
 from neural_ras.grid.grid import Grid
-from neural_ras.grid.solver import SolverSettings, compute_problem_values
-from neural_ras.neural_ras_run import certified_run, neural_error_ratio, neural_margin, neural_problem
+from neural_ras.grid.solver import SolverSettings, compute_problem_values, solve_value
+from neural_ras.neural_ras_run import (
+    certified_run,
+    neural_error_ratio,
+    neural_margin,
+    neural_problem,
+    rclvf_at_network_offset,
+)
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASStepper, Reason, compute_im_level, propagate
 
@@ -455,3 +463,20 @@ def test_certified_robustness_reruns_the_certified_procedure(setup, finish):
     assert bool(rejected.failed_any.all())
     empty = certified_robustness(problem, wrong, values, states[:0], SETTINGS, cert)
     assert empty.failed_any.numel() == 0 and not empty.runs
+
+
+def test_grid_rclvf_is_solved_again_at_the_network_offset(setup):
+    problem, values, _, _ = setup
+    a = float(values["rclvf"].meta["a"])
+    solver = SolverSettings(accuracy="medium")
+    same = rclvf_at_network_offset(problem, values, {"rclvf": SimpleNamespace(spec=SimpleNamespace(offset=a))}, solver)
+    assert same["rclvf"] is values["rclvf"]
+    other = {"rclvf": SimpleNamespace(spec=SimpleNamespace(offset=a + 0.1))}
+    out = rclvf_at_network_offset(problem, values, other, solver)
+    assert out["reach_1"] is values["reach_1"] and out["avoid_forever"] is values["avoid_forever"]
+    assert out["rclvf"].meta["a"] == pytest.approx(a + 0.1)
+    direct = solve_value(dataclasses.replace(problem, rclvf_offset=a + 0.1), "rclvf", solver)
+    assert torch.equal(out["rclvf"].values, direct.values)
+    # a larger offset lowers h = ||x - p|| - a, so the R-CLVF is lower at every node (V(p) = -a there)
+    assert bool((out["rclvf"].values <= values["rclvf"].values + 1e-12).all())
+    assert float((values["rclvf"].values - out["rclvf"].values).max()) > 0.05
