@@ -7,7 +7,9 @@
 For each problem: grid values (solved on ``--grid-shape`` or loaded from ``--grid-dir/<problem>``),
 trained networks from ``<runs>/<problem>/<value>/`` (``--train`` trains the missing ones with the
 shipped experiment configs where there are some), then on the candidate grid (401 x 401 for the
-double integrators, 71 x 71 x 51 for Dubins, or ``--candidates``):
+double integrators, 71 x 71 x 51 for Dubins, or ``--candidates``). The default Dubins problem is
+``paper_dubins_pi`` (``|u| <= pi``): with the paper's ``|u| <= 1`` the grid R-CLVF has no ``I_M``,
+so nothing is certifiable (``conf/problem/paper_dubins.yaml``). On each:
 
 * Algorithm 1 with the grid ACSs (the grid-only RAS set) and with the neural ACSs alone, timed;
 * the certified run (neural ACSs + grid cross-check, :func:`neural_ras.certification.certify`,
@@ -67,8 +69,8 @@ from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation import PropagationSettings, propagate
 from neural_ras.run_verification import RunInputError
 
-CANDIDATES = {"paper_dubins": (71, 71, 51)}
-DEFAULT_CANDIDATES = (401, 401)
+# Candidate grids by state dimension: the 401 x 401 (double integrators) and 71 x 71 x 51 (Dubins).
+CANDIDATES = {2: (401, 401), 3: (71, 71, 51)}
 # Values without a shipped experiment config: converged kinds need a training horizon (and a cap).
 PER_VALUE = {
     "avoid_forever": ["value_settings.horizon=5.0"],
@@ -104,8 +106,9 @@ def neural_values_for(problem: Problem, runs: Path, train: bool, train_overrides
 
 
 def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
-    overrides = {"shape": args.grid_shape} if args.grid_shape and name != "paper_dubins" else None
-    problem = load_problem(name, overrides)
+    problem = load_problem(name)
+    if args.grid_shape and len(args.grid_shape) == problem.dynamics.state_dim:
+        problem = load_problem(name, {"shape": args.grid_shape})
     neural, why = neural_values_for(problem, Path(args.runs), args.train, args.train_override)
     if neural is None:
         return {"problem": name, "measured": False, "reason": why}
@@ -114,7 +117,7 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     grid_values = grid_values_for(problem, grid_dir, args.accuracy)
     grid_seconds = time.perf_counter() - start
     base = problem.candidate_grid()
-    shape = tuple(args.candidates) if args.candidates else CANDIDATES.get(name, DEFAULT_CANDIDATES)
+    shape = tuple(args.candidates) if args.candidates else CANDIDATES[problem.dynamics.state_dim]
     candidates = Grid(base.lo, base.hi, shape, base.periodic_dims)
     states = candidates.states().reshape(-1, problem.dynamics.state_dim)
     settings = PropagationSettings(num_threads=args.threads)
@@ -240,12 +243,13 @@ def print_table(rows: list[dict[str, Any]]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--problems", nargs="+", default=["paper_di1", "paper_di2", "paper_di3", "paper_dubins"])
+    parser.add_argument("--problems", nargs="+", default=["paper_di1", "paper_di2", "paper_di3", "paper_dubins_pi"])
     parser.add_argument("--runs", default="outputs/bench_runs", help="<runs>/<problem>/<value>/ training runs")
     parser.add_argument("--train", action="store_true", help="train the missing values first")
     parser.add_argument("--train-override", nargs="*", default=[], help="Hydra overrides for the training")
     parser.add_argument("--grid-dir", default=None, help="<grid-dir>/<problem>/<value>.npz from neural-ras-grid")
-    parser.add_argument("--grid-shape", nargs="+", type=int, default=None, help="solver grid of the DI problems")
+    parser.add_argument("--grid-shape", nargs="+", type=int, default=None,
+                        help="solver grid (of the problems with as many dims)")
     parser.add_argument("--accuracy", default="high", help="solver preset when solving")
     parser.add_argument("--candidates", nargs="+", type=int, default=None, help="candidate grid shape")
     parser.add_argument("--seeds", type=int, default=2, help="robustness re-runs per disturbance policy")

@@ -52,6 +52,12 @@ GROUND_TRUTH = {
     },
     "paper_di2_rclvf": ((101, 101), "very_high", {}),
     "paper_dubins_reach_2": ((71, 71, 36), "high", {"iou": (">=", 0.97), "false_safe": ("<=", 0.01)}),
+    # the networks of the Dubins (|u| <= pi) neural RAS set, against the problem's grid (coarser grids lose the
+    # R-CLVF's SRCIS)
+    **{
+        f"paper_dubins_pi_{value}": ((113, 113, 51), "very_high", {})
+        for value in ("reach_1", "reach_2", "avoid_forever", "rclvf")
+    },
 }
 
 

@@ -1,0 +1,31 @@
+# @package _global_
+# Dubins car with |u| <= pi, R-CLVF of the POI (3.5, 3.5, any heading) on the planar distance, a = 1.2 (the
+# problem's), gamma 0.2, trained time-dependent on tau in [0, 20] (the grid converges by 18 s) and read at
+# tau = 20; values capped at 15 (the cap must exceed max h = 12.2 over the domain; the I_M level is 0.38).
+# The validation reference is the problem's 113 x 113 x 51 grid: on coarser grids the scheme's dissipation
+# erodes the SRCIS and no I_M exists. Solving it takes about 12 CPU minutes;
+# validation.reference=file validation.path=<neural-ras-grid output>/rclvf.npz reuses a solved one.
+defaults:
+  - override /problem: paper_dubins_pi
+value: rclvf
+threads: 1
+value_settings:
+  horizon: 20.0
+  divergence_cap: 15.0
+model:
+  width: 128
+  depth: 3
+  first_omega_0: 10.0
+  output_scale: 5.0
+sampler:
+  batch_size: 8192
+  curriculum_steps: 8000
+optim:
+  lr: 3.0e-4
+  lr_final: 1.0e-6
+trainer:
+  max_steps: 12000
+  val_check_interval: 6000
+validation:
+  grid_shape: null
+  accuracy: very_high

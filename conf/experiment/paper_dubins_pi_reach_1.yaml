@@ -1,0 +1,25 @@
+# @package _global_
+# Dubins car with |u| <= pi, reach tube of target 1 (planar disc at (0, 3)) over its 5 s window; heading encoded
+# (sin, cos). One of the four networks of the neural RAS run of paper_dubins_pi (scripts/bench_neural_ras.py).
+defaults:
+  - override /problem: paper_dubins_pi
+value: reach_1
+threads: 1
+model:
+  width: 128
+  depth: 3
+  first_omega_0: 10.0
+  output_scale: 4.0
+sampler:
+  batch_size: 8192
+  curriculum_steps: 6000
+optim:
+  lr: 3.0e-4
+  lr_final: 1.0e-6
+trainer:
+  max_steps: 10000
+  val_check_interval: 5000
+validation:
+  grid_shape: [57, 57, 26]
+  accuracy: high
+  slices: 3
