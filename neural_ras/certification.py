@@ -71,7 +71,15 @@ from torch import Tensor
 from neural_ras.acs import dynamics_terms, intersect, row_dot, step_change_bound
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
-from neural_ras.propagation import PropagationSettings, RASResult, RASStepper, Reason, compute_im_level, propagate
+from neural_ras.propagation import (
+    EmptyIMError,
+    PropagationSettings,
+    RASResult,
+    RASStepper,
+    Reason,
+    compute_im_level,
+    propagate,
+)
 from neural_ras.robustness import RobustnessReport, check_robustness
 from neural_ras.value import ValueFunction
 
@@ -320,7 +328,8 @@ class CertificationReport:
         grid_check_removals: every grid-check removal of the certified run per reason name, before
             Algorithm 1's own tests (most of these states the neural ACSs reject too).
         grid_im_level: ``l*_grid``; neural_im_level: ``l*`` of the neural R-CLVF (the neural-alone
-            run's; with ``finish = "grid"`` the certified run does not use it).
+            run's; with ``finish = "grid"`` the certified run does not use it), None when the
+            network has no ``I_M`` (then ``neural_accepted`` is 0: the networks alone finish nothing).
         grid_only_accepted, iou, only_certified, only_grid: the certified set against the grid-only
             RAS set (Algorithm 1 with the grid ACSs), when it was given.
         settings: the tolerances.
@@ -335,7 +344,7 @@ class CertificationReport:
     gained: int
     grid_check_removals: dict[str, int]
     grid_im_level: float
-    neural_im_level: float
+    neural_im_level: float | None
     settings: CertificationSettings
     grid_only_accepted: int | None = None
     iou: float | None = None
@@ -402,7 +411,10 @@ def certify(
     removal time. With ``finish = "grid"`` the certified set is no subset of the neural-alone one
     (the grid finishes states the neural ``I_M`` test misses), so without ``neural_result`` the
     neural-alone run is made on every state, and ``result.im_level`` is ``l*_grid`` (the ``I_M`` that
-    finished the states; the run itself had no neural ``I_M`` test, ``run_im_level``).
+    finished the states; the run itself had no neural ``I_M`` test, ``run_im_level``). Nor does
+    it need one: when the neural R-CLVF has no ``I_M`` (:class:`EmptyIMError`, e.g. a network whose
+    SRCIS wrongly reaches the obstacle) the certified run still certifies what the grid confirms,
+    and the report says the networks alone accept nothing; ``finish = "neural"`` raises it.
     """
     certification = certification or CertificationSettings()
     settings = settings or PropagationSettings()
@@ -413,9 +425,17 @@ def certify(
     codes = torch.tensor([int(r) for r in GRID_REASONS], device=raw.reasons.device)
     flagged = torch.isin(raw.reasons, codes)
     reasons, times = raw.reasons.clone(), raw.removal_times.clone()
+    alone_possible = True
     if neural_result is None and certification.finish == "grid":
-        neural_result = propagate(problem, neural_values, raw.states, settings)
-    if neural_result is not None:
+        try:
+            neural_result = propagate(problem, neural_values, raw.states, settings)
+        except EmptyIMError:  # the neural R-CLVF has no I_M of its own: the networks alone finish no state
+            alone_possible = False
+    if not alone_possible:
+        neural_accepted = torch.zeros_like(raw.accepted)
+        neural_im_level = None
+        alone_accepted = alone_reasons = alone_times = None
+    elif neural_result is not None:
         if neural_result.states.shape != raw.states.shape or not torch.equal(neural_result.states, raw.states):
             raise ValueError("neural_result was computed on other candidate states than the certified run")
         neural_accepted = neural_result.accepted.clone()

@@ -186,6 +186,11 @@ def _steps(times: Sequence[float], delta: float, name: str) -> list[int]:
     return out
 
 
+class EmptyIMError(ValueError):
+    """The R-CLVF has no ``I_M`` (its SRCIS meets the forever obstacle or the domain edge, or no value
+    lies below its divergence cap), so no state can finish the stabilize phase with it."""
+
+
 def compute_im_level(
     problem: Problem, rclvf: ValueFunction, refine: int = 2, dtype: torch.dtype = torch.float64
 ) -> float:
@@ -198,7 +203,7 @@ def compute_im_level(
     value below the divergence cap.
 
     Raises:
-        ValueError: when ``l* <= 0``, i.e. the SRCIS ``{V_gamma <= 0}`` itself meets the obstacle or
+        EmptyIMError: when ``l* <= 0``, i.e. the SRCIS ``{V_gamma <= 0}`` itself meets the obstacle or
             the domain edge. A sublevel set below 0 is not invariant under the stabilize ACS (inside
             the SRCIS ``dV/dt < -hat_gamma V`` lets ``V`` rise towards 0), so no ``I_M`` exists and
             Algorithm 1 could certify nothing; a too large offset ``a`` (e.g. one inflated by a
@@ -231,14 +236,14 @@ def compute_im_level(
             binding_min = min(binding_min, float(values[hit].min()))
     if math.isfinite(binding_min):
         if binding_min <= 0:
-            raise ValueError(
+            raise EmptyIMError(
                 f"I_M is empty: the R-CLVF's SRCIS {{V <= 0}} meets the forever obstacle or the domain edge "
                 f"(smallest value there {binding_min:.4g} <= 0, offset a = {rclvf.meta.get('a')}); lower the "
                 "R-CLVF offset a or refine the grid"
             )
         return binding_min
     if not math.isfinite(finite_max):
-        raise ValueError("the R-CLVF has no finite value below its divergence cap on the grid: I_M is empty")
+        raise EmptyIMError("the R-CLVF has no finite value below its divergence cap on the grid: I_M is empty")
     return finite_max
 
 

@@ -32,7 +32,14 @@ from neural_ras.neural_ras_run import (
     rclvf_at_network_offset,
 )
 from neural_ras.problem import Problem
-from neural_ras.propagation import PropagationSettings, RASStepper, Reason, compute_im_level, propagate
+from neural_ras.propagation import (
+    EmptyIMError,
+    PropagationSettings,
+    RASStepper,
+    Reason,
+    compute_im_level,
+    propagate,
+)
 
 SETTINGS = PropagationSettings(stabilize_budget=4.0, sampling="center")
 NEURAL_FINISH = CertificationSettings(finish="neural")
@@ -106,6 +113,28 @@ class Squashed:
         m = self._scale(states)
         values, grad, dvdt = self.vf.evaluate(states * m, t)
         return values, grad * m, dvdt
+
+
+class LowInObstacle:
+    """The R-CLVF, but -1 inside the forever obstacle: its SRCIS meets the obstacle, so it has no ``I_M``
+    (a network wrong only where no trajectory goes)."""
+
+    def __init__(self, vf, problem: Problem):
+        self.vf, self.obstacle = vf, problem.forever_obstacle
+        self.kind, self.horizon, self.meta = vf.kind, vf.horizon, vf.meta
+
+    def _lowered(self, states, values):
+        return torch.where(self.obstacle.obstacle_function(states) >= 0, -torch.ones_like(values), values)
+
+    def value(self, states, t):
+        return self._lowered(states, self.vf.value(states, t))
+
+    def gradients(self, states, t):
+        return self.vf.gradients(states, t)
+
+    def evaluate(self, states, t):
+        values, grad, dvdt = self.vf.evaluate(states, t)
+        return self._lowered(states, values), grad, dvdt
 
 
 def tolerance(vf, states, t, cells=1.0, abs_tol=1e-6):
@@ -480,3 +509,21 @@ def test_grid_rclvf_is_solved_again_at_the_network_offset(setup):
     # a larger offset lowers h = ||x - p|| - a, so the R-CLVF is lower at every node (V(p) = -a there)
     assert bool((out["rclvf"].values <= values["rclvf"].values + 1e-12).all())
     assert float((values["rclvf"].values - out["rclvf"].values).max()) > 0.05
+
+
+def test_network_without_im_is_still_certified_by_the_grid_finish(setup):
+    """The grid's finish rule needs no I_M of the network's: a network R-CLVF that has none (its SRCIS
+    reaches into the obstacle, where no trajectory goes) certifies what the grid values themselves do,
+    and the report says the networks alone accept nothing; the neural finish rule cannot run."""
+    problem, values, states, grid_run = setup
+    wrong = {**values, "rclvf": LowInObstacle(values["rclvf"], problem)}
+    with pytest.raises(EmptyIMError, match="I_M is empty"):
+        compute_im_level(problem, wrong["rclvf"])
+    same = certify(problem, values, values, states, SETTINGS)
+    out = certify(problem, wrong, values, states, SETTINGS, grid_result=grid_run)
+    assert torch.equal(out.result.accepted, same.result.accepted) and out.report.certified > 0
+    assert bool((grid_run.accepted <= out.result.accepted).all())
+    assert out.report.neural_accepted == 0 and out.report.neural_im_level is None
+    assert out.report.gained == out.report.certified and out.report.grid_removed == 0
+    with pytest.raises(EmptyIMError):
+        certify(problem, wrong, values, states, SETTINGS, NEURAL_FINISH)
