@@ -11,15 +11,22 @@ double integrators, 71 x 71 x 51 for Dubins, or ``--candidates``). The default D
 ``paper_dubins_pi`` (``|u| <= pi``): with the paper's ``|u| <= 1`` the grid R-CLVF has no ``I_M``,
 so nothing is certifiable (``conf/problem/paper_dubins.yaml``). On each:
 
-* Algorithm 1 with the grid ACSs (the grid-only RAS set) and with the neural ACSs alone, timed;
+* Algorithm 1 with the grid ACSs (the grid-only RAS set) and with the neural ACSs alone, timed (when
+  the neural R-CLVF has no ``I_M`` of its own the networks alone accept nothing, and the certified
+  run, which needs none, is the timed neural propagation; ``neural_alone_run`` says why);
 * the certified run (neural ACSs + grid cross-check, :func:`neural_ras.certification.certify`,
   finish rule ``--finish``), timed: its IoU with the grid-only set, the states the neural ACSs
   accept that the grid check removes;
 * the grid-only run with the neural runs' settings (buffer, stabilize rate): the IoU of the
   certified set with it (``iou_same_settings``) separates the networks' error from the sampling
   choice, which moves the grid-only set too;
+* the grid-only run with the next control seed (``grid_other_seed_iou``): Algorithm 1 accepts a state
+  when its one sampled control signal succeeds, so two seeds' sets differ, and their IoU is the
+  floor below which an IoU with the grid-only set says nothing about the networks;
 * the robustness re-runs of the certified procedure (:func:`neural_ras.certification.certified_robustness`:
-  neural ACSs with the grid checks) on the certified states.
+  neural ACSs with the grid checks) on the certified states, and of the grid-only run on its states
+  (:func:`neural_ras.robustness.check_robustness`): on a disturbed problem (DI 3, Dubins) Algorithm 1
+  itself accepts states that another disturbance sequence makes fail (BENCHMARKS.md, Algorithm 1).
 
 The neural runs sample with the buffer of :class:`neural_ras.neural_ras_run.NeuralMargin`
 (``--margin-factor``, 0 = the grid run's settings) and demand the stabilize rate
@@ -41,6 +48,7 @@ measured. Prints a table and writes ``--out`` (JSON).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import os
@@ -66,7 +74,8 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import write_json_atomic
 from neural_ras.neural_ras_run import experiment_name, load_neural_values, neural_margin, neural_problem, train_runs
 from neural_ras.problem import Problem, load_problem
-from neural_ras.propagation import PropagationSettings, propagate
+from neural_ras.propagation import EmptyIMError, PropagationSettings, propagate
+from neural_ras.robustness import check_robustness
 from neural_ras.run_verification import RunInputError
 
 # Candidate grids by state dimension: the issue's 401 x 401 (double integrators) and 71 x 71 x 51 (Dubins).
@@ -130,16 +139,32 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     grid_run = propagate(problem, grid_values, states, settings)
     grid_cpu = time.process_time() - cpu
     cpu = time.process_time()
-    neural_run = propagate(net_problem, neural, states, neural_settings)
+    try:
+        neural_run = propagate(net_problem, neural, states, neural_settings)
+        no_neural_im = None
+    except EmptyIMError as err:  # the certified run (grid finish) needs no neural I_M; the alone run does
+        neural_run, no_neural_im = None, str(err)
     neural_cpu = time.process_time() - cpu
     start, cpu = time.perf_counter(), time.process_time()
     out = certify(net_problem, neural, grid_values, states, neural_settings, certification, grid_run, neural_run)
     certify_seconds, certify_cpu = time.perf_counter() - start, time.process_time() - cpu
+    if neural_run is None:
+        # the propagation with neural ACSs to time is then the certified run itself (grid checks included)
+        neural_seconds, neural_cpu, neural_iterations = certify_seconds, certify_cpu, out.result.iterations
+    else:
+        neural_seconds, neural_iterations = neural_run.wall_time, neural_run.iterations
     grid_same = propagate(net_problem, grid_values, states, neural_settings)
+    # Algorithm 1 accepts a state when its one sampled control signal succeeds: two grid-only runs that differ
+    # only in the control seed bound how close any other run's set can come (the IoU's sampling floor)
+    grid_reseeded = propagate(problem, grid_values, states, dataclasses.replace(settings, seed=settings.seed + 1))
     same = set_overlap(out.result.accepted, grid_same.accepted)
     robust = certified_robustness(
         net_problem, neural, grid_values, states[out.result.accepted], neural_settings, certification, range(args.seeds)
     )
+    # the grid-only set under the same re-runs: on a disturbed problem Algorithm 1 certifies one closed-loop run
+    # under one disturbance sequence, so some accepted states fail under others whatever the values
+    grid_robust = check_robustness(problem, grid_values, states[grid_run.accepted], settings, range(args.seeds),
+                                   im_level=grid_run.im_level)
     report = out.report
     diagnosis = None
     if args.diagnose:
@@ -175,12 +200,15 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
         "grid_same_settings_accepted": int(grid_same.accepted.sum()),
         "iou_same_settings": same["iou"],
         "grid_same_settings_iou_with_grid": set_overlap(grid_same.accepted, grid_run.accepted)["iou"],
+        "grid_other_seed_iou": set_overlap(grid_reseeded.accepted, grid_run.accepted)["iou"],
         "robustness_failed": robust.to_json()["failed_in_any_run"],
         "robustness_runs": len(robust.runs),
+        "grid_robustness_failed": grid_robust.to_json()["failed_in_any_run"],
         "grid_values_seconds": grid_seconds,
         "grid_acs_seconds": grid_run.wall_time,
-        "neural_acs_seconds": neural_run.wall_time,
-        "time_ratio": neural_run.wall_time / grid_run.wall_time if grid_run.wall_time > 0 else None,
+        "neural_acs_seconds": neural_seconds,
+        "time_ratio": neural_seconds / grid_run.wall_time if grid_run.wall_time > 0 else None,
+        "neural_alone_run": no_neural_im or "made",
         "grid_acs_cpu_seconds": grid_cpu,
         "neural_acs_cpu_seconds": neural_cpu,
         "cpu_ratio": neural_cpu / grid_cpu if grid_cpu > 0 else None,
@@ -190,7 +218,7 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
         "certified_cpu_ratio": certify_cpu / grid_cpu if grid_cpu > 0 else None,
         "stabilize_rate": args.stabilize_rate,
         "neural_hat_gamma": net_problem.hat_gamma,
-        "iterations": {"grid": grid_run.iterations, "neural": neural_run.iterations},
+        "iterations": {"grid": grid_run.iterations, "neural": neural_iterations},
         "certification": report.to_json(),
         "neural_margin": margin.to_json(),
         "neural_settings": neural_settings.to_dict(),
@@ -216,6 +244,11 @@ def goals(rows: list[dict[str, Any]]) -> dict[str, Any]:
     di1 = next((r for r in measured if r["problem"] == "paper_di1"), None)
     return {
         "no_certified_state_fails_robustness": all(r["robustness_failed"] == 0 for r in measured) if measured else None,
+        # the share of certified states failing a re-run against the grid-only set's share under the same re-runs
+        "certified_fail_share_at_most_grid_only": all(
+            r["robustness_failed"] * max(r["grid_accepted"], 1) <= r["grid_robustness_failed"] * max(r["certified"], 1)
+            for r in measured
+        ) if measured else None,
         "di1_iou_at_least_0.95": None if di1 is None else bool(di1["grid_accepted"] and di1["iou"] >= 0.95),
         "neural_within_10x_grid_time": all(r["time_ratio"] is not None and r["time_ratio"] <= 10 for r in measured)
         if measured else None,
@@ -225,8 +258,8 @@ def goals(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def print_table(rows: list[dict[str, Any]]) -> None:
-    head = (f"{'problem':<14}{'cand.':>8}{'grid':>8}{'neural':>8}{'cert.':>8}{'removed':>9}{'IoU':>7}"
-            f"{'rob.fail':>9}{'t_grid':>9}{'t_neural':>10}{'ratio':>7}{'cpu_grid':>10}{'cpu_neural':>11}"
+    head = (f"{'problem':<14}{'cand.':>8}{'grid':>8}{'neural':>8}{'cert.':>8}{'removed':>9}{'IoU':>7}{'IoU_seed':>9}"
+            f"{'rob.fail':>9}{'grid.rob':>9}{'t_grid':>9}{'t_neural':>10}{'ratio':>7}{'cpu_grid':>10}{'cpu_neural':>11}"
             f"{'cpu_cert':>10}")
     print(head)
     print("-" * len(head))
@@ -235,7 +268,9 @@ def print_table(rows: list[dict[str, Any]]) -> None:
             print(f"{r['problem']:<14}not measured: {r['reason']}")
             continue
         print(f"{r['problem']:<14}{r['candidates']:>8}{r['grid_accepted']:>8}{r['neural_accepted']:>8}"
-              f"{r['certified']:>8}{r['grid_removed']:>9}{r['iou']:>7.3f}{r['robustness_failed']:>9}"
+              f"{r['certified']:>8}{r['grid_removed']:>9}{r['iou']:>7.3f}{r['grid_other_seed_iou']:>9.3f}"
+              f"{r['robustness_failed']:>9}"
+              f"{r['grid_robustness_failed']:>9}"
               f"{r['grid_acs_seconds']:>8.1f}s{r['neural_acs_seconds']:>9.1f}s{r['time_ratio']:>7.2f}"
               f"{r['grid_acs_cpu_seconds']:>9.1f}s{r['neural_acs_cpu_seconds']:>10.1f}s"
               f"{r['certified_run_cpu_seconds']:>9.1f}s")
