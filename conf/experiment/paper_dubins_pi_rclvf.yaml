@@ -5,6 +5,8 @@
 # The validation reference is the problem's 113 x 113 x 51 grid: on coarser grids the scheme's dissipation
 # erodes the SRCIS and no I_M exists. Solving it takes about 12 CPU minutes;
 # validation.reference=file validation.path=<neural-ras-grid output>/rclvf.npz reuses a solved one.
+# Half of every batch is drawn in the box [0.5, 6.5]^2 around the POI, where the stabilize phase runs: IoU of
+# {V <= I_M level} 0.645 in 16000 steps against 0.551 for uniform sampling in 12000 (BENCHMARKS.md).
 defaults:
   - override /problem: paper_dubins_pi
 value: rclvf
@@ -20,12 +22,15 @@ model:
 sampler:
   batch_size: 8192
   curriculum_steps: 8000
+  focus_lo: [0.5, 0.5, -3.141592653589793]
+  focus_hi: [6.5, 6.5, 3.141592653589793]
+  focus_fraction: 0.5
 optim:
   lr: 3.0e-4
   lr_final: 1.0e-6
 trainer:
-  max_steps: 12000
-  val_check_interval: 6000
+  max_steps: 16000
+  val_check_interval: 8000
 validation:
   grid_shape: null
   accuracy: very_high

@@ -8,6 +8,8 @@ conservative; blue: lower, optimistic). Nothing here calls ``plt.show()``.
 
 from __future__ import annotations
 
+import math
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -74,6 +76,8 @@ def verification_figure(reference: GridReference, neural: Tensor, title: str) ->
     columns = _columns(reference)
     fig, axes = plt.subplots(2, len(columns), figsize=(4.2 * len(columns), 7.6), squeeze=False)
     errors = neural.to(torch.float64) - reference.values.to(torch.float64)
+    if reference.mask is not None:  # the nodes the error metrics leave out (an R-CLVF above its cap) stay blank
+        errors = torch.where(reference.mask.to(errors.device), errors, torch.full_like(errors, math.nan))
     finite = errors[torch.isfinite(errors)]
     limit = float(finite.abs().max()) if finite.numel() else 1.0
     plane = Grid(grid.lo[:2], grid.hi[:2], grid.shape[:2], tuple(d for d in grid.periodic_dims if d < 2))
