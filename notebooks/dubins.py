@@ -51,7 +51,7 @@ from neural_ras.neural_ras_run import (
 from neural_ras.plotting.values import draw_problem_sets, save_figure
 from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
 from neural_ras.problem import config_dir, load_problem
-from neural_ras.propagation import PropagationSettings, compute_im_level
+from neural_ras.propagation import EmptyIMError, PropagationSettings, compute_im_level
 from neural_ras.verification import compare_on_reference, reference_from_value_function, slice_times
 
 QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
@@ -115,7 +115,7 @@ print(f"R-CLVF offset a = {grid_values['rclvf'].meta['a']:.4g}")
 # %%
 try:
     im_level = compute_im_level(problem, grid_values["rclvf"])
-except ValueError as err:  # a grid too coarse for the R-CLVF loses its SRCIS (quick mode): no I_M, no RAS set
+except EmptyIMError as err:  # a grid too coarse for the R-CLVF loses its SRCIS (quick mode): no I_M, no RAS set
     im_level = None
     print(err)
 levels = {"rclvf": 0.0 if im_level is None else im_level}
@@ -145,14 +145,11 @@ else:
     candidates = Grid(base.lo, base.hi, CANDIDATE_SHAPE, base.periodic_dims)
     states = candidates.states().reshape(-1, 3)
     settings = PropagationSettings(stabilize_budget=10.0 if QUICK else 30.0)
-    try:
-        # the sampling buffer and neural stabilize rate of `neural-ras-ras values=neural` (conf/ras.yaml)
-        margin, rate = neural_options_from_config(OmegaConf.load(config_dir() / "ras.yaml"), problem,
-                                                  neural_values, grid_values, settings)
-        out = certified_run(problem, neural_values, grid_values, states, settings, margin=margin,
-                            stabilize_rate=rate)
-    except ValueError as err:  # e.g. quick mode's few-step networks: their R-CLVF has no I_M either
-        print(err)
+    # the sampling buffer and neural stabilize rate of `neural-ras-ras values=neural` (conf/ras.yaml); the
+    # grid's I_M finishes the states, so a network R-CLVF without an I_M of its own still drives them there
+    margin, rate = neural_options_from_config(OmegaConf.load(config_dir() / "ras.yaml"), problem, neural_values,
+                                              grid_values, settings)
+    out = certified_run(problem, neural_values, grid_values, states, settings, margin=margin, stabilize_rate=rate)
 if out is not None:
     print(json.dumps(out.report.to_json(), indent=1))
     fig, ax = plt.subplots(figsize=(5.5, 5))

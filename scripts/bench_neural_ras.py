@@ -39,7 +39,9 @@ emptied, neural against grid value, slack and gradient there), prints the groupe
 the per-state rows to PATH; every k-th of them when there are more than ``--diagnose-limit`` (the
 recorded trajectories cost memory: 23000 DI2 states over up to 3000 steps were killed for memory at 22 GB).
 
-Goals: no certified state fails the robustness re-runs; IoU >= 0.95 on DI problem 1; neural
+Goals: no certified state fails the robustness re-runs (on a disturbed problem the grid-only set
+fails them too, so ``certified_fail_share_at_most_grid_only`` compares the two shares); IoU >= 0.95
+on DI problem 1; neural
 propagation within 10x the grid ACS time (wall and CPU seconds; the certified run's CPU seconds,
 grid checks included, are reported next to them). Problems without trained runs are reported as not
 measured. Prints a table and writes ``--out`` (JSON).
