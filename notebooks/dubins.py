@@ -19,7 +19,7 @@
 # (heading encoded as (sin, cos)); then the RAS set with the neural ACSs, certified by the grid.
 #
 # Environment: `NEURAL_RAS_QUICK=1` runs a small, fast version (coarse grid, a few training steps);
-# the default full mode trains with the shipped `conf/experiment/paper_dubins_pi_*.yaml` (about 15
+# the default full mode trains with the shipped `conf/experiment/paper_dubins_pi_*.yaml` (13-22
 # CPU minutes each) and writes its figures to `notebooks/figures/` (`NEURAL_RAS_FIGURES=<folder>`:
 # elsewhere). `NEURAL_RAS_RUNS=<folder>` reuses trained runs `<folder>/<value>/`,
 # `NEURAL_RAS_GRID=<folder>` the grid values `<folder>/<value>.npz` that `neural-ras-grid` wrote.
