@@ -52,7 +52,7 @@ from neural_ras.io import atomic_path, write_json_atomic
 from neural_ras.plotting.ras import ras_figure
 from neural_ras.plotting.values import save_figure
 from neural_ras.problem import Problem, load_problem
-from neural_ras.propagation import PropagationSettings, Reason, compute_im_level, propagate
+from neural_ras.propagation import EmptyIMError, PropagationSettings, Reason, compute_im_level, propagate
 from neural_ras.robustness import check_robustness
 
 PAPER = {
@@ -162,7 +162,7 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
     start = time.perf_counter()
     try:
         im_level = compute_im_level(problem, values["rclvf"], settings.im_refine)
-    except ValueError as err:
+    except EmptyIMError as err:
         return {
             "problem": name,
             "value_grid": list(problem.grid.shape),
