@@ -13,7 +13,8 @@ so nothing is certifiable (``conf/problem/paper_dubins.yaml``). On each:
 
 * Algorithm 1 with the grid ACSs (the grid-only RAS set) and with the neural ACSs alone, timed (when
   the neural R-CLVF has no ``I_M`` of its own the networks alone accept nothing, and the certified
-  run, which needs none, is the timed neural propagation; ``neural_alone_run`` says why);
+  run, which needs none, is the timed neural propagation, by its loop time as the grid run's;
+  ``neural_alone_run`` says why);
 * the certified run (neural ACSs + grid cross-check, :func:`neural_ras.certification.certify`,
   finish rule ``--finish``), timed: its IoU with the grid-only set, the states the neural ACSs
   accept that the grid check removes;
@@ -150,11 +151,12 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     start, cpu = time.perf_counter(), time.process_time()
     out = certify(net_problem, neural, grid_values, states, neural_settings, certification, grid_run, neural_run)
     certify_seconds, certify_cpu = time.perf_counter() - start, time.process_time() - cpu
+    # without a neural-alone run the propagation with neural ACSs to time is the certified run (grid checks
+    # included), by its loop time as the grid run's; its CPU seconds also hold certify's setup
+    timed = neural_run if neural_run is not None else out.result
+    neural_seconds, neural_iterations = timed.wall_time, timed.iterations
     if neural_run is None:
-        # the propagation with neural ACSs to time is then the certified run itself (grid checks included)
-        neural_seconds, neural_cpu, neural_iterations = certify_seconds, certify_cpu, out.result.iterations
-    else:
-        neural_seconds, neural_iterations = neural_run.wall_time, neural_run.iterations
+        neural_cpu = certify_cpu
     grid_same = propagate(net_problem, grid_values, states, neural_settings)
     # Algorithm 1 accepts a state when its one sampled control signal succeeds: two grid-only runs that differ
     # only in the control seed bound how close any other run's set can come (the IoU's sampling floor)
