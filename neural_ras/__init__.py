@@ -4,8 +4,8 @@ Grid solvers give the ground truth, sine-activated networks scale past it, and a
 sets turn either into a batched forward propagation (Gong, Li, Herbert, Algorithm 1).
 """
 
+from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics, make_dynamics, register_system
-from neural_ras.grid.grid import Grid
 from neural_ras.problem import Problem, load_problem
 
 __version__ = "0.1.0"

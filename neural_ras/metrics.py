@@ -19,7 +19,6 @@ every level. Nodes are uniform, so node shares are volume shares of the domain.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -28,7 +27,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from neural_ras.grid.grid import Grid
+from neural_ras.domain import Grid
+from neural_ras.io import json_ready
+from neural_ras.value import ValueFunction
 
 
 @dataclass(frozen=True)
@@ -72,22 +73,10 @@ class VerificationReport:
             "false_unsafe": max(col("false_unsafe")),
         }
 
-    def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "level": self.level, "band": self.band, "summary": self.summary(),
-                "slices": [asdict(s) for s in self.slices]}
-
-    def to_json(self, indent: int | None = 2) -> str:
-        """JSON text (NaN written as null)."""
-        def clean(obj: Any) -> Any:
-            if isinstance(obj, float) and not math.isfinite(obj):
-                return None
-            if isinstance(obj, dict):
-                return {k: clean(v) for k, v in obj.items()}
-            if isinstance(obj, list):
-                return [clean(v) for v in obj]
-            return obj
-
-        return json.dumps(clean(self.to_dict()), indent=indent)
+    def to_json(self) -> dict[str, Any]:
+        """The report as a JSON-ready dict (non-finite metrics as None)."""
+        return json_ready({"name": self.name, "level": self.level, "band": self.band, "summary": self.summary(),
+                           "slices": [asdict(s) for s in self.slices]})
 
 
 def compare_values(
@@ -153,7 +142,7 @@ class GridReference:
 
 
 def reference_from_value_function(
-    value_function: Any,
+    value_function: ValueFunction,
     grid: Grid,
     times: Sequence[float],
     level: float = 0.0,
@@ -170,7 +159,7 @@ def reference_from_value_function(
     return GridReference(label, grid, tuple(float(t) for t in times), values, level, band, mask)
 
 
-def compare_on_reference(value_function: Any, reference: GridReference) -> VerificationReport:
+def compare_on_reference(value_function: ValueFunction, reference: GridReference) -> VerificationReport:
     """Evaluate ``value_function`` on the reference's nodes and times and compare slice by slice."""
     grid = reference.grid
     states = grid.states(torch.float64).reshape(-1, grid.ndim)

@@ -18,9 +18,11 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from neural_ras.configs import config_dir, to_plain
+from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics, make_dynamics
-from neural_ras.grid.grid import Grid
 from neural_ras.sets import ImplicitSet, make_set
+from neural_ras.value import ValueName
 
 
 def _time_series(values: Sequence[float], count: int, name: str, what: str) -> tuple[float, ...]:
@@ -193,12 +195,37 @@ class Problem:
         names.append("rclvf")
         return names
 
+    def check_value_name(self, name: str | ValueName, allow_reach_avoid: bool = False) -> ValueName:
+        """Parse ``name`` and check it is one of :meth:`value_names` (or ``reach_avoid`` when allowed)."""
+        names = self.value_names() + (["reach_avoid"] if allow_reach_avoid else [])
+        parsed = ValueName.parse(name)
+        if str(parsed) not in names:
+            raise ValueError(f"unknown value {str(parsed)!r} for problem {self.name!r}; expected one of {names}")
+        return parsed
+
+    def value_window(self, name: str | ValueName) -> tuple[float, float] | None:
+        """The forward-time window ``[start, deadline]`` in which Algorithm 1 reads a windowed value:
+        ``[t_{r,i-1}, t_{r,i}]`` for ``reach_i``, ``[t_{a,j-1}, t_{a,j}]`` for ``avoid_j``; None for the
+        stationary values (``avoid_forever``, ``rclvf``) and ``reach_avoid``."""
+        parsed = self.check_value_name(name, allow_reach_avoid=True)
+        if parsed.kind == "reach":
+            return self.reach_times[parsed.index - 1], self.reach_times[parsed.index]
+        if parsed.kind == "avoid":
+            return self.avoid_times[parsed.index - 1], self.avoid_times[parsed.index]
+        return None
+
+    def value_time(self, name: str | ValueName, s: float) -> float:
+        """The value time at which Algorithm 1 reads value ``name`` at forward time ``s``: ``s`` minus
+        the window's deadline for ``reach_i`` / ``avoid_j``, 0 for the stationary values."""
+        window = self.value_window(name)
+        return 0.0 if window is None else s - window[1]
+
     # ---- construction from config -------------------------------------------------------------
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any], grid_overrides: Mapping[str, Any] | None = None) -> Problem:
         """Build from a mapping shaped like ``conf/problem/*.yaml`` (an OmegaConf node works)."""
-        cfg = _plain(cfg)
+        cfg = to_plain(cfg)
         required = ["name", "dynamics", "targets", "reach_times", "poi", "gamma", "hat_gamma", "grid"]
         missing = [k for k in required if k not in cfg]
         if missing:
@@ -255,24 +282,6 @@ class Problem:
             named_states=named,
             system=system,
         )
-
-
-def _plain(cfg: Any) -> Any:
-    """OmegaConf containers -> plain dicts and lists (other mappings pass through)."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-    except ImportError:  # pragma: no cover - omegaconf ships with hydra-core, a hard dependency
-        return dict(cfg)
-    if isinstance(cfg, (DictConfig, ListConfig)):
-        return OmegaConf.to_container(cfg, resolve=True)
-    return dict(cfg)
-
-
-def config_dir() -> Path:
-    """The shipped Hydra config directory (``conf/`` in the source tree, ``neural_ras/conf`` installed)."""
-    from importlib.resources import files
-
-    return Path(str(files("neural_ras.conf")))
 
 
 def load_problem(name_or_path: str | Path, grid_overrides: Mapping[str, Any] | None = None) -> Problem:

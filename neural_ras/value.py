@@ -1,9 +1,14 @@
-"""The ``ValueFunction`` protocol: what admissible control sets and Algorithm 1 consume.
+"""The ``ValueFunction`` protocol and the names of a problem's values: what every floor above consumes.
 
 Grid value functions (:class:`neural_ras.grid.value_function.GridValueFunction`) and neural ones
-implement it; nothing downstream may depend on where a value function came from. Callers that need
-the value and its gradients at the same states use ``evaluate`` (one pass) rather than ``value``
-followed by ``gradients``.
+(:class:`neural_ras.neural.value_function.NeuralValueFunction`) implement the protocol; nothing
+downstream may depend on where a value function came from. Callers that need the value and its
+gradients at the same states use ``evaluate`` (one pass) rather than ``value`` followed by ``gradients``.
+
+Value names (:class:`ValueName`, the one parser of them): ``reach_<i>`` is target ``i``'s reach tube,
+``avoid_<j>`` windowed obstacle ``j``'s avoid value (both 1-based, as in the paper), ``avoid_forever``
+the forever obstacle's converged avoid value, ``rclvf`` the R-CLVF of the POI and ``reach_avoid`` the
+classic reach-avoid value (for comparison figures only).
 
 Conventions:
     * value time ``t <= 0`` with terminal time 0 (the paper's); a value of horizon ``T`` is defined
@@ -14,12 +19,66 @@ Conventions:
 
 from __future__ import annotations
 
-from typing import Any, Literal, Protocol, runtime_checkable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
 
 from torch import Tensor
 
-ValueKind = Literal["reach", "avoid", "avoid_forever", "reach_avoid", "rclvf"]
 VALUE_KINDS: tuple[str, ...] = ("reach", "avoid", "avoid_forever", "reach_avoid", "rclvf")
+STATIONARY_KINDS: tuple[str, ...] = ("avoid_forever", "rclvf")
+INDEXED_KINDS: tuple[str, ...] = ("reach", "avoid")
+"""Kinds with one value per target (``reach_<i>``) or windowed obstacle (``avoid_<j>``)."""
+
+
+@dataclass(frozen=True)
+class ValueName:
+    """A parsed value name.
+
+    Attributes:
+        kind: one of :data:`VALUE_KINDS`.
+        index: the 1-based target (``reach``) or windowed-obstacle (``avoid``) index; None for the
+            other kinds.
+    """
+
+    kind: str
+    index: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in VALUE_KINDS:
+            raise ValueError(f"unknown value kind {self.kind!r}; expected one of {list(VALUE_KINDS)}")
+        if (self.kind in INDEXED_KINDS) != (self.index is not None):
+            raise ValueError(f"a {self.kind} value {'needs' if self.kind in INDEXED_KINDS else 'takes no'} an index")
+        if self.index is not None and self.index < 1:
+            raise ValueError(f"value indices are 1-based, got {self.kind}_{self.index}")
+
+    @classmethod
+    def parse(cls, name: str | ValueName) -> ValueName:
+        """``"reach_2"`` -> ``ValueName("reach", 2)``; a ValueError names what is expected otherwise."""
+        if isinstance(name, ValueName):
+            return name
+        text = str(name)
+        if text in ("avoid_forever", "rclvf", "reach_avoid"):
+            return cls(text)
+        kind, _, index = text.rpartition("_")
+        if kind in INDEXED_KINDS and index.isdigit() and int(index) >= 1 and index == str(int(index)):
+            return cls(kind, int(index))
+        raise ValueError(
+            f"unknown value name {text!r}; expected reach_<i>, avoid_<j> (i, j = 1, 2, ...), avoid_forever, rclvf "
+            "or reach_avoid"
+        )
+
+    @property
+    def stationary(self) -> bool:
+        """Whether the value is converged (read at one frame, ``dV/dt = 0``)."""
+        return self.kind in STATIONARY_KINDS
+
+    def __str__(self) -> str:
+        return self.kind if self.index is None else f"{self.kind}_{self.index}"
+
+
+def value_kind(name: str | ValueName) -> str:
+    """The kind of value ``name`` (``"reach_2"`` -> ``"reach"``)."""
+    return ValueName.parse(name).kind
 
 
 @runtime_checkable

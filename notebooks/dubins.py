@@ -38,21 +38,21 @@ import matplotlib.pyplot as plt
 import torch
 from omegaconf import OmegaConf
 
-from neural_ras.grid.grid import Grid
-from neural_ras.grid.solver import SolverSettings, compute_problem_values
+from neural_ras.certification import certified_run, rclvf_at_network_offset
+from neural_ras.configs import config_dir
+from neural_ras.domain import Grid
+from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.neural_ras_run import (
-    certified_run,
-    load_neural_values,
-    neural_options_from_config,
-    rclvf_at_network_offset,
-    train_runs,
-)
-from neural_ras.plotting.values import draw_problem_sets, save_figure
+from neural_ras.ground_truth import compute_problem_values
+from neural_ras.metrics import compare_on_reference, reference_from_value_function, slice_times
+from neural_ras.neural.runs import load_neural_values
+from neural_ras.plotting.figures import save_figure
+from neural_ras.plotting.values import draw_problem_sets
 from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
-from neural_ras.problem import config_dir, load_problem
+from neural_ras.problem import load_problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, compute_im_level
-from neural_ras.verification import compare_on_reference, reference_from_value_function, slice_times
+from neural_ras.workflows.ras import neural_options_from_config
+from neural_ras.workflows.train import train_runs
 
 QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
 PROBLEM = "paper_dubins_pi"  # |u| <= pi as in the authors' code; with |u| <= 1 CPU grids give no I_M (see its YAML)
@@ -149,7 +149,8 @@ else:
     # grid's I_M finishes the states, so a network R-CLVF without an I_M of its own still drives them there
     margin, rate = neural_options_from_config(OmegaConf.load(config_dir() / "ras.yaml"), problem, neural_values,
                                               grid_values, settings)
-    out = certified_run(problem, neural_values, grid_values, states, settings, margin=margin, stabilize_rate=rate)
+    out = certified_run(problem, neural_values, grid_values, states, settings=settings, margin=margin,
+        stabilize_rate=rate)
 if out is not None:
     print(json.dumps(out.report.to_json(), indent=1))
     fig, ax = plt.subplots(figsize=(5.5, 5))

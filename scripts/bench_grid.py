@@ -34,8 +34,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from neural_ras.grid.grid import Grid
-from neural_ras.grid.solver import SolverSettings, solve_avoid_forever, solve_reach_tube
+from neural_ras.domain import Grid
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.grid.solver import solve_avoid_forever, solve_reach_tube
 from neural_ras.io import write_json_atomic
 from neural_ras.problem import Problem, load_problem
 
@@ -179,13 +180,14 @@ def run_case(case: Case, hj: Any, repeats: int) -> dict[str, Any]:
         field = problem.targets[case.set_index - 1].target_function(states)
 
         def ours():
-            return solve_reach_tube(problem.dynamics, grid, field, case.horizon, case.frame_dt, settings)
+            return solve_reach_tube(problem.dynamics, grid, field, horizon=case.horizon, frame_dt=case.frame_dt,
+                settings=settings)
 
     else:
         field = problem.forever_obstacle.obstacle_function(states)
 
         def ours():
-            return solve_avoid_forever(problem.dynamics, grid, field, case.frame_dt, settings)
+            return solve_avoid_forever(problem.dynamics, grid, field, frame_dt=case.frame_dt, settings=settings)
 
     ours_first, vf = _timed(ours)
     if case.kind == "reach":

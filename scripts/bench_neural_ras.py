@@ -67,19 +67,22 @@ from neural_ras.certification import (
     CertificationSettings,
     certified_robustness,
     certify,
+    check_robustness,
     explain_rejections,
     grid_checks,
+    neural_margin,
+    neural_problem,
     set_overlap,
 )
-from neural_ras.grid.grid import Grid
-from neural_ras.grid.solver import SolverSettings, compute_problem_values
+from neural_ras.domain import Grid
+from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.ground_truth import compute_problem_values
 from neural_ras.io import write_json_atomic
-from neural_ras.neural_ras_run import experiment_name, load_neural_values, neural_margin, neural_problem, train_runs
+from neural_ras.neural.runs import RunInputError, load_neural_values
 from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, propagate
-from neural_ras.robustness import check_robustness
-from neural_ras.run_verification import RunInputError
+from neural_ras.workflows.train import experiment_name, train_runs
 
 # Candidate grids by state dimension: the 401 x 401 (double integrators) and 71 x 71 x 51 (Dubins).
 CANDIDATES = {2: (401, 401), 3: (71, 71, 51)}
@@ -133,23 +136,24 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     candidates = Grid(base.lo, base.hi, shape, base.periodic_dims)
     states = candidates.states().reshape(-1, problem.dynamics.state_dim)
     settings = PropagationSettings(num_threads=args.threads)
-    margin = neural_margin(problem, neural, grid_values, settings, args.margin_factor)
+    margin = neural_margin(problem, neural, grid_values, settings, factor=args.margin_factor)
     neural_settings = margin.apply(settings)
     net_problem = neural_problem(problem, args.stabilize_rate)
     certification = CertificationSettings(finish=args.finish)
     load_start = os.getloadavg()[0]
     cpu = time.process_time()
-    grid_run = propagate(problem, grid_values, states, settings)
+    grid_run = propagate(problem, grid_values, states, settings=settings)
     grid_cpu = time.process_time() - cpu
     cpu = time.process_time()
     try:
-        neural_run = propagate(net_problem, neural, states, neural_settings)
+        neural_run = propagate(net_problem, neural, states, settings=neural_settings)
         no_neural_im = None
     except EmptyIMError as err:  # the certified run (grid finish) needs no neural I_M; the alone run does
         neural_run, no_neural_im = None, str(err)
     neural_cpu = time.process_time() - cpu
     start, cpu = time.perf_counter(), time.process_time()
-    out = certify(net_problem, neural, grid_values, states, neural_settings, certification, grid_run, neural_run)
+    out = certify(net_problem, neural, grid_values, states, settings=neural_settings,
+        certification=certification, grid_result=grid_run, neural_result=neural_run)
     certify_seconds, certify_cpu = time.perf_counter() - start, time.process_time() - cpu
     # without a neural-alone run the propagation with neural ACSs to time is the certified run (grid checks
     # included), by its loop time as the grid run's; its CPU seconds also hold certify's setup
@@ -157,17 +161,20 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     neural_seconds, neural_iterations = timed.wall_time, timed.iterations
     if neural_run is None:
         neural_cpu = certify_cpu
-    grid_same = propagate(net_problem, grid_values, states, neural_settings)
+    grid_same = propagate(net_problem, grid_values, states, settings=neural_settings)
     # Algorithm 1 accepts a state when its one sampled control signal succeeds: two grid-only runs that differ
     # only in the control seed bound how close any other run's set can come (the IoU's sampling floor)
-    grid_reseeded = propagate(problem, grid_values, states, dataclasses.replace(settings, seed=settings.seed + 1))
+    grid_reseeded = propagate(problem, grid_values, states, settings=dataclasses.replace(settings,
+        seed=settings.seed + 1))
     same = set_overlap(out.result.accepted, grid_same.accepted)
     robust = certified_robustness(
-        net_problem, neural, grid_values, states[out.result.accepted], neural_settings, certification, range(args.seeds)
+        net_problem, neural, grid_values, states[out.result.accepted], settings=neural_settings,
+        certification=certification, seeds=range(args.seeds)
     )
     # the grid-only set under the same re-runs: on a disturbed problem Algorithm 1 certifies one closed-loop run
     # under one disturbance sequence, so some accepted states fail under others whatever the values
-    grid_robust = check_robustness(problem, grid_values, states[grid_run.accepted], settings, range(args.seeds),
+    grid_robust = check_robustness(problem, grid_values, states[grid_run.accepted], settings=settings,
+        seeds=range(args.seeds),
                                    im_level=grid_run.im_level)
     report = out.report
     diagnosis = None
@@ -178,8 +185,9 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
             rows = rows[:: max(1, -(-rows.numel() // args.diagnose_limit))]
             print(f"{name}: explaining {rows.numel()} of {int(lost.sum())} states only the grid-only run accepts")
             checks = grid_checks(net_problem, grid_values, certification)
-            table = explain_rejections(net_problem, neural, grid_values, states[rows], neural_settings, checks,
-                                       certification.run_im_level)
+            table = explain_rejections(net_problem, neural, grid_values, states[rows], settings=neural_settings,
+                checks=checks,
+                                       im_level=certification.run_im_level)
             diagnosis = table.summary()
             print_diagnosis(name, diagnosis)
             path = Path(args.diagnose)
@@ -225,7 +233,7 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
         "iterations": {"grid": grid_run.iterations, "neural": neural_iterations},
         "certification": report.to_json(),
         "neural_margin": margin.to_json(),
-        "neural_settings": neural_settings.to_dict(),
+        "neural_settings": neural_settings.to_json(),
         "diagnosis": diagnosis,
     }
 

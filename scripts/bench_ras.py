@@ -65,7 +65,7 @@ def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, d
     settings = PropagationSettings(sampling=sampling, dtype=dtype, acs=acs)
     load_start = os.getloadavg()[0]
     start, cpu_start = time.perf_counter(), time.process_time()
-    result = propagate(problem, values, states, settings)
+    result = propagate(problem, values, states, settings=settings)
     total, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     digest = hashlib.sha256(result.reasons.numpy().tobytes() + result.removal_times.numpy().tobytes()).hexdigest()
     return {

@@ -4,7 +4,7 @@
     python scripts/bench_train.py --only paper_di1_reach_1 --steps 2000
     python scripts/bench_train.py --only cart1d_rclvf --set sampler.batch_size=2048   # extra Hydra overrides
 
-Ground truth: the 1D cart R-CLVF against its closed form (DESIGN.md section 7) on ``|x| <= 0.9``; every
+Ground truth: the 1D cart R-CLVF against its closed form (docs/architecture.md, "Closed forms") on ``|x| <= 0.9``; every
 other value against a fine grid solve (``solve_value``, WENO5 + TVD-RK3, cached as npz under
 ``bench_results/refs``), which is also the run's validation reference. Prints a table (wall and CPU time
 of ``trainer.fit`` and the worst case over the compared value-time slices) and writes it as
@@ -26,11 +26,13 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
-from neural_ras.cli.train import train
-from neural_ras.grid.solver import SolverSettings, solve_value
+from neural_ras.configs import config_dir
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.ground_truth import solve_value
 from neural_ras.io import atomic_path, write_json_atomic
-from neural_ras.neural import load_value_function
-from neural_ras.problem import config_dir, load_problem
+from neural_ras.neural.runs import load_value_function
+from neural_ras.problem import load_problem
+from neural_ras.workflows.train import train
 
 # experiment -> (ground-truth grid shape, solver accuracy, targets {metric: (op, bound)}); the DI time budgets are
 # "5 minutes of training on 2 CPU cores": wall seconds of trainer.fit with the config's threads (2 for the reach tube)
@@ -62,7 +64,7 @@ GROUND_TRUTH = {
 
 
 def cart_rclvf_closed_form(z: torch.Tensor, gamma: float) -> torch.Tensor:
-    """Converged 1D-cart R-CLVF with ``h = |x|`` for ``z = |x| < 1`` (DESIGN.md section 7)."""
+    """Converged 1D-cart R-CLVF with ``h = |x|`` for ``z = |x| < 1`` (docs/architecture.md, "Closed forms")."""
     k = (gamma / (1 + gamma)) ** gamma / (1 + gamma)
     return torch.where(z <= 1 / (1 + gamma), z, k * (1 - z) ** (-gamma))
 
@@ -78,7 +80,7 @@ def reference_file(experiment: str, problem_name: str, value: str, refs: Path, o
         if offset is not None:
             problem = dataclasses.replace(problem, rclvf_offset=offset)
         start = time.perf_counter()
-        gvf = solve_value(problem, value, SolverSettings.from_config({"accuracy": accuracy}))
+        gvf = solve_value(problem, value, SolverSettings(accuracy=accuracy))
         gvf.save(path)
         print(f"  ground truth {path.name}: {time.perf_counter() - start:.1f} s", flush=True)
     return path

@@ -46,14 +46,15 @@ import matplotlib.pyplot as plt
 import torch
 
 from neural_ras.acs import ACSSettings, intersect, stabilize_halfspace
-from neural_ras.grid.solver import SolverSettings, solve_value
+from neural_ras.certification import check_robustness
+from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.ground_truth import solve_value
 from neural_ras.io import atomic_path, write_json_atomic
+from neural_ras.plotting.figures import save_figure
 from neural_ras.plotting.ras import ras_figure
-from neural_ras.plotting.values import save_figure
 from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, Reason, compute_im_level, propagate
-from neural_ras.robustness import check_robustness
 
 PAPER = {
     "paper_di1": {"iterations": 144, "seconds": 39.13, "candidates": "401x401"},
@@ -90,7 +91,7 @@ def cart_figure(out: Path, solver: SolverSettings) -> dict:
     for ax, (gamma, hat_gamma) in zip(axes, cases):
         problem = dataclasses.replace(base, gamma=gamma, hat_gamma=min(hat_gamma, 0.999 * gamma), rclvf_offset=0.0)
         rclvf = solve_value(problem, "rclvf", solver)
-        hs = stabilize_halfspace("rclvf", problem.dynamics, rclvf, x, hat_gamma, ACSSettings())
+        hs = stabilize_halfspace("rclvf", problem.dynamics, rclvf, x, hat_gamma=hat_gamma, settings=ACSSettings())
         aset = intersect([hs], *problem.dynamics.box("control", x))
         lower = torch.where(aset.empty, torch.nan, aset.vertices[:, 0, 0]).numpy()
         upper = torch.where(aset.empty, torch.nan, aset.vertices[:, 1, 0]).numpy()
@@ -101,7 +102,7 @@ def cart_figure(out: Path, solver: SolverSettings) -> dict:
         xs = x[:, 0].numpy()
         ax.plot(xs, upper, color="tab:blue", label="upper bound (grid R-CLVF)")
         ax.plot(xs, lower, color="tab:green", label="lower bound (grid R-CLVF)")
-        ax.plot(xs, exact_upper, "k:", lw=1, label="closed form (DESIGN.md 7)")
+        ax.plot(xs, exact_upper, "k:", lw=1, label="closed form (docs/architecture.md)")
         ax.plot(xs, exact_lower, "k:", lw=1)
         ax.set_title(f"gamma = {gamma}, hat_gamma = {hat_gamma}")
         ax.set_xlabel("x")
@@ -172,7 +173,7 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
             "paper": PAPER[name],
         }
     track = {ns.name: ns.state for ns in problem.named_states}
-    result = propagate(problem, values, states, settings, track=track, im_level=im_level)
+    result = propagate(problem, values, states, settings=settings, track=track, im_level=im_level)
     seconds = time.perf_counter() - start
     fig = ras_figure(problem, result, candidates, values)
     save_figure(fig, out / f"{name}.png")
@@ -182,10 +183,10 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
         successes = 0
         for seed in range(args.seeds):
             seeded = dataclasses.replace(settings, seed=seed)
-            r = propagate(problem, values, probe, seeded, track={ns.name: ns.state}, im_level=im_level)
+            r = propagate(problem, values, probe, settings=seeded, track={ns.name: ns.state}, im_level=im_level)
             successes += r.trajectories[ns.name].reason == Reason.ACCEPTED
         optimal = dataclasses.replace(settings, sampling="value_optimal")
-        opt = propagate(problem, values, probe, optimal, {ns.name: ns.state}, im_level=im_level)
+        opt = propagate(problem, values, probe, settings=optimal, track={ns.name: ns.state}, im_level=im_level)
         tr = result.trajectories[ns.name]
         named[ns.name] = {
             "state": list(ns.state),
@@ -213,7 +214,8 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
     }
     if args.robustness_seeds > 0 and problem.dynamics.disturbance_dim > 0:
         robust = check_robustness(
-            problem, values, states[result.accepted], settings, range(args.robustness_seeds), im_level=im_level
+            problem, values, states[result.accepted], settings=settings, seeds=range(args.robustness_seeds),
+            im_level=im_level
         )
         row["robustness"] = robust.to_json()
     if "reach_avoid" in values and problem.num_targets == 1:
@@ -285,7 +287,7 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     solver = SolverSettings(accuracy=args.accuracy or ("high" if args.quick else "very_high"))
-    results: dict = {"quick": args.quick, "solver": solver.to_dict(), "examples": {}}
+    results: dict = {"quick": args.quick, "solver": solver.to_json(), "examples": {}}
     rows = []
     for name in args.examples:
         print(f"== {name}", flush=True)

@@ -1,4 +1,4 @@
-"""Closed-form value functions of the 1D cart ``x' = x + u``, ``|u| <= 1`` (DESIGN.md section 7),
+"""Closed-form value functions of the 1D cart ``x' = x + u``, ``|u| <= 1`` (docs/architecture.md, "Closed forms"),
 implementing the ValueFunction protocol, for the ACS / propagation / controller tests.
 
 With ``z = |x|`` and value time ``t = -T <= 0``:

@@ -47,12 +47,12 @@ class Quadratic:
     [(0.3, 0.0), (0.3, 0.3), (0.5, 0.3)],
 )
 def test_cart_stabilize_acs_matches_closed_form(gamma, hat_gamma):
-    """DESIGN.md section 7 (the paper's Fig. 1): u < -(1 + hg) x inner, u < -x - (hg/g)(1 - x) outer."""
+    """docs/architecture.md, "Closed forms" (paper Fig. 1): u < -(1 + hg) x inner, u < -x - (hg/g)(1 - x) outer."""
     dyn = Cart1D()
     settings = ACSSettings(strict_margin=1e-9)
     x = torch.linspace(0.01, 0.99, 197, dtype=DT).unsqueeze(-1)
     x = x[(x[:, 0] - 1 / (1 + gamma)).abs() > 1e-3]
-    hs = stabilize_halfspace("rclvf", dyn, CartRCLVF(gamma), x, hat_gamma, settings)
+    hs = stabilize_halfspace("rclvf", dyn, CartRCLVF(gamma), x, hat_gamma=hat_gamma, settings=settings)
     aset = intersect([hs], *dyn.box("control", x), settings)
     z = x[:, 0]
     inner = z <= 1 / (1 + gamma)
@@ -66,7 +66,7 @@ def test_cart_stabilize_acs_matches_closed_form(gamma, hat_gamma):
     upper = aset.vertices[:, 1, 0][feasible]
     assert torch.allclose(upper, torch.clamp(bound[feasible] - 1e-9, max=1.0), atol=1e-8)
     assert torch.allclose(aset.vertices[:, 0, 0][feasible], torch.full_like(upper, -1.0))
-    mirrored = stabilize_halfspace("rclvf", dyn, CartRCLVF(gamma), -x, hat_gamma, settings)
+    mirrored = stabilize_halfspace("rclvf", dyn, CartRCLVF(gamma), -x, hat_gamma=hat_gamma, settings=settings)
     mset = intersect([mirrored], *dyn.box("control", x), settings)
     assert torch.equal(mset.empty, aset.empty)
     assert torch.allclose(mset.vertices[:, 0, 0][feasible], -upper, atol=1e-8)
@@ -75,7 +75,7 @@ def test_cart_stabilize_acs_matches_closed_form(gamma, hat_gamma):
 def test_stabilize_acs_empty_outside_domain():
     dyn = Cart1D()
     x = torch.tensor([[1.0], [-1.5], [0.2]], dtype=DT)
-    hs = stabilize_halfspace("rclvf", dyn, CartRCLVF(0.5), x, 0.3, ACSSettings())
+    hs = stabilize_halfspace("rclvf", dyn, CartRCLVF(0.5), x, hat_gamma=0.3, settings=ACSSettings())
     assert hs.empty.tolist() == [True, True, False]
 
 
@@ -115,12 +115,12 @@ def test_scalar_acs_against_brute_force_cart():
     grid_u = torch.linspace(-1, 1, 4001, dtype=DT).unsqueeze(-1)
     for t in (-0.7, -0.2):
         hs = [
-            value_halfspace("reach", dyn, CartReach(0.5, 1.0), x, t, 0.05, settings),
-            value_halfspace("avoid", dyn, CartAvoid(1.0), x, t, 0.05, settings),
-            value_halfspace("forever", dyn, CartAvoid(math.inf), x, 0.0, 0.05, settings),
+            value_halfspace("reach", dyn, CartReach(0.5, 1.0), x, t=t, delta=0.05, settings=settings),
+            value_halfspace("avoid", dyn, CartAvoid(1.0), x, t=t, delta=0.05, settings=settings),
+            value_halfspace("forever", dyn, CartAvoid(math.inf), x, t=0.0, delta=0.05, settings=settings),
         ]
         _check_against_brute(dyn, hs, grid_u, settings)
-    stab = stabilize_halfspace("rclvf", dyn, CartRCLVF(0.5), x, 0.3, settings)
+    stab = stabilize_halfspace("rclvf", dyn, CartRCLVF(0.5), x, hat_gamma=0.3, settings=settings)
     _check_against_brute(dyn, [stab], grid_u, settings)
 
 
@@ -133,7 +133,7 @@ def test_scalar_acs_against_brute_force_double_integrator_with_disturbance():
         Quadratic("reach", [0.0, 0.0], [[1.0, 0.3], [0.3, 0.5]], 0.4, 1.0),
         Quadratic("avoid_forever", [0.0, 1.0], [[-1.0, 0.0], [0.0, -1.0]], 0.0, -0.25),
     ]
-    hs = [value_halfspace(f"v{i}", dyn, v, x, -0.3, 0.05, settings) for i, v in enumerate(values)]
+    hs = [value_halfspace(f"v{i}", dyn, v, x, t=-0.3, delta=0.05, settings=settings) for i, v in enumerate(values)]
     assert bool(hs[0].active.any()) and bool(hs[1].active.any())
     _check_against_brute(dyn, hs, grid_u, settings)
     grad, _ = values[0].gradients(x, -0.3)
@@ -153,7 +153,7 @@ def test_vector_acs_against_brute_force():
         Quadratic("avoid", [-0.5, 0.5], [[-1.0, 0.2], [0.2, -1.0]], 0.5, -0.2),
         Quadratic("avoid_forever", [0.6, 0.6], [[-0.5, 0.0], [0.0, -0.5]], 0.0, -0.1),
     ]
-    hs = [value_halfspace(f"v{i}", dyn, v, x, -0.4, 0.1, settings) for i, v in enumerate(values)]
+    hs = [value_halfspace(f"v{i}", dyn, v, x, t=-0.4, delta=0.1, settings=settings) for i, v in enumerate(values)]
     aset = _check_against_brute(dyn, hs, grid_u, settings)
     assert 0 < int(aset.empty.sum()) < x.shape[0], "the test should cover empty and non-empty sets"
 
@@ -164,7 +164,7 @@ def test_band_logic_and_step_bound():
     vf = CartAvoid(math.inf)
     x = torch.tensor([[0.5], [0.97], [0.999], [1.0005]], dtype=DT)
     delta = 0.02
-    hs = value_halfspace("forever", dyn, vf, x, 0.0, delta, settings)
+    hs = value_halfspace("forever", dyn, vf, x, t=0.0, delta=delta, settings=settings)
     grad, grad_t = vf.gradients(x, 0.0)
     w = step_change_bound(dynamics_terms(dyn, x), grad, grad_t, delta)
     assert torch.allclose(w[:3], delta * (x[:3, 0].abs() + 1.0))
@@ -172,7 +172,8 @@ def test_band_logic_and_step_bound():
     assert torch.equal(hs.active, (values >= -w) & (values <= 0.1 * w) & ~hs.empty)
     assert hs.active.tolist() == [False, True, True, False]
     assert hs.empty.tolist() == [False, False, False, True]
-    paper = value_halfspace("forever", dyn, vf, x, 0.0, delta, ACSSettings(halfspace="paper", closed_tol=0.0))
+    paper = value_halfspace("forever", dyn, vf, x, t=0.0, delta=delta, settings=ACSSettings(halfspace="paper",
+        closed_tol=0.0))
     assert torch.allclose(paper.b[1], -x[1, 0]), "paper form: b = -dV/dx f"
     assert torch.allclose(hs.b[1] - settings.closed_tol, -x[1, 0] - values[1] / delta)
 
@@ -180,7 +181,7 @@ def test_band_logic_and_step_bound():
 def test_uniform_sampling_covers_interval():
     dyn = Cart1D()
     x = torch.full((20000, 1), 0.6, dtype=DT)
-    hs = stabilize_halfspace("rclvf", dyn, CartRCLVF(0.5), x, 0.0, ACSSettings())
+    hs = stabilize_halfspace("rclvf", dyn, CartRCLVF(0.5), x, hat_gamma=0.0, settings=ACSSettings())
     aset = intersect([hs], *dyn.box("control", x))
     u = sample(aset, "uniform", torch.rand(aset.valid.shape, dtype=DT))[:, 0]
     lower, upper = -1.0, -0.6
@@ -196,15 +197,15 @@ def test_bad_settings_and_inputs():
         ACSSettings(band_lower=-1)
     with pytest.raises(ValueError, match="halfspace"):
         ACSSettings(halfspace="loose")
-    with pytest.raises(ValueError, match="unknown ACS settings"):
-        ACSSettings.from_config({"band": 1})
+    with pytest.raises(ValueError, match="vertex_tol must be a finite number > 0"):
+        ACSSettings(vertex_tol=float("nan"))
     dyn = Cart1D()
     x = torch.zeros(3, 1, dtype=DT)
     with pytest.raises(ValueError, match="kind"):
-        value_halfspace("r", dyn, CartRCLVF(0.5), x, 0.0, 0.01, ACSSettings())
+        value_halfspace("r", dyn, CartRCLVF(0.5), x, t=0.0, delta=0.01, settings=ACSSettings())
     with pytest.raises(ValueError, match="rclvf"):
-        stabilize_halfspace("r", dyn, CartReach(0.5, 1.0), x, 0.1, ACSSettings())
-    hs = stabilize_halfspace("rclvf", dyn, CartRCLVF(0.5), x, 0.1, ACSSettings())
+        stabilize_halfspace("r", dyn, CartReach(0.5, 1.0), x, hat_gamma=0.1, settings=ACSSettings())
+    hs = stabilize_halfspace("rclvf", dyn, CartRCLVF(0.5), x, hat_gamma=0.1, settings=ACSSettings())
     aset = intersect([hs], *dyn.box("control", x))
     with pytest.raises(ValueError, match="unknown sampling"):
         sample(aset, "random", torch.rand(3, 2))

@@ -17,20 +17,19 @@ from neural_ras.certification import (
     GridFinishCheck,
     GridStabilizeCheck,
     certified_robustness,
+    certified_run,
     certify,
     explain_rejections,
     grid_checks,
-    set_overlap,
-)
-from neural_ras.grid.grid import Grid
-from neural_ras.grid.solver import SolverSettings, compute_problem_values, solve_value
-from neural_ras.neural_ras_run import (
-    certified_run,
     neural_error_ratio,
     neural_margin,
     neural_problem,
     rclvf_at_network_offset,
+    set_overlap,
 )
+from neural_ras.domain import Grid
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.ground_truth import compute_problem_values, solve_value
 from neural_ras.problem import Problem
 from neural_ras.propagation import (
     EmptyIMError,
@@ -68,7 +67,7 @@ def setup():
     problem = si_problem()
     values = compute_problem_values(problem, SolverSettings(accuracy="medium"))
     states = Grid(problem.grid.lo, problem.grid.hi, (15, 15)).states().reshape(-1, 2)
-    grid_run = propagate(problem, values, states, SETTINGS)
+    grid_run = propagate(problem, values, states, settings=SETTINGS)
     return problem, values, states, grid_run
 
 
@@ -144,7 +143,7 @@ def tolerance(vf, states, t, cells=1.0, abs_tol=1e-6):
 
 def test_identical_values_change_nothing(setup):
     problem, values, states, grid_run = setup
-    out = certify(problem, values, values, states, SETTINGS, NEURAL_FINISH, grid_result=grid_run)
+    out = certify(problem, values, values, states, settings=SETTINGS, certification=NEURAL_FINISH, grid_result=grid_run)
     report = out.report
     assert torch.equal(out.result.accepted, grid_run.accepted)
     assert torch.equal(out.neural_accepted, grid_run.accepted)
@@ -154,14 +153,14 @@ def test_identical_values_change_nothing(setup):
     assert report.grid_im_level == pytest.approx(report.neural_im_level)
     data = report.to_json()
     assert set(data["grid_removed_reasons"]) == {r.name for r in GRID_REASONS}
-    assert data["settings"] == NEURAL_FINISH.to_dict()
+    assert data["settings"] == NEURAL_FINISH.to_json()
 
 
 def test_grid_finish_with_identical_values_accepts_the_same_states_no_later(setup):
     """The grid's I_M test with its tolerance holds wherever the run's own (V < l*) does, so with the
     grid values driving the run every grid-only state is accepted, at the same step or earlier."""
     problem, values, states, grid_run = setup
-    out = certify(problem, values, values, states, SETTINGS, grid_result=grid_run)
+    out = certify(problem, values, values, states, settings=SETTINGS, grid_result=grid_run)
     assert bool((grid_run.accepted <= out.result.accepted).all()) and out.report.certified > 0
     both = grid_run.accepted
     assert bool((out.result.removal_times[both] <= grid_run.removal_times[both] + 1e-12).all())
@@ -173,7 +172,7 @@ def test_grid_finish_with_identical_values_accepts_the_same_states_no_later(setu
 def test_reach_check_at_the_start_matches_an_independent_evaluation(setup):
     problem, values, states, _ = setup
     wrong = {**values, "reach_1": Shifted(values["reach_1"], -0.3)}
-    raw = propagate(problem, wrong, states, SETTINGS, checks=grid_checks(problem, values))
+    raw = propagate(problem, wrong, states, settings=SETTINGS, checks=grid_checks(problem, values))
     at_start = (raw.reasons == int(Reason.GRID_REACH)) & (raw.removal_times == 0)
     vf = values["reach_1"]
     expected = ~(vf.value(states, -1.0) <= tolerance(vf, states, -1.0))
@@ -185,7 +184,8 @@ def test_reach_check_at_the_start_matches_an_independent_evaluation(setup):
 def test_biased_reach_network_loses_the_states_it_misleads(setup, finish):
     problem, values, states, grid_run = setup
     wrong = {**values, "reach_1": Shifted(values["reach_1"], -0.3)}
-    out = certify(problem, wrong, values, states, SETTINGS, CertificationSettings(finish=finish), grid_result=grid_run)
+    out = certify(problem, wrong, values, states, settings=SETTINGS,
+        certification=CertificationSettings(finish=finish), grid_result=grid_run)
     report = out.report
     assert report.grid_check_removals["GRID_REACH"] > 0
     # every certified state starts inside the grid's reach tube (the wrong net only adds optimism)
@@ -202,7 +202,7 @@ def test_biased_reach_network_loses_the_states_it_misleads(setup, finish):
 def test_wrong_rclvf_is_caught_at_acceptance(setup):
     problem, values, states, grid_run = setup
     wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
-    out = certify(problem, wrong, values, states, SETTINGS, NEURAL_FINISH, grid_result=grid_run)
+    out = certify(problem, wrong, values, states, settings=SETTINGS, certification=NEURAL_FINISH, grid_result=grid_run)
     report = out.report
     removed = out.result.reasons == int(Reason.GRID_STABILIZE)
     assert report.grid_removed == int(removed.sum()) == report.grid_removed_reasons["GRID_STABILIZE"] > 0
@@ -218,7 +218,7 @@ def test_wrong_rclvf_is_caught_at_acceptance(setup):
     neural_level = compute_im_level(problem, wrong["rclvf"], 2)
     rclvf = values["rclvf"]
     for row in removed.nonzero().flatten()[:3].tolist():
-        tracked = propagate(problem, wrong, states[row : row + 1], SETTINGS, track={"s": states[row]})
+        tracked = propagate(problem, wrong, states[row : row + 1], settings=SETTINGS, track={"s": states[row]})
         end = tracked.trajectories["s"].states[-1:]
         assert tracked.trajectories["s"].reason == Reason.ACCEPTED
         assert float(wrong["rclvf"].value(end, 0.0)) < neural_level
@@ -226,7 +226,7 @@ def test_wrong_rclvf_is_caught_at_acceptance(setup):
 
     # the certified ones: every point of the trajectory passes every grid check, the end lies in the grid I_M
     for row in out.result.accepted.nonzero().flatten()[:3].tolist():
-        checked = propagate(problem, wrong, states[row : row + 1], SETTINGS, track={"s": states[row]})
+        checked = propagate(problem, wrong, states[row : row + 1], settings=SETTINGS, track={"s": states[row]})
         assert_grid_confirms(problem, values, checked.trajectories["s"].states, grid_level)
 
 
@@ -251,22 +251,23 @@ def assert_grid_confirms(problem, values, path, grid_level, first_accept=False):
 def test_given_neural_result_equals_the_rerun(setup, finish):
     problem, values, states, _ = setup
     wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
-    alone = propagate(problem, wrong, states, SETTINGS)
+    alone = propagate(problem, wrong, states, settings=SETTINGS)
     cert = CertificationSettings(finish=finish)
-    a = certify(problem, wrong, values, states, SETTINGS, cert)
-    b = certify(problem, wrong, values, states, SETTINGS, cert, neural_result=alone)
+    a = certify(problem, wrong, values, states, settings=SETTINGS, certification=cert)
+    b = certify(problem, wrong, values, states, settings=SETTINGS, certification=cert, neural_result=alone)
     assert torch.equal(a.neural_accepted, alone.accepted) and torch.equal(b.neural_accepted, alone.accepted)
     assert torch.equal(a.result.reasons, b.result.reasons)
     assert a.report.to_json() == b.report.to_json()
     with pytest.raises(ValueError, match="other candidate states"):
-        certify(problem, wrong, values, states[:5], SETTINGS, cert, neural_result=alone)
+        certify(problem, wrong, values, states[:5], settings=SETTINGS, certification=cert, neural_result=alone)
 
 
 def test_strict_tolerance_removes_at_least_as_much(setup):
     problem, values, states, grid_run = setup
-    loose = certify(problem, values, values, states, SETTINGS, CertificationSettings(cells=2.0, finish="neural"))
-    strict = certify(problem, values, values, states, SETTINGS,
-                     CertificationSettings(cells=0.0, abs_tol=0.0, finish="neural"))
+    loose = certify(problem, values, values, states, settings=SETTINGS,
+        certification=CertificationSettings(cells=2.0, finish="neural"))
+    strict = certify(problem, values, values, states, settings=SETTINGS,
+                     certification=CertificationSettings(cells=0.0, abs_tol=0.0, finish="neural"))
     assert bool((strict.result.accepted <= loose.result.accepted).all())
     assert bool((loose.result.accepted <= grid_run.accepted).all())
 
@@ -291,12 +292,6 @@ def test_settings_validation(kwargs, match):
         CertificationSettings(**kwargs)
 
 
-def test_settings_from_config_rejects_unknown_keys():
-    assert CertificationSettings.from_config({"cells": 0.5}).cells == 0.5
-    with pytest.raises(ValueError, match="unknown certification settings"):
-        CertificationSettings.from_config({"cell": 0.5})
-
-
 def test_grid_checks_need_every_grid_value(setup):
     problem, values, _, _ = setup
     with pytest.raises(ValueError, match="missing"):
@@ -309,9 +304,9 @@ def test_explain_rejections_matches_the_run_and_names_the_biased_value(setup):
     problem, values, states, _ = setup
     shift = 0.05
     wrong = {**values, "reach_1": Shifted(values["reach_1"], shift)}
-    run = propagate(problem, wrong, states, SETTINGS)
+    run = propagate(problem, wrong, states, settings=SETTINGS)
     rejected = ~run.accepted
-    table = explain_rejections(problem, wrong, values, states[rejected], SETTINGS)
+    table = explain_rejections(problem, wrong, values, states[rejected], settings=SETTINGS)
     # batched == per state: the explained trajectories end as in the full run
     assert torch.equal(table.reasons, run.reasons[rejected])
     assert torch.allclose(table.removal_times, run.removal_times[rejected].to(table.removal_times))
@@ -387,7 +382,8 @@ def test_buffered_optimistic_network_is_still_certified_by_the_grid(setup):
     wrong = {**values, "reach_1": Shifted(values["reach_1"], -0.1)}
     margin = neural_margin(problem, wrong, values, SETTINGS)
     assert margin.margin > SETTINGS.acs.sample_margin
-    out = certify(problem, wrong, values, states, margin.apply(SETTINGS), NEURAL_FINISH, grid_result=grid_run)
+    out = certify(problem, wrong, values, states, settings=margin.apply(SETTINGS), certification=NEURAL_FINISH,
+        grid_result=grid_run)
     assert out.report.grid_check_removals["GRID_REACH"] > 0
     certified = out.result.accepted
     assert bool(certified.any()) and bool((certified <= out.neural_accepted).all())
@@ -400,10 +396,10 @@ def test_buffered_optimistic_network_is_still_certified_by_the_grid(setup):
 def test_explain_rejections_of_a_certified_run_shows_the_grid_removals(setup):
     problem, values, states, _ = setup
     wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
-    out = certify(problem, wrong, values, states, SETTINGS, NEURAL_FINISH)
+    out = certify(problem, wrong, values, states, settings=SETTINGS, certification=NEURAL_FINISH)
     removed = out.result.reasons == int(Reason.GRID_STABILIZE)
-    table = explain_rejections(problem, wrong, values, states[removed], SETTINGS,
-                               grid_checks(problem, values, NEURAL_FINISH))
+    table = explain_rejections(problem, wrong, values, states[removed], settings=SETTINGS,
+                               checks=grid_checks(problem, values, NEURAL_FINISH))
     assert bool((table.reasons == int(Reason.GRID_STABILIZE)).all())
     assert set(table.mode) == {"grid_check"} and set(table.culprit) == {"rclvf"}
     neural_level = compute_im_level(problem, wrong["rclvf"], 2)
@@ -426,8 +422,8 @@ def test_grid_finish_never_accepts_outside_the_grid_im(setup, factor):
     trajectories up to that step) and more."""
     problem, values, states, grid_run = setup
     wrong = {**values, "rclvf": Squashed(values["rclvf"], factor)}
-    out = certify(problem, wrong, values, states, SETTINGS, grid_result=grid_run)
-    old = certify(problem, wrong, values, states, SETTINGS, NEURAL_FINISH)
+    out = certify(problem, wrong, values, states, settings=SETTINGS, grid_result=grid_run)
+    old = certify(problem, wrong, values, states, settings=SETTINGS, certification=NEURAL_FINISH)
     assert out.report.grid_check_removals["GRID_STABILIZE"] == 0 and old.report.grid_removed > 0
     assert bool((old.result.accepted <= out.result.accepted).all())
     assert out.report.certified > old.report.certified
@@ -435,7 +431,7 @@ def test_grid_finish_never_accepts_outside_the_grid_im(setup, factor):
     assert out.report.grid_im_level == pytest.approx(grid_level)
     rows = out.result.accepted.nonzero().flatten()
     for row in rows[:: max(1, rows.numel() // 4)].tolist():
-        tracked = propagate(problem, wrong, states[row : row + 1], SETTINGS, track={"s": states[row]},
+        tracked = propagate(problem, wrong, states[row : row + 1], settings=SETTINGS, track={"s": states[row]},
                             checks=grid_checks(problem, values), im_level=-math.inf)
         trajectory = tracked.trajectories["s"]
         assert trajectory.reason == Reason.ACCEPTED
@@ -464,13 +460,13 @@ def test_slow_stabilize_rate_is_still_certified_by_the_grid(setup):
     problem) pass every grid check and end, at their first chance, in the grid's I_M."""
     problem, values, states, _ = setup
     wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
-    out = certified_run(problem, wrong, values, states, SETTINGS, stabilize_rate=0.0)
+    out = certified_run(problem, wrong, values, states, settings=SETTINGS, stabilize_rate=0.0)
     slow = neural_problem(problem, 0.0)
     assert out.grid_result is not None and out.report.certified > 0
     grid_level = compute_im_level(problem, values["rclvf"], 2)
     rows = out.result.accepted.nonzero().flatten()
     for row in rows[:: max(1, rows.numel() // 3)].tolist():
-        tracked = propagate(slow, wrong, states[row : row + 1], SETTINGS, track={"s": states[row]},
+        tracked = propagate(slow, wrong, states[row : row + 1], settings=SETTINGS, track={"s": states[row]},
                             checks=grid_checks(slow, values), im_level=-math.inf)
         assert tracked.trajectories["s"].reason == Reason.ACCEPTED
         assert_grid_confirms(problem, values, tracked.trajectories["s"].states, grid_level, first_accept=True)
@@ -483,14 +479,16 @@ def test_certified_robustness_reruns_the_certified_procedure(setup, finish):
     problem, values, states, _ = setup
     wrong = {**values, "rclvf": Squashed(values["rclvf"], 0.5)}
     cert = CertificationSettings(finish=finish)
-    out = certify(problem, wrong, values, states, SETTINGS, cert)
+    out = certify(problem, wrong, values, states, settings=SETTINGS, certification=cert)
     accepted = out.result.accepted
-    passed = certified_robustness(problem, wrong, values, states[accepted], SETTINGS, cert, seeds=[0, 1])
+    passed = certified_robustness(problem, wrong, values, states[accepted], settings=SETTINGS,
+        certification=cert, seeds=[0, 1])
     assert passed.to_json()["failed_in_any_run"] == 0 and len(passed.runs) == 4
-    rejected = certified_robustness(problem, wrong, values, states[~accepted][:20], SETTINGS, cert, seeds=[0],
+    rejected = certified_robustness(problem, wrong, values, states[~accepted][:20], settings=SETTINGS,
+        certification=cert, seeds=[0],
                                     policies=["uniform"])
     assert bool(rejected.failed_any.all())
-    empty = certified_robustness(problem, wrong, values, states[:0], SETTINGS, cert)
+    empty = certified_robustness(problem, wrong, values, states[:0], settings=SETTINGS, certification=cert)
     assert empty.failed_any.numel() == 0 and not empty.runs
 
 
@@ -519,11 +517,11 @@ def test_network_without_im_is_still_certified_by_the_grid_finish(setup):
     wrong = {**values, "rclvf": LowInObstacle(values["rclvf"], problem)}
     with pytest.raises(EmptyIMError, match="I_M is empty"):
         compute_im_level(problem, wrong["rclvf"])
-    same = certify(problem, values, values, states, SETTINGS)
-    out = certify(problem, wrong, values, states, SETTINGS, grid_result=grid_run)
+    same = certify(problem, values, values, states, settings=SETTINGS)
+    out = certify(problem, wrong, values, states, settings=SETTINGS, grid_result=grid_run)
     assert torch.equal(out.result.accepted, same.result.accepted) and out.report.certified > 0
     assert bool((grid_run.accepted <= out.result.accepted).all())
     assert out.report.neural_accepted == 0 and out.report.neural_im_level is None
     assert out.report.gained == out.report.certified and out.report.grid_removed == 0
     with pytest.raises(EmptyIMError):
-        certify(problem, wrong, values, states, SETTINGS, NEURAL_FINISH)
+        certify(problem, wrong, values, states, settings=SETTINGS, certification=NEURAL_FINISH)

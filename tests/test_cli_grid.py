@@ -73,3 +73,42 @@ def test_wheel_ships_the_configs(tmp_path: Path) -> None:
     names = set(zipfile.ZipFile(wheel).namelist())
     for cfg in ("grid.yaml", "problem/paper_di1.yaml", "problem/paper_dubins.yaml", "hydra/default.yaml"):
         assert f"neural_ras/conf/{cfg}" in names
+
+
+def _compose_grid(tmp_path: Path, *overrides: str):
+    from hydra import compose, initialize_config_dir
+
+    from neural_ras.configs import config_dir
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(config_dir())):
+        return compose("grid", overrides=["problem=paper_di2", "grid.shape=[41,41]", "solver.accuracy=low",
+                                          f"output_dir={tmp_path}", "plot=false", "progress=false", *overrides])
+
+
+def test_values_solves_exactly_the_named_values(tmp_path: Path) -> None:
+    """``values=[reach_2]`` writes reach_2 alone, equal to the library's solve of that value."""
+    from neural_ras.ground_truth import solve_value
+    from neural_ras.problem import load_problem
+    from neural_ras.workflows.common import instantiate_settings
+    from neural_ras.workflows.grid import run_grid
+
+    cfg = _compose_grid(tmp_path, "values=[reach_2]")
+    paths = run_grid(cfg)
+    assert list(paths) == ["reach_2"]
+    assert sorted(p.name for p in tmp_path.glob("*.npz")) == ["reach_2.npz"]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert [row["name"] for row in summary["values"]] == ["reach_2"]
+    direct = solve_value(load_problem("paper_di2", {"shape": [41, 41]}), "reach_2",
+                         instantiate_settings(cfg.solver, "solver"))
+    saved = GridValueFunction.load(paths["reach_2"])
+    assert np.array_equal(saved.values.numpy(), direct.values.numpy())
+    assert np.array_equal(saved.times.numpy(), direct.times.numpy())
+
+
+@pytest.mark.parametrize("name", ["reach_3", "avoid_1", "reach", "rclvf_2"])
+def test_values_with_an_unknown_name_fails_before_solving(tmp_path: Path, name: str) -> None:
+    from neural_ras.workflows.grid import run_grid
+
+    with pytest.raises(ValueError, match=f"unknown value.*{name}"):
+        run_grid(_compose_grid(tmp_path / "out", f"values=[reach_1,{name}]"))
+    assert not (tmp_path / "out").exists()

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from neural_ras.cli.ras import run_ras
-from neural_ras.problem import config_dir
+from neural_ras.configs import config_dir
+from neural_ras.workflows.ras import run_ras
 
 
 def _cfg(tmp_path, *overrides):
@@ -57,5 +57,7 @@ def test_cli_rejects_unknown_value_source_and_mismatched_grid(tmp_path):
     run_ras(_cfg(tmp_path, "plot=false"))
     with pytest.raises(ValueError, match="same grid"):
         run_ras(_cfg(tmp_path, "grid.shape=[21,21]", "plot=false"))
-    with pytest.raises(ValueError, match="unknown propagation settings"):
+    with pytest.raises(ValueError, match=r"ras: .*unexpected keyword argument 'bogus'"):
         run_ras(_cfg(tmp_path, "+ras.bogus=1"))
+    with pytest.raises(ValueError, match=r"ras: PropagationSettings\.substeps must be an integer >= 1"):
+        run_ras(_cfg(tmp_path, "ras.substeps=2.5"))

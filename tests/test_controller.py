@@ -35,7 +35,7 @@ def test_rollout_matches_propagation_for_accepted_states():
     problem, values = cart_problem(), cart_values()
     settings = PropagationSettings(stabilize_budget=2.0)
     starts = torch.tensor([[-0.7], [0.2], [0.75]], dtype=DT)
-    result = propagate(problem, values, starts, settings, track={f"s{k}": starts[k] for k in range(3)})
+    result = propagate(problem, values, starts, settings=settings, track={f"s{k}": starts[k] for k in range(3)})
     assert bool(result.accepted.all())
     rollout = ACSController(problem, values, settings).rollout(starts, duration=1.5)
     assert rollout.states.shape == (151, 3, 1) and rollout.controls.shape == (150, 3, 1)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
+from neural_ras.domain import Grid
 from neural_ras.dynamics import Dubins3D, make_dynamics
 from neural_ras.grid.boundary import pad, warn_if_touches_edge
-from neural_ras.grid.grid import Grid
 from neural_ras.grid.hamiltonian import GridHamiltonian
 from neural_ras.grid.schemes import SCHEMES, WENO_EPS, get_scheme
 

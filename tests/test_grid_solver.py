@@ -1,4 +1,4 @@
-"""The grid solver against closed forms (DESIGN.md section 7), convergence orders, periodic dims,
+"""The grid solver against closed forms (docs/architecture.md, "Closed forms"), convergence orders, periodic dims,
 problem-level API, compiled == eager, and settings validation."""
 
 from __future__ import annotations
@@ -10,20 +10,13 @@ import pytest
 import torch
 from torch import Tensor
 
+from neural_ras.domain import Grid
 from neural_ras.dynamics import Cart1D, ControlAffineDynamics, SingleIntegrator
-from neural_ras.grid.grid import Grid
-from neural_ras.grid.solver import (
-    MIN_CHECK_STEPS,
-    MIN_CHECK_TIME,
-    SolverSettings,
-    compute_problem_values,
-    solve_avoid,
-    solve_avoid_forever,
-    solve_rclvf,
-    solve_reach_avoid,
-    solve_reach_tube,
-    solve_value,
-)
+from neural_ras.grid.rclvf import solve_rclvf
+from neural_ras.grid.runs import MIN_CHECK_STEPS, MIN_CHECK_TIME
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.grid.solver import solve_avoid, solve_avoid_forever, solve_reach_avoid, solve_reach_tube
+from neural_ras.ground_truth import compute_problem_values, solve_value
 from neural_ras.problem import load_problem
 
 CART = Cart1D(control_bound=1.0)
@@ -44,7 +37,7 @@ def _away(z: Tensor, kinks: list[float], margin: float) -> Tensor:
 
 def test_cart_reach_tube_matches_the_closed_form_at_every_frame():
     rho = 0.5
-    vf = solve_reach_tube(CART, CART_GRID, Z - rho, 1.0, 0.1, EAGER)
+    vf = solve_reach_tube(CART, CART_GRID, Z - rho, horizon=1.0, frame_dt=0.1, settings=EAGER)
     assert vf.kind == "reach" and vf.horizon == pytest.approx(1.0)
     assert torch.allclose(vf.times, torch.linspace(-1.0, 0.0, 11, dtype=torch.float64))
     for k, t in enumerate(vf.times.tolist()):
@@ -59,7 +52,7 @@ def test_cart_reach_tube_matches_the_closed_form_at_every_frame():
 
 
 def test_cart_avoid_matches_the_closed_form():
-    vf = solve_avoid(CART, CART_GRID, Z - 1.0, 1.0, 0.25, EAGER)
+    vf = solve_avoid(CART, CART_GRID, Z - 1.0, horizon=1.0, frame_dt=0.25, settings=EAGER)
     exact = torch.where(Z <= 1, Z - 1, (Z - 1) * math.e)
     mask = _away(Z, [0.0, 1.0], 0.08)
     assert float((vf.values[0] - exact).abs()[mask].max()) < 5e-4
@@ -67,7 +60,7 @@ def test_cart_avoid_matches_the_closed_form():
 
 
 def _cart_rclvf_exact(z: Tensor, gamma: float, a: float) -> Tensor:
-    """DESIGN.md section 7 with ``h = z - a``: ``V = h`` for ``z <= z* = (1 + gamma a) / (1 + gamma)``,
+    """docs/architecture.md, "Closed forms" with ``h = z - a``: ``V = h`` for ``z <= z* = (1 + gamma a) / (1 + gamma)``,
     ``K (1 - z)^-gamma`` with ``K = (z* - a) (1 - z*)^gamma`` beyond (``a = 0``: the section's ``K``)."""
     z_star = (1 + gamma * a) / (1 + gamma)
     k = (z_star - a) * (1 - z_star) ** gamma
@@ -77,7 +70,7 @@ def _cart_rclvf_exact(z: Tensor, gamma: float, a: float) -> Tensor:
 @pytest.mark.parametrize("gamma", [0.5, 0.2])
 def test_cart_rclvf_matches_the_closed_form(gamma):
     settings = SolverSettings(compile=False, convergence_tol=1e-3, divergence_cap=20.0)
-    vf = solve_rclvf(CART, CART_GRID, Z, gamma, 0.05, settings, offset=0.0)
+    vf = solve_rclvf(CART, CART_GRID, Z, gamma=gamma, frame_dt=0.05, settings=settings, offset=0.0)
     meta = vf.meta
     assert meta["converged"] and meta["a"] == 0.0 and meta["gamma"] == gamma and meta["divergence_cap"] == 20.0
     assert meta["a_raw"] is None and meta["offset_margin"] is None  # a given: used exactly
@@ -96,7 +89,7 @@ def test_cart_rclvf_with_the_computed_offset_matches_the_closed_form():
     ``a_raw ~ 0``; the R-CLVF of ``h = z - a`` with ``a = a_raw + 2 dx`` matches its closed form."""
     gamma = 0.5
     settings = SolverSettings(compile=False, convergence_tol=1e-3, divergence_cap=20.0)
-    vf = solve_rclvf(CART, CART_GRID, Z, gamma, 0.05, settings)
+    vf = solve_rclvf(CART, CART_GRID, Z, gamma=gamma, frame_dt=0.05, settings=settings)
     meta, dx = vf.meta, CART_GRID.spacings[0]
     assert meta["offset_pass"]["computed"] and meta["offset_pass"]["converged"] and meta["converged"]
     assert 0.0 <= meta["a_raw"] < dx  # exactly 0 in the continuum; O(dx) from dissipation
@@ -114,7 +107,7 @@ def test_rclvf_offset_of_a_stabilizable_poi_is_about_zero():
     settings = SolverSettings(
         compile=False, convergence_tol=1e-3, divergence_cap=10.0, dissipation="local", offset_margin=0.01
     )
-    vf = solve_rclvf(CART, grid, z, 0.5, 0.05, settings)
+    vf = solve_rclvf(CART, grid, z, gamma=0.5, frame_dt=0.05, settings=settings)
     assert vf.meta["offset_pass"]["computed"] and vf.meta["offset_pass"]["converged"]
     assert 0.0 <= vf.meta["a_raw"] < grid.spacings[0]
     assert vf.meta["offset_margin"] == 0.01 and vf.meta["a"] == pytest.approx(vf.meta["a_raw"] + 0.01)
@@ -128,7 +121,8 @@ def test_di3_rclvf_with_the_computed_offset_converges_on_a_region_around_the_poi
     states = problem.grid.states(dtype=torch.float64)
     dist = problem.poi_distance(states)
     settings = SolverSettings(accuracy="medium", compile=False, max_horizon=40.0)
-    vf = solve_rclvf(problem.dynamics, problem.grid, dist, problem.gamma, problem.frame_dt, settings)
+    vf = solve_rclvf(problem.dynamics, problem.grid, dist, gamma=problem.gamma, frame_dt=problem.frame_dt,
+        settings=settings)
     meta, dx = vf.meta, max(problem.grid.spacings)
     assert meta["offset_pass"]["converged"] and meta["converged"]
     assert 0.15 < meta["a_raw"] < 0.4 and meta["a"] == pytest.approx(meta["a_raw"] + 2 * dx)
@@ -141,18 +135,19 @@ def test_di3_rclvf_with_the_computed_offset_converges_on_a_region_around_the_poi
 
 
 def test_single_integrator_interval_reach_closed_form():
-    """DESIGN.md section 7: ``V = max(|x| - T, 0) - rho``. On the linear part ``|x| > T`` the information
+    """The closed form: ``V = max(|x| - T, 0) - rho``. On the linear part ``|x| > T`` the information
     comes from outside the kinks and the error is tiny; inside, the V-shaped minimum of ``r`` at 0 is eroded
     by the scheme (a known O(dx) effect at kinked minima, here ~0.1 dx)."""
     grid = Grid((-2.0,), (2.0,), (81,))
     x = grid.axis(0)
-    vf = solve_reach_tube(SingleIntegrator(1), grid, x.abs() - 0.5, 0.5, 0.5, EAGER)
+    vf = solve_reach_tube(SingleIntegrator(1), grid, x.abs() - 0.5, horizon=0.5, frame_dt=0.5, settings=EAGER)
     error = (vf.values[0] - ((x.abs() - 0.5).clamp(min=0) - 0.5)).abs()
     assert float(error[x.abs() >= 0.74].max()) < 5e-5
     assert float(error.max()) < 0.5 * grid.spacings[0]
     # WENO is not monotone: near the kinked minimum it undershoots min r = -0.5 by ~0.1 dx (first order: exact)
     assert float(vf.values.min()) > -0.5 - 0.15 * grid.spacings[0]
-    low = solve_reach_tube(SingleIntegrator(1), grid, x.abs() - 0.5, 0.5, 0.5, SolverSettings("low", compile=False))
+    low = solve_reach_tube(SingleIntegrator(1), grid, x.abs() - 0.5, horizon=0.5, frame_dt=0.5,
+        settings=SolverSettings("low", compile=False))
     assert float(low.values.min()) >= -0.5 - 1e-12
 
 
@@ -168,7 +163,8 @@ def test_single_integrator_reach_converges_at_the_scheme_order(accuracy, min_ord
         grid = Grid((-3.0,), (3.0,), (n,))
         x = grid.axis(0)
         vf = solve_reach_tube(
-            dyn, grid, torch.sqrt(1 + x**2) - 1, horizon, horizon, SolverSettings(accuracy, compile=False)
+            dyn, grid, torch.sqrt(1 + x**2) - 1, horizon=horizon, frame_dt=horizon,
+            settings=SolverSettings(accuracy, compile=False)
         )
         exact = torch.sqrt(1 + (x.abs() - horizon).clamp(min=0) ** 2) - 1
         mask = (x.abs() >= 0.8) & (x.abs() <= 1.8)
@@ -199,7 +195,8 @@ def test_periodic_transport_reach_wraps_around():
     grid = Grid((-math.pi,), (math.pi,), (256,), periodic_dims=(0,))
     theta = grid.axis(0)
     horizon = 2.0
-    vf = solve_reach_tube(Rotor(), grid, torch.sin(theta), horizon, horizon, SolverSettings(compile=False))
+    vf = solve_reach_tube(Rotor(), grid, torch.sin(theta), horizon=horizon, frame_dt=horizon,
+        settings=SolverSettings(compile=False))
     start, end = theta, theta + horizon
     contains_min = torch.remainder(1.5 * math.pi - start, 2 * math.pi) <= horizon
     exact = torch.where(contains_min, torch.full_like(theta, -1.0), torch.minimum(torch.sin(start), torch.sin(end)))
@@ -219,11 +216,11 @@ def test_periodic_transport_reach_wraps_around():
 def test_reach_avoid_equals_reach_when_the_obstacle_is_far_and_respects_the_obstacle():
     r = Z - 0.5
     far = -torch.ones_like(Z) * 5.0
-    reach = solve_reach_tube(CART, CART_GRID, r, 0.5, 0.1, EAGER)
-    ra = solve_reach_avoid(CART, CART_GRID, r, far, 0.5, 0.1, EAGER)
+    reach = solve_reach_tube(CART, CART_GRID, r, horizon=0.5, frame_dt=0.1, settings=EAGER)
+    ra = solve_reach_avoid(CART, CART_GRID, r, far, horizon=0.5, frame_dt=0.1, settings=EAGER)
     assert torch.allclose(reach.values, ra.values, atol=1e-12)
     c = 0.1 - (Z - 0.9).abs()  # an obstacle shell around |x| = 0.9
-    blocked = solve_reach_avoid(CART, CART_GRID, r, c, 0.5, 0.1, EAGER)
+    blocked = solve_reach_avoid(CART, CART_GRID, r, c, horizon=0.5, frame_dt=0.1, settings=EAGER)
     assert bool((blocked.values >= c - 1e-12).all()) and bool((blocked.values >= reach.values - 1e-5).all())
     assert blocked.kind == "reach_avoid"
 
@@ -232,12 +229,13 @@ def test_avoid_forever_reports_convergence():
     dyn = SingleIntegrator(1)
     grid = Grid((-2.0,), (2.0,), (81,))
     x = grid.axis(0)
-    vf = solve_avoid_forever(dyn, grid, 0.5 - x.abs(), 0.1, EAGER)
+    vf = solve_avoid_forever(dyn, grid, 0.5 - x.abs(), frame_dt=0.1, settings=EAGER)
     interval = vf.meta["check_interval"]
     assert interval == pytest.approx(max(MIN_CHECK_STEPS * 0.75 * 0.05, MIN_CHECK_TIME))  # more than frame_dt
     assert vf.meta["converged"] is True and vf.meta["converged_at"] == pytest.approx(interval)
     assert vf.horizon == math.inf and vf.values.shape == (1, 81)
-    diverging = solve_avoid_forever(CART, CART_GRID, Z - 1.0, 0.1, SolverSettings(compile=False, max_horizon=0.5))
+    diverging = solve_avoid_forever(CART, CART_GRID, Z - 1.0, frame_dt=0.1,
+        settings=SolverSettings(compile=False, max_horizon=0.5))
     assert diverging.meta["converged"] is False and diverging.meta["converged_at"] is None
 
 
@@ -261,7 +259,7 @@ def test_problem_values_come_in_order_with_their_metadata():
 
 
 def test_frames_land_on_a_horizon_that_is_not_a_multiple_of_frame_dt():
-    vf = solve_reach_tube(CART, CART_GRID, Z - 0.5, 0.25, 0.1, EAGER)
+    vf = solve_reach_tube(CART, CART_GRID, Z - 0.5, horizon=0.25, frame_dt=0.1, settings=EAGER)
     assert vf.times.tolist() == pytest.approx([-0.25, -0.2, -0.1, 0.0])
 
 
@@ -269,16 +267,17 @@ def test_frames_land_on_a_horizon_that_is_not_a_multiple_of_frame_dt():
 
 
 def test_compiled_stages_equal_eager_stages():
-    compiled = solve_reach_tube(CART, CART_GRID, Z - 0.5, 0.2, 0.1, SolverSettings(compile=True))
+    compiled = solve_reach_tube(CART, CART_GRID, Z - 0.5, horizon=0.2, frame_dt=0.1,
+        settings=SolverSettings(compile=True))
     if not compiled.meta["compiled"]:
         pytest.skip("torch.compile is unavailable here (the solver fell back to eager stages)")
-    eager = solve_reach_tube(CART, CART_GRID, Z - 0.5, 0.2, 0.1, EAGER)
+    eager = solve_reach_tube(CART, CART_GRID, Z - 0.5, horizon=0.2, frame_dt=0.1, settings=EAGER)
     assert torch.allclose(compiled.values, eager.values, atol=1e-13, rtol=0)
 
 
 def test_settings_presets_overrides_and_validation():
     assert (SolverSettings("low").resolved_scheme, SolverSettings("low").resolved_rk_order) == ("upwind1", 1)
-    s = SolverSettings.from_config({"accuracy": "high", "scheme": "weno5", "dtype": "float32", "compile": False})
+    s = SolverSettings(accuracy="high", scheme="weno5", dtype="float32", compile=False)
     assert (s.resolved_scheme, s.resolved_rk_order, s.torch_dtype) == ("weno5", 3, torch.float32)
     assert SolverSettings(dtype=torch.float32).dtype == "float32"
     bad = [
@@ -286,33 +285,32 @@ def test_settings_presets_overrides_and_validation():
         ({"scheme": "weno7"}, "unknown spatial scheme 'weno7'"),
         ({"rk_order": 4}, "rk_order must be one of"),
         ({"dissipation": "none"}, "unknown dissipation 'none'"),
-        ({"cfl": 1.5}, r"cfl must be in \(0, 1\]"),
-        ({"dtype": "float16"}, "dtype 'float16' not supported"),
-        ({"dtype": torch.float64}, "dtype must be given as a string"),
+        ({"cfl": 1.5}, r"cfl must be a number in \(0, 1\]"),
+        ({"cfl": True}, r"cfl must be a number in \(0, 1\]"),
+        ({"dtype": "float16"}, "unknown dtype 'float16'"),
         ({"compile": "maybe"}, "compile must be True, False or 'auto'"),
         ({"convergence_tol": 0.0}, "convergence_tol must be a finite number > 0"),
-        ({"max_horizon": "10"}, "max_horizon must be a number"),
+        ({"max_horizon": "10"}, "max_horizon must be a finite number > 0, got '10'"),
         ({"offset_margin": -0.1}, "offset_margin must be a finite number >= 0 or None"),
-        ({"offset_margin": "0.1"}, "offset_margin must be a number"),
+        ({"offset_margin": "0.1"}, "offset_margin must be a finite number >= 0 or None"),
         ({"device": "gpu0"}, "bad device 'gpu0'"),
-        ({"tolerance": 1e-3}, r"unknown keys \['tolerance'\]"),
     ]
     for cfg, message in bad:
         with pytest.raises(ValueError, match=message):
-            SolverSettings.from_config(cfg)
+            SolverSettings(**cfg)
 
 
 def test_bad_solver_inputs_are_rejected_before_work():
     with pytest.raises(ValueError, match="horizon must be a finite number > 0"):
-        solve_reach_tube(CART, CART_GRID, Z, 0.0, 0.1, EAGER)
+        solve_reach_tube(CART, CART_GRID, Z, horizon=0.0, frame_dt=0.1, settings=EAGER)
     with pytest.raises(ValueError, match="frame_dt must be a finite number > 0"):
-        solve_avoid(CART, CART_GRID, Z, 1.0, -0.1, EAGER)
+        solve_avoid(CART, CART_GRID, Z, horizon=1.0, frame_dt=-0.1, settings=EAGER)
     with pytest.raises(ValueError, match=r"target_values has shape \(5,\)"):
-        solve_reach_tube(CART, CART_GRID, torch.zeros(5), 1.0, 0.1, EAGER)
+        solve_reach_tube(CART, CART_GRID, torch.zeros(5), horizon=1.0, frame_dt=0.1, settings=EAGER)
     with pytest.raises(ValueError, match="gamma must be a finite number > 0"):
-        solve_rclvf(CART, CART_GRID, Z, 0.0, 0.1, EAGER)
+        solve_rclvf(CART, CART_GRID, Z, gamma=0.0, frame_dt=0.1, settings=EAGER)
     with pytest.raises(ValueError, match="non-finite"):
-        solve_avoid_forever(CART, CART_GRID, Z / 0.0, 0.1, EAGER)
+        solve_avoid_forever(CART, CART_GRID, Z / 0.0, frame_dt=0.1, settings=EAGER)
 
 
 def test_matches_hj_reachability_on_the_double_integrator():
@@ -335,7 +333,8 @@ def test_matches_hj_reachability_on_the_double_integrator():
     problem = load_problem("paper_di1", {"shape": [41, 41]})
     grid = problem.grid
     r = problem.targets[0].target_function(grid.states())
-    ours = solve_reach_tube(problem.dynamics, grid, r, 0.3, 0.1, SolverSettings(dissipation="local", compile=False))
+    ours = solve_reach_tube(problem.dynamics, grid, r, horizon=0.3, frame_dt=0.1,
+        settings=SolverSettings(dissipation="local", compile=False))
     box = hj.sets.Box
     hj_grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
         box(jnp.array(grid.lo), jnp.array(grid.hi)), grid.shape

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from neural_ras.grid.grid import Grid
+from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction, central_gradient
 from neural_ras.value import ValueFunction
 

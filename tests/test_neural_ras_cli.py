@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 import torch
 
-from neural_ras.certification import set_overlap
-from neural_ras.cli.ras import load_grid_values
-from neural_ras.neural_ras_run import load_neural_values, neural_margin, neural_problem, train_runs
+from neural_ras.certification import neural_margin, neural_problem, set_overlap
+from neural_ras.ground_truth import load_grid_values
+from neural_ras.neural.runs import RunInputError, load_neural_values
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, propagate
-from neural_ras.run_verification import RunInputError
+from neural_ras.workflows.train import train_runs
 
 QUICK_TRAIN = [
     "trainer.max_steps=40",
@@ -76,15 +76,15 @@ def test_neural_ras_cli_report_matches_independent_runs(runs: Path, tmp_path: Pa
     problem = load_problem("cart1d", {"shape": [101]})
     settings = PropagationSettings(stabilize_budget=5.0)
     grid_values = load_grid_values(problem, grid_dir)
-    grid_only = propagate(problem, grid_values, states, settings)
+    grid_only = propagate(problem, grid_values, states, settings=settings)
     neural = load_neural_values(problem, runs)
     margin = neural_margin(problem, neural, grid_values, settings)
     assert report["neural_margin"]["error_ratio"] == pytest.approx(margin.error_ratio)
     assert report["neural_margin"]["margin"] == pytest.approx(margin.margin)
     neural_settings = margin.apply(settings)
-    assert report["settings"]["sample_margin"] == pytest.approx(neural_settings.acs.sample_margin)
+    assert report["settings"]["acs"]["sample_margin"] == pytest.approx(neural_settings.acs.sample_margin)
     assert report["neural_stabilize_rate"] == 0.5  # conf/ras.yaml
-    neural_alone = propagate(neural_problem(problem, 0.5), neural, states, neural_settings)
+    neural_alone = propagate(neural_problem(problem, 0.5), neural, states, settings=neural_settings)
     assert cert["neural_accepted"] == int(neural_alone.accepted.sum())
     assert cert["grid_only_accepted"] == int(grid_only.accepted.sum())
     overlap = set_overlap(accepted, grid_only.accepted)

@@ -1,4 +1,4 @@
-"""HJI-VI residuals vanish on the 1D cart's closed forms (DESIGN.md section 7) and not on perturbed ones.
+"""HJI-VI residuals vanish on the 1D cart's closed forms (docs/architecture.md) and not on perturbed ones.
 
 Closed forms for ``x' = x + u``, ``|u| <= 1``, ``z = |x|``, in time-to-go ``tau = -t``:
 * reach ``{z <= rho}``: ``V = max(1 - (1 - z) e^tau, 0) - rho`` for ``z < 1``, ``z - rho`` otherwise;
@@ -148,7 +148,7 @@ def test_reach_residual_sign_convention():
 
 
 def test_value_spec_errors(cart):
-    with pytest.raises(ValueError, match="unknown value name 'reach_3'"):
+    with pytest.raises(ValueError, match="unknown value 'reach_3' for problem 'cart1d'"):
         value_spec(cart, "reach_3")
     with pytest.raises(ValueError, match="horizon must be > 0"):
         value_spec(cart, "rclvf", horizon=-1.0, rclvf_offset=0.0)

@@ -8,11 +8,12 @@ import pytest
 import torch
 from lightning.pytorch.callbacks import Callback
 
-from neural_ras.grid.solver import SolverSettings, solve_value
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.ground_truth import solve_value
+from neural_ras.metrics import GridReference, compare_on_reference, reference_from_value_function
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.problem import load_problem
-from neural_ras.verification import GridReference, compare_on_reference, reference_from_value_function
 
 CART_CFG = {
     "name": "cart_short",
@@ -39,7 +40,7 @@ class _Losses(Callback):
 
 def _reference(name: str) -> GridReference:
     problem = load_problem("cart1d", {"shape": [201]})
-    gvf = solve_value(problem, name, SolverSettings.from_config({"accuracy": "high"}))
+    gvf = solve_value(problem, name, SolverSettings(accuracy="high"))
     return reference_from_value_function(gvf, problem.grid, [-1.0, -0.5], name=name)
 
 

@@ -11,9 +11,10 @@ import torch
 import yaml
 from train_configs import compose_train
 
-from neural_ras.cli.train import train
-from neural_ras.neural import NeuralValueFunction, load_value_function
+from neural_ras.neural import NeuralValueFunction
+from neural_ras.neural.runs import load_value_function
 from neural_ras.value import ValueFunction
+from neural_ras.workflows.train import train
 
 TINY = [
     "model.width=16",

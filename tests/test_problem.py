@@ -8,8 +8,9 @@ import pytest
 import torch
 import yaml
 
-from neural_ras.grid.grid import Grid
-from neural_ras.problem import Problem, config_dir, load_problem
+from neural_ras.configs import config_dir
+from neural_ras.domain import Grid
+from neural_ras.problem import Problem, load_problem
 
 SHIPPED = ["cart1d", "paper_di1", "paper_di2", "paper_di3", "paper_dubins", "paper_dubins_pi"]
 

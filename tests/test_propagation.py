@@ -2,16 +2,18 @@
 problem 1 against the classic reach-avoid set, the paper's named trajectories, bad inputs."""
 
 import dataclasses
+import json
 import math
 
 import pytest
 import torch
 from analytic_values import CartAvoid, CartRCLVF, CartReach
 
-from neural_ras.acs import intersect, sample, stabilize_halfspace, tightened, value_halfspace
+from neural_ras.acs import ACSSettings, intersect, sample, stabilize_halfspace, tightened, value_halfspace
+from neural_ras.domain import Grid
 from neural_ras.dynamics import Cart1D
-from neural_ras.grid.grid import Grid
-from neural_ras.grid.solver import SolverSettings, compute_problem_values
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.ground_truth import compute_problem_values
 from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation import PropagationSettings, Reason, hash_uniform, propagate, state_keys
 from neural_ras.sets import Ball, Complement
@@ -61,7 +63,7 @@ def reference_one_state(problem, values, x0, settings, im_level):
         s = step * delta
         stab = None
         if s >= t_r[-1] - 1e-9:
-            stab = stabilize_halfspace("rclvf", dyn, values["rclvf"], x, problem.hat_gamma, acs)
+            stab = stabilize_halfspace("rclvf", dyn, values["rclvf"], x, hat_gamma=problem.hat_gamma, settings=acs)
             windows_over = s >= t_a[-1] - 1e-9
             if windows_over and float(stab.values[0]) < im_level:
                 return Reason.ACCEPTED, s, torch.stack(path)
@@ -70,13 +72,13 @@ def reference_one_state(problem, values, x0, settings, im_level):
         hs = []
         i = next((i for i in range(1, len(t_r)) if s < t_r[i] - 1e-9), None)
         if i is not None:
-            hs.append(value_halfspace("r", dyn, values[f"reach_{i}"], x, s - t_r[i], delta, acs))
+            hs.append(value_halfspace("r", dyn, values[f"reach_{i}"], x, t=s - t_r[i], delta=delta, settings=acs))
         else:
             hs.append(stab)
         j = next((j for j in range(1, len(t_a)) if s < t_a[j] - 1e-9), None)
         if j is not None:
-            hs.append(value_halfspace("a", dyn, values[f"avoid_{j}"], x, s - t_a[j], delta, acs))
-        hs.append(value_halfspace("f", dyn, values["avoid_forever"], x, 0.0, delta, acs))
+            hs.append(value_halfspace("a", dyn, values[f"avoid_{j}"], x, t=s - t_a[j], delta=delta, settings=acs))
+        hs.append(value_halfspace("f", dyn, values["avoid_forever"], x, t=0.0, delta=delta, settings=acs))
         full = intersect(hs, lo, hi, acs)
         if bool(full.empty[0]):
             return Reason.EMPTY_ACS, s, torch.stack(path)
@@ -118,7 +120,7 @@ def test_batched_equals_per_state_reference(sampling):
         [[-1.2], [-0.95], [-0.8], [-0.6], [-0.3], [0.0], [0.2], [0.45], [0.7], [0.81], [0.9]], dtype=DT
     )
     track = {f"s{k}": states[k] for k in range(states.shape[0])}
-    result = propagate(problem, values, states, settings, track=track)
+    result = propagate(problem, values, states, settings=settings, track=track)
     assert result.iterations >= 100
     reasons = set()
     for k in range(states.shape[0]):
@@ -135,15 +137,15 @@ def test_batched_equals_per_state_reference(sampling):
 def test_cart_accepts_reach_set_and_rejects_the_rest():
     problem = cart_problem()
     states = torch.linspace(-1.5, 1.5, 151, dtype=DT).unsqueeze(-1)
-    result = propagate(problem, cart_values(), states, PropagationSettings())
+    result = propagate(problem, cart_values(), states, settings=PropagationSettings())
     z = states[:, 0].abs()
     reach_set = z <= 1 - 0.5 / math.e
     assert not bool((result.accepted & ~reach_set).any()), "accepted outside the 1 s reach set"
     assert float(result.accepted[reach_set].double().mean()) > 0.85
     assert result.reason_counts()["ACCEPTED"] == int(result.accepted.sum())
-    again = propagate(problem, cart_values(), states, PropagationSettings(), im_level=result.im_level)
+    again = propagate(problem, cart_values(), states, settings=PropagationSettings(), im_level=result.im_level)
     assert torch.equal(again.reasons, result.reasons) and torch.equal(again.removal_times, result.removal_times)
-    lower = propagate(problem, cart_values(), states, PropagationSettings(), im_level=0.5 * result.im_level)
+    lower = propagate(problem, cart_values(), states, settings=PropagationSettings(), im_level=0.5 * result.im_level)
     assert lower.im_level == 0.5 * result.im_level  # a given level is used, not recomputed
 
 
@@ -157,7 +159,7 @@ def di1_values():
 def test_problem1_ras_inside_classic_reach_avoid_and_nearly_all_of_it(di1_values):
     problem, values = di1_values
     states = problem.candidate_grid().states().reshape(-1, 2)
-    result = propagate(problem, values, states, PropagationSettings())
+    result = propagate(problem, values, states, settings=PropagationSettings())
     v_ra = values["reach_avoid"].value(states, -1.0)
     accepted = result.accepted
     cell = max(problem.grid.spacings)
@@ -170,10 +172,10 @@ def test_problem1_ras_inside_classic_reach_avoid_and_nearly_all_of_it(di1_values
 def test_accepted_trajectories_satisfy_the_real_constraints(di1_values):
     problem, values = di1_values
     states = problem.candidate_grid().states().reshape(-1, 2)
-    first = propagate(problem, values, states, PropagationSettings())
+    first = propagate(problem, values, states, settings=PropagationSettings())
     chosen = states[first.accepted][::7]
     track = {f"s{k}": chosen[k] for k in range(chosen.shape[0])}
-    again = propagate(problem, values, chosen, PropagationSettings(), track=track)
+    again = propagate(problem, values, chosen, settings=PropagationSettings(), track=track)
     assert bool(again.accepted.all()), "propagation of a state does not depend on its batch"
     steps_to_deadline = round(problem.reach_times[1] / again.delta)
     for name, tr in again.trajectories.items():
@@ -187,7 +189,7 @@ def test_accepted_trajectories_satisfy_the_real_constraints(di1_values):
 def test_problem1_named_trajectory(di1_values):
     problem, values = di1_values
     states = torch.tensor([[1.9, 1.9]], dtype=DT)
-    result = propagate(problem, values, states, PropagationSettings(), track={"paper": (-1.0, 1.0)})
+    result = propagate(problem, values, states, settings=PropagationSettings(), track={"paper": (-1.0, 1.0)})
     assert result.trajectories["paper"].reason == Reason.ACCEPTED
     assert Reason(int(result.reasons[0])) == Reason.EMPTY_ACS
 
@@ -200,7 +202,7 @@ def test_problem2_named_trajectory_with_value_optimal_sampling():
     values = compute_problem_values(problem, SolverSettings(accuracy="high"))
     track = {ns.name: ns.state for ns in problem.named_states}
     settings = PropagationSettings(sampling="value_optimal")
-    result = propagate(problem, values, torch.zeros(1, 2, dtype=DT), settings, track=track)
+    result = propagate(problem, values, torch.zeros(1, 2, dtype=DT), settings=settings, track=track)
     for ns in problem.named_states:
         outcome = "success" if result.trajectories[ns.name].reason == Reason.ACCEPTED else "failure"
         assert outcome == ns.expected, f"{ns.name}: {result.trajectories[ns.name].reason.name}"
@@ -213,7 +215,7 @@ def test_bad_inputs_raise_clear_errors():
     with pytest.raises(ValueError, match="outside the grid"):
         propagate(problem, values, torch.tensor([[2.5]], dtype=DT))
     with pytest.raises(ValueError, match="not a multiple"):
-        propagate(problem, values, torch.zeros(1, 1, dtype=DT), PropagationSettings(delta=0.03))
+        propagate(problem, values, torch.zeros(1, 1, dtype=DT), settings=PropagationSettings(delta=0.03))
     with pytest.raises(ValueError, match="missing"):
         propagate(problem, {"reach_1": values["reach_1"]}, torch.zeros(1, 1, dtype=DT))
     with pytest.raises(ValueError, match="kind"):
@@ -222,8 +224,8 @@ def test_bad_inputs_raise_clear_errors():
         propagate(problem, {**values, "reach_1": CartReach(0.5, 0.5)}, torch.zeros(1, 1, dtype=DT))
     with pytest.raises(ValueError, match="unknown sampling"):
         PropagationSettings(sampling="random")
-    with pytest.raises(ValueError, match="unknown propagation settings"):
-        PropagationSettings.from_config({"band": 1.0})
+    with pytest.raises(ValueError, match="substeps must be an integer >= 1"):
+        PropagationSettings(substeps=2.5)
     with pytest.raises(ValueError, match="must start at 0"):
         Problem(**{**problem.__dict__, "reach_times": (0.5, 1.0)})
     with pytest.raises(ValueError, match="reach_times"):
@@ -239,6 +241,7 @@ def test_srcis_meeting_the_obstacle_leaves_no_im():
 
 
 def test_settings_round_trip():
-    settings = PropagationSettings.from_config({"sampling": "center", "band_lower": 2.0, "seed": 3})
-    assert settings.acs.band_lower == 2.0
-    assert PropagationSettings.from_config(settings.to_dict()) == settings
+    settings = PropagationSettings(sampling="center", seed=3, acs=ACSSettings(band_lower=2.0))
+    data = json.loads(json.dumps(settings.to_json()))
+    assert data["acs"]["band_lower"] == 2.0
+    assert PropagationSettings(**{**data, "acs": ACSSettings(**data["acs"])}) == settings

@@ -4,11 +4,12 @@ import torch
 from test_propagation import cart_problem, cart_values
 
 from neural_ras.acs import ACSSettings
+from neural_ras.certification import check_robustness
 from neural_ras.dynamics import DoubleIntegrator
-from neural_ras.grid.solver import SolverSettings, compute_problem_values
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.ground_truth import compute_problem_values
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, propagate
-from neural_ras.robustness import check_robustness
 
 DT = torch.float64
 
@@ -17,9 +18,9 @@ def test_no_disturbance_means_no_failure():
     problem, values = cart_problem(), cart_values()
     states = torch.linspace(-0.9, 0.9, 37, dtype=DT).unsqueeze(-1)
     settings = PropagationSettings(stabilize_budget=2.0)
-    accepted = states[propagate(problem, values, states, settings).accepted]
+    accepted = states[propagate(problem, values, states, settings=settings).accepted]
     assert accepted.shape[0] > 10
-    report = check_robustness(problem, values, accepted, settings, seeds=range(3))
+    report = check_robustness(problem, values, accepted, settings=settings, seeds=range(3))
     summary = report.to_json()
     assert summary["failed_in_any_run"] == 0
     assert len(summary["runs"]) == 6 and all(run["failed"] == 0 for run in summary["runs"])
@@ -32,10 +33,10 @@ def test_disturbed_double_integrator_reports_failures_with_reasons():
     values = compute_problem_values(problem, SolverSettings(accuracy="medium"))
     states = problem.candidate_grid().states().reshape(-1, 2)
     settings = PropagationSettings(acs=ACSSettings(), stabilize_budget=10.0)
-    first = propagate(problem, values, states, settings)
+    first = propagate(problem, values, states, settings=settings)
     accepted = states[first.accepted]
     assert accepted.shape[0] > 20
-    report = check_robustness(problem, values, accepted, settings, seeds=range(2))
+    report = check_robustness(problem, values, accepted, settings=settings, seeds=range(2))
     summary = report.to_json()
     assert summary["states"] == accepted.shape[0]
     assert [run["policy"] for run in summary["runs"]] == ["uniform", "uniform", "bang_bang", "bang_bang"]

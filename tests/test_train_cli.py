@@ -16,9 +16,10 @@ from lightning.pytorch.callbacks import Callback
 from omegaconf import OmegaConf, open_dict
 from train_configs import compose_train
 
-from neural_ras.cli.train import DivergenceGuard, TrainingDiverged, train
+from neural_ras.configs import config_dir
+from neural_ras.neural.callbacks import DivergenceGuard, TrainingDiverged
 from neural_ras.neural.module import ValueFunctionModule
-from neural_ras.problem import config_dir
+from neural_ras.workflows.train import train
 
 TINY = [
     "model.width=16",
@@ -184,12 +185,13 @@ def test_ddp_two_cpu_processes(tmp_path):
 
 def test_rclvf_reference_must_have_the_trained_offset(tmp_path):
     """An R-CLVF reference solved with another offset ``a`` is another function: a clear error, before training."""
-    from neural_ras.grid.solver import SolverSettings, solve_value
+    from neural_ras.grid.settings import SolverSettings
+    from neural_ras.ground_truth import solve_value
     from neural_ras.problem import load_problem
 
     problem = load_problem("cart1d", {"shape": [41]})
-    path = solve_value(dataclasses.replace(problem, rclvf_offset=0.0), "rclvf", SolverSettings.from_config(
-        {"accuracy": "low"})).save(tmp_path / "rclvf.npz")
+    path = solve_value(dataclasses.replace(problem, rclvf_offset=0.0), "rclvf",
+        SolverSettings(accuracy="low")).save(tmp_path / "rclvf.npz")
     base = [*TINY, f"output_dir={tmp_path / 'run'}", "logger={}", "problem=cart1d", "value=rclvf",
             "value_settings.horizon=2", "value_settings.divergence_cap=10", "trainer.max_steps=1",
             "validation.reference=file", f"validation.path={path}"]

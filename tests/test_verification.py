@@ -9,8 +9,8 @@ from typing import ClassVar
 import pytest
 import torch
 
-from neural_ras.grid.grid import Grid
-from neural_ras.verification import (
+from neural_ras.domain import Grid
+from neural_ras.metrics import (
     GridReference,
     compare_on_reference,
     compare_values,
@@ -73,7 +73,7 @@ def test_report_slices_summary_and_json():
     report = compare_on_reference(_Shifted(0.05), ref)
     summary = report.summary()
     assert summary["iou"] < 1.0 and summary["false_unsafe"] > 0 and summary["false_safe"] == 0
-    data = json.loads(report.to_json())
+    data = json.loads(json.dumps(report.to_json(), allow_nan=False))
     assert data["summary"]["iou"] == pytest.approx(summary["iou"]) and len(data["slices"]) == 3
     with pytest.raises(ValueError, match="must be"):
         GridReference("bad", grid, [0.0], torch.zeros(2, 41, 41))

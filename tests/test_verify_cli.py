@@ -15,12 +15,14 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from neural_ras.cli.train import train
 from neural_ras.cli.verify import main
-from neural_ras.grid.solver import SolverSettings, solve_value
+from neural_ras.configs import config_dir
+from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.neural import load_value_function
-from neural_ras.problem import config_dir, load_problem
+from neural_ras.ground_truth import solve_value
+from neural_ras.neural.runs import load_value_function
+from neural_ras.problem import load_problem
+from neural_ras.workflows.train import train
 
 
 def train_tiny(out: Path, value: str = "reach_1", steps: int = 30) -> Path:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
-from neural_ras.problem import config_dir
+from neural_ras.configs import config_dir
 
 
 def compose_train(overrides: list[str]) -> DictConfig:

@@ -17,7 +17,7 @@ best:
   save_on_train_epoch_end: false
   enable_version_counter: false
 divergence:
-  _target_: neural_ras.cli.train.DivergenceGuard
+  _target_: neural_ras.neural.callbacks.DivergenceGuard
   max_ratio: 1.0e4
   warmup_steps: 50
 lr_monitor:

@@ -19,8 +19,12 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from neural_ras.certification.checks import grid_checks
+from neural_ras.certification.settings import CertificationSettings
+from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.io import json_ready
 from neural_ras.problem import Problem
-from neural_ras.propagation import PropagationSettings, RASStepper, Reason, propagate
+from neural_ras.propagation import PropagationSettings, RASStepper, Reason, StepCheck, propagate
 from neural_ras.value import ValueFunction
 
 
@@ -41,29 +45,31 @@ class RobustnessReport:
     settings: PropagationSettings | None = None
 
     def to_json(self) -> dict[str, Any]:
+        """Per-run failures and reasons, the states failing any run, and the settings, JSON-ready."""
         failed = int(self.failed_any.sum()) if self.failed_any is not None else 0
         totals: dict[str, int] = {}
         for run in self.runs:
             for name, count in run["reasons"].items():
                 totals[name] = totals.get(name, 0) + count
-        return {
+        return json_ready({
             "states": int(self.states.shape[0]),
             "runs": self.runs,
             "failed_in_any_run": failed,
             "failure_reasons_total": totals,
-            "settings": self.settings.to_dict() if self.settings else None,
-        }
+            "settings": self.settings.to_json() if self.settings else None,
+        })
 
 
 def check_robustness(
     problem: Problem,
     values: Mapping[str, ValueFunction],
     states: Tensor,
+    *,
     settings: PropagationSettings | None = None,
     seeds: Sequence[int] = range(5),
     policies: Sequence[str] = ("uniform", "bang_bang"),
     im_level: float | None = None,
-    checks: Sequence[Any] = (),
+    checks: Sequence[StepCheck] = (),
 ) -> RobustnessReport:
     """Re-run Algorithm 1 on ``states`` (``(N, n)``, normally the accepted ones) per policy and seed.
 
@@ -72,7 +78,7 @@ def check_robustness(
     (e.g. the original run's ``RASResult.im_level``) spares every re-run computing ``I_M`` again;
     None computes it once here for all of them. ``checks`` go to every re-run as to
     :func:`neural_ras.propagation.propagate` (the certified procedure re-runs its grid checks, see
-    :func:`neural_ras.certification.certified_robustness`).
+    :func:`certified_robustness`).
     """
     settings = settings or PropagationSettings()
     states = torch.as_tensor(states)
@@ -86,10 +92,33 @@ def check_robustness(
     for policy in policies:
         for seed in seeds:
             run_settings = dataclasses.replace(settings, disturbance=policy, disturbance_seed=int(seed))
-            result = propagate(problem, values, states, run_settings, checks=checks, im_level=im_level)
+            result = propagate(problem, values, states, settings=run_settings, checks=checks, im_level=im_level)
             failed = ~result.accepted.cpu()
             failed_any |= failed
             counts = {k: v for k, v in result.reason_counts().items() if v and k != Reason.ACCEPTED.name}
             report.runs.append({"policy": policy, "seed": int(seed), "failed": int(failed.sum()), "reasons": counts})
     report.failed_any = failed_any
     return report
+
+
+def certified_robustness(
+    problem: Problem,
+    neural_values: Mapping[str, ValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
+    states: Tensor,
+    *,
+    settings: PropagationSettings | None = None,
+    certification: CertificationSettings | None = None,
+    seeds: Sequence[int] = range(5),
+    policies: Sequence[str] = ("uniform", "bang_bang"),
+) -> RobustnessReport:
+    """:func:`check_robustness` for the certified procedure: re-run the neural ACSs with the grid checks
+    and the finish rule on ``states`` ``(N, n)`` (normally the certified ones), per disturbance policy
+    and seed (``disturbance_seed``; every other setting, the control seed included, stays ``settings``').
+    A state fails when a re-run does not accept it."""
+    certification = certification or CertificationSettings()
+    checks = grid_checks(problem, grid_values, certification)
+    return check_robustness(
+        problem, neural_values, states, settings=settings, seeds=seeds, policies=policies,
+        im_level=certification.run_im_level, checks=checks,
+    )

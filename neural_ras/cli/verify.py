@@ -11,7 +11,7 @@ into ``output_dir`` (default ``RUN_DIR/verify``), each file through a temporary 
 ``verification.json`` (per-slice and worst-case metrics, the gates and their outcome),
 ``neural_values.npz`` (the network on the reference grid, in ``neural-ras-grid``'s npz layout:
 ``values (frames, *shape)`` at ascending value ``times``, ``axis_0..``, ``meta`` JSON, ...) and
-``figures/<value>.png``. See :mod:`neural_ras.run_verification`.
+``figures/<value>.png``. See :mod:`neural_ras.workflows.verify`.
 
 Exit codes: 0 every gate passed, 1 a gate failed (each failure printed), 2 bad input (a missing,
 truncated or mismatched config, checkpoint or grid file, or a bad option; the message names it).
@@ -24,10 +24,11 @@ import json
 import sys
 from collections.abc import Sequence
 
+import matplotlib
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from neural_ras.problem import config_dir
+from neural_ras.configs import config_dir
 
 EXIT_PASSED, EXIT_GATE_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -53,7 +54,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("run_dir", help="a neural-ras-train run folder (config.yaml + checkpoints/)")
     parser.add_argument("overrides", nargs="*", help="key=value overrides of conf/verify.yaml")
     args = parser.parse_args(argv)
-    from neural_ras.run_verification import RunInputError, verify_run, write_outputs
+    matplotlib.use("Agg")
+    from neural_ras.neural.runs import RunInputError
+    from neural_ras.workflows.verify import verify_run, write_outputs
 
     try:
         cfg = build_config(args.overrides)

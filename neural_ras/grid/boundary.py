@@ -14,7 +14,7 @@ import warnings
 import torch
 from torch import Tensor
 
-from neural_ras.grid.grid import Grid
+from neural_ras.domain import Grid
 
 
 def pad(values: Tensor, dim: int, width: int, periodic: bool) -> Tensor:

@@ -24,8 +24,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics
-from neural_ras.grid.grid import Grid
 
 Coefficient = Tensor | float | None
 """A node field reduced to None (identically 0), a float (constant) or a ``(*shape)`` tensor."""

@@ -24,11 +24,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from neural_ras.grid.grid import Grid, Stencil
+from neural_ras.domain import Grid, Stencil
 from neural_ras.io import atomic_path
-from neural_ras.value import VALUE_KINDS
+from neural_ras.value import STATIONARY_KINDS, VALUE_KINDS
 
-STATIONARY_KINDS = ("avoid_forever", "rclvf")
 NPZ_KEYS = ("values", "times", "meta", "lo", "hi", "shape", "periodic_dims")
 
 
@@ -132,7 +131,7 @@ class GridValueFunction:
         values: ``(F, *grid.shape)`` node values.
         times: ``(F,)`` strictly ascending value times ending at 0.
         kind: one of :data:`neural_ras.value.VALUE_KINDS`.
-        meta: solver metadata (JSON-serialisable; see :func:`neural_ras.grid.solver.solve_value`).
+        meta: solver metadata (JSON-serialisable; see :func:`neural_ras.grid.runs.run_meta`).
         dtype, device: storage (float64 by default).
     """
 

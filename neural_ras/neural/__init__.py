@@ -1,5 +1,8 @@
 """Neural value functions: SIRENs trained on HJI-VI residuals (time-to-go form), wrapped behind the
-:class:`neural_ras.value.ValueFunction` protocol."""
+:class:`neural_ras.value.ValueFunction` protocol.
+
+The training module (:mod:`~neural_ras.neural.module`), its callbacks and the run-folder loaders
+(:mod:`~neural_ras.neural.runs`) import Lightning and are imported from their modules."""
 
 from neural_ras.neural.residuals import (
     NEURAL_KINDS,
@@ -12,7 +15,7 @@ from neural_ras.neural.residuals import (
 )
 from neural_ras.neural.sampling import CollocationSampler
 from neural_ras.neural.siren import InputEncoding, SineLayer, Siren, ValueNetwork
-from neural_ras.neural.value_function import NeuralValueFunction, find_checkpoint, load_value_function
+from neural_ras.neural.value_function import NeuralValueFunction
 
 __all__ = [
     "NEURAL_KINDS",
@@ -24,9 +27,7 @@ __all__ = [
     "ValueNetwork",
     "ValueSpec",
     "avoid_residual",
-    "find_checkpoint",
     "hji_residual",
-    "load_value_function",
     "rclvf_residual",
     "reach_residual",
     "value_spec",

@@ -24,12 +24,12 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, IterableDataset
 
+from neural_ras.metrics import GridReference, compare_on_reference
 from neural_ras.neural.residuals import ValueSpec, hji_residual, value_spec
 from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
-from neural_ras.verification import GridReference, compare_on_reference
 
 MODEL_KEYS = ("width", "depth", "omega_0", "first_omega_0", "output_scale")
 VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary")

@@ -38,6 +38,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.problem import Problem
+from neural_ras.value import STATIONARY_KINDS
 
 NEURAL_KINDS: tuple[str, ...] = ("reach", "avoid", "avoid_forever", "rclvf")
 
@@ -92,12 +93,13 @@ class ValueSpec:
     @property
     def stationary(self) -> bool:
         """Whether the value is read once converged (``tau = T``) and has ``dV/dt = 0``."""
-        return self.kind in ("avoid_forever", "rclvf")
+        return self.kind in STATIONARY_KINDS
 
 
 def value_spec(
     problem: Problem,
     name: str,
+    *,
     horizon: float | None = None,
     rclvf_offset: float | None = None,
     divergence_cap: float | None = None,
@@ -110,30 +112,30 @@ def value_spec(
         rclvf_offset: ``a``; default the problem's ``rclvf_offset`` (required for rclvf when that is None).
         divergence_cap: R-CLVF cap, ``> max h`` over the problem's domain; None for none.
     """
-    names = problem.value_names()
-    if name not in names:
-        raise ValueError(f"unknown value name {name!r} for problem {problem.name!r}; expected one of {names}")
+    parsed = problem.check_value_name(name)
     if horizon is not None and not horizon > 0:
         raise ValueError(f"horizon must be > 0, got {horizon}")
-    kind = name if name in ("avoid_forever", "rclvf") else name.split("_")[0]
+    kind = parsed.kind
     if kind in ("reach", "avoid"):
-        i = int(name.split("_")[1])
-        window = problem.reach_horizon(i) if kind == "reach" else problem.avoid_horizon(i)
+        window = problem.reach_horizon(parsed.index) if kind == "reach" else problem.avoid_horizon(parsed.index)
         if horizon is not None and abs(horizon - window) > 1e-12:
-            raise ValueError(f"{name} has the problem's horizon {window}; got horizon={horizon} (leave it null)")
-        sets = problem.targets if kind == "reach" else problem.obstacles
-        s = sets[i - 1]
+            raise ValueError(
+                f"{name} has the problem's horizon {window}; got value_settings.horizon={horizon} (leave it null)"
+            )
+        s = (problem.targets if kind == "reach" else problem.obstacles)[parsed.index - 1]
         terminal = s.target_function if kind == "reach" else s.obstacle_function
         return ValueSpec(name, kind, window, terminal)
     if horizon is None:
-        raise ValueError(f"{name} is a converged (stationary) value: set a training horizon > 0 (value.horizon)")
+        raise ValueError(
+            f"{name} is a converged (stationary) value: set a training horizon > 0 (value_settings.horizon)"
+        )
     if kind == "avoid_forever":
         return ValueSpec(name, kind, float(horizon), problem.forever_obstacle.obstacle_function)
     offset = problem.rclvf_offset if rclvf_offset is None else float(rclvf_offset)
     if offset is None or offset < 0:
         raise ValueError(
             f"rclvf needs the offset a >= 0 of h = ||x - p|| - a: problem {problem.name!r} leaves it to be computed; "
-            f"set value.rclvf_offset (or take it from a grid reference), got {offset}"
+            f"set value_settings.rclvf_offset (or take it from a grid reference), got {offset}"
         )
 
     def h(states: Tensor) -> Tensor:

@@ -12,7 +12,6 @@ stays bounded; tensors come back on the caller's device and dtype, NumPy input g
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,8 +20,6 @@ from torch import Tensor
 
 from neural_ras.neural.residuals import ValueSpec
 from neural_ras.neural.siren import ValueNetwork
-
-CHECKPOINT_NAMES = ("best.ckpt", "last.ckpt")
 
 
 class NeuralValueFunction:
@@ -107,62 +104,3 @@ class NeuralValueFunction:
         parts = self._chunks(tensor, t, grads=True)
         out = tuple(torch.cat([p[k] for p in parts]).to(device=device, dtype=dtype) for k in range(3))
         return tuple(o.numpy() for o in out) if is_numpy else out
-
-
-def find_checkpoint(run_dir: str | Path, which: str = "best") -> Path:
-    """``run_dir/checkpoints/<which>.ckpt`` (``best`` falls back to ``last``), with a clear error."""
-    ckpt_dir = Path(run_dir) / "checkpoints"
-    names = [f"{which}.ckpt"] + ([] if which == "last" else ["last.ckpt"])
-    for name in names:
-        if (ckpt_dir / name).is_file():
-            return ckpt_dir / name
-    found = sorted(p.name for p in ckpt_dir.glob("*.ckpt")) if ckpt_dir.is_dir() else []
-    raise FileNotFoundError(f"no checkpoint {names} in {ckpt_dir}; found {found}")
-
-
-def load_value_function(
-    run_dir: str | Path, which: str = "best", device: torch.device | str = "cpu", chunk_size: int = 65536
-) -> NeuralValueFunction:
-    """Rebuild a trained value function from a run folder alone (``config.yaml`` + a checkpoint).
-
-    Raises:
-        FileNotFoundError: the folder, its ``config.yaml`` or its checkpoint is missing.
-        ValueError: the checkpoint is unreadable (truncated, not a checkpoint) or does not match the
-            config (other problem, value or network).
-    """
-    from omegaconf import OmegaConf
-
-    from neural_ras.neural.module import ValueFunctionModule
-
-    run_dir = Path(run_dir)
-    config_path = run_dir / "config.yaml"
-    if not config_path.is_file():
-        raise FileNotFoundError(f"{run_dir} has no config.yaml (is it a neural-ras-train run folder?)")
-    cfg = OmegaConf.to_container(OmegaConf.load(config_path), resolve=False)
-    ckpt_path = find_checkpoint(run_dir, which)
-    try:
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-    except Exception as err:
-        raise ValueError(f"checkpoint {ckpt_path} is unreadable (truncated or not a checkpoint): {err}") from err
-    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
-        raise ValueError(f"checkpoint {ckpt_path} lacks state_dict/hyper_parameters; not a neural-ras-train checkpoint")
-    hp = ckpt["hyper_parameters"]
-    expected = {
-        "value": cfg.get("value"),
-        "problem.name": (cfg.get("problem") or {}).get("name"),
-        "model": cfg.get("model"),
-    }
-    actual = {"value": hp.get("value"), "problem.name": (hp.get("problem") or {}).get("name"), "model": hp.get("model")}
-    bad = [k for k in expected if expected[k] is not None and expected[k] != actual[k]]
-    if bad:
-        raise ValueError(
-            f"checkpoint {ckpt_path} does not match {config_path}: "
-            + ", ".join(f"{k}: config {expected[k]!r} vs checkpoint {actual[k]!r}" for k in bad)
-        )
-    module = ValueFunctionModule(**hp)
-    try:
-        module.load_state_dict(ckpt["state_dict"])
-    except RuntimeError as err:
-        raise ValueError(f"checkpoint {ckpt_path} weights do not fit the configured network: {err}") from err
-    module.eval()
-    return NeuralValueFunction(module.net, module.spec, device=device, chunk_size=chunk_size)

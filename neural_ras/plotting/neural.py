@@ -7,7 +7,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from neural_ras.grid.grid import Grid
+from neural_ras.domain import Grid
 
 
 def plot_neural_vs_grid(

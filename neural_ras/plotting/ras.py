@@ -12,15 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import matplotlib
-
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from neural_ras.grid.grid import Grid
+from neural_ras.domain import Grid
 from neural_ras.plotting.values import OBSTACLE_COLOR, draw_set_outline, plane_states
 from neural_ras.problem import Problem
 from neural_ras.propagation import RASResult, Reason

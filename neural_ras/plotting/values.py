@@ -7,17 +7,13 @@ at a few values of the third dim.
 
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from neural_ras.grid.grid import Grid
-from neural_ras.io import atomic_path
+from neural_ras.domain import Grid
 from neural_ras.problem import Problem
 from neural_ras.sets import ImplicitSet
 
@@ -120,11 +116,3 @@ def value_figure(values: torch.Tensor, grid: Grid, problem: Problem, kind: str, 
     fig.suptitle(title)
     fig.tight_layout()
     return fig
-
-
-def save_figure(fig: Figure, path) -> None:
-    """Save (through a temporary file, so an existing figure is never left half-written) and close a figure."""
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-

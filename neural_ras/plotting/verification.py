@@ -10,9 +10,6 @@ from __future__ import annotations
 
 import math
 
-import matplotlib
-
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
@@ -20,9 +17,9 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from torch import Tensor
 
-from neural_ras.grid.grid import Grid
+from neural_ras.domain import Grid
+from neural_ras.metrics import GridReference
 from neural_ras.plotting.neural import plot_neural_vs_grid
-from neural_ras.verification import GridReference
 
 MAX_COLUMNS = 5
 

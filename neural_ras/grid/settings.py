@@ -1,0 +1,117 @@
+"""The grid solver's numerical settings, validated on construction, with hj_reachability's presets."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+
+from neural_ras.domain import Grid
+from neural_ras.dtypes import dtype_name, torch_dtype
+from neural_ras.grid.hamiltonian import DISSIPATIONS
+from neural_ras.grid.schemes import get_scheme
+from neural_ras.grid.time_integration import check_rk_order
+
+ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
+    "low": ("upwind1", 1),
+    "medium": ("eno2", 2),
+    "high": ("weno3", 3),
+    "very_high": ("weno5", 3),
+}
+AUTO_COMPILE_MIN_NODES = 20_000
+"""``compile="auto"`` compiles grids with at least this many nodes (smaller ones run faster eager)."""
+
+
+def _finite_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Numerical settings of the grid solver (validated on construction).
+
+    Attributes:
+        accuracy: preset for ``(scheme, rk_order)``: ``low`` (upwind1, 1), ``medium`` (eno2, 2),
+            ``high`` (weno3, 3), ``very_high`` (weno5, 3).
+        scheme, rk_order: override the preset's spatial scheme / TVD-RK order.
+        dissipation: Lax-Friedrichs ``"global"`` (max over the grid) or ``"local"`` (per node).
+        cfl: CFL number in ``(0, 1]``.
+        dtype: ``"float64"`` or ``"float32"`` (a torch dtype is accepted and stored by name).
+        device: torch device string (``"cpu"``, ``"cuda"``, ...).
+        compile: ``True``, ``False`` or ``"auto"`` (compile grids of ``>= AUTO_COMPILE_MIN_NODES`` nodes).
+        convergence_tol: sup-norm change per unit time below which converged kinds stop.
+        max_horizon: the longest time-to-go a converged kind may run.
+        divergence_cap: R-CLVF values reaching it are frozen there (outside ``D_gamma``).
+        offset_margin: the numerical allowance added to a computed R-CLVF offset, ``a = min V_0 +
+            offset_margin`` (see :func:`neural_ras.grid.rclvf.solve_rclvf`); None uses
+            ``OFFSET_MARGIN_CELLS`` times the grid resolution of ``l``. Not used when the offset is given.
+    """
+
+    accuracy: str = "very_high"
+    scheme: str | None = None
+    rk_order: int | None = None
+    dissipation: str = "global"
+    cfl: float = 0.75
+    dtype: str = "float64"
+    device: str = "cpu"
+    compile: bool | str = "auto"
+    convergence_tol: float = 1e-4
+    max_horizon: float = 100.0
+    divergence_cap: float = 100.0
+    offset_margin: float | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.dtype, torch.dtype):
+            object.__setattr__(self, "dtype", dtype_name(self.dtype))
+        if self.accuracy not in ACCURACY_PRESETS:
+            raise ValueError(f"unknown accuracy {self.accuracy!r}; expected one of {list(ACCURACY_PRESETS)}")
+        if self.scheme is not None:
+            get_scheme(self.scheme)
+        if self.rk_order is not None:
+            check_rk_order(self.rk_order)
+        if self.dissipation not in DISSIPATIONS:
+            raise ValueError(f"unknown dissipation {self.dissipation!r}; expected one of {list(DISSIPATIONS)}")
+        if not (_finite_number(self.cfl) and 0 < self.cfl <= 1):
+            raise ValueError(f"cfl must be a number in (0, 1], got {self.cfl!r}")
+        dtype_name(self.dtype)
+        if not isinstance(self.device, str):
+            object.__setattr__(self, "device", str(self.device))
+        try:
+            torch.device(self.device)
+        except RuntimeError as err:
+            raise ValueError(f"bad device {self.device!r}: {err}") from err
+        if self.compile not in (True, False, "auto"):
+            raise ValueError(f"compile must be True, False or 'auto', got {self.compile!r}")
+        for name in ("convergence_tol", "max_horizon", "divergence_cap"):
+            value = getattr(self, name)
+            if not (_finite_number(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        margin = self.offset_margin
+        if margin is not None and not (_finite_number(margin) and margin >= 0):
+            raise ValueError(f"offset_margin must be a finite number >= 0 or None, got {margin!r}")
+
+    @property
+    def resolved_scheme(self) -> str:
+        """The spatial scheme used (override or preset)."""
+        return self.scheme if self.scheme is not None else ACCURACY_PRESETS[self.accuracy][0]
+
+    @property
+    def resolved_rk_order(self) -> int:
+        """The TVD-RK order used (override or preset)."""
+        return self.rk_order if self.rk_order is not None else ACCURACY_PRESETS[self.accuracy][1]
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return torch_dtype(self.dtype)
+
+    def wants_compile(self, grid: Grid) -> bool:
+        """Whether this grid's stages should be compiled."""
+        if self.compile == "auto":
+            return grid.num_nodes >= AUTO_COMPILE_MIN_NODES
+        return bool(self.compile)
+
+    def to_json(self) -> dict[str, Any]:
+        """The settings as a JSON-ready dict (the constructor's arguments)."""
+        return asdict(self)

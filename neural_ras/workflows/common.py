@@ -1,0 +1,27 @@
+"""What several workflows share: settings objects built from their config nodes, grid overrides."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import hydra
+from hydra.errors import InstantiationException
+from omegaconf import DictConfig
+
+from neural_ras.configs import to_plain
+
+
+def instantiate_settings(node: DictConfig, key: str) -> Any:
+    """The settings object of a ``_target_`` config node (``SolverSettings``, ``PropagationSettings``,
+    ...), with a constructor's error re-raised as a ValueError that names the config key."""
+    try:
+        return hydra.utils.instantiate(node)
+    except InstantiationException as err:
+        cause = err.__cause__ if err.__cause__ is not None else err
+        raise ValueError(f"{key}: {cause}") from err
+
+
+def grid_overrides(cfg: Mapping[str, Any] | DictConfig | None) -> dict[str, Any]:
+    """The non-null entries of a ``grid:`` (or ``candidates:``) override block (``lo``, ``hi``, ``shape``)."""
+    return {k: list(v) for k, v in (to_plain(cfg) or {}).items() if v is not None}

@@ -1,0 +1,58 @@
+"""``neural-ras-grid``'s recipe: solve a problem's grid value functions and write them with a figure
+each and a summary (:func:`run_grid`).
+
+Writes ``<output_dir>/<name>.npz`` for each value asked (``values``: default every one of
+``reach_1 .. reach_q1``, ``avoid_1 .. avoid_q2``, ``avoid_forever``, ``rclvf``; ``reach_avoid=true``
+adds the classic reach-avoid value), a figure ``<name>.png`` of each zero level set over the
+targets and obstacles, and ``summary.json`` (one row per value).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from neural_ras.configs import to_plain
+from neural_ras.ground_truth import selected_names, solve_value
+from neural_ras.io import write_json_atomic
+from neural_ras.problem import Problem
+from neural_ras.workflows.common import grid_overrides, instantiate_settings
+
+log = logging.getLogger("neural_ras.grid")
+
+
+def run_grid(cfg: DictConfig) -> dict[str, Path]:
+    """Solve and save the values of ``cfg.problem`` named by ``cfg.values`` (null: all); returns
+    name -> npz path.
+
+    All inputs (problem, value names, grid overrides, solver settings, output folder) are validated
+    before the first solve starts.
+    """
+    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid))
+    settings = instantiate_settings(cfg.solver, "solver")
+    requested = to_plain(cfg.get("values"))
+    names = selected_names(problem, requested, bool(cfg.reach_avoid))
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log.info("problem %s on grid %s: solving %s", problem.name, list(problem.grid.shape), names)
+    paths: dict[str, Path] = {}
+    summary = []
+    for name in names:
+        vf = solve_value(problem, name, settings, progress=bool(cfg.progress))
+        path = out / f"{name}.npz"
+        vf.save(path)
+        paths[name] = path
+        row = {"name": name, "file": path.name, **{k: vf.meta.get(k) for k in ("kind", "seconds", "converged")}}
+        summary.append(row)
+        log.info("%s: %s", name, json.dumps(row))
+        if cfg.plot:
+            from neural_ras.plotting.figures import save_figure
+            from neural_ras.plotting.values import value_figure
+
+            frame = vf.frame(vf.times[0].item())
+            save_figure(value_figure(frame, vf.grid, problem, vf.kind, f"{problem.name}: {name}"), out / f"{name}.png")
+    write_json_atomic(out / "summary.json", {"problem": problem.name, "values": summary})
+    return paths

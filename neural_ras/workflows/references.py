@@ -1,0 +1,95 @@
+"""The grid reference a network is validated against (training) and verified against
+(``neural-ras-verify``): the grid value of the same name, solved or read from a file, sampled at
+value-time slices, with the compared level and mask (:func:`build_reference`).
+
+Levels: 0 for reach and avoid sets; for the R-CLVF (``level='auto'``) the grid's ``I_M`` level (the
+largest level clear of the forever obstacle; the median of the compared values without one). The
+R-CLVF's error metrics leave out the nodes at or near its divergence cap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+
+from neural_ras.configs import to_plain
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.ground_truth import solve_value
+from neural_ras.metrics import GridReference, reference_from_value_function, slice_times
+from neural_ras.neural.residuals import value_spec
+from neural_ras.problem import Problem
+from neural_ras.propagation import compute_im_level
+
+
+def value_settings_for(cfg: DictConfig, name: str) -> dict[str, Any]:
+    """``value_settings`` merged with ``per_value[name]``."""
+    settings = dict(to_plain(cfg.value_settings) or {})
+    override = to_plain(cfg.get("per_value") or {}).get(name) or {}
+    unknown = sorted(set(override) - set(settings))
+    if unknown:
+        raise ValueError(f"per_value.{name} has unknown keys {unknown}; expected some of {sorted(settings)}")
+    settings.update(override)
+    return settings
+
+
+def _reference_value_function(
+    cfg: DictConfig, problem_cfg: Mapping[str, Any], name: str, offset: float | None
+) -> GridValueFunction:
+    """The grid reference of value ``name``; for the R-CLVF with a given ``offset`` (``a``) it is solved
+    with that offset, and a reference file must have been solved with it."""
+    if cfg.validation.reference == "file":
+        ref_vf = GridValueFunction.load(cfg.validation.path)
+        ref_offset = ref_vf.meta.get("a")
+        if name == "rclvf" and offset is not None and ref_offset is not None and abs(ref_offset - offset) > 1e-9:
+            raise ValueError(
+                f"validation.path {cfg.validation.path} is an R-CLVF with offset a = {ref_offset}, but the network "
+                f"is trained with value_settings.rclvf_offset = {offset}; they must be the same function"
+            )
+        return ref_vf
+    overrides = {"shape": list(cfg.validation.grid_shape)} if cfg.validation.grid_shape else None
+    if name == "rclvf" and offset is not None:
+        problem_cfg = {**problem_cfg, "rclvf_offset": offset}
+    problem = Problem.from_config(problem_cfg, overrides)
+    return solve_value(problem, name, SolverSettings(accuracy=str(cfg.validation.accuracy)))
+
+
+def build_reference(
+    cfg: DictConfig, name: str, settings: dict[str, Any]
+) -> tuple[GridReference | None, dict[str, Any]]:
+    """The validation reference of value ``name`` (None for ``validation.reference=none``) and the
+    settings completed from it (the R-CLVF offset ``a`` when the problem leaves it open)."""
+    if cfg.validation.reference == "none":
+        return None, settings
+    problem_cfg = to_plain(cfg.problem)
+    ref_vf = _reference_value_function(cfg, problem_cfg, name, settings.get("rclvf_offset"))
+    grid = ref_vf.grid
+    problem = Problem.from_config(problem_cfg)
+    settings = dict(settings)
+    if name == "rclvf" and settings.get("rclvf_offset") is None and problem.rclvf_offset is None:
+        settings["rclvf_offset"] = float(ref_vf.meta["a"])
+    spec = value_spec(
+        problem, name, horizon=settings.get("horizon"), rclvf_offset=settings.get("rclvf_offset"),
+        divergence_cap=settings.get("divergence_cap"),
+    )
+    times = slice_times(math.inf if spec.stationary else spec.horizon, int(cfg.validation.slices))
+    frames = reference_from_value_function(ref_vf, grid, times, name=name)
+    level = cfg.validation.level
+    mask = None
+    if spec.kind == "rclvf":
+        caps = [c for c in (ref_vf.meta.get("divergence_cap"), spec.cap) if c is not None]
+        inside = frames.values[0] < 0.95 * min(caps) if caps else torch.isfinite(frames.values[0])
+        mask = inside
+        if level == "auto":
+            if problem.forever_obstacle is not None:
+                level = compute_im_level(dataclasses.replace(problem, grid=grid), ref_vf)
+            else:
+                level = float(frames.values[0][inside].median())
+    level = 0.0 if level == "auto" else float(level)
+    reference = GridReference(name, grid, times, frames.values, level, float(cfg.validation.band), mask)
+    return reference, settings

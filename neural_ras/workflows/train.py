@@ -1,0 +1,232 @@
+"""``neural-ras-train``'s recipe: train SIREN value functions on their HJI-VI residuals (:func:`train`).
+
+A run folder holds the resolved ``config.yaml``, ``checkpoints/{last,best}.ckpt``, CSV and
+TensorBoard logs, ``metrics.json`` (final metrics against the grid reference) and ``figures/``;
+:func:`neural_ras.neural.runs.load_value_function` rebuilds the value function from the folder
+alone. :func:`train_runs` trains several values of a problem into a runs folder (one run per value
+name), the layout ``neural-ras-ras values=neural`` reads.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import hydra
+import lightning as L
+import torch
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from neural_ras.configs import config_dir, to_plain
+from neural_ras.io import atomic_path, write_json_atomic
+from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
+from neural_ras.neural.module import ValueFunctionModule
+from neural_ras.problem import Problem
+from neural_ras.workflows.references import build_reference, value_settings_for
+
+log = logging.getLogger("neural_ras.train")
+REFERENCE_SOURCES = ("none", "solve", "file")
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """One trained value: its run folder, wall and CPU time of ``fit``, final metrics (None without a reference)."""
+
+    name: str
+    run_dir: Path
+    wall_time_s: float
+    cpu_time_s: float
+    steps: int
+    final_loss: float
+    metrics: dict[str, float] | None
+
+
+def check_config(cfg: DictConfig) -> list[str]:
+    """Validate the top-level choices before any long work; return the value names to train."""
+    problem = Problem.from_config(cfg.problem)
+    names = problem.value_names()
+    if cfg.value == "all":
+        if cfg.get("ckpt_path"):
+            raise ValueError("ckpt_path resumes one value: set value=<name>, not value=all")
+        selected = names
+    elif cfg.value in names:
+        selected = [str(cfg.value)]
+    else:
+        raise ValueError(f"unknown value {cfg.value!r} for problem {problem.name!r}; expected one of {names} or 'all'")
+    if cfg.validation.reference not in REFERENCE_SOURCES:
+        raise ValueError(
+            f"validation.reference must be one of {list(REFERENCE_SOURCES)}, got {cfg.validation.reference!r}"
+        )
+    if cfg.validation.reference == "file" and not cfg.validation.path:
+        raise ValueError("validation.reference=file needs validation.path (a GridValueFunction npz)")
+    if cfg.ckpt_path and not Path(cfg.ckpt_path).is_file():
+        raise FileNotFoundError(f"ckpt_path {cfg.ckpt_path} does not exist")
+    max_steps = int(cfg.trainer.max_steps)
+    if max_steps < 1:
+        raise ValueError(f"trainer.max_steps must be >= 1, got {max_steps}")
+    for name in selected:
+        settings = value_settings_for(cfg, name)
+        if settings.get("horizon") is not None and not settings["horizon"] > 0:
+            raise ValueError(f"value_settings.horizon for {name} must be > 0, got {settings['horizon']}")
+    return selected
+
+
+def _instantiate_group(group: DictConfig | None) -> list[Any]:
+    return [hydra.utils.instantiate(node) for node in (group or {}).values() if node is not None]
+
+
+def _is_rank_zero() -> bool:
+    return os.environ.get("LOCAL_RANK", "0") == "0" and os.environ.get("NODE_RANK", "0") == "0"
+
+
+def neural_figure(module: ValueFunctionModule, reference: GridReference | None) -> Any:
+    """Neural level sets over the grid's at the first reference slice (a matplotlib figure)."""
+    import matplotlib.pyplot as plt
+
+    from neural_ras.plotting.neural import plot_neural_vs_grid
+
+    grid = reference.grid if reference is not None else module.problem.grid
+    t = reference.times[0] if reference is not None else (0.0 if module.spec.stationary else -module.spec.horizon)
+    level = reference.level if reference is not None else 0.0
+    states = grid.states(torch.float64).reshape(-1, grid.ndim)
+    neural = torch.as_tensor(module.value_function().value(states, t)).reshape(grid.shape)
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    ref_values = None if reference is None else reference.values[0]
+    title = f"{module.problem.name} {module.spec.name} t={t:g}"
+    plot_neural_vs_grid(grid, neural, ref_values, level, ax=ax, title=title)
+    return fig
+
+
+def _prepared(cfg: DictConfig, name: str, run_dir: Path) -> tuple[DictConfig, GridReference | None]:
+    """The run's own config (value, output folder and value settings resolved; no ``per_value``) and
+    its validation reference."""
+    cfg = cfg.copy()
+    with open_dict(cfg):
+        cfg.value = name
+        cfg.output_dir = str(run_dir)
+    reference, settings = build_reference(cfg, name, value_settings_for(cfg, name))
+    with open_dict(cfg):
+        cfg.value_settings = settings
+        cfg.per_value = {}
+        if reference is None and str(cfg.validation.monitor).startswith("val/"):
+            cfg.validation.monitor = None
+    return cfg, reference
+
+
+def _trainer(cfg: DictConfig, reference: GridReference | None) -> L.Trainer:
+    """The Lightning trainer of a run: its callbacks (no best checkpoint without a monitor) and loggers."""
+    callbacks_cfg = cfg.callbacks.copy()
+    if cfg.validation.monitor is None and "best" in callbacks_cfg:
+        with open_dict(callbacks_cfg):
+            del callbacks_cfg["best"]
+    extra: dict[str, Any] = {} if reference is not None else {"limit_val_batches": 0}
+    return hydra.utils.instantiate(
+        cfg.trainer, callbacks=_instantiate_group(callbacks_cfg), logger=_instantiate_group(cfg.logger), **extra
+    )
+
+
+def write_metrics(run_dir: Path, report: VerificationReport | None, extra: dict[str, Any]) -> None:
+    """``metrics.json``: the final report (when there is a reference) and run facts."""
+    write_json_atomic(run_dir / "metrics.json", {**extra, "verification": None if report is None else report.to_json()})
+
+
+def train_value(cfg: DictConfig, name: str, run_dir: Path) -> TrainResult:
+    """Train value ``name`` into ``run_dir`` (resolved config, checkpoints, logs, metrics, figure)."""
+    cfg, reference = _prepared(cfg, name, run_dir)
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    module = ValueFunctionModule(
+        problem=to_plain(cfg.problem),
+        value=name,
+        model=to_plain(cfg.model),
+        value_settings=to_plain(cfg.value_settings),
+        sampler=to_plain(cfg.sampler),
+        optim=to_plain(cfg.optim),
+        loss=to_plain(cfg.loss),
+        reference=reference,
+    )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if _is_rank_zero():
+        with atomic_path(run_dir / "config.yaml") as tmp:
+            tmp.write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    trainer = _trainer(cfg, reference)
+    start, cpu_start = time.perf_counter(), time.process_time()
+    trainer.fit(module, ckpt_path=cfg.ckpt_path)
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    trainer.save_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    final_loss = float(trainer.callback_metrics.get("train/loss", torch.tensor(math.nan)))
+    report = compare_on_reference(module.value_function(), reference) if reference is not None else None
+    if _is_rank_zero():
+        extra = {"value": name, "problem": module.problem.name, "wall_time_s": wall, "cpu_time_s": cpu,
+                 "steps": trainer.global_step, "final_loss": final_loss}
+        write_metrics(run_dir, report, extra)
+        if cfg.plot:
+            from neural_ras.plotting.figures import save_figure
+
+            save_figure(neural_figure(module, reference), run_dir / "figures" / f"{name}.png", bbox_inches="tight")
+    metrics = None if report is None else report.summary()
+    if metrics is not None:
+        log.info("%s: %s", name, ", ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
+    return TrainResult(name, run_dir, wall, cpu, trainer.global_step, final_loss, metrics)
+
+
+def run_dir_of(cfg: DictConfig) -> Path:
+    """The run folder: Hydra's run dir when Hydra runs (identical across DDP ranks), else ``output_dir``."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        return Path(HydraConfig.get().runtime.output_dir)
+    return Path(cfg.output_dir)
+
+
+def train(cfg: DictConfig) -> list[TrainResult]:
+    """Train ``cfg.value`` (or every value for ``value=all``, one subfolder each)."""
+    names = check_config(cfg)
+    if cfg.get("threads") is not None:
+        torch.set_num_threads(int(cfg.threads))
+    root = run_dir_of(cfg)
+    results = []
+    for name in names:
+        run_dir = root / name if cfg.value == "all" else root
+        results.append(train_value(cfg, name, run_dir))
+    return results
+
+
+def experiment_name(problem_name: str, value: str) -> str | None:
+    """``<problem>_<value>`` when ``conf/experiment`` ships a config of that name, else None."""
+    name = f"{problem_name}_{value}"
+    return name if (config_dir() / "experiment" / f"{name}.yaml").is_file() else None
+
+
+def train_runs(
+    problem_name: str,
+    runs_dir: str | Path,
+    names: Sequence[str],
+    overrides: Sequence[str] = (),
+    per_value: Mapping[str, Sequence[str]] | None = None,
+) -> dict[str, Path]:
+    """Train ``names`` of a problem into ``<runs_dir>/<name>`` (the layout
+    :func:`neural_ras.neural.runs.load_neural_values` reads).
+
+    Each value uses its shipped experiment config (``experiment=<problem>_<name>``) when there is
+    one, else ``problem=<problem> value=<name>``, then ``overrides`` and ``per_value[name]`` (Hydra
+    override strings, e.g. ``trainer.max_steps=200``). Returns name -> run folder.
+    """
+    from hydra import compose, initialize_config_dir
+
+    runs_dir = Path(runs_dir)
+    out: dict[str, Path] = {}
+    for name in names:
+        experiment = experiment_name(problem_name, name)
+        base = [f"experiment={experiment}"] if experiment else [f"problem={problem_name}", f"value={name}"]
+        args = [*base, f"output_dir={runs_dir / name}", *overrides, *((per_value or {}).get(name, ()))]
+        with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+            cfg = compose("train", overrides=args)
+        train(cfg)
+        out[name] = runs_dir / name
+    return out
