@@ -119,6 +119,21 @@ class Grid:
                 inside &= (x >= self.lo[d]) & (x <= self.hi[d])
         return inside
 
+    def edge_function(self, states: Tensor, cells: float) -> Tensor | None:
+        """How far ``states`` ``(..., n)`` lie past the box inset by ``cells`` node spacings on every
+        non-periodic dim, ``(...)``: ``> 0`` within ``cells`` cells of a face or outside the grid, ``<= 0``
+        further in (an obstacle function in the ``c >= 0`` inside convention). None when every dim is
+        periodic (no edge)."""
+        out = None
+        for d in range(self.ndim):
+            if self.is_periodic(d):
+                continue
+            inset = cells * self.spacings[d]
+            x = states[..., d]
+            past = torch.maximum(self.lo[d] + inset - x, x - (self.hi[d] - inset))
+            out = past if out is None else torch.maximum(out, past)
+        return out
+
     def wrap(self, states: Tensor) -> Tensor:
         """Map periodic coordinates into ``[lo, hi)``; other coordinates unchanged. ``(..., n)``."""
         if not self.periodic_dims:

@@ -22,7 +22,12 @@ from neural_ras.configs import config_dir, to_plain
 from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics, make_dynamics
 from neural_ras.sets import ImplicitSet, make_set
-from neural_ras.value import ValueName
+from neural_ras.validation import check_number
+from neural_ras.value import MODES, ValueName
+
+EDGE_CELLS = 2.0
+"""Width, in cells, of the strip along the grid's non-periodic faces that robust values avoid
+(:meth:`Problem.robust_obstacle_function`)."""
 
 
 def _time_series(values: Sequence[float], count: int, name: str, what: str) -> tuple[float, ...]:
@@ -69,6 +74,9 @@ class Problem:
         grid: the computational domain and resolution.
         rclvf_offset: the constant ``a`` of ``h``; None computes it (``min`` of the gamma = 0 value).
         frame_dt: spacing of stored value frames in seconds.
+        finish_horizon: robust mode: the seconds after the last deadline within which a state must
+            enter ``I_M`` (the window of the ``finish`` value).
+        finish_frame_dt: spacing of the ``finish`` value's frames; None: ``finish_horizon / 50``.
         candidates: grid of candidate initial states for Algorithm 1 (default: ``grid``).
         named_states: initial states whose trajectories are reported.
         system: registry name of the dynamics and its parameters (for reports and reloading).
@@ -88,6 +96,8 @@ class Problem:
     grid: Grid
     rclvf_offset: float | None = None
     frame_dt: float = 0.01
+    finish_horizon: float = 5.0
+    finish_frame_dt: float | None = None
     candidates: Grid | None = None
     named_states: tuple[NamedState, ...] = ()
     system: Mapping[str, Any] = field(default_factory=dict)
@@ -137,6 +147,8 @@ class Problem:
             raise ValueError(f"rclvf_offset must be >= 0 or null, got {self.rclvf_offset}")
         if not self.frame_dt > 0:
             raise ValueError(f"frame_dt must be > 0, got {self.frame_dt}")
+        check_number("finish_horizon", self.finish_horizon, minimum=0, strict_minimum=True)
+        check_number("finish_frame_dt", self.finish_frame_dt, minimum=0, strict_minimum=True, allow_none=True)
         for label, sets in (("target", self.targets), ("obstacle", self.obstacles)):
             for i, s in enumerate(sets, start=1):
                 self._check_set(s, f"{label} {i}")
@@ -176,6 +188,11 @@ class Problem:
         """Length of obstacle ``j``'s window (``j`` 1-based)."""
         return self.avoid_times[j] - self.avoid_times[j - 1]
 
+    @property
+    def finish_frame_step(self) -> float:
+        """Spacing of the ``finish`` value's frames (``finish_frame_dt``, else ``finish_horizon / 50``)."""
+        return self.finish_frame_dt if self.finish_frame_dt is not None else self.finish_horizon / 50
+
     def poi_distance(self, states: Tensor) -> Tensor:
         """``||x[norm_dims] - p[norm_dims]||``: ``(..., n)`` -> ``(...)``."""
         poi = torch.tensor(self.poi, dtype=states.dtype, device=states.device)
@@ -186,32 +203,66 @@ class Problem:
         """Grid of Algorithm 1's candidate initial states."""
         return self.candidates if self.candidates is not None else self.grid
 
-    def value_names(self) -> list[str]:
-        """Names of the value functions Algorithm 1 needs, in the order of the output files."""
-        names = [f"reach_{i}" for i in range(1, self.num_targets + 1)]
+    def value_names(self, mode: str = "paper") -> list[str]:
+        """Names of the value functions Algorithm 1 needs in ``mode`` (:data:`neural_ras.value.MODES`), in
+        the order of the output files: ``paper`` reach_i, avoid_j, avoid_forever, rclvf; ``robust``
+        chain_i, finish, avoid_j, rclvf (the chained values carry the forever obstacle)."""
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; expected one of {list(MODES)}")
+        targets = range(1, self.num_targets + 1)
+        names = [f"reach_{i}" for i in targets] if mode == "paper" else [*(f"chain_{i}" for i in targets), "finish"]
         names += [f"avoid_{j}" for j in range(1, self.num_obstacles + 1)]
-        if self.forever_obstacle is not None:
+        if self.forever_obstacle is not None and mode == "paper":
             names.append("avoid_forever")
         names.append("rclvf")
         return names
 
     def check_value_name(self, name: str | ValueName, allow_reach_avoid: bool = False) -> ValueName:
-        """Parse ``name`` and check it is one of :meth:`value_names` (or ``reach_avoid`` when allowed)."""
-        names = self.value_names() + (["reach_avoid"] if allow_reach_avoid else [])
+        """Parse ``name`` and check it is a value of this problem in some mode (:meth:`value_names`), or
+        ``reach_avoid`` when allowed."""
+        names = list(dict.fromkeys(n for mode in MODES for n in self.value_names(mode)))
+        names += ["reach_avoid"] if allow_reach_avoid else []
         parsed = ValueName.parse(name)
         if str(parsed) not in names:
             raise ValueError(f"unknown value {str(parsed)!r} for problem {self.name!r}; expected one of {names}")
         return parsed
 
+    def robust_obstacle_function(self, states: Tensor) -> Tensor | None:
+        """The obstacle of the chained and finish values, ``(...)`` at ``states`` ``(..., n)`` (``>= 0``
+        inside): the forever obstacle together with the strip of :data:`EDGE_CELLS` cells along every
+        non-periodic face of the grid. Leaving the grid fails a state (``LEFT_GRID``), and values near
+        the edge depend on the solver's ghost-cell extrapolation rather than on the dynamics, so a
+        robust value must keep its states clear of the edge. None without either."""
+        parts = [self.grid.edge_function(states, EDGE_CELLS)]
+        if self.forever_obstacle is not None:
+            parts.append(self.forever_obstacle.obstacle_function(states))
+        parts = [p for p in parts if p is not None]
+        if not parts:
+            return None
+        return parts[0] if len(parts) == 1 else torch.maximum(parts[0], parts[1])
+
+    def value_kind(self, name: str | ValueName) -> str:
+        """The kind (:data:`neural_ras.value.VALUE_KINDS`) of value ``name``: its family's, and for the chained
+        and finish values ``reach_avoid`` (against :meth:`robust_obstacle_function`), or ``reach`` when the
+        problem has no forever obstacle and a fully periodic grid."""
+        parsed = self.check_value_name(name, allow_reach_avoid=True)
+        if parsed.family in ("chain", "finish"):
+            robust_avoids = self.forever_obstacle is not None or len(self.grid.periodic_dims) < self.grid.ndim
+            return "reach_avoid" if robust_avoids else "reach"
+        return parsed.family
+
     def value_window(self, name: str | ValueName) -> tuple[float, float] | None:
         """The forward-time window ``[start, deadline]`` in which Algorithm 1 reads a windowed value:
-        ``[t_{r,i-1}, t_{r,i}]`` for ``reach_i``, ``[t_{a,j-1}, t_{a,j}]`` for ``avoid_j``; None for the
-        stationary values (``avoid_forever``, ``rclvf``) and ``reach_avoid``."""
+        ``[t_{r,i-1}, t_{r,i}]`` for ``reach_i`` and ``chain_i``, ``[t_{a,j-1}, t_{a,j}]`` for ``avoid_j``,
+        ``[t_{r,q1}, t_{r,q1} + finish_horizon]`` for ``finish``; None for the stationary values
+        (``avoid_forever``, ``rclvf``) and ``reach_avoid``."""
         parsed = self.check_value_name(name, allow_reach_avoid=True)
-        if parsed.kind == "reach":
+        if parsed.family in ("reach", "chain"):
             return self.reach_times[parsed.index - 1], self.reach_times[parsed.index]
-        if parsed.kind == "avoid":
+        if parsed.family == "avoid":
             return self.avoid_times[parsed.index - 1], self.avoid_times[parsed.index]
+        if parsed.family == "finish":
+            return self.reach_times[-1], self.reach_times[-1] + self.finish_horizon
         return None
 
     def value_time(self, name: str | ValueName, s: float) -> float:
@@ -237,6 +288,8 @@ class Problem:
             "norm_dims",
             "rclvf_offset",
             "frame_dt",
+            "finish_horizon",
+            "finish_frame_dt",
             "candidates",
             "named_states",
             "description",
@@ -278,6 +331,8 @@ class Problem:
             grid=grid,
             rclvf_offset=None if cfg.get("rclvf_offset") is None else float(cfg["rclvf_offset"]),
             frame_dt=float(cfg.get("frame_dt", 0.01)),
+            finish_horizon=float(cfg.get("finish_horizon", 5.0)),
+            finish_frame_dt=None if cfg.get("finish_frame_dt") is None else float(cfg["finish_frame_dt"]),
             candidates=candidates,
             named_states=named,
             system=system,

@@ -8,7 +8,10 @@ gradients at the same states use ``evaluate`` (one pass) rather than ``value`` f
 Value names (:class:`ValueName`, the one parser of them): ``reach_<i>`` is target ``i``'s reach tube,
 ``avoid_<j>`` windowed obstacle ``j``'s avoid value (both 1-based, as in the paper), ``avoid_forever``
 the forever obstacle's converged avoid value, ``rclvf`` the R-CLVF of the POI and ``reach_avoid`` the
-classic reach-avoid value (for comparison figures only).
+classic reach-avoid value (for comparison figures only). Robust mode (:mod:`neural_ras.propagation`)
+adds ``chain_<i>``, target ``i``'s *chained* value (reach target ``i`` at its deadline at a point from
+which the rest of the task can still be completed, avoiding the forever obstacle on the way), and
+``finish``, the value of entering ``I_M`` after the last deadline while avoiding the forever obstacle.
 
 Conventions:
     * value time ``t <= 0`` with terminal time 0 (the paper's); a value of horizon ``T`` is defined
@@ -22,12 +25,31 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
+import torch
 from torch import Tensor
 
+CAP_ROUNDING = 1e-9
+"""Relative distance below an R-CLVF's divergence cap within which a value counts as capped (values
+interpolated between capped nodes land a rounding error below the cap)."""
+
+
+def below_cap(values: Tensor, cap: float) -> Tensor:
+    """``(N,)`` bool: ``values`` finite and below ``cap`` by more than rounding (inside ``D_gamma``)."""
+    limit = cap - CAP_ROUNDING * abs(cap) if cap != float("inf") else cap
+    return torch.isfinite(values) & (values < limit)
+
+
 VALUE_KINDS: tuple[str, ...] = ("reach", "avoid", "avoid_forever", "reach_avoid", "rclvf")
+"""What a value function is (its VI): the ``kind`` of every value function."""
 STATIONARY_KINDS: tuple[str, ...] = ("avoid_forever", "rclvf")
-INDEXED_KINDS: tuple[str, ...] = ("reach", "avoid")
-"""Kinds with one value per target (``reach_<i>``) or windowed obstacle (``avoid_<j>``)."""
+FAMILIES: tuple[str, ...] = ("reach", "avoid", "chain", "avoid_forever", "rclvf", "reach_avoid", "finish")
+"""What a value is for in a problem: the first part of its name."""
+INDEXED_FAMILIES: tuple[str, ...] = ("reach", "avoid", "chain")
+"""Families with one value per target (``reach_<i>``, ``chain_<i>``) or windowed obstacle (``avoid_<j>``)."""
+_UNINDEXED = ("avoid_forever", "rclvf", "reach_avoid", "finish")
+MODES: tuple[str, ...] = ("robust", "paper")
+"""Which values Algorithm 1 reads: ``paper`` the paper's reach, avoid, avoid-forever values and R-CLVF;
+``robust`` the chained values, the finish value, the windowed avoid values and the R-CLVF."""
 
 
 @dataclass(frozen=True)
@@ -35,21 +57,22 @@ class ValueName:
     """A parsed value name.
 
     Attributes:
-        kind: one of :data:`VALUE_KINDS`.
-        index: the 1-based target (``reach``) or windowed-obstacle (``avoid``) index; None for the
-            other kinds.
+        family: one of :data:`FAMILIES`.
+        index: the 1-based target (``reach``, ``chain``) or windowed-obstacle (``avoid``) index; None
+            for the other families.
     """
 
-    kind: str
+    family: str
     index: int | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in VALUE_KINDS:
-            raise ValueError(f"unknown value kind {self.kind!r}; expected one of {list(VALUE_KINDS)}")
-        if (self.kind in INDEXED_KINDS) != (self.index is not None):
-            raise ValueError(f"a {self.kind} value {'needs' if self.kind in INDEXED_KINDS else 'takes no'} an index")
+        if self.family not in FAMILIES:
+            raise ValueError(f"unknown value family {self.family!r}; expected one of {list(FAMILIES)}")
+        indexed = self.family in INDEXED_FAMILIES
+        if indexed != (self.index is not None):
+            raise ValueError(f"a {self.family} value {'needs' if indexed else 'takes no'} an index")
         if self.index is not None and self.index < 1:
-            raise ValueError(f"value indices are 1-based, got {self.kind}_{self.index}")
+            raise ValueError(f"value indices are 1-based, got {self.family}_{self.index}")
 
     @classmethod
     def parse(cls, name: str | ValueName) -> ValueName:
@@ -57,28 +80,23 @@ class ValueName:
         if isinstance(name, ValueName):
             return name
         text = str(name)
-        if text in ("avoid_forever", "rclvf", "reach_avoid"):
+        if text in _UNINDEXED:
             return cls(text)
-        kind, _, index = text.rpartition("_")
-        if kind in INDEXED_KINDS and index.isdigit() and int(index) >= 1 and index == str(int(index)):
-            return cls(kind, int(index))
+        family, _, index = text.rpartition("_")
+        if family in INDEXED_FAMILIES and index.isdigit() and int(index) >= 1 and index == str(int(index)):
+            return cls(family, int(index))
         raise ValueError(
-            f"unknown value name {text!r}; expected reach_<i>, avoid_<j> (i, j = 1, 2, ...), avoid_forever, rclvf "
-            "or reach_avoid"
+            f"unknown value name {text!r}; expected reach_<i>, avoid_<j>, chain_<i> (i, j = 1, 2, ...), "
+            "avoid_forever, rclvf, finish or reach_avoid"
         )
 
     @property
     def stationary(self) -> bool:
         """Whether the value is converged (read at one frame, ``dV/dt = 0``)."""
-        return self.kind in STATIONARY_KINDS
+        return self.family in STATIONARY_KINDS
 
     def __str__(self) -> str:
-        return self.kind if self.index is None else f"{self.kind}_{self.index}"
-
-
-def value_kind(name: str | ValueName) -> str:
-    """The kind of value ``name`` (``"reach_2"`` -> ``"reach"``)."""
-    return ValueName.parse(name).kind
+        return self.family if self.index is None else f"{self.family}_{self.index}"
 
 
 @runtime_checkable

@@ -18,7 +18,7 @@ FLOORS: dict[str, int] = {
     # floor 2: value functions (grid solver, networks) and their metrics
     "grid": 2, "neural": 2, "metrics": 2,
     # floor 3: a problem's ground truth, admissible control sets, Algorithm 1 and the closed loop
-    "ground_truth": 3, "acs": 3, "propagation": 3, "controller": 3,
+    "ground_truth": 3, "chaining": 3, "acs": 3, "propagation": 3, "controller": 3, "controller_spec": 3,
     # floor 4: certification and figures
     "certification": 4, "plotting": 4,
     # floor 5: the tools' recipes; floor 6: the command line

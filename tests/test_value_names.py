@@ -5,24 +5,25 @@ from __future__ import annotations
 import pytest
 
 from neural_ras.problem import load_problem
-from neural_ras.value import ValueName, value_kind
+from neural_ras.value import ValueName
 
 
 @pytest.mark.parametrize(
-    ("text", "kind", "index"),
-    [("reach_1", "reach", 1), ("reach_12", "reach", 12), ("avoid_3", "avoid", 3),
-     ("avoid_forever", "avoid_forever", None), ("rclvf", "rclvf", None), ("reach_avoid", "reach_avoid", None)],
+    ("text", "family", "index"),
+    [("reach_1", "reach", 1), ("reach_12", "reach", 12), ("avoid_3", "avoid", 3), ("chain_2", "chain", 2),
+     ("avoid_forever", "avoid_forever", None), ("rclvf", "rclvf", None), ("reach_avoid", "reach_avoid", None),
+     ("finish", "finish", None)],
 )
-def test_names_parse_and_print_back(text, kind, index):
+def test_names_parse_and_print_back(text, family, index):
     name = ValueName.parse(text)
-    assert (name.kind, name.index) == (kind, index)
-    assert str(name) == text and value_kind(text) == kind
+    assert (name.family, name.index) == (family, index)
+    assert str(name) == text
     assert ValueName.parse(name) is name
-    assert name.stationary == (kind in ("avoid_forever", "rclvf"))
+    assert name.stationary == (family in ("avoid_forever", "rclvf"))
 
 
 @pytest.mark.parametrize(
-    "text", ["reach", "reach_0", "reach_01", "reach_x", "avoid_", "rclvf_1", "Reach_1", "obstacle_1"]
+    "text", ["reach", "reach_0", "reach_01", "reach_x", "avoid_", "rclvf_1", "Reach_1", "obstacle_1", "chain", "finish_1"]
 )
 def test_bad_names_are_refused_with_the_expected_forms(text):
     with pytest.raises(ValueError, match=rf"unknown value name '{text}'; expected reach_<i>"):
@@ -42,3 +43,20 @@ def test_a_problem_names_its_values_windows_and_value_times():
         problem.value_window("reach_3")
     with pytest.raises(ValueError, match="unknown value 'avoid_1' for problem 'paper_di2'"):
         problem.check_value_name("avoid_1")
+
+
+def test_robust_mode_names_the_chained_and_finish_values():
+    """Robust mode reads target i's chained value in target i's window and the finish value in the
+    ``finish_horizon`` seconds after the last deadline; with a forever obstacle both are reach-avoid values."""
+    problem = load_problem("paper_di2", {"shape": [21, 21]})
+    assert problem.value_names("robust") == ["chain_1", "chain_2", "finish", "rclvf"]
+    assert problem.value_window("chain_2") == problem.value_window("reach_2") == (1.0, 2.0)
+    assert problem.value_window("finish") == (2.0, 2.0 + problem.finish_horizon)
+    assert problem.value_time("finish", 3.0) == pytest.approx(1.0 - problem.finish_horizon)
+    assert problem.value_kind("chain_1") == problem.value_kind("finish") == "reach_avoid"
+    assert problem.value_kind("reach_1") == "reach" and problem.value_kind("rclvf") == "rclvf"
+    cart = load_problem("cart1d", {"shape": [21]})
+    assert cart.forever_obstacle is None
+    assert cart.value_kind("chain_1") == "reach_avoid", "the grid's edge strip is the obstacle"
+    with pytest.raises(ValueError, match="unknown mode 'fast'"):
+        problem.value_names("fast")

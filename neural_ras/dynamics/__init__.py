@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from neural_ras.dynamics.base import ControlAffineDynamics
+from neural_ras.dynamics.base import ControlAffineDynamics, with_control_reserve
 from neural_ras.dynamics.systems import Cart1D, DoubleIntegrator, Dubins3D, SingleIntegrator
 
 SYSTEMS: dict[str, type[ControlAffineDynamics]] = {
@@ -41,4 +41,5 @@ __all__ = [
     "SingleIntegrator",
     "make_dynamics",
     "register_system",
+    "with_control_reserve",
 ]

@@ -15,6 +15,7 @@ works for float32 and float64 on any device.
 from __future__ import annotations
 
 import abc
+import copy
 from collections.abc import Sequence
 
 import torch
@@ -193,3 +194,19 @@ class ControlAffineDynamics(abc.ABC):
             f"{type(self).__name__}(n={self.state_dim}, u in {list(zip(self.control_lo, self.control_hi))}, "
             f"d in {list(zip(self.disturbance_lo, self.disturbance_hi))}, periodic={list(self.periodic_dims)})"
         )
+
+
+def with_control_reserve(dynamics: ControlAffineDynamics, reserve: float) -> ControlAffineDynamics:
+    """A copy of ``dynamics`` whose control box is shrunk about its centre to ``1 - reserve`` of its width
+    (``0 <= reserve < 1``); everything else is shared. A value solved for the copy leaves the real
+    controller ``reserve`` of its authority to spare."""
+    if not 0 <= reserve < 1:
+        raise ValueError(f"control reserve must be in [0, 1), got {reserve!r}")
+    if reserve == 0:
+        return dynamics
+    reduced = copy.copy(dynamics)
+    centre = [0.5 * (a + b) for a, b in zip(dynamics.control_lo, dynamics.control_hi)]
+    half = [0.5 * (1 - reserve) * (b - a) for a, b in zip(dynamics.control_lo, dynamics.control_hi)]
+    reduced.control_lo = tuple(c - h for c, h in zip(centre, half))
+    reduced.control_hi = tuple(c + h for c, h in zip(centre, half))
+    return reduced
