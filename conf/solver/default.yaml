@@ -12,3 +12,5 @@ convergence_tol: 1.0e-4    # converged kinds stop when the sup-norm change per u
 max_horizon: 100.0         # ... or at this time-to-go
 divergence_cap: 100.0      # R-CLVF values reaching it are frozen there (outside D_gamma)
 offset_margin: null        # R-CLVF a = min V_0 + offset_margin (null: 2 grid cells of ||x - p||)
+chain_margin_cells: 1.0    # robust mode: chained targets ask the next value for W <= -(cells x its change per cell)
+control_reserve: 0.1        # robust mode: chained / finish values are solved with (1 - reserve) of the control box

@@ -47,6 +47,14 @@ class SolverSettings:
         offset_margin: the numerical allowance added to a computed R-CLVF offset, ``a = min V_0 +
             offset_margin`` (see :func:`neural_ras.grid.rclvf.solve_rclvf`); None uses
             ``OFFSET_MARGIN_CELLS`` times the grid resolution of ``l``. Not used when the offset is given.
+        chain_margin_cells: robust mode's chained targets (:mod:`neural_ras.chaining`) ask the next
+            value ``W`` for ``W(x) <= -m(x)`` with ``m(x) = chain_margin_cells * sum_d |dW/dx_d(x)| h_d``
+            (plus 1e-6): the value change across that many grid cells.
+        control_reserve: robust mode's chained and finish values are solved for a controller with
+            ``1 - control_reserve`` of its control box (shrunk about its centre,
+            :func:`neural_ras.dynamics.with_control_reserve`); the ACS then has the rest in reserve, so on
+            a value's zero level the best real control still lowers it at ``control_reserve * |a| u_max``
+            instead of exactly 0, slack that absorbs the held step's and the grid's errors.
     """
 
     accuracy: str = "very_high"
@@ -61,6 +69,8 @@ class SolverSettings:
     max_horizon: float = 100.0
     divergence_cap: float = 100.0
     offset_margin: float | None = None
+    chain_margin_cells: float = 1.0
+    control_reserve: float = 0.1
 
     def __post_init__(self) -> None:
         if isinstance(self.dtype, torch.dtype):
@@ -91,6 +101,10 @@ class SolverSettings:
         margin = self.offset_margin
         if margin is not None and not (_finite_number(margin) and margin >= 0):
             raise ValueError(f"offset_margin must be a finite number >= 0 or None, got {margin!r}")
+        if not (_finite_number(self.chain_margin_cells) and self.chain_margin_cells >= 0):
+            raise ValueError(f"chain_margin_cells must be a finite number >= 0, got {self.chain_margin_cells!r}")
+        if not (_finite_number(self.control_reserve) and 0 <= self.control_reserve < 1):
+            raise ValueError(f"control_reserve must be a number in [0, 1), got {self.control_reserve!r}")
 
     @property
     def resolved_scheme(self) -> str:

@@ -173,6 +173,16 @@ class GridValueFunction:
         return self._packed[..., 0]
 
     @property
+    def packed(self) -> Tensor:
+        """``(F, *shape, 1 + n)``: every frame's node values (channel 0) and gradients (channels ``1 + d``)."""
+        return self._packed
+
+    @property
+    def frame_times(self) -> list[float]:
+        """The frames' value times as floats, ascending to 0."""
+        return self._time_list
+
+    @property
     def grad_values(self) -> Tensor:
         """``(F, *shape, n)`` precomputed node gradients (a view)."""
         return self._packed[..., 1:]
@@ -195,7 +205,7 @@ class GridValueFunction:
 
     # ---- time lookup --------------------------------------------------------------------------
 
-    def _bracket(self, t: float) -> tuple[int, int, float]:
+    def bracket(self, t: float) -> tuple[int, int, float]:
         """Frames ``(k0, k1)`` around ``t`` (clamped to ``[times[0], 0]``) and the weight of ``k1``."""
         times = self._time_list
         if len(times) == 1:
@@ -206,9 +216,17 @@ class GridValueFunction:
         k0 = k1 - 1
         return k0, k1, (t - times[k0]) / (times[k1] - times[k0])
 
+    def packed_frame(self, t: float) -> Tensor:
+        """Node values and gradients ``(*shape, 1 + n)`` at value time ``t`` (channel 0 ``V``, channel
+        ``1 + d`` ``dV/dx_d``; linear between frames)."""
+        k0, k1, w = self.bracket(t)
+        if w == 0.0:
+            return self._packed[k0]
+        return (1 - w) * self._packed[k0] + w * self._packed[k1]
+
     def frame(self, t: float) -> Tensor:
         """Node values ``(*shape)`` at value time ``t`` (linear between frames)."""
-        k0, k1, w = self._bracket(t)
+        k0, k1, w = self.bracket(t)
         if w == 0.0:
             return self.values[k0]
         return (1 - w) * self.values[k0] + w * self.values[k1]
@@ -228,7 +246,7 @@ class GridValueFunction:
 
     def value(self, states: Tensor, t: float) -> Tensor:
         """``V(x, t)``: ``(N, n)`` -> ``(N,)``; NaN off the grid."""
-        k0, k1, w = self._bracket(t)
+        k0, k1, w = self.bracket(t)
         if w == 0.0:
             return self._interpolated(states, (k0,))[0][:, 0]
         p0, p1 = self._interpolated(states, (k0, k1))
@@ -244,7 +262,7 @@ class GridValueFunction:
         :meth:`value` and :meth:`gradients`, at the cost of one stencil (shared with the other values
         on this grid queried at the same states tensor) and one gather per frame (two frames for a
         time-dependent value, one for a stationary one)."""
-        k0, k1, w = self._bracket(t)
+        k0, k1, w = self.bracket(t)
         if k0 == k1:
             (p0,) = self._interpolated(states, (k0,))
             return p0[:, 0], p0[:, 1:], p0[:, 0] * 0.0  # dV/dt: 0, NaN off the grid

@@ -1,10 +1,11 @@
 """``neural-ras-grid``'s recipe: solve a problem's grid value functions and write them with a figure
 each and a summary (:func:`run_grid`).
 
-Writes ``<output_dir>/<name>.npz`` for each value asked (``values``: default every one of
-``reach_1 .. reach_q1``, ``avoid_1 .. avoid_q2``, ``avoid_forever``, ``rclvf``; ``reach_avoid=true``
-adds the classic reach-avoid value), a figure ``<name>.png`` of each zero level set over the
-targets and obstacles, and ``summary.json`` (one row per value).
+Writes ``<output_dir>/<name>.npz`` for each value asked (``values``; default the values of ``mode``:
+the paper's ``reach_1 .. reach_q1``, ``avoid_1 .. avoid_q2``, ``avoid_forever``, ``rclvf``, robust mode's
+``chain_1 .. chain_q1``, ``finish``, ``avoid_j``, ``rclvf``; a chained value brings the values it is
+chained to; ``reach_avoid=true`` adds the classic reach-avoid value), a figure ``<name>.png`` of each
+zero level set over the targets and obstacles, and ``summary.json`` (one row per value).
 """
 
 from __future__ import annotations
@@ -22,6 +23,18 @@ from neural_ras.problem import Problem
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
 
 log = logging.getLogger("neural_ras.grid")
+GRID_MODES = ("auto", "robust", "paper", "both")
+
+
+def mode_names(problem: Problem, mode: str) -> list[str]:
+    """The values of a mode (:data:`GRID_MODES`): ``auto`` those ``neural-ras-ras`` reads by default (robust
+    mode's for a problem with a disturbance input, the paper's otherwise), ``both`` every one."""
+    if mode not in GRID_MODES:
+        raise ValueError(f"mode={mode!r} is not a grid mode; expected one of {list(GRID_MODES)}")
+    if mode == "auto":
+        mode = "robust" if problem.dynamics.disturbance_dim > 0 else "paper"
+    modes = ("robust", "paper") if mode == "both" else (mode,)
+    return list(dict.fromkeys(name for m in modes for name in problem.value_names(m)))
 
 
 def run_grid(cfg: DictConfig) -> dict[str, Path]:
@@ -34,6 +47,8 @@ def run_grid(cfg: DictConfig) -> dict[str, Path]:
     problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid))
     settings = instantiate_settings(cfg.solver, "solver")
     requested = to_plain(cfg.get("values"))
+    if requested is None:
+        requested = mode_names(problem, str(cfg.get("mode", "auto")))
     names = selected_names(problem, requested, bool(cfg.reach_avoid))
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
