@@ -29,6 +29,7 @@ from neural_ras.acs.halfspaces import (
     tightened,
     value_halfspace,
 )
+from neural_ras.acs.held_step import HeldStepBound, StepVariation
 from neural_ras.acs.intersection import AdmissibleSet, contains, intersect
 from neural_ras.acs.sampling import SAMPLING_POLICIES, sample
 from neural_ras.acs.settings import BANDED_KINDS, HALFSPACE_FORMS, ACSSettings
@@ -41,6 +42,8 @@ __all__ = [
     "AdmissibleSet",
     "DynamicsTerms",
     "HalfSpace",
+    "HeldStepBound",
+    "StepVariation",
     "contains",
     "dynamics_terms",
     "intersect",

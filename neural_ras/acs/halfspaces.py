@@ -14,10 +14,11 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from neural_ras.acs.held_step import StepVariation
 from neural_ras.acs.settings import BANDED_KINDS, ACSSettings
 from neural_ras.dynamics import ControlAffineDynamics
 from neural_ras.dynamics.base import apply_transpose
-from neural_ras.value import ValueFunction
+from neural_ras.value import ValueFunction, below_cap
 
 
 @dataclass
@@ -140,8 +141,9 @@ def value_halfspace(
     delta: float,
     settings: ACSSettings,
     terms: DynamicsTerms | None = None,
+    held_step: StepVariation | None = None,
 ) -> HalfSpace:
-    """The banded reach / avoid / avoid-forever half-space of one value at value time ``t``.
+    """The banded reach / avoid / avoid-forever / reach-avoid half-space of one value at value time ``t``.
 
     Args:
         name: label for reports.
@@ -152,6 +154,10 @@ def value_halfspace(
         delta: the sample-and-hold step, sets the band (see :class:`ACSSettings`).
         settings: band and tolerances.
         terms: the dynamics at ``states`` if already evaluated (:func:`dynamics_terms`).
+        held_step: the held-step bounds at ``states`` (:class:`~neural_ras.acs.held_step.HeldStepBound`):
+            ``b`` is lowered by ``kappa``, so the level form's ``V(end) <= -level_margin`` holds under every
+            disturbance signal, and the half-space is inactive only below ``-band_lower * max(w, w_sup) -
+            kappa delta`` (a state entering it has the slack its margin needs).
     """
     if value_function.kind not in BANDED_KINDS:
         raise ValueError(f"value {name!r} has kind {value_function.kind!r}; a banded ACS needs one of {BANDED_KINDS}")
@@ -163,9 +169,14 @@ def value_halfspace(
     if settings.halfspace == "level":
         b = b - (values + settings.level_margin) / delta
     b = b + settings.closed_tol
+    lower = settings.band_lower * width
+    if held_step is not None:
+        kappa = held_step.kappa(grad_x)
+        b = b - kappa
+        lower = settings.band_lower * torch.maximum(width, held_step.w_sup) + kappa * delta
     finite = torch.isfinite(values) & torch.isfinite(b) & torch.isfinite(a).all(-1)
     empty = ~finite | (values > settings.band_upper * width)
-    active = finite & (values >= -settings.band_lower * width - settings.level_margin) & ~empty
+    active = finite & (values >= -lower - settings.level_margin) & ~empty
     return HalfSpace(name, a, b, active, empty, values, d_star, settings.sample_margin * width / delta)
 
 
@@ -193,5 +204,5 @@ def stabilize_halfspace(
     a, drift_term, d_star = _coefficients(terms or dynamics_terms(dynamics, states), grad_x)
     b = -hat_gamma * values - drift_term - settings.strict_margin
     finite = torch.isfinite(values) & torch.isfinite(b) & torch.isfinite(a).all(-1)
-    empty = ~finite | (values >= cap)
+    empty = ~finite | ~below_cap(values, cap)
     return HalfSpace(name, a, b, ~empty, empty, values, d_star, torch.zeros_like(b))

@@ -1,0 +1,238 @@
+"""Held-step margins: how much a grid value can rise, beyond its first-order prediction, over one
+sample-and-hold step under any disturbance signal.
+
+A half-space ``a(x) . u <= b(x)`` of a value ``V`` holds at the start ``x`` of a step: with the level
+form it says ``V + delta * phi(x, t, u) <= -level_margin``, ``phi = max_d (dV/dt + g . v)`` the worst
+first-order rate, ``g`` the (interpolated node) gradient at ``x`` and ``v = f + G_u u + G_d d``. The
+control is then held for ``delta`` seconds while the state moves and the disturbance does what it
+likes, so the paper's argument covers the step's start only. The grid value (multilinear
+interpolation of node values, linear in time between frames) rises over the step by at most
+
+    ``delta * phi + delta * kappa``, with
+    ``kappa = sum_i c_i alpha_i h_i / 2 + delta * (sum_i c_i alpha_i^2 / 2 + sum_{i<j} |m_ij| alpha_i alpha_j
+    + sum_i (|g_i| J_i + |D_i T| alpha_i + |dg_i/dt| alpha_i) / 2)``
+
+for every measurable disturbance signal, where over the points and frames the step can reach:
+``c_i`` is the largest positive (convex) second difference of ``V`` along dim ``i``, ``m_ij`` the
+largest mixed difference, ``alpha_i`` the speed bound, ``J_i`` bounds how fast ``v_i`` can change
+along the step, ``D_i T`` is the spatial difference of ``T = dV/dt`` and ``dg_i/dt`` the gradient's
+change between frames. The first term is the gap between the interpolant's cell slopes and the
+interpolated central differences the ACS uses, the others are second order. Only *convex*
+curvature raises ``V`` beyond a supergradient's prediction: reach and avoid values are semiconcave
+(their kinks are concave, of the ``min`` kind), so their margins stay small where the paper's
+first-order argument is nearly right and large only near convex kinks (a target's boundary, the
+``max`` of a chained target). A step that crosses a frame adds ``delta`` times the largest increase of
+``T`` between the two intervals.
+
+Lowering the level-form ``b`` by ``kappa`` therefore keeps ``V(end) <= -level_margin`` under every
+disturbance signal, and ``w_sup = delta * sup(sum_i |D_i V| alpha_i + |T|)`` bounds ``V``'s change in one
+step, so a state below ``-(w_sup + delta kappa)`` cannot rise above ``-delta kappa`` within it whatever
+the control.
+
+What this assumes: the value is the grid's interpolation as stored (sound for the grid values, not
+for the true value between nodes: their difference is the grid's own error); the state stays in the
+box of half-width ``alpha^max_d delta`` (``alpha`` bounds every control and disturbance); second
+differences bound the curvature of the interpolant along a path (they are its kinks between cells);
+the held step's RK4 integration error is negligible (RK4 is exact for the double integrator).
+
+The bounds are node fields, max-pooled over a window of ``ceil(alpha^max_d delta / h_d) + 1`` cells per
+dimension (the extra cell covers the interpolation stencil of any point of the box), computed per
+frame on demand.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import torch
+from torch import Tensor
+
+from neural_ras.dynamics import ControlAffineDynamics
+from neural_ras.grid.value_function import GridValueFunction
+
+FRAME_CACHE = 8
+"""Pooled frames kept per value (Algorithm 1 reads the frames in time order)."""
+
+
+def _window_max(field: Tensor, dim: int, width: int, periodic: bool) -> Tensor:
+    """Max of ``field`` over ``[-width, width]`` nodes along tensor dim ``dim`` (wrapped on a periodic
+    dim, the edge value repeated past a non-periodic edge)."""
+    if width == 0:
+        return field
+    size = field.shape[dim]
+    index = torch.arange(-width, size + width, device=field.device)
+    index = index % size if periodic else index.clamp(0, size - 1)
+    padded = field.index_select(dim, index)
+    out = padded.narrow(dim, 0, size)
+    for offset in range(1, 2 * width + 1):
+        out = torch.maximum(out, padded.narrow(dim, offset, size))
+    return out
+
+
+def _shift(values: Tensor, dim: int, step: int, periodic: bool) -> Tensor:
+    """``values`` moved by ``step`` (+1 or -1) nodes along ``dim`` (the edge value repeated at an edge)."""
+    if periodic:
+        return values.roll(-step, dim)
+    size = values.shape[dim]
+    index = (torch.arange(size, device=values.device) + step).clamp(0, size - 1)
+    return values.index_select(dim, index)
+
+
+@dataclass
+class StepVariation:
+    """:class:`HeldStepBound`'s bounds at ``N`` states: ``first`` ``(N,)`` the first-order part of
+    ``kappa``; ``second`` ``(N,)`` its second-order part without the velocity term; ``velocity`` ``(N, n)``
+    (``J_i / 2``, to be weighted by ``|g_i|``); ``w_sup`` ``(N,)``; ``delta`` the step."""
+
+    first: Tensor
+    second: Tensor
+    velocity: Tensor
+    w_sup: Tensor
+    delta: float
+
+    def kappa(self, grad: Tensor) -> Tensor:
+        """``kappa`` ``(N,)`` given the interpolated gradient ``g(x)`` ``(N, n)`` the half-space uses."""
+        return self.first + self.delta * (self.second + (grad.abs() * self.velocity).sum(-1))
+
+
+class HeldStepBound:
+    """The held-step bounds of one grid value (see the module docstring), at any states and value time.
+
+    Args:
+        value: the grid value function.
+        dynamics: the system (its node fields ``f``, ``G_u``, ``G_d`` and speed bound).
+        delta: the held step in seconds.
+    """
+
+    def __init__(self, value: GridValueFunction, dynamics: ControlAffineDynamics, delta: float) -> None:
+        if not delta > 0:
+            raise ValueError(f"delta must be > 0, got {delta}")
+        self.value = value
+        self.delta = float(delta)
+        grid = value.grid
+        nodes = grid.states(dtype=value.dtype, device=value.device)
+        speed = dynamics.max_speed(nodes)
+        alpha = speed.reshape(-1, grid.ndim).amax(0)
+        self.widths = tuple(
+            math.ceil(float(alpha[d]) * self.delta / grid.spacings[d] - 1e-9) + 1 for d in range(grid.ndim)
+        )
+        self._alpha = self._pool(speed.movedim(-1, 0))
+        self._velocity = 0.5 * self._velocity_rate(dynamics, nodes)
+        self._pooled = lru_cache(maxsize=FRAME_CACHE)(self._frame)
+        self._last: tuple[tuple[int, int, bool], Tensor] | None = None
+
+    def _pool(self, channels: Tensor) -> Tensor:
+        """Max-pool ``(c, *shape)`` node channels over the window."""
+        grid = self.value.grid
+        for d in range(grid.ndim):
+            channels = _window_max(channels, d + 1, self.widths[d], grid.is_periodic(d))
+        return channels
+
+    def _slopes(self, field: Tensor) -> Tensor:
+        """``(n, *shape)``: the largest ``|cell difference|`` of a node field along each dim, per node."""
+        grid = self.value.grid
+        out = []
+        for d in range(grid.ndim):
+            ahead = (_shift(field, d, 1, grid.is_periodic(d)) - field).abs() / grid.spacings[d]
+            behind = (field - _shift(field, d, -1, grid.is_periodic(d))).abs() / grid.spacings[d]
+            out.append(torch.maximum(ahead, behind))
+        return torch.stack(out)
+
+    def _velocity_rate(self, dynamics: ControlAffineDynamics, nodes: Tensor) -> Tensor:
+        """``(n, *shape)``: ``J_i``, how fast ``v_i`` can change along a held step: the slopes of ``f_i`` and of
+        each input column entry times that input's bound, weighted by the speed bound."""
+        like = nodes.reshape(-1, nodes.shape[-1])[:1]
+        parts = [dynamics.drift(nodes)]
+        u_mag = torch.maximum(*(b.abs() for b in dynamics.box("control", like)))
+        g_u = dynamics.control_matrix(nodes)
+        parts += [g_u[..., j] * u_mag[j] for j in range(g_u.shape[-1])]
+        if dynamics.disturbance_dim:
+            d_mag = torch.maximum(*(b.abs() for b in dynamics.box("disturbance", like)))
+            g_d = dynamics.disturbance_matrix(nodes)
+            parts += [g_d[..., j] * d_mag[j] for j in range(g_d.shape[-1])]
+        alpha = self._alpha.movedim(0, -1)
+        total = torch.zeros_like(nodes).movedim(-1, 0)
+        for part in parts:
+            for i in range(nodes.shape[-1]):
+                slopes = self._pool(self._slopes(part[..., i]))  # (n, *shape)
+                total[i] = total[i] + (slopes.movedim(0, -1) * alpha).sum(-1)
+        return total
+
+    def _frame(self, k: int) -> tuple[Tensor, Tensor, Tensor]:
+        """Frame ``k``'s pooled ``(first, second, extra)`` node fields: ``first`` ``sum_i c_i alpha_i h_i / 2``,
+        ``second`` the second-order part, ``extra`` ``(2, *shape)``: the largest rise of ``T`` into the next
+        interval and ``sum_i |D_i V| alpha_i + |T|`` (for ``w_sup``)."""
+        value, grid = self.value, self.value.grid
+        frame = value.packed[k]
+        values, grad = frame[..., 0], frame[..., 1:].movedim(-1, 0)
+        alpha = self._alpha
+        times = value.frame_times
+        rate = torch.zeros_like(values)
+        rate_next = torch.zeros_like(values)
+        grad_rate = torch.zeros_like(grad)
+        if k + 1 < len(times):
+            dt = times[k + 1] - times[k]
+            rate = (value.packed[k + 1][..., 0] - values) / dt
+            grad_rate = (value.packed[k + 1][..., 1:].movedim(-1, 0) - grad).abs() / dt
+            if k + 2 < len(times):
+                rate_next = (value.packed[k + 2][..., 0] - value.packed[k + 1][..., 0]) / (times[k + 2] - times[k + 1])
+        convex, slope = [], []
+        for d in range(grid.ndim):
+            ahead, behind = _shift(values, d, 1, grid.is_periodic(d)), _shift(values, d, -1, grid.is_periodic(d))
+            convex.append(((ahead - 2 * values + behind) / grid.spacings[d] ** 2).clamp_min(0))
+            slope.append(torch.maximum((ahead - values).abs(), (values - behind).abs()) / grid.spacings[d])
+        c = self._pool(torch.stack(convex))
+        spacing = torch.tensor(grid.spacings, dtype=values.dtype, device=values.device).reshape(-1, *[1] * grid.ndim)
+        first = 0.5 * (c * alpha * spacing).sum(0)
+        second = 0.5 * (c * alpha**2).sum(0)
+        second = second + 0.5 * ((self._pool(self._slopes(rate)) + self._pool(grad_rate)) * alpha).sum(0)
+        for i, j in itertools.combinations(range(grid.ndim), 2):
+            mixed = self._mixed(values, i, j)
+            second = second + self._pool(mixed.unsqueeze(0))[0] * alpha[i] * alpha[j]
+        speed = (torch.stack(slope) * alpha).sum(0) + rate.abs()
+        extra = self._pool(torch.stack([(rate_next - rate).clamp_min(0), speed]))
+        return first, second, extra
+
+    def _mixed(self, values: Tensor, i: int, j: int) -> Tensor:
+        """``|mixed central difference|`` of ``V`` along dims ``i``, ``j`` at every node."""
+        grid = self.value.grid
+        pi, pj = grid.is_periodic(i), grid.is_periodic(j)
+        plus, minus = _shift(values, i, 1, pi), _shift(values, i, -1, pi)
+        corners = _shift(plus, j, 1, pj) - _shift(plus, j, -1, pj) - _shift(minus, j, 1, pj) + _shift(minus, j, -1, pj)
+        return corners.abs() / (4 * grid.spacings[i] * grid.spacings[j])
+
+    def _rows(self, first_frame: int, last_frame: int, crossing: bool) -> Tensor:
+        """Node rows ``(num_nodes, n + 3)`` over frames ``first_frame..last_frame``: first-order part (with the
+        frame-crossing term when ``crossing``), second-order part, ``J / 2`` (``n``) and the ``w_sup`` rate."""
+        key = (first_frame, last_frame, crossing)
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        first, second, extra = self._pooled(first_frame)
+        for k in range(first_frame + 1, last_frame + 1):
+            f, s, e = self._pooled(k)
+            first, second, extra = torch.maximum(first, f), torch.maximum(second, s), torch.maximum(extra, e)
+        if crossing:
+            first = first + extra[0]
+        grid = self.value.grid
+        rows = torch.cat(
+            [first.unsqueeze(0), second.unsqueeze(0), self._velocity, extra[1:]], dim=0
+        ).movedim(0, -1).reshape(grid.num_nodes, grid.ndim + 3)
+        self._last = (key, rows)
+        return rows
+
+    def variation(self, states: Tensor, t: float) -> StepVariation:
+        """The bounds at ``states`` ``(N, n)`` for the step from value time ``t`` to ``t + delta`` (NaN rows
+        off the grid)."""
+        value = self.value
+        start, end = value.bracket(t), value.bracket(t + self.delta)
+        first_frame = start[0]
+        last_frame = max(first_frame, end[1] if end[2] > 0 else end[0])
+        crossing = len(value.frame_times) > 1 and end[0] > start[0] and end[2] > 1e-9
+        rows = self._rows(first_frame, last_frame, crossing)
+        stencil = value.grid.stencil(states.to(dtype=value.dtype, device=value.device), value.dtype)
+        g = value.grid.gather(rows, stencil).to(states)
+        n = value.grid.ndim
+        return StepVariation(g[:, 0], g[:, 1], g[:, 2 : 2 + n], self.delta * g[:, 2 + n], self.delta)
