@@ -30,13 +30,14 @@ Conventions: states ``(N, n)``, controls ``(N, m)``, disturbances ``(N, k)``; ``
 
 from neural_ras.propagation.im_level import EmptyIMError, compute_im_level
 from neural_ras.propagation.loop import StepCheck, propagate
+from neural_ras.propagation.policies import BASE_POLICIES, check_policy
 from neural_ras.propagation.result import RASResult, Reason, Trajectory
-from neural_ras.propagation.settings import DISTURBANCE_POLICIES, PropagationSettings
+from neural_ras.propagation.settings import PropagationSettings
 from neural_ras.propagation.stepper import RASStepper
 from neural_ras.propagation.streams import hash_uniform, state_keys
 
 __all__ = [
-    "DISTURBANCE_POLICIES",
+    "BASE_POLICIES",
     "EmptyIMError",
     "PropagationSettings",
     "RASResult",
@@ -44,6 +45,7 @@ __all__ = [
     "Reason",
     "StepCheck",
     "Trajectory",
+    "check_policy",
     "compute_im_level",
     "hash_uniform",
     "propagate",

@@ -9,7 +9,7 @@ import torch
 
 from neural_ras.domain import Grid
 from neural_ras.problem import Problem
-from neural_ras.value import ValueFunction
+from neural_ras.value import ValueFunction, below_cap
 
 
 class EmptyIMError(ValueError):
@@ -26,7 +26,8 @@ def compute_im_level(
     times per dim) that lie in the forever obstacle (``c >= 0``) or on the grid's non-periodic
     boundary, so ``{V_gamma < l*}`` meets neither the obstacle nor the domain edge (nodes outside
     ``D_gamma`` bind no level below the cap). With no binding node it is the largest finite node
-    value below the divergence cap.
+    value below the divergence cap; a value within rounding of the cap (interpolated between capped
+    nodes) counts as capped (:func:`~neural_ras.value.below_cap`).
 
     Raises:
         EmptyIMError: when ``l* <= 0``, i.e. the SRCIS ``{V_gamma <= 0}`` itself meets the obstacle or
@@ -48,7 +49,7 @@ def compute_im_level(
     finite_max = -math.inf
     for chunk in torch.split(nodes, 1 << 18):
         values = rclvf.value(chunk, 0.0)
-        finite = torch.isfinite(values) & (values < cap)
+        finite = below_cap(values, cap)
         if finite.any():
             finite_max = max(finite_max, float(values[finite].max()))
         binding = torch.zeros(chunk.shape[0], dtype=torch.bool)

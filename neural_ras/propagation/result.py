@@ -26,6 +26,7 @@ class Reason(IntEnum):
     GRID_REACH = 6  # removed by a grid cross-check (``checks`` of :func:`propagate`, :mod:`neural_ras.certification`)
     GRID_AVOID = 7
     GRID_STABILIZE = 8
+    FALSIFIED = 9  # robust mode: accepted, then failed a re-run under an adversary (neural_ras.certification.gate)
 
 
 @dataclass
@@ -73,6 +74,10 @@ class RASResult:
         im_level: ``l*`` of ``I_M = {V_gamma < l*}``.
         delta: the step used.
         trajectories: tracked states by name.
+        draw: ``(N,)`` int64, the first accepted control draw of each candidate (-1: none).
+        draw_accepted: ``(N, K)`` bool, which of the ``K = settings.draws`` draws were accepted.
+        draw_keys: ``(N, K)`` int64, each draw's control random-stream key (``propagate(keys=...)``
+            with column ``k`` repeats draw ``k``).
     """
 
     states: Tensor
@@ -85,6 +90,9 @@ class RASResult:
     im_level: float
     delta: float
     trajectories: dict[str, Trajectory] = field(default_factory=dict)
+    draw: Tensor | None = None
+    draw_accepted: Tensor | None = None
+    draw_keys: Tensor | None = None
 
     def reason_counts(self) -> dict[str, int]:
         """Number of candidates per reason name."""
@@ -102,5 +110,6 @@ class RASResult:
             "im_level": self.im_level,
             "delta": self.delta,
             "settings": self.settings.to_json(),
+            "accepted_per_draw": None if self.draw_accepted is None else self.draw_accepted.sum(0).tolist(),
             "trajectories": {name: tr.to_json() for name, tr in self.trajectories.items()},
         })

@@ -3,14 +3,19 @@ stabilize budget, dtype and threads, and the admissible control sets' own settin
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from neural_ras.acs import SAMPLING_POLICIES, ACSSettings
 from neural_ras.dtypes import torch_dtype
+from neural_ras.problem import Problem
+from neural_ras.propagation.policies import check_policy
 from neural_ras.validation import check_number
+from neural_ras.value import MODES
 
-DISTURBANCE_POLICIES: tuple[str, ...] = ("worst_case", "uniform", "bang_bang", "zero")
+MAX_DRAWS = 256
+"""Control signals per candidate above this are refused (the batch holds candidates x draws rows)."""
 MAX_SUBSTEPS = 1000
 """RK4 sub-steps per held step above this are refused (a typo, not a setting: 1000 sub-steps of a
 0.01 s step already resolve 10 us)."""
@@ -25,10 +30,18 @@ class PropagationSettings:
             avoid time must be a multiple of it.
         substeps: RK4 sub-steps per held step (the obstacles are checked at each).
         sampling: ACS sampling policy, see :func:`neural_ras.acs.sample` (``uniform`` is the paper's).
-        disturbance: realised disturbance: ``worst_case`` (the ``d*`` of the active value, as in
-            Algorithm 1: the first in-band value among primary, windowed avoid, forever avoid, else
-            the primary), ``uniform`` (random in the box), ``bang_bang`` (a random box corner each
-            step), ``zero``.
+        mode: ``robust`` (the chained and finish values, held-step margins: see
+            :mod:`neural_ras.propagation.stepper`), ``paper`` (the paper's Algorithm 1 as written) or
+            ``auto`` (robust for a problem with a disturbance input, paper otherwise: without a
+            disturbance the one trajectory Algorithm 1 checks is the only one, so paper mode already
+            certifies it; :meth:`resolved_mode`).
+        draws: control signals drawn per candidate, each with its own random stream (draw 0 is the
+            paper's); a candidate is accepted when any draw succeeds.
+        disturbance: realised disturbance (:mod:`neural_ras.propagation.disturbances`): ``worst_case``
+            (the ``d*`` of the active value, as in Algorithm 1: the first in-band value among primary,
+            windowed avoid, forever avoid, else the primary), ``uniform`` (random in the box),
+            ``bang_bang`` (a random box corner each step), ``zero``, and the adversaries
+            ``uniform_substep``, ``bang_bang_substep``, ``corner_<c>``, ``worst_of_<value>``, ``gradient``.
         stabilize_budget: seconds allowed in the stabilize-avoid block before BUDGET_EXHAUSTED.
         seed: seed of the control sampling.
         disturbance_seed: seed of random disturbances (None: ``seed``).
@@ -40,6 +53,8 @@ class PropagationSettings:
         acs: the band and tolerances of the ACS.
     """
 
+    mode: str = "auto"
+    draws: int = 1
     delta: float | None = None
     substeps: int = 2
     sampling: str = "uniform"
@@ -58,8 +73,12 @@ class PropagationSettings:
         check_number("PropagationSettings.substeps", self.substeps, minimum=1, maximum=MAX_SUBSTEPS, integer=True)
         if self.sampling not in SAMPLING_POLICIES:
             raise ValueError(f"unknown sampling {self.sampling!r}; expected one of {SAMPLING_POLICIES}")
-        if self.disturbance not in DISTURBANCE_POLICIES:
-            raise ValueError(f"unknown disturbance {self.disturbance!r}; expected one of {DISTURBANCE_POLICIES}")
+        if self.mode not in ("auto", *MODES):
+            raise ValueError(f"unknown mode {self.mode!r}; expected one of {['auto', *MODES]}")
+        check_number("PropagationSettings.draws", self.draws, minimum=1, maximum=MAX_DRAWS, integer=True)
+        if not isinstance(self.disturbance, str):
+            raise ValueError(f"PropagationSettings.disturbance must be a policy name, got {self.disturbance!r}")
+        check_policy(self.disturbance)
         check_number("PropagationSettings.stabilize_budget", self.stabilize_budget, minimum=0, strict_minimum=True)
         check_number("PropagationSettings.seed", self.seed, integer=True)
         check_number("PropagationSettings.disturbance_seed", self.disturbance_seed, integer=True, allow_none=True)
@@ -69,6 +88,19 @@ class PropagationSettings:
         if not isinstance(self.acs, ACSSettings):
             raise ValueError(f"PropagationSettings.acs must be an ACSSettings, got {type(self.acs).__name__}")
 
+    def resolved_mode(self, problem: Problem) -> str:
+        """``robust`` or ``paper``: ``mode``, with ``auto`` resolved for ``problem``."""
+        if self.mode != "auto":
+            return self.mode
+        return "robust" if problem.dynamics.disturbance_dim > 0 else "paper"
+
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON-ready dict (the constructor's arguments, ``acs`` nested)."""
         return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> PropagationSettings:
+        """The settings :meth:`to_json` wrote (an unknown key is a TypeError naming it)."""
+        data = dict(data)
+        acs = ACSSettings(**data.pop("acs", {}))
+        return cls(**data, acs=acs)

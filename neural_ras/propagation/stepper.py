@@ -1,11 +1,20 @@
-"""The step machinery of Algorithm 1 (:class:`RASStepper`): windows, half-spaces, controls,
-disturbances, the held RK4 step and the real obstacle checks, shared by :func:`propagate` and the
-ACS controller."""
+"""The step machinery of Algorithm 1 (:class:`RASStepper`): windows and phases, half-spaces, controls,
+the held RK4 step and the real obstacle checks, shared by :func:`propagate` and the ACS controller.
+
+Phases (``mode`` of :class:`~neural_ras.propagation.settings.PropagationSettings`): in ``paper`` mode the
+reach-avoid block reads target ``i``'s reach value, the windowed avoid value and the avoid-forever
+value, and the stabilize-avoid block the R-CLVF's stabilize half-space, for at most
+``stabilize_budget`` seconds. In ``robust`` mode each target's window reads its chained value
+(:mod:`neural_ras.chaining`) and the ``finish_horizon`` seconds after the last deadline the finish
+value, both reach-avoid values against the forever obstacle, with the windowed avoid values beside
+them; every grid value's half-space is tightened by its held-step margin
+(:mod:`neural_ras.acs.held_step`). Both accept a state once it enters ``I_M`` after every task.
+"""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from torch import Tensor
@@ -14,6 +23,7 @@ from neural_ras.acs import (
     AdmissibleSet,
     DynamicsTerms,
     HalfSpace,
+    HeldStepBound,
     dynamics_terms,
     intersect,
     sample,
@@ -22,11 +32,13 @@ from neural_ras.acs import (
     value_halfspace,
 )
 from neural_ras.dtypes import torch_dtype
+from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation.im_level import compute_im_level
 from neural_ras.propagation.settings import PropagationSettings
 from neural_ras.propagation.streams import hash_uniform
-from neural_ras.value import ValueFunction, ValueName
+from neural_ras.sets import ImplicitSet
+from neural_ras.value import ValueFunction
 
 
 def _steps(times: Sequence[float], delta: float, name: str) -> list[int]:
@@ -45,10 +57,13 @@ class RASStepper:
 
     Args:
         problem: the RAS problem.
-        values: value functions by name, at least ``problem.value_names()`` (reach_i, avoid_j,
-            avoid_forever, rclvf), each implementing :class:`ValueFunction`.
+        values: value functions by name, at least ``problem.value_names(mode)`` (``settings.resolved_mode``), each
+            implementing :class:`ValueFunction`.
         settings: propagation settings.
-        im_level: ``I_M``'s level if already known (else computed by :func:`compute_im_level`).
+        im_level: ``I_M``'s level if already known (else the finish value's ``meta['im_level']`` in robust
+            mode, or computed by :func:`compute_im_level`).
+        held_step_values: grid values by name whose held-step margins bound the values that are not grid
+            values themselves (robust mode: a certified neural run passes the grid values).
     """
 
     def __init__(
@@ -57,25 +72,33 @@ class RASStepper:
         values: Mapping[str, ValueFunction],
         settings: PropagationSettings,
         im_level: float | None = None,
+        held_step_values: Mapping[str, GridValueFunction] | None = None,
     ):
         self.problem = problem
         self.settings = settings
+        self.mode = settings.resolved_mode(problem)
+        self.robust = self.mode == "robust"
         self.dynamics = problem.dynamics
         self.dtype = torch_dtype(settings.dtype)
         self.device = torch.device(settings.device)
         self.delta = float(settings.delta if settings.delta is not None else problem.frame_dt)
-        self.values = _checked_values(problem, values)
+        self.values = _checked_values(problem, values, self.mode)
         self.reach_steps = _steps(problem.reach_times, self.delta, "reach_times")
         self.avoid_steps = _steps(problem.avoid_times, self.delta, "avoid_times")
-        self.budget_steps = math.ceil(settings.stabilize_budget / self.delta - 1e-9)
+        budget = problem.finish_horizon if self.robust else settings.stabilize_budget
+        self.budget_steps = math.ceil(budget / self.delta - 1e-9)
         like = torch.zeros(1, dtype=self.dtype, device=self.device)
         self.u_lo, self.u_hi = self.dynamics.box("control", like)
         self.d_lo, self.d_hi = self.dynamics.box("disturbance", like)
+        if im_level is None and self.robust:
+            im_level = self.values["finish"].meta.get("im_level")
         if im_level is None:
             im_level = compute_im_level(problem, self.values["rclvf"], settings.im_refine, self.dtype)
         self.im_level = float(im_level)
+        self.held_step_sources = dict(held_step_values or {})
+        self._held: dict[str, HeldStepBound | None] = {}
 
-    # ---- windows ----------------------------------------------------------------------------
+    # ---- windows and phases ---------------------------------------------------------------------
 
     def reach_window(self, step: int) -> int | None:
         """1-based target whose window holds step ``[step, step + 1) * delta``; None in the stabilize block."""
@@ -90,6 +113,24 @@ class RASStepper:
         """First step of the stabilize-avoid block (``t_{r,q1} / delta``)."""
         return self.reach_steps[-1]
 
+    def phase_values(self, step: int) -> tuple[str, str | None]:
+        """``(primary, following)``: the value whose half-space leads step ``step`` and the value of the
+        next phase (None in the last): reach_i / reach_{i+1} and rclvf (paper), chain_i / chain_{i+1} or
+        finish, and finish (robust)."""
+        i = self.reach_window(step)
+        if i is None:
+            return ("finish" if self.robust else "rclvf"), None
+        family = "chain" if self.robust else "reach"
+        if i < self.problem.num_targets:
+            return f"{family}_{i}", f"{family}_{i + 1}"
+        return f"{family}_{i}", "finish" if self.robust else None
+
+    def active_obstacles(self, step: int) -> list[ImplicitSet]:
+        """The obstacles the step must avoid: the windowed one whose window holds it, the forever one."""
+        j = self.avoid_window(step)
+        out = [self.problem.obstacles[j - 1]] if j is not None else []
+        return out + ([self.problem.forever_obstacle] if self.problem.forever_obstacle is not None else [])
+
     # ---- admissible controls ----------------------------------------------------------------
 
     def stabilize_constraint(self, states: Tensor, terms: DynamicsTerms | None = None) -> HalfSpace:
@@ -99,38 +140,73 @@ class RASStepper:
             settings=self.settings.acs, terms=terms,
         )
 
+    def finishing(self, states: Tensor, step: int) -> tuple[Tensor, HalfSpace | None]:
+        """At a step of the stabilize-avoid block: which states are inside ``I_M`` with every avoid window
+        over (``(N,)`` bool), and the stabilize half-space the step's ACS uses (paper mode; None in robust
+        mode, whose finish value leads instead)."""
+        closed = self.avoid_window(step) is None
+        if self.robust:
+            return (self.values["rclvf"].value(states, 0.0) < self.im_level) & closed, None
+        stabilize = self.stabilize_constraint(states)
+        return (stabilize.values < self.im_level) & closed, stabilize
+
     def constraints(self, states: Tensor, step: int, stabilize: HalfSpace | None = None) -> list[HalfSpace]:
         """Every half-space of Algorithm 1 at step ``step``, the primary one (reach or stabilize) first."""
         s = step * self.delta
         terms = dynamics_terms(self.dynamics, states)
-        i = self.reach_window(step)
-        if i is not None:
-            out = [self._banded(f"reach_{i}", states, s, terms)]
-        else:
+        primary, _ = self.phase_values(step)
+        if primary == "rclvf":
             out = [stabilize if stabilize is not None else self.stabilize_constraint(states, terms)]
+        else:
+            out = [self._banded(primary, states, self.problem.value_time(primary, s), terms)]
         j = self.avoid_window(step)
         if j is not None:
-            out.append(self._banded(f"avoid_{j}", states, s, terms))
-        if self.problem.forever_obstacle is not None:
-            out.append(self._banded("avoid_forever", states, s, terms))
+            out.append(self._banded(f"avoid_{j}", states, self.problem.value_time(f"avoid_{j}", s), terms))
+        if self.problem.forever_obstacle is not None and not self.robust:
+            out.append(self._banded("avoid_forever", states, 0.0, terms))
         return out
 
-    def _banded(self, name: str, states: Tensor, s: float, terms: DynamicsTerms) -> HalfSpace:
-        """The banded half-space of value ``name`` at forward time ``s`` (read at its value time)."""
+    def held_step(self, name: str) -> HeldStepBound | None:
+        """The held-step margin of value ``name`` in robust mode (None in paper mode, with
+        ``acs.held_step`` off, or without a grid value to take it from)."""
+        if not (self.robust and self.settings.acs.held_step):
+            return None
+        if name not in self._held:
+            source = self.values[name] if isinstance(self.values[name], GridValueFunction) else None
+            source = self.held_step_sources.get(name, source)
+            self._held[name] = None if source is None else HeldStepBound(source, self.dynamics, self.delta)
+        return self._held[name]
+
+    def _banded(
+        self, name: str, states: Tensor, t: float, terms: DynamicsTerms, held_step: bool = True
+    ) -> HalfSpace:
+        """The banded half-space of value ``name`` at value time ``t`` (with its held-step margin unless
+        ``held_step`` is False)."""
+        bound = self.held_step(name) if held_step else None
         return value_halfspace(
-            name, self.dynamics, self.values[name], states, t=self.problem.value_time(name, s), delta=self.delta,
-            settings=self.settings.acs, terms=terms,
+            name, self.dynamics, self.values[name], states, t=t, delta=self.delta, settings=self.settings.acs,
+            terms=terms, held_step=None if bound is None else bound.variation(states, t),
         )
 
     def admissible(self, halfspaces: Sequence[HalfSpace]) -> AdmissibleSet:
         """Intersection of the half-spaces with the control box."""
         return intersect(halfspaces, self.u_lo, self.u_hi, self.settings.acs)
 
+    def sampling(self, step: int) -> str:
+        """The sampling policy of step ``step``: the settings' (:class:`~neural_ras.acs.settings.ACSSettings`
+        ``sampling``), except in robust mode's finish window, where it is ``value_optimal``: the finish
+        value's best control within the ACS heads for the depth of ``I_M`` at once, where a random control
+        lets the state ride the value's zero level to the end of the window and arrive, if at all, on the
+        target's edge."""
+        if self.robust and step >= self.stabilize_start:
+            return "value_optimal"
+        return self.settings.sampling
+
     def choose_control(
         self, aset: AdmissibleSet, halfspaces: Sequence[HalfSpace], keys: Tensor, step: int, policy: str | None = None
     ) -> Tensor:
-        """A control from the ACS by the sampling policy: ``(N, m)``."""
-        policy = policy or self.settings.sampling
+        """A control from the ACS by the sampling policy (default: :meth:`sampling`): ``(N, m)``."""
+        policy = policy or self.sampling(step)
         direction = halfspaces[0].a
         if policy == "value_optimal":
             return sample(aset, policy, aset.vertices.new_zeros(aset.valid.shape), direction)
@@ -144,39 +220,17 @@ class RASStepper:
         fallback = sample(aset, "value_optimal", uniforms, direction)
         return torch.where(tight.empty.unsqueeze(-1), fallback, chosen)
 
-    def disturbance(
-        self, halfspaces: Sequence[HalfSpace], keys: Tensor, step: int, policy: str | None = None
-    ) -> Tensor:
-        """The realised disturbance for the step: ``(N, k)``."""
-        policy = policy or self.settings.disturbance
-        k = self.dynamics.disturbance_dim
-        n_states = keys.shape[0]
-        if k == 0 or policy == "zero":
-            return torch.zeros(n_states, k, dtype=self.dtype, device=self.device)
-        if policy == "worst_case":
-            chosen = halfspaces[0].worst_disturbance
-            taken = halfspaces[0].active.clone()
-            for hs in halfspaces[1:]:
-                use = hs.active & ~taken
-                chosen = torch.where(use.unsqueeze(-1), hs.worst_disturbance, chosen)
-                taken |= use
-            return chosen
-        seed = self.settings.seed if self.settings.disturbance_seed is None else self.settings.disturbance_seed
-        draws = torch.stack([hash_uniform(seed, keys, step, 1000 + c, self.dtype) for c in range(k)], -1)
-        if policy == "bang_bang":
-            draws = (draws > 0.5).to(self.dtype)
-        return self.d_lo + draws * (self.d_hi - self.d_lo)
-
     # ---- motion and real constraints --------------------------------------------------------
 
-    def hold(self, states: Tensor, controls: Tensor, disturbances: Tensor) -> Tensor:
-        """Integrate one held step with RK4: the points after each sub-step, ``(substeps, N, n)``."""
+    def hold(self, states: Tensor, controls: Tensor, disturbance: Callable[[int, Tensor], Tensor]) -> Tensor:
+        """Integrate one held step with RK4, the disturbance of sub-step ``i`` starting at ``x`` being
+        ``disturbance(i, x)`` ``(N, k)``: the points after each sub-step, ``(substeps, N, n)``."""
         h = self.delta / self.settings.substeps
         dyn = self.dynamics.dynamics
-        d = disturbances if disturbances.shape[-1] > 0 else None
         points = []
         x = states
-        for _ in range(self.settings.substeps):
+        for i in range(self.settings.substeps):
+            d = disturbance(i, x) if self.dynamics.disturbance_dim > 0 else None
             k1 = dyn(x, controls, d)
             k2 = dyn(x + 0.5 * h * k1, controls, d)
             k3 = dyn(x + 0.5 * h * k2, controls, d)
@@ -189,11 +243,8 @@ class RASStepper:
         """Whether the step's start or any sub-step point lies in an active obstacle: ``(N,)`` bool."""
         path = torch.cat([start.unsqueeze(0), points])
         hit = torch.zeros(start.shape[0], dtype=torch.bool, device=start.device)
-        j = self.avoid_window(step)
-        if j is not None:
-            hit |= (self.problem.obstacles[j - 1].obstacle_function(path) > 0).any(0)
-        if self.problem.forever_obstacle is not None:
-            hit |= (self.problem.forever_obstacle.obstacle_function(path) > 0).any(0)
+        for obstacle in self.active_obstacles(step):
+            hit |= (obstacle.obstacle_function(path) > 0).any(0)
         return hit
 
     def deadline_target(self, step: int) -> int | None:
@@ -201,15 +252,18 @@ class RASStepper:
         return next((i for i in range(1, len(self.reach_steps)) if step + 1 == self.reach_steps[i]), None)
 
 
-def _checked_values(problem: Problem, values: Mapping[str, ValueFunction]) -> dict[str, ValueFunction]:
-    """Check names, kinds and horizons of the value functions against the problem."""
-    missing = [name for name in problem.value_names() if name not in values]
+def _checked_values(problem: Problem, values: Mapping[str, ValueFunction], mode: str) -> dict[str, ValueFunction]:
+    """Check names, kinds and horizons of the value functions against the problem and mode."""
+    names = problem.value_names(mode)
+    missing = [name for name in names if name not in values]
     if missing:
-        raise ValueError(f"value functions {missing} are missing; got {sorted(values)}, need {problem.value_names()}")
+        hint = (" (robust mode reads the chained values: neural-ras-grid solves them, or pass "
+                "PropagationSettings(mode='paper') for the paper's values)") if mode == "robust" else ""
+        raise ValueError(f"value functions {missing} are missing; got {sorted(values)}, need {names}{hint}")
     out: dict[str, ValueFunction] = {}
-    for name in problem.value_names():
+    for name in names:
         vf = values[name]
-        expected = ValueName.parse(name).kind
+        expected = problem.value_kind(name)
         if vf.kind != expected:
             raise ValueError(f"value {name!r} has kind {vf.kind!r}, expected {expected!r}")
         window = problem.value_window(name)

@@ -1,0 +1,165 @@
+"""The rows Algorithm 1 propagates: every candidate once per control draw, then the tracked states
+(:func:`initial_batch`), the rows still in (:class:`Candidates`) and the tracked trajectories
+(:class:`Tracks`); :func:`per_candidate` folds the rows' outcomes back onto the candidates."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from neural_ras.problem import Problem
+from neural_ras.propagation.result import Reason, Trajectory
+from neural_ras.propagation.stepper import RASStepper
+from neural_ras.propagation.streams import draw_keys, state_keys
+
+
+@dataclass
+class Batch:
+    """The rows of a run: ``x`` ``(K N + T, n)`` (draw ``k`` of candidate ``c`` is row ``k N + c``; the
+    ``T`` tracked states follow), their control and disturbance ``keys`` ``(K N + T,)``, the candidates
+    ``states`` ``(N, n)`` and the tracked ``names``."""
+
+    states: Tensor
+    x: Tensor
+    keys: Tensor
+    disturbance_keys: Tensor
+    names: list[str]
+
+
+def _as_keys(keys: Tensor | None, default: Tensor, label: str) -> Tensor:
+    if keys is None:
+        return default
+    keys = torch.as_tensor(keys, device=default.device)
+    if keys.dtype != torch.int64 or keys.shape != default.shape:
+        raise ValueError(f"{label} must be int64 of shape {tuple(default.shape)}, got {keys.dtype} {tuple(keys.shape)}")
+    return keys
+
+
+def initial_batch(
+    problem: Problem,
+    stepper: RASStepper,
+    states: Tensor,
+    track: Mapping[str, Sequence[float] | Tensor] | None,
+    keys: Tensor | None = None,
+    disturbance_keys: Tensor | None = None,
+) -> Batch:
+    """The rows of a run of ``states`` ``(N, n)`` with ``stepper.settings.draws`` draws each: the candidates
+    checked (inside the grid), their keys (default :func:`state_keys`, mixed per draw by :func:`draw_keys`;
+    the disturbance keys default to the control keys), the tracked states appended with their own keys."""
+    n = problem.dynamics.state_dim
+    states = torch.as_tensor(states, dtype=stepper.dtype, device=stepper.device)
+    if states.ndim != 2 or states.shape[-1] != n or states.shape[0] == 0:
+        raise ValueError(f"candidate states must be a non-empty (N, {n}) array, got {tuple(states.shape)}")
+    names = list(track or {})
+    extra = [torch.as_tensor(track[k], dtype=stepper.dtype, device=stepper.device).reshape(n) for k in names]
+    tracked = torch.stack(extra) if extra else states.new_zeros(0, n)
+    outside = ~problem.grid.contains(torch.cat([states, tracked]))
+    if outside.any():
+        bad = torch.cat([states, tracked])[outside][0].tolist()
+        raise ValueError(
+            f"{int(outside.sum())} initial states lie outside the grid, e.g. {bad}; grid is "
+            f"[{list(problem.grid.lo)}, {list(problem.grid.hi)}]"
+        )
+    base = _as_keys(keys, state_keys(states), "keys")
+    dbase = _as_keys(disturbance_keys, base, "disturbance_keys")
+    draws = stepper.settings.draws
+    control = [draw_keys(base, k) for k in range(draws)]
+    disturbance = [dbase if disturbance_keys is not None else c for c in control]
+    x = torch.cat([states.repeat(draws, 1), tracked])
+    return Batch(states, x, torch.cat([*control, state_keys(tracked)]),
+                 torch.cat([*disturbance, state_keys(tracked)]), names)
+
+
+class Candidates:
+    """The rows still propagating: their current points ``x``, rows in the batch (``index``), control
+    and disturbance random-stream keys, and every row's reason code and removal time so far (-1 / NaN:
+    still in).
+
+    Args:
+        x: ``(R, n)`` the rows' initial states.
+        keys, disturbance_keys: ``(R,)`` int64 each.
+        stepper: where the tensors live.
+    """
+
+    def __init__(self, x: Tensor, keys: Tensor, disturbance_keys: Tensor, stepper: RASStepper) -> None:
+        total = x.shape[0]
+        self.reasons = torch.full((total,), -1, dtype=torch.int64, device=stepper.device)
+        self.end_times = torch.full((total,), math.nan, dtype=stepper.dtype, device=stepper.device)
+        self.index = torch.arange(total, device=stepper.device)
+        self.keys = keys
+        self.disturbance_keys = disturbance_keys
+        self.x = x
+
+    @property
+    def empty(self) -> bool:
+        """No row is left."""
+        return self.index.numel() == 0
+
+    def keep(self, keep: Tensor) -> None:
+        """Keep the rows ``keep`` (a mask) only."""
+        self.x, self.index = self.x[keep], self.index[keep]
+        self.keys, self.disturbance_keys = self.keys[keep], self.disturbance_keys[keep]
+
+    def remove(self, mask: Tensor, reason: Reason, when: float) -> None:
+        """Remove the states ``mask`` flags with ``reason`` at forward time ``when``."""
+        if mask.any():
+            self.reasons[self.index[mask]] = int(reason)
+            self.end_times[self.index[mask]] = when
+            self.keep(~mask)
+
+    def remove_coded(self, code: Tensor, start: float, end: float) -> None:
+        """Remove every state with a code ``>= 0``: at the step's ``end`` when it left the grid or missed
+        its target there, at its ``start`` otherwise (an empty ACS, an obstacle hit during the step)."""
+        removed = code >= 0
+        if removed.any():
+            late = (code == int(Reason.LEFT_GRID)) | (code == int(Reason.MISSED_TARGET))
+            self.reasons[self.index[removed]] = code[removed]
+            times = self.end_times.new_full(late.shape, start)
+            times[late] = end
+            self.end_times[self.index[removed]] = times[removed]
+            self.keep(~removed)
+
+
+class Tracks:
+    """The recorded trajectories of the tracked states (rows ``first, first + 1, ...`` of the batch)."""
+
+    def __init__(self, names: Sequence[str], x: Tensor, first: int) -> None:
+        self.names = list(names)
+        self.first = first
+        self.paths: dict[int, list[Tensor]] = {first + i: [x[first + i]] for i in range(len(self.names))}
+        self.controls: dict[int, list[Tensor]] = {first + i: [] for i in range(len(self.names))}
+
+    def record(self, index: Tensor, controls: Tensor, end_points: Tensor, empty: Tensor) -> None:
+        """Append the held control and the end point of every tracked state that took the step."""
+        for pos in ((index >= self.first) & ~empty).nonzero().flatten().tolist():
+            self.controls[int(index[pos])].append(controls[pos])
+            self.paths[int(index[pos])].append(end_points[pos])
+
+    def trajectories(self, stepper: RASStepper, candidates: Candidates, control_dim: int) -> dict[str, Trajectory]:
+        """The tracked states' trajectories by name."""
+        out = {}
+        for i, name in enumerate(self.names):
+            row = self.first + i
+            path = torch.stack(self.paths[row])
+            controls = torch.stack(self.controls[row]) if self.controls[row] else path.new_zeros(0, control_dim)
+            times = torch.arange(path.shape[0], dtype=stepper.dtype) * stepper.delta
+            reason = Reason(int(candidates.reasons[row]))
+            out[name] = Trajectory(times, path, controls, reason, float(candidates.end_times[row]))
+        return out
+
+
+def per_candidate(candidates: Candidates, n_cand: int, draws: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(reasons (N,), removal_times (N,), draw (N,), draw_accepted (N, K))`` from the rows' outcomes:
+    a candidate is accepted when any draw is, with the reason and time of its first accepted draw;
+    otherwise it keeps draw 0's. ``draw`` is that first accepted draw, -1 for a rejected candidate."""
+    reasons = candidates.reasons[: n_cand * draws].reshape(draws, n_cand)
+    times = candidates.end_times[: n_cand * draws].reshape(draws, n_cand)
+    accepted = (reasons == int(Reason.ACCEPTED)).T
+    first = torch.where(accepted.any(-1), accepted.to(torch.int64).argmax(-1), torch.zeros_like(reasons[0]))
+    pick = first.unsqueeze(0)
+    draw = torch.where(accepted.any(-1), first, torch.full_like(first, -1))
+    return reasons.gather(0, pick)[0], times.gather(0, pick)[0], draw, accepted
