@@ -75,6 +75,14 @@ from neural_ras.certification.checks import (
     value_and_tolerance,
 )
 from neural_ras.certification.diagnosis import RejectionTable, explain_rejections
+from neural_ras.certification.gate import (
+    GateReport,
+    GateSettings,
+    ScenarioBound,
+    adversary_suite,
+    clopper_pearson_upper,
+    falsification_gate,
+)
 from neural_ras.certification.neural_runs import (
     NeuralMargin,
     certified_run,
@@ -92,6 +100,8 @@ __all__ = [
     "CertificationReport",
     "CertificationSettings",
     "CertifiedRAS",
+    "GateReport",
+    "GateSettings",
     "GridAvoidCheck",
     "GridFinishCheck",
     "GridReachCheck",
@@ -99,12 +109,16 @@ __all__ = [
     "NeuralMargin",
     "RejectionTable",
     "RobustnessReport",
+    "ScenarioBound",
+    "adversary_suite",
     "certified_robustness",
     "certified_run",
     "certify",
     "check_robustness",
+    "clopper_pearson_upper",
     "confirmed",
     "explain_rejections",
+    "falsification_gate",
     "grid_checks",
     "in_grid_im",
     "neural_error_ratio",

@@ -115,6 +115,7 @@ class _NeuralAlone:
 def _neural_alone(
     problem: Problem,
     neural_values: Mapping[str, ValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
     raw: RASResult,
     flagged: Tensor,
     settings: PropagationSettings,
@@ -123,10 +124,12 @@ def _neural_alone(
 ) -> _NeuralAlone:
     """The neural-alone outcome: from ``neural_result``, from a run on every state (``finish = "grid"``),
     or from a run of the flagged states alone (``finish = "neural"``, whose certified run is the
-    neural-alone run everywhere else)."""
+    neural-alone run everywhere else); the grid values lend their held-step margins (robust mode)."""
     if neural_result is None and certification.finish == "grid":
         try:
-            neural_result = propagate(problem, neural_values, raw.states, settings=settings)
+            neural_result = propagate(
+                problem, neural_values, raw.states, settings=settings, held_step_values=grid_values
+            )
         except EmptyIMError:  # the neural R-CLVF has no I_M of its own: the networks alone finish no state
             return _NeuralAlone(torch.zeros_like(raw.accepted), None)
     if neural_result is not None:
@@ -138,7 +141,8 @@ def _neural_alone(
         )
     out = _NeuralAlone(raw.accepted.clone(), raw.im_level)
     if bool(flagged.any()):
-        alone = propagate(problem, neural_values, raw.states[flagged], settings=settings, im_level=raw.im_level)
+        alone = propagate(problem, neural_values, raw.states[flagged], settings=settings, im_level=raw.im_level,
+                          held_step_values=grid_values)
         out.flagged_accepted, out.flagged_reasons = alone.accepted, alone.reasons
         out.flagged_times = alone.removal_times
         out.accepted[flagged] = alone.accepted
@@ -222,14 +226,14 @@ def certify(
     """
     certification = certification or CertificationSettings()
     settings = settings or PropagationSettings()
-    checks = grid_checks(problem, grid_values, certification)
+    checks = grid_checks(problem, grid_values, certification, mode=settings.resolved_mode(problem))
     raw = propagate(
         problem, neural_values, states, settings=settings, track=track, checks=checks,
-        im_level=certification.run_im_level,
+        im_level=certification.run_im_level, held_step_values=grid_values,
     )
     codes = torch.tensor([int(r) for r in GRID_REASONS], device=raw.reasons.device)
     flagged = torch.isin(raw.reasons, codes)
-    alone = _neural_alone(problem, neural_values, raw, flagged, settings, certification, neural_result)
+    alone = _neural_alone(problem, neural_values, grid_values, raw, flagged, settings, certification, neural_result)
     reasons, times = raw.reasons.clone(), raw.removal_times.clone()
     if alone.flagged_accepted is not None:
         reasons[flagged] = torch.where(alone.flagged_accepted, raw.reasons[flagged], alone.flagged_reasons)

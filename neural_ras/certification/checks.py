@@ -40,7 +40,7 @@ def confirmed(
 
 def _unconfirmed_in_windows(
     values: Mapping[str, GridValueFunction],
-    kind: str,
+    family: str,
     window_steps: Sequence[int],
     stepper: RASStepper,
     states: Tensor,
@@ -48,18 +48,20 @@ def _unconfirmed_in_windows(
     settings: CertificationSettings,
 ) -> Tensor:
     """``(N,)`` bool: states where some window ``i`` holding ``step`` (its deadline included, steps
-    ``window_steps``) has the grid's ``<kind>_i`` value, read at its value time, not confirmed ``<= 0``."""
+    ``window_steps``) has the grid's ``<family>_i`` value, read at its value time, not confirmed ``<= 0``."""
     bad = torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
     s = step * stepper.delta
     for i in range(1, len(window_steps)):
         if window_steps[i - 1] <= step <= window_steps[i]:
-            name = str(ValueName(kind, i))
+            name = str(ValueName(family, i))
             bad |= ~confirmed(values[name], states, stepper.problem.value_time(name, s), 0.0, settings)
     return bad
 
 
 class GridReachCheck:
-    """``V_{r,i}(x(s), s - t_{r,i}) <= tol`` for every target ``i`` whose window (deadline included) holds ``s``."""
+    """``V_{r,i}(x(s), s - t_{r,i}) <= tol`` for every target ``i`` whose window (deadline included) holds
+    ``s``: the reach values in paper mode; in robust mode the chained values, and the finish value over
+    its window after the last deadline."""
 
     reason = Reason.GRID_REACH
 
@@ -69,11 +71,17 @@ class GridReachCheck:
 
     def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
         """``(N,)`` bool: the states the grid does not confirm at step ``step``."""
-        return _unconfirmed_in_windows(self.values, "reach", stepper.reach_steps, stepper, states, step, self.settings)
+        family = "chain" if stepper.robust else "reach"
+        bad = _unconfirmed_in_windows(self.values, family, stepper.reach_steps, stepper, states, step, self.settings)
+        if stepper.robust and stepper.stabilize_start <= step <= stepper.stabilize_start + stepper.budget_steps:
+            t = stepper.problem.value_time("finish", step * stepper.delta)
+            bad |= ~confirmed(self.values["finish"], states, t, 0.0, self.settings)
+        return bad
 
 
 class GridAvoidCheck:
-    """``V_{a,j}(x(s), s - t_{a,j}) <= tol`` while window ``j`` holds ``s``; ``V_a^inf(x(s)) <= tol`` always."""
+    """``V_{a,j}(x(s), s - t_{a,j}) <= tol`` while window ``j`` holds ``s``; ``V_a^inf(x(s)) <= tol`` always
+    in paper mode (robust mode's chained and finish values carry the forever obstacle themselves)."""
 
     reason = Reason.GRID_AVOID
 
@@ -84,7 +92,7 @@ class GridAvoidCheck:
     def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
         """``(N,)`` bool: the states the grid does not confirm at step ``step``."""
         bad = _unconfirmed_in_windows(self.values, "avoid", stepper.avoid_steps, stepper, states, step, self.settings)
-        if stepper.problem.forever_obstacle is not None:
+        if stepper.problem.forever_obstacle is not None and not stepper.robust:
             bad |= ~confirmed(self.values["avoid_forever"], states, 0.0, 0.0, self.settings)
         return bad
 
@@ -159,18 +167,23 @@ def grid_checks(
     grid_values: Mapping[str, GridValueFunction],
     settings: CertificationSettings | None = None,
     dtype: torch.dtype = torch.float64,
+    mode: str = "paper",
 ) -> list[StepCheck]:
     """The three checks for ``propagate(..., checks=..., im_level=settings.run_im_level)``, from the grid
-    values of every ``problem.value_names()`` (``l*_grid`` computed here): reach, avoid, and the
-    finish rule's (:class:`GridFinishCheck` or :class:`GridStabilizeCheck`), in that order."""
+    values of every ``problem.value_names(mode)``: reach, avoid, and the finish rule's
+    (:class:`GridFinishCheck` or :class:`GridStabilizeCheck`), in that order. ``l*_grid`` is the grid
+    finish value's own level in robust mode (the level its target was built at), else computed here."""
     settings = settings or CertificationSettings()
-    missing = [name for name in problem.value_names() if name not in grid_values]
+    names = problem.value_names(mode)
+    missing = [name for name in names if name not in grid_values]
     if missing:
-        raise ValueError(f"grid values {missing} are missing; got {sorted(grid_values)}, need {problem.value_names()}")
-    for name in problem.value_names():
+        raise ValueError(f"grid values {missing} are missing; got {sorted(grid_values)}, need {names}")
+    for name in names:
         if not isinstance(grid_values[name], GridValueFunction):
             raise ValueError(f"grid value {name!r} must be a GridValueFunction, got {type(grid_values[name]).__name__}")
-    im_level = compute_im_level(problem, grid_values["rclvf"], settings.im_refine, dtype)
+    im_level = grid_values["finish"].meta.get("im_level") if mode == "robust" else None
+    if im_level is None:
+        im_level = compute_im_level(problem, grid_values["rclvf"], settings.im_refine, dtype)
     finish = GridFinishCheck if settings.finish == "grid" else GridStabilizeCheck
     return [
         GridReachCheck(grid_values, settings),

@@ -70,6 +70,8 @@ def check_robustness(
     policies: Sequence[str] = ("uniform", "bang_bang"),
     im_level: float | None = None,
     checks: Sequence[StepCheck] = (),
+    keys: Tensor | None = None,
+    held_step_values: Mapping[str, GridValueFunction] | None = None,
 ) -> RobustnessReport:
     """Re-run Algorithm 1 on ``states`` (``(N, n)``, normally the accepted ones) per policy and seed.
 
@@ -78,7 +80,9 @@ def check_robustness(
     (e.g. the original run's ``RASResult.im_level``) spares every re-run computing ``I_M`` again;
     None computes it once here for all of them. ``checks`` go to every re-run as to
     :func:`neural_ras.propagation.propagate` (the certified procedure re-runs its grid checks, see
-    :func:`certified_robustness`).
+    :func:`certified_robustness`). ``keys`` ``(N,)`` are the control streams of the accepted draws
+    (``RASResult.draw_keys`` at ``RASResult.draw``; default the states' own, draw 0); every re-run is one
+    draw per state.
     """
     settings = settings or PropagationSettings()
     states = torch.as_tensor(states)
@@ -88,11 +92,12 @@ def check_robustness(
         return report
     failed_any = torch.zeros(states.shape[0], dtype=torch.bool)
     if im_level is None:
-        im_level = RASStepper(problem, values, settings).im_level
+        im_level = RASStepper(problem, values, settings, held_step_values=held_step_values).im_level
     for policy in policies:
         for seed in seeds:
-            run_settings = dataclasses.replace(settings, disturbance=policy, disturbance_seed=int(seed))
-            result = propagate(problem, values, states, settings=run_settings, checks=checks, im_level=im_level)
+            run_settings = dataclasses.replace(settings, disturbance=policy, disturbance_seed=int(seed), draws=1)
+            result = propagate(problem, values, states, settings=run_settings, checks=checks, im_level=im_level,
+                               keys=keys, held_step_values=held_step_values)
             failed = ~result.accepted.cpu()
             failed_any |= failed
             counts = {k: v for k, v in result.reason_counts().items() if v and k != Reason.ACCEPTED.name}
@@ -111,14 +116,16 @@ def certified_robustness(
     certification: CertificationSettings | None = None,
     seeds: Sequence[int] = range(5),
     policies: Sequence[str] = ("uniform", "bang_bang"),
+    keys: Tensor | None = None,
 ) -> RobustnessReport:
     """:func:`check_robustness` for the certified procedure: re-run the neural ACSs with the grid checks
     and the finish rule on ``states`` ``(N, n)`` (normally the certified ones), per disturbance policy
     and seed (``disturbance_seed``; every other setting, the control seed included, stays ``settings``').
     A state fails when a re-run does not accept it."""
     certification = certification or CertificationSettings()
-    checks = grid_checks(problem, grid_values, certification)
+    mode = (settings or PropagationSettings()).resolved_mode(problem)
+    checks = grid_checks(problem, grid_values, certification, mode=mode)
     return check_robustness(
         problem, neural_values, states, settings=settings, seeds=seeds, policies=policies,
-        im_level=certification.run_im_level, checks=checks,
+        im_level=certification.run_im_level, checks=checks, keys=keys, held_step_values=grid_values,
     )

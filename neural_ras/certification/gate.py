@@ -1,0 +1,231 @@
+"""Robust mode's falsification gate: every accepted state re-run under an adversary suite, and a
+scenario bound on the failure probability of what is left.
+
+Algorithm 1 accepts a state after one closed-loop run under one disturbance signal. The chained
+values and held-step margins (:mod:`neural_ras.chaining`, :mod:`neural_ras.acs.held_step`) make every
+other signal succeed too, up to the numerical error of the values; the gate checks it. Each accepted
+(state, control draw) pair is re-run, with that draw's random stream and the run's own checks, under
+every adversary of the suite (:func:`adversary_suite`): the worst case of each value, bang-bang and
+uniform signals switching at every RK4 sub-step, each constant box corner, and the gradient adversary
+(:mod:`neural_ras.propagation.disturbances`). A pair that fails any re-run is dropped; a state keeps
+its next accepted draw that survives, and is removed with reason ``FALSIFIED`` when none does.
+
+The scenario bound then draws ``N`` independent pairs (a surviving state, uniformly with replacement,
+and a disturbance signal of ``scenario_policy``, each pair with its own random stream), re-runs them
+and counts the failures ``k``. With confidence ``1 - beta`` the probability that a random pair of that
+distribution fails is at most ``epsilon = BetaInv(1 - beta; k + 1, N - k)`` (the one-sided
+Clopper-Pearson bound; ``k = 0`` gives ``1 - beta^(1/N)``, about ``ln(1/beta) / N``). It is a statement
+about that signal distribution, which the report names; the adversaries cover the signals a random
+draw rarely produces.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from scipy import stats
+from torch import Tensor
+
+from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.io import json_ready
+from neural_ras.problem import Problem
+from neural_ras.propagation import PropagationSettings, RASResult, Reason, StepCheck, check_policy, propagate
+from neural_ras.propagation.streams import draw_keys
+from neural_ras.validation import check_number
+from neural_ras.value import ValueFunction
+
+
+@dataclass(frozen=True)
+class GateSettings:
+    """What the gate runs.
+
+    Attributes:
+        adversaries: the suite's disturbance policies; None: :func:`adversary_suite` of the problem.
+        scenario_runs: ``N`` of the scenario bound (0: no bound); ``ln(1/beta) / epsilon`` runs give
+            ``epsilon`` with no failure (13816 for ``epsilon = 1e-3`` at ``beta = 1e-6``).
+        scenario_policy: the random signal of the scenario runs (a per-sub-step policy).
+        beta: one minus the confidence of the bound.
+        seed: seed of the scenario's state choice and signals.
+    """
+
+    adversaries: tuple[str, ...] | None = None
+    scenario_runs: int = 14000
+    scenario_policy: str = "bang_bang_substep"
+    beta: float = 1e-6
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.adversaries is not None:
+            object.__setattr__(self, "adversaries", tuple(check_policy(str(a)) for a in self.adversaries))
+        check_number("GateSettings.scenario_runs", self.scenario_runs, minimum=0, integer=True)
+        check_policy(self.scenario_policy)
+        check_number("GateSettings.beta", self.beta, minimum=0, strict_minimum=True, maximum=0.5)
+        check_number("GateSettings.seed", self.seed, integer=True)
+
+    def to_json(self) -> dict[str, Any]:
+        """The settings as a JSON-ready dict."""
+        return json_ready(dataclasses.asdict(self))
+
+
+def adversary_suite(problem: Problem, names: Sequence[str]) -> list[str]:
+    """The default adversaries of a problem whose run reads the values ``names``: each windowed value's
+    worst case, bang-bang and uniform signals per sub-step, the gradient adversary and every constant
+    box corner; none without a disturbance input (every signal is the zero signal then)."""
+    k = problem.dynamics.disturbance_dim
+    if k == 0:
+        return []
+    windowed = [f"worst_of_{name}" for name in names if problem.value_window(name) is not None]
+    return [*windowed, "bang_bang_substep", "uniform_substep", "gradient", *(f"corner_{c}" for c in range(2**k))]
+
+
+def clopper_pearson_upper(failures: int, runs: int, beta: float) -> float:
+    """The one-sided ``1 - beta`` upper confidence bound of a failure probability from ``failures`` of ``runs``."""
+    if runs == 0:
+        return 1.0
+    if failures >= runs:
+        return 1.0
+    return float(stats.beta.ppf(1.0 - beta, failures + 1, runs - failures))
+
+
+@dataclass
+class ScenarioBound:
+    """``runs`` independent (state, signal) pairs of ``policy``, ``failures`` of them failed: the failure
+    probability is at most ``epsilon`` with confidence ``confidence``."""
+
+    runs: int
+    failures: int
+    epsilon: float
+    confidence: float
+    policy: str
+
+
+@dataclass
+class GateReport:
+    """What the gate did: the ``adversaries`` run, per adversary the pairs it falsified
+    (``falsified_pairs``), the states removed as FALSIFIED, the rounds (a round re-runs each state's next
+    accepted draw), the scenario bound and the re-run seconds."""
+
+    adversaries: list[str]
+    falsified_pairs: dict[str, int] = field(default_factory=dict)
+    falsified_states: int = 0
+    rounds: int = 0
+    pairs_checked: int = 0
+    scenario: ScenarioBound | None = None
+    seconds: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        """The report as a JSON-ready dict."""
+        return json_ready(dataclasses.asdict(self))
+
+
+def _rerun(
+    problem: Problem,
+    values: Mapping[str, ValueFunction],
+    states: Tensor,
+    keys: Tensor,
+    settings: PropagationSettings,
+    context: dict[str, Any],
+    disturbance_keys: Tensor | None = None,
+) -> RASResult:
+    """One re-run of ``states`` with control ``keys`` under ``settings`` (one draw each)."""
+    return propagate(problem, values, states, settings=dataclasses.replace(settings, draws=1), keys=keys,
+                     disturbance_keys=disturbance_keys, **context)
+
+
+def _survivors(
+    problem: Problem,
+    values: Mapping[str, ValueFunction],
+    states: Tensor,
+    keys: Tensor,
+    settings: PropagationSettings,
+    adversaries: Sequence[str],
+    context: dict[str, Any],
+    report: GateReport,
+) -> Tensor:
+    """``(P,)`` bool: the pairs ``(states, keys)`` accepted under every adversary."""
+    alive = torch.ones(states.shape[0], dtype=torch.bool)
+    for adversary in adversaries:
+        run = _rerun(problem, values, states, keys, dataclasses.replace(settings, disturbance=adversary), context)
+        failed = ~run.accepted.cpu()
+        report.falsified_pairs[adversary] = report.falsified_pairs.get(adversary, 0) + int(failed.sum())
+        alive &= ~failed
+    return alive
+
+
+def _scenario(
+    problem: Problem,
+    values: Mapping[str, ValueFunction],
+    result: RASResult,
+    settings: PropagationSettings,
+    gate: GateSettings,
+    context: dict[str, Any],
+) -> ScenarioBound | None:
+    """The scenario bound over the accepted states with their draws (None without runs or states)."""
+    accepted = result.accepted.nonzero().flatten().cpu()
+    if gate.scenario_runs == 0 or accepted.numel() == 0:
+        return None
+    gen = torch.Generator().manual_seed(gate.seed)
+    pick = accepted[torch.randint(accepted.numel(), (gate.scenario_runs,), generator=gen)]
+    keys = result.draw_keys[pick, result.draw[pick]]
+    signal = draw_keys(torch.arange(gate.scenario_runs, dtype=torch.int64) + (gate.seed << 32), 1)
+    scenario_settings = dataclasses.replace(settings, disturbance=gate.scenario_policy)
+    run = _rerun(problem, values, result.states[pick], keys, scenario_settings, context, disturbance_keys=signal)
+    failures = int((~run.accepted).sum())
+    epsilon = clopper_pearson_upper(failures, gate.scenario_runs, gate.beta)
+    return ScenarioBound(gate.scenario_runs, failures, epsilon, 1.0 - gate.beta, gate.scenario_policy)
+
+
+def falsification_gate(
+    problem: Problem,
+    values: Mapping[str, ValueFunction],
+    result: RASResult,
+    *,
+    gate: GateSettings | None = None,
+    checks: Sequence[StepCheck] = (),
+    held_step_values: Mapping[str, GridValueFunction] | None = None,
+    im_level: float | None = None,
+) -> tuple[RASResult, GateReport]:
+    """Re-run ``result``'s accepted (state, draw) pairs under the adversary suite (see the module
+    docstring) with ``result.settings``, the same ``checks`` and ``I_M`` level (``im_level``, default
+    ``result.im_level``: a certified run passes the level its loop ran with); returns the gated result
+    (FALSIFIED states removed, each accepted state's ``draw`` the one that survived) and the report."""
+    gate = gate or GateSettings()
+    settings = result.settings
+    start = time.perf_counter()
+    mode = settings.resolved_mode(problem)
+    names = problem.value_names(mode)
+    suite = list(gate.adversaries) if gate.adversaries is not None else adversary_suite(problem, names)
+    report = GateReport(adversaries=suite)
+    context = {"checks": checks, "im_level": result.im_level if im_level is None else im_level,
+               "held_step_values": held_step_values}
+    open_draws = result.draw_accepted.clone().cpu()
+    survived = torch.full_like(result.draw.cpu(), -1)
+    pending = open_draws.any(-1)
+    while bool(pending.any()) and suite:
+        rows = pending.nonzero().flatten()
+        draw = open_draws[rows].to(torch.int64).argmax(-1)
+        keys = result.draw_keys[rows, draw].cpu()
+        alive = _survivors(problem, values, result.states[rows], keys, settings, suite, context, report)
+        report.rounds += 1
+        report.pairs_checked += int(rows.numel())
+        survived[rows[alive]] = draw[alive]
+        open_draws[rows, draw] = False
+        pending[rows[alive]] = False
+        pending &= open_draws.any(-1)
+    if not suite:
+        survived = result.draw.cpu().clone()
+    accepted = survived >= 0
+    falsified = result.accepted.cpu() & ~accepted
+    reasons = torch.where(falsified, torch.full_like(result.reasons, int(Reason.FALSIFIED)), result.reasons.cpu())
+    report.falsified_states = int(falsified.sum())
+    gated = dataclasses.replace(result, accepted=accepted, reasons=reasons, draw=survived)
+    if problem.dynamics.disturbance_dim > 0:
+        report.scenario = _scenario(problem, values, gated, settings, gate, context)
+    report.seconds = time.perf_counter() - start
+    return gated, report
+
