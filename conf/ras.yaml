@@ -51,6 +51,11 @@ neural_stabilize_rate: 0.5
 # Algorithm 1 (neural_ras.propagation.settings.PropagationSettings, its acs: neural_ras.acs.settings.ACSSettings).
 ras:
   _target_: neural_ras.propagation.settings.PropagationSettings
+  # robust: chained values, held-step margins and the falsification gate, so an accepted state's
+  # controller completes the task under every disturbance signal; paper: Algorithm 1 as written; auto:
+  # robust for a problem with a disturbance input, paper otherwise (neural_ras.propagation.stepper).
+  mode: auto
+  draws: 1                  # control signals drawn per candidate (accepted when any succeeds)
   delta: null               # sample-and-hold step [s]; null = problem.frame_dt
   substeps: 2               # RK4 sub-steps per held step (obstacles are checked at each)
   sampling: uniform         # uniform (the paper) | center | value_optimal
@@ -72,6 +77,18 @@ ras:
     closed_tol: 1.0e-09
     strict_margin: 1.0e-09
     vertex_tol: 1.0e-10
+    held_step: true         # robust mode: tighten each grid half-space by its held-step margin
+# Robust mode's falsification gate (neural_ras.certification.gate): every accepted state re-run under
+# the adversary suite (null: each windowed value's worst case, bang-bang / uniform signals per RK4
+# sub-step, the gradient adversary, every constant box corner), then a scenario bound over
+# scenario_runs random (state, signal) pairs: failure probability <= epsilon with confidence 1 - beta.
+gate:
+  _target_: neural_ras.certification.gate.GateSettings
+  adversaries: null
+  scenario_runs: 14000
+  scenario_policy: bang_bang_substep
+  beta: 1.0e-06
+  seed: 0
 # Re-simulate the accepted states under random disturbances (0 seeds = skip).
 robustness:
   seeds: 0

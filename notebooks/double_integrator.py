@@ -53,7 +53,7 @@ from neural_ras.plotting.values import draw_problem_sets
 from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, compute_im_level
-from neural_ras.workflows.ras import neural_options_from_config
+from neural_ras.workflows.ras_neural import neural_options_from_config
 from neural_ras.workflows.train import train_runs
 
 QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
@@ -131,7 +131,7 @@ print(json.dumps(metrics, indent=1))
 # %%
 candidates = Grid(problem.grid.lo, problem.grid.hi, CANDIDATE_SHAPE)
 states = candidates.states().reshape(-1, 2)
-settings = PropagationSettings(stabilize_budget=10.0 if QUICK else 30.0)
+settings = PropagationSettings(mode="paper", stabilize_budget=10.0 if QUICK else 30.0)
 # the sampling buffer and neural stabilize rate of `neural-ras-ras values=neural` (conf/ras.yaml)
 margin, rate = neural_options_from_config(OmegaConf.load(config_dir() / "ras.yaml"), problem, neural_values,
                                           grid_values, settings)

@@ -51,7 +51,7 @@ from neural_ras.plotting.values import draw_problem_sets
 from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
 from neural_ras.problem import load_problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, compute_im_level
-from neural_ras.workflows.ras import neural_options_from_config
+from neural_ras.workflows.ras_neural import neural_options_from_config
 from neural_ras.workflows.train import train_runs
 
 QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
@@ -144,7 +144,7 @@ else:
     base = problem.candidate_grid()
     candidates = Grid(base.lo, base.hi, CANDIDATE_SHAPE, base.periodic_dims)
     states = candidates.states().reshape(-1, 3)
-    settings = PropagationSettings(stabilize_budget=10.0 if QUICK else 30.0)
+    settings = PropagationSettings(mode="paper", stabilize_budget=10.0 if QUICK else 30.0)
     # the sampling buffer and neural stabilize rate of `neural-ras-ras values=neural` (conf/ras.yaml); the
     # grid's I_M finishes the states, so a network R-CLVF without an I_M of its own still drives them there
     margin, rate = neural_options_from_config(OmegaConf.load(config_dir() / "ras.yaml"), problem, neural_values,

@@ -135,7 +135,7 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     shape = tuple(args.candidates) if args.candidates else CANDIDATES[problem.dynamics.state_dim]
     candidates = Grid(base.lo, base.hi, shape, base.periodic_dims)
     states = candidates.states().reshape(-1, problem.dynamics.state_dim)
-    settings = PropagationSettings(num_threads=args.threads)
+    settings = PropagationSettings(mode="paper", num_threads=args.threads)
     margin = neural_margin(problem, neural, grid_values, settings, factor=args.margin_factor)
     neural_settings = margin.apply(settings)
     net_problem = neural_problem(problem, args.stabilize_rate)

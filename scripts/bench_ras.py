@@ -62,7 +62,7 @@ def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, d
     states = candidates.states(torch.float64).reshape(-1, problem.dynamics.state_dim)
     # float32 cannot resolve the float64 default slack of closed half-spaces (1e-9).
     acs = ACSSettings(closed_tol=1e-5) if dtype == "float32" else ACSSettings()
-    settings = PropagationSettings(sampling=sampling, dtype=dtype, acs=acs)
+    settings = PropagationSettings(mode="paper", sampling=sampling, dtype=dtype, acs=acs)
     load_start = os.getloadavg()[0]
     start, cpu_start = time.perf_counter(), time.process_time()
     result = propagate(problem, values, states, settings=settings)

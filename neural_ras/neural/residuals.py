@@ -115,7 +115,12 @@ def value_spec(
     parsed = problem.check_value_name(name)
     if horizon is not None and not horizon > 0:
         raise ValueError(f"horizon must be > 0, got {horizon}")
-    kind = parsed.kind
+    kind = parsed.family
+    if kind in ("chain", "finish"):
+        raise ValueError(
+            f"{name} is a chained value of robust mode, which neural-ras-train does not train (its target is "
+            f"another value function); train the paper-mode values {problem.value_names('paper')}"
+        )
     if kind in ("reach", "avoid"):
         window = problem.reach_horizon(parsed.index) if kind == "reach" else problem.avoid_horizon(parsed.index)
         if horizon is not None and abs(horizon - window) > 1e-12:

@@ -120,16 +120,17 @@ def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> t
 
 
 def load_neural_values(
-    problem: Problem, runs_dir: str | Path | None, which: str = "best", device: str = "cpu"
+    problem: Problem, runs_dir: str | Path | None, which: str = "best", device: str = "cpu", mode: str = "paper"
 ) -> dict[str, NeuralValueFunction]:
-    """``<runs_dir>/<name>`` for every ``problem.value_names()``, each checked to be that value of
+    """``<runs_dir>/<name>`` for every ``problem.value_names(mode)``, each checked to be that value of
     that problem (:class:`RunInputError` naming the folder otherwise)."""
+    names = problem.value_names(mode)
     if runs_dir is None:
         raise RunInputError("values=neural needs runs=<folder> holding one neural-ras-train run per value name")
     runs_dir = Path(runs_dir)
     if not runs_dir.is_dir():
         raise RunInputError(f"runs folder {runs_dir} does not exist (expected <runs>/<value name>/ training runs)")
-    missing = [name for name in problem.value_names() if not (runs_dir / name).is_dir()]
+    missing = [name for name in names if not (runs_dir / name).is_dir()]
     if missing:
         found = sorted(p.name for p in runs_dir.iterdir() if p.is_dir())
         raise RunInputError(
@@ -137,7 +138,7 @@ def load_neural_values(
             f"neural-ras-train problem={problem.name} value=all output_dir={runs_dir}"
         )
     out: dict[str, NeuralValueFunction] = {}
-    for name in problem.value_names():
+    for name in names:
         cfg, vf = load_run(runs_dir / name, which, device)
         if str(cfg.value) != name or str(cfg.problem.name) != problem.name:
             raise RunInputError(

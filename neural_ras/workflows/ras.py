@@ -6,11 +6,23 @@ and saving the missing ones with ``solver``), runs :func:`neural_ras.propagation
 candidates (default ``problem.candidate_grid()``) and writes, each through a temporary file:
 
 * ``ras.npz``: ``states (N, n)``, ``accepted (N,)`` bool, ``reason (N,)`` int, ``reason_names``,
-  ``removal_time (N,)``, ``candidate_shape``;
-* ``report.json``: candidates, accepted, accepted_area (count x candidate cell volume), iterations,
-  propagation_seconds, reasons (name -> count), settings, trajectories (outcome and reason of
-  each named state, next to the paper's expectation), and the robustness re-runs when asked;
+  ``removal_time (N,)``, ``candidate_shape``, ``draw (N,)`` (each accepted state's certified control
+  draw, -1 for the others) and ``draw_key (N,)`` (its random-stream key);
+* ``report.json``: mode, candidates, accepted, accepted_area (count x candidate cell volume),
+  iterations, propagation_seconds, reasons (name -> count), settings, trajectories (outcome and reason
+  of each named state, next to the paper's expectation), the falsification gate (robust mode) and the
+  robustness re-runs when asked;
+* ``controller.json``: what :meth:`neural_ras.controller.ACSController.from_ras_run` rebuilds the
+  certified controller from (:mod:`neural_ras.controller_spec`);
 * ``ras.png``: the paper-style figure.
+
+Robust mode (``ras.mode``: ``auto`` is robust for a problem with a disturbance input) reads the chained
+values (:mod:`neural_ras.chaining`; missing ones are solved) and runs every accepted state through the
+falsification gate (:mod:`neural_ras.certification.gate`, settings ``gate``).
+
+``values=neural`` runs in paper mode (``neural-ras-train`` does not train the chained values yet):
+``ras.mode=auto`` resolves to paper for it, ``ras.mode=robust`` is refused before any work, and on a
+problem with a disturbance input the certified set still passes the falsification gate.
 
 ``values=neural runs=<dir>``: the networks of ``<dir>/<name>/`` (one ``neural-ras-train`` run per
 value name, as ``neural-ras-train value=all`` writes) drive Algorithm 1, every state is
@@ -22,7 +34,8 @@ certified procedure with the neural runs' settings.
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -32,25 +45,24 @@ from omegaconf import DictConfig
 from torch import Tensor
 
 from neural_ras.certification import (
-    CertificationSettings,
-    NeuralMargin,
+    GateSettings,
     certified_robustness,
-    certified_run,
     check_robustness,
-    neural_margin,
+    falsification_gate,
     neural_problem,
 )
 from neural_ras.configs import to_plain
+from neural_ras.controller_spec import ControllerSpec
 from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import load_grid_values
 from neural_ras.io import save_npz_atomic, write_json_atomic
 from neural_ras.neural.runs import load_neural_values
-from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
 from neural_ras.value import ValueFunction
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
+from neural_ras.workflows.ras_neural import CertifiedRun, certified_from_config, stabilize_rate_from_config
 
 log = logging.getLogger("neural_ras.ras")
 VALUE_SOURCES = ("grid", "neural")
@@ -75,56 +87,10 @@ def ras_report(problem: Problem, result: RASResult, candidates: Grid) -> dict[st
     return report
 
 
-def stabilize_rate_from_config(cfg: Mapping[str, Any]) -> float:
-    """``cfg.neural_stabilize_rate`` (null or absent = 1, the problem's ``hat_gamma``)."""
-    rate = cfg.get("neural_stabilize_rate")
-    return 1.0 if rate is None else float(rate)
-
-
-def neural_options_from_config(
-    cfg: Mapping[str, Any],
-    problem: Problem,
-    neural_values: Mapping[str, NeuralValueFunction],
-    grid_values: Mapping[str, GridValueFunction],
-    settings: PropagationSettings,
-) -> tuple[NeuralMargin | None, float]:
-    """The neural runs' sampling buffer and stabilize rate of a ``ras`` config (``cfg.neural_margin``:
-    ``factor`` null = no buffer; ``cfg.neural_stabilize_rate``, null = 1). A config composed from
-    ``ras.yaml`` gives the CLI's defaults, which the notebooks use."""
-    margin_cfg = dict(to_plain(cfg.get("neural_margin")) or {})
-    unknown = sorted(set(margin_cfg) - {"factor", "band"})
-    if unknown:
-        raise ValueError(f"unknown neural_margin settings {unknown}; expected some of ['band', 'factor']")
-    margin = None
-    if margin_cfg.get("factor") is not None:
-        margin = neural_margin(problem, neural_values, grid_values, settings, factor=float(margin_cfg["factor"]),
-                               band=float(margin_cfg.get("band", 0.1)))
-    return margin, stabilize_rate_from_config(cfg)
-
-
-def certified_from_config(
-    cfg: DictConfig,
-    problem: Problem,
-    neural_values: Mapping[str, NeuralValueFunction],
-    grid_values: Mapping[str, GridValueFunction],
-    states: Tensor,
-    settings: PropagationSettings,
-    track: Mapping[str, Sequence[float] | Tensor] | None = None,
-) -> tuple[RASResult, dict[str, Any]]:
-    """``neural-ras-ras values=neural``: the certified run as configured (``cfg.certification``,
-    ``cfg.compare_grid``, ``cfg.neural_margin``, ``cfg.neural_stabilize_rate``); returns the certified
-    :class:`RASResult` (its ``settings`` are the neural runs') and the report's extra fields
-    (``certification``: the :class:`~neural_ras.certification.CertificationReport`, ``neural_margin``,
-    ``neural_stabilize_rate``)."""
-    certification: CertificationSettings = instantiate_settings(cfg.certification, "certification")
-    margin, rate = neural_options_from_config(cfg, problem, neural_values, grid_values, settings)
-    out = certified_run(
-        problem, neural_values, grid_values, states, settings=settings, certification=certification,
-        compare_grid=bool(cfg.compare_grid), track=track, margin=margin, stabilize_rate=rate,
-    )
-    extra = {"values": "neural", "runs": str(cfg.runs), "certification": out.report.to_json(),
-             "neural_margin": margin.to_json() if margin is not None else None, "neural_stabilize_rate": rate}
-    return out.result, extra
+def _accepted_keys(result: RASResult) -> Tensor:
+    """``(N,)`` int64: each candidate's certified control draw's key (draw 0's for a rejected one)."""
+    draw = result.draw.clamp_min(0)
+    return result.draw_keys.gather(1, draw.unsqueeze(-1))[:, 0]
 
 
 def _robustness(
@@ -135,21 +101,23 @@ def _robustness(
     states: Tensor,
     result: RASResult,
 ) -> dict[str, Any]:
-    """The robustness re-runs of the accepted states under ``cfg.robustness``' disturbance policies and
-    seeds: of the certified procedure (``values=neural``: the neural problem at the configured stabilize
-    rate, the grid checks and finish rule) or of plain Algorithm 1 (``values=grid``)."""
+    """The robustness re-runs of the accepted states (each with its certified draw) under
+    ``cfg.robustness``' disturbance policies and seeds: of the certified procedure (``values=neural``:
+    the neural problem at the configured stabilize rate, the grid checks and finish rule) or of plain
+    Algorithm 1 (``values=grid``)."""
     seeds, policies = range(int(cfg.robustness.seeds)), list(cfg.robustness.policies)
     accepted = states[result.accepted]
+    keys = _accepted_keys(result)[result.accepted]
     if cfg["values"] == "neural":
         report = certified_robustness(
             neural_problem(problem, stabilize_rate_from_config(cfg)), values, grid_values, accepted,
             settings=result.settings, certification=instantiate_settings(cfg.certification, "certification"),
-            seeds=seeds, policies=policies,
+            seeds=seeds, policies=policies, keys=keys,
         )
     else:
         report = check_robustness(
             problem, values, accepted, settings=result.settings, seeds=seeds, policies=policies,
-            im_level=result.im_level,
+            im_level=result.im_level, keys=keys,
         )
     return report.to_json()
 
@@ -159,7 +127,6 @@ def _write(
     out: Path,
     problem: Problem,
     result: RASResult,
-    states: Tensor,
     candidates: Grid,
     values: Mapping[str, ValueFunction],
     report: dict[str, Any],
@@ -167,12 +134,14 @@ def _write(
     """``ras.npz``, ``report.json`` and (with ``cfg.plot``) ``ras.png`` in ``out``."""
     save_npz_atomic(
         out / "ras.npz",
-        states=states.numpy(),
+        states=result.states.numpy(),
         accepted=result.accepted.numpy(),
         reason=result.reasons.numpy(),
         reason_names=np.array([r.name for r in Reason]),
         removal_time=result.removal_times.numpy(),
         candidate_shape=np.array(candidates.shape),
+        draw=torch.where(result.accepted, result.draw, torch.full_like(result.draw, -1)).numpy(),
+        draw_key=_accepted_keys(result).numpy(),
     )
     write_json_atomic(out / "report.json", report)
     if cfg.plot:
@@ -182,6 +151,53 @@ def _write(
         save_figure(ras_figure(problem, result, candidates, values), out / "ras.png")
 
 
+def _spec(cfg: DictConfig, problem: Problem, run: CertifiedRun, mode: str) -> ControllerSpec:
+    """The controller spec of a finished run (see :mod:`neural_ras.controller_spec`)."""
+    neural = cfg["values"] == "neural"
+    return ControllerSpec(
+        problem=to_plain(cfg.problem),
+        grid={"lo": list(problem.grid.lo), "hi": list(problem.grid.hi), "shape": list(problem.grid.shape)},
+        mode=mode,
+        source=str(cfg["values"]),
+        grid_dir=str(Path(cfg.grid_dir).resolve()),
+        settings=run.result.settings.to_json(),
+        im_level=float(run.result.im_level),
+        hat_gamma=run.problem.hat_gamma if neural else None,
+        runs=str(Path(cfg.runs).resolve()) if neural else None,
+        checkpoint=str(cfg.checkpoint),
+    )
+
+
+def _gated(
+    cfg: DictConfig,
+    run: CertifiedRun,
+    values: Mapping[str, ValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
+) -> dict[str, Any]:
+    """Robust mode: run the falsification gate on ``run`` (its result replaced by the gated one);
+    returns the gate's report."""
+    gate: GateSettings = instantiate_settings(cfg.gate, "gate")
+    run.result, report = falsification_gate(
+        run.problem, values, run.result, gate=gate, checks=run.checks, held_step_values=grid_values,
+        im_level=run.im_level,
+    )
+    return {"gate": report.to_json(), "gate_settings": gate.to_json()}
+
+
+def _neural_mode(settings: PropagationSettings, source: str) -> PropagationSettings:
+    """``settings`` for the value source: ``values=neural`` runs paper mode (``auto`` resolved so, with a
+    warning on a disturbed problem; ``robust`` refused: no trained chained values exist)."""
+    if source != "neural" or settings.mode == "paper":
+        return settings
+    if settings.mode == "robust":
+        raise ValueError(
+            "ras.mode=robust needs the chained values chain_<i> and finish, which neural-ras-train does not "
+            "train; with values=neural use ras.mode=paper (or auto; the falsification gate still runs on a "
+            "disturbed problem), or values=grid for robust sets"
+        )
+    return replace(settings, mode="paper")
+
+
 def run_ras(cfg: DictConfig) -> dict[str, Any]:
     """Run Algorithm 1 as configured; returns the report (also written to ``output_dir``)."""
     source = cfg["values"]
@@ -189,24 +205,30 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
         raise ValueError(f"values={source!r} is not available; expected one of {list(VALUE_SOURCES)}")
     problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid))
     settings: PropagationSettings = instantiate_settings(cfg.ras, "ras")
+    settings = _neural_mode(settings, source)
+    mode = settings.resolved_mode(problem)
     solver = instantiate_settings(cfg.solver, "solver")
     candidates = candidate_grid(problem, grid_overrides(cfg.candidates))
-    neural = load_neural_values(problem, cfg.runs, cfg.checkpoint) if source == "neural" else None
+    neural = load_neural_values(problem, cfg.runs, cfg.checkpoint, mode=mode) if source == "neural" else None
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
-    grid_values = load_grid_values(problem, Path(cfg.grid_dir), solver)
+    grid_values = load_grid_values(problem, Path(cfg.grid_dir), solver, mode=mode)
     states = candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
-    log.info("%s: Algorithm 1 on %d candidates", problem.name, states.shape[0])
+    log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode, states.shape[0])
     track = {ns.name: ns.state for ns in problem.named_states}
     values: dict[str, ValueFunction] = dict(grid_values) if neural is None else dict(neural)
     if neural is None:
-        result, extra = propagate(problem, values, states, settings=settings, track=track), {}
+        result = propagate(problem, values, states, settings=settings, track=track)
+        run = CertifiedRun(result, {}, problem, [], None)
     else:
-        result, extra = certified_from_config(cfg, problem, neural, grid_values, states, settings, track)
-    report = {**ras_report(problem, result, candidates), **extra}
+        run = certified_from_config(cfg, problem, neural, grid_values, states, settings, track)
+    gated = mode == "robust" or (neural is not None and problem.dynamics.disturbance_dim > 0)
+    extra = _gated(cfg, run, values, grid_values) if gated else {}
+    report = {"mode": mode, **ras_report(problem, run.result, candidates), **run.extra, **extra}
     if int(cfg.robustness.seeds) > 0:
-        report["robustness"] = _robustness(cfg, problem, values, grid_values, states, result)
-    _write(cfg, out, problem, result, states, candidates, values, report)
+        report["robustness"] = _robustness(cfg, problem, values, grid_values, states, run.result)
+    _write(cfg, out, problem, run.result, candidates, values, report)
+    _spec(cfg, problem, run, mode).save(out)
     log.info(
         "%s: %d of %d accepted in %d iterations (%.2f s)",
         problem.name, report["accepted"], report["candidates"], report["iterations"], report["propagation_seconds"],

@@ -31,7 +31,6 @@ from neural_ras.io import json_ready, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.runs import RunInputError, load_run
 from neural_ras.problem import Problem
-from neural_ras.value import value_kind
 from neural_ras.workflows.references import build_reference, value_settings_for
 
 GATES: dict[str, tuple[str, str]] = {
@@ -54,7 +53,7 @@ def check_grid_file(path: str | Path, cfg: DictConfig) -> GridValueFunction:
         raise RunInputError(f"grid values {path}: {err} (expected an npz written by neural-ras-grid)") from err
     problem = Problem.from_config(cfg.problem)
     name = str(cfg.value)
-    kind = value_kind(name)
+    kind = problem.value_kind(name)
     problems = []
     if vf.kind != kind:
         problems.append(f"kind {vf.kind!r}, expected {kind!r}")
