@@ -32,7 +32,7 @@ def test_disturbed_double_integrator_reports_failures_with_reasons():
     problem = type(problem)(**{**problem.__dict__, **disturbed})
     values = compute_problem_values(problem, SolverSettings(accuracy="medium"))
     states = problem.candidate_grid().states().reshape(-1, 2)
-    settings = PropagationSettings(acs=ACSSettings(), stabilize_budget=10.0)
+    settings = PropagationSettings(mode="paper", acs=ACSSettings(), stabilize_budget=10.0)
     first = propagate(problem, values, states, settings=settings)
     accepted = states[first.accepted]
     assert accepted.shape[0] > 20

@@ -1,0 +1,133 @@
+"""Robust mode on the disturbed 1D cart, where every set has a closed form.
+
+``cart1d_disturbed``: ``x' = x + u + d``, ``|u| <= 1``, ``|d| <= 0.3``; target 1 ``|x - 0.3| <= 0.15``
+by ``s = 0.5``, target 2 ``|x + 0.2| <= 0.15`` in ``[0.5, 1.5]``, then stabilize to 0. Against the worst
+disturbance the cart moves towards a point ``y`` with ``x' >= x + c`` (``c = u_max - d_max``), so the
+robust reach tube of ``[a, b]`` over ``tau`` seconds is
+``[(a + c) e^{-tau} - c, (b - c) e^{-tau} + c]``. The chained values solve with ``u_max = 0.9`` (the
+solver's control reserve of 0.1), ``c = 0.6``:
+
+* ``chain_2``: target 2's tube over its one-second window (the finish set covers target 2);
+* ``chain_1``: target 1 cut down to ``chain_2``'s set, over half a second. Its right end lies left of
+  the paper's ``reach_1`` (``c = 0.7``, target 1 whole): from the right end of ``reach_1`` the worst
+  disturbance lets the cart meet target 1 at a point from which target 2 is out of reach.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from scipy import stats
+
+from neural_ras.certification import GateSettings, clopper_pearson_upper, falsification_gate
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.ground_truth import solve_value
+from neural_ras.problem import load_problem
+from neural_ras.propagation import PropagationSettings, Reason, propagate
+
+SHAPE = 101
+H = 4.0 / (SHAPE - 1)
+C_CHAINED = 0.9 - 0.3
+C_PAPER = 1.0 - 0.3
+
+
+def tube(a: float, b: float, tau: float, c: float) -> tuple[float, float]:
+    """The closed-form robust reach tube of ``[a, b]`` over ``tau`` seconds."""
+    return (a + c) * math.exp(-tau) - c, (b - c) * math.exp(-tau) + c
+
+
+CHAIN_2 = tube(-0.35, -0.05, 1.0, C_CHAINED)
+CHAIN_1 = tube(0.15, min(0.45, CHAIN_2[1]), 0.5, C_CHAINED)
+REACH_1 = tube(0.15, 0.45, 0.5, C_PAPER)
+
+
+@pytest.fixture(scope="module")
+def cart():
+    problem = load_problem("cart1d_disturbed", {"shape": [SHAPE]})
+    settings = SolverSettings()
+    values = {}
+    with torch.inference_mode(False):
+        for name in ("rclvf", "finish", "chain_2", "chain_1", "reach_1", "reach_2"):
+            values[name] = solve_value(problem, name, settings, dependencies=values)
+    states = torch.linspace(-1.0, 1.0, 101, dtype=torch.float64).unsqueeze(-1)
+    return problem, values, states
+
+
+def good_interval(value, horizon: float, problem) -> tuple[float, float]:
+    x = problem.grid.states(torch.float64)
+    inside = x[value.value(x, -horizon) <= 0, 0]
+    assert inside.numel() > 0
+    return float(inside.min()), float(inside.max())
+
+
+@pytest.mark.parametrize(("name", "horizon", "closed"), [("chain_2", 1.0, CHAIN_2), ("chain_1", 0.5, CHAIN_1)])
+def test_chained_values_are_the_closed_form_tubes_from_inside(cart, name, horizon, closed):
+    problem, values, _ = cart
+    lo, hi = good_interval(values[name], horizon, problem)
+    assert closed[0] - 1e-9 <= lo <= closed[0] + 2 * H
+    assert closed[1] - 2 * H <= hi <= closed[1] + 1e-9
+
+
+def test_chain_1_cuts_the_hand_over_off_the_paper_reach_tube(cart):
+    problem, values, _ = cart
+    _, chained_hi = good_interval(values["chain_1"], 0.5, problem)
+    _, paper_hi = good_interval(values["reach_1"], 0.5, problem)
+    assert REACH_1[1] - 2 * H <= paper_hi <= REACH_1[1] + 1e-9
+    assert paper_hi - chained_hi >= (REACH_1[1] - CHAIN_1[1]) - H
+
+
+@pytest.fixture(scope="module")
+def runs(cart):
+    problem, values, states = cart
+    gate = GateSettings(scenario_runs=300)
+    out = {}
+    for mode in ("paper", "robust"):
+        result = propagate(problem, values, states, settings=PropagationSettings(mode=mode))
+        out[mode] = (result, *falsification_gate(problem, values, result, gate=gate))
+    return out
+
+
+def test_paper_mode_accepts_states_that_another_disturbance_signal_fails(runs):
+    result, gated, report = runs["paper"]
+    assert int(result.accepted.sum()) > 0
+    assert report.falsified_states > 0
+    assert bool((gated.reasons[result.accepted & ~gated.accepted] == int(Reason.FALSIFIED)).all())
+
+
+def test_robust_mode_accepts_a_set_no_adversary_falsifies(runs, cart):
+    _, _, states = cart
+    result, gated, report = runs["robust"]
+    paper = runs["paper"][1]
+    assert int(result.accepted.sum()) >= int(paper.accepted.sum())
+    assert report.falsified_states == 0
+    assert report.scenario is not None and report.scenario.failures == 0
+    accepted = states[result.accepted, 0]
+    assert float(accepted.min()) >= CHAIN_1[0] - 1e-9
+    assert float(accepted.max()) <= CHAIN_1[1] + 1e-9
+
+
+def test_more_draws_keep_draw_zero_and_only_add_states(cart):
+    problem, values, states = cart
+    one = propagate(problem, values, states, settings=PropagationSettings(mode="paper"))
+    three = propagate(problem, values, states, settings=PropagationSettings(mode="paper", draws=3))
+    assert torch.equal(three.draw_accepted[:, 0], one.accepted)
+    assert bool((three.accepted | ~one.accepted).all())
+    assert torch.equal(three.accepted, three.draw_accepted.any(-1))
+
+
+@pytest.mark.parametrize(("failures", "runs_"), [(0, 500), (3, 500), (10, 14000)])
+def test_clopper_pearson_bound_has_the_binomial_tail_beta(failures, runs_):
+    beta = 1e-6
+    upper = clopper_pearson_upper(failures, runs_, beta)
+    assert stats.binom.cdf(failures, runs_, upper) == pytest.approx(beta, rel=1e-6)
+    if failures == 0:
+        assert upper == pytest.approx(1 - beta ** (1 / runs_), rel=1e-9)
+
+
+def test_robust_obstacle_is_the_edge_strip_without_a_forever_obstacle(cart):
+    problem, _, _ = cart
+    x = torch.tensor([[-2.0], [-2.0 + 1.9 * H], [-2.0 + 2.1 * H], [0.0], [2.0 - 1.9 * H], [2.0]], dtype=torch.float64)
+    inside = problem.robust_obstacle_function(x) >= 0
+    assert inside.tolist() == [True, True, False, False, True, True]
