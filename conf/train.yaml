@@ -51,6 +51,11 @@ optim:
 loss:
   norm: l2
   terminal_weight: 1.0
+train_step:
+  # dV/dx and dV/dtau for the residual: reverse (closed-form vector-Jacobian chain through the sine layers),
+  # forward (tangents carried up; costs n + 1 streams) or autograd (double backward, the reference)
+  derivatives: reverse
+  compile: false             # torch.compile the residual and its derivatives (pays back only in long runs)
 
 validation:
   reference: solve           # none | solve (grid solve_value on `grid_shape`) | file (a GridValueFunction npz)

@@ -25,6 +25,7 @@ from torch import Tensor
 from torch.utils.data import DataLoader, IterableDataset
 
 from neural_ras.metrics import GridReference, compare_on_reference
+from neural_ras.neural.derivatives import DERIVATIVE_MODES, terminal_with_gradient, value_with_input_derivatives
 from neural_ras.neural.residuals import ValueSpec, hji_residual, value_spec
 from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
@@ -39,6 +40,7 @@ SAMPLER_KEYS = (
 )
 OPTIM_KEYS = ("lr", "lr_final", "weight_decay")
 LOSS_KEYS = ("norm", "terminal_weight")
+STEP_KEYS = ("derivatives", "compile")
 
 
 def _checked(section: str, cfg: Mapping[str, Any] | None, keys: tuple[str, ...]) -> dict[str, Any]:
@@ -86,6 +88,10 @@ class ValueFunctionModule(L.LightningModule):
         optim: Adam ``lr``, cosine decay to ``lr_final`` over ``trainer.max_steps``, ``weight_decay``.
         loss: ``norm`` (``l2`` mean square or ``l1`` mean absolute residual), ``terminal_weight``
             (soft boundary only).
+        train_step: ``derivatives`` (how the residual gets ``dV/dx``, ``dV/dtau``: ``reverse``, the
+            closed-form vector-Jacobian chain, default; ``forward``; ``autograd``, the double-backward
+            reference; :mod:`neural_ras.neural.derivatives`) and ``compile`` (``torch.compile`` the
+            residual with its derivatives at the first training step; not with ``autograd``).
         reference: grid reference for validation metrics (not saved in the checkpoint).
     """
 
@@ -98,6 +104,7 @@ class ValueFunctionModule(L.LightningModule):
         sampler: Mapping[str, Any] | None = None,
         optim: Mapping[str, Any] | None = None,
         loss: Mapping[str, Any] | None = None,
+        train_step: Mapping[str, Any] | None = None,
         reference: GridReference | None = None,
     ) -> None:
         super().__init__()
@@ -127,6 +134,16 @@ class ValueFunctionModule(L.LightningModule):
         if self.norm not in ("l1", "l2"):
             raise ValueError(f"loss.norm must be 'l1' or 'l2', got {self.norm!r}")
         self.terminal_weight = float(loss_cfg.get("terminal_weight", 1.0))
+        step_cfg = _checked("train_step", train_step, STEP_KEYS)
+        self.derivatives = str(step_cfg.get("derivatives", "reverse"))
+        if self.derivatives not in DERIVATIVE_MODES:
+            raise ValueError(
+                f"train_step.derivatives must be one of {list(DERIVATIVE_MODES)}, got {self.derivatives!r}"
+            )
+        self.compile_step = bool(step_cfg.get("compile", False))
+        if self.compile_step and self.derivatives == "autograd":
+            raise ValueError("train_step.compile needs closed-form derivatives (reverse or forward), not autograd")
+        self._residual_fn = None
         self.reference = reference
 
     def value_function(self) -> NeuralValueFunction:
@@ -139,25 +156,43 @@ class ValueFunctionModule(L.LightningModule):
     def collocation_points(self, step: int, rank: int = 0) -> tuple[Tensor, Tensor]:
         """``(states (B, n), tau (B,))`` of ``step`` on ``rank``: the sampler's batch followed by its band
         share, the ``band_count`` candidates whose current ``V`` is closest to ``band_level``."""
-        states, tau = self.sampler.sample(step, rank, device=self.device)
+        states, tau = self.sampler.sample(step, rank, device=self.device, dtype=self.dtype)
         if self.sampler.band_count == 0:
             return states, tau
-        pool_x, pool_tau = self.sampler.band_candidates(step, rank, device=self.device)
+        pool_x, pool_tau = self.sampler.band_candidates(step, rank, device=self.device, dtype=self.dtype)
         with torch.no_grad():
             keep = select_band(self.net(pool_x, pool_tau), self.sampler.band_level, self.sampler.band_count)
         return torch.cat([states, pool_x[keep]]), torch.cat([tau, pool_tau[keep]])
 
+    def _closed_form_residual(self, states: Tensor, tau: Tensor, terminal: Tensor, terminal_grad: Tensor) -> Tensor:
+        derivatives = value_with_input_derivatives(self.net, states, tau, terminal, terminal_grad, self.derivatives)
+        return hji_residual(self.spec, self.problem.dynamics, states, *derivatives)
+
+    def residuals(self, states: Tensor, tau: Tensor) -> Tensor:
+        """The HJI-VI residual ``(N,)`` at ``states (N, n)``, ``tau (N,)``, differentiable in the parameters
+        (its closed form compiled on first use with ``train_step.compile``)."""
+        if self.derivatives == "autograd":
+            derivatives = self.net.with_gradients(states, tau, create_graph=True)
+            return hji_residual(self.spec, self.problem.dynamics, states, *derivatives)
+        if self._residual_fn is None:
+            fn = self._closed_form_residual
+            self._residual_fn = torch.compile(fn, dynamic=False) if self.compile_step else fn
+        return self._residual_fn(states, tau, *terminal_with_gradient(self.spec.terminal, states))
+
+    def loss_at(self, step: int, rank: int = 0) -> Tensor:
+        """The training loss of ``step`` on ``rank`` (its collocation points, residual and penalties)."""
+        states, tau = self.collocation_points(step, rank)
+        if self.sampler.pretraining(step):
+            return self._penalty(self.net(states, tau) - self.spec.terminal(states))
+        loss = self._penalty(self.residuals(states, tau))
+        if self.net.boundary == "soft":
+            zero = torch.zeros_like(tau)
+            loss = loss + self.terminal_weight * self._penalty(self.net(states, zero) - self.spec.terminal(states))
+        return loss
+
     def training_step(self, batch: Any, batch_idx: int) -> Tensor:
         step = int(self.global_step)
-        states, tau = self.collocation_points(step, self.global_rank)
-        if self.sampler.pretraining(step):
-            loss = self._penalty(self.net(states, tau) - self.spec.terminal(states))
-        else:
-            values, dvdx, dvdtau = self.net.with_gradients(states, tau, create_graph=True)
-            loss = self._penalty(hji_residual(self.spec, self.problem.dynamics, states, values, dvdx, dvdtau))
-            if self.net.boundary == "soft":
-                zero = torch.zeros_like(tau)
-                loss = loss + self.terminal_weight * self._penalty(self.net(states, zero) - self.spec.terminal(states))
+        loss = self.loss_at(step, self.global_rank)
         self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=False, batch_size=1)
         self.log("train/tau_max", self.sampler.tau_max(step), on_step=True, on_epoch=False, batch_size=1)
         return loss
@@ -178,7 +213,9 @@ class ValueFunctionModule(L.LightningModule):
     def configure_optimizers(self) -> dict[str, Any]:
         lr = float(self.optim_cfg.get("lr", 1e-4))
         lr_final = float(self.optim_cfg.get("lr_final", lr))
-        opt = torch.optim.Adam(self.parameters(), lr=lr, weight_decay=float(self.optim_cfg.get("weight_decay", 0.0)))
+        opt = torch.optim.Adam(
+            self.parameters(), lr=lr, weight_decay=float(self.optim_cfg.get("weight_decay", 0.0)), fused=True
+        )
         total = int(self.trainer.max_steps) if self.trainer is not None and self.trainer.max_steps > 0 else 0
 
         def factor(step: int) -> float:

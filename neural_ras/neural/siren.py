@@ -161,6 +161,26 @@ class InputEncoding(nn.Module):
             parts.append((2.0 * tau / self.horizon - 1.0).unsqueeze(-1).to(states.dtype))
         return torch.cat(parts, dim=-1)
 
+    def jacobian(self, states: Tensor) -> Tensor:
+        """``d features / d (x, tau)`` at states ``(N, n)`` as ``(n + 1, N, features)``: row ``d < n`` is the
+        derivative along state dim ``d``, row ``n`` along ``tau``, each in the feature order of :meth:`forward`
+        (a constant for plain dims and ``tau``; ``(cos, -sin)`` times the angle's scale for periodic dims)."""
+        if self.horizon is None:
+            raise ValueError("this encoding has no time input: its Jacobian has no tau row")
+        n, count = self.state_dim, states.shape[0]
+        jac = states.new_zeros(n + 1, count, self.num_features)
+        span = (self.hi - self.lo).to(states.dtype)
+        for col, d in enumerate(self.plain_dims):
+            jac[d, :, col] = 2.0 / span[d]
+        first = len(self.plain_dims)
+        for k, d in enumerate(self.periodic_dims):
+            scale = 2.0 * math.pi / span[d]
+            angle = scale * (states[:, d] - self.lo[d].to(states.dtype))
+            jac[d, :, first + k] = scale * torch.cos(angle)
+            jac[d, :, first + len(self.periodic_dims) + k] = -scale * torch.sin(angle)
+        jac[n, :, -1] = 2.0 / self.horizon
+        return jac
+
 
 class ValueNetwork(nn.Module):
     """``V(x, tau)`` from an :class:`InputEncoding` and a :class:`Siren`.

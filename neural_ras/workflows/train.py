@@ -148,6 +148,7 @@ def train_value(cfg: DictConfig, name: str, run_dir: Path) -> TrainResult:
         sampler=to_plain(cfg.sampler),
         optim=to_plain(cfg.optim),
         loss=to_plain(cfg.loss),
+        train_step=to_plain(cfg.train_step),
         reference=reference,
     )
     run_dir.mkdir(parents=True, exist_ok=True)
