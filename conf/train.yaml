@@ -44,13 +44,24 @@ sampler:
   band_fraction: 0.0         # share of every batch chosen near V = band_level ...
   band_pool: 4               # ... as the closest of band_pool x as many uniform candidates
   band_level: 0.0
+  band_tau: uniform          # band candidates' tau: uniform in [0, tau_max], or leading: in the curriculum's
+  band_tau_width: 0.1        #   leading slab [tau_max - band_tau_width * T, tau_max]
+  # linear: tau_max grows with the step over curriculum_steps; residual: paced by the network's RMS residual on
+  # pace_levels slabs of [0, T] (pace_points probes each, a slab is learnt below pace_tolerance), the linear
+  # schedule as its floor
+  curriculum: linear
+  pace_levels: 8
+  pace_points: 64
+  pace_tolerance: 0.05
 optim:
   lr: 1.0e-4
   lr_final: 1.0e-5
   weight_decay: 0.0
+  warmup_steps: 0            # linear warm-up to lr, then cosine decay to lr_final at trainer.max_steps
 loss:
   norm: l2
   terminal_weight: 1.0
+  residual_power: 0.0        # > 0 weights each residual by (|r| / mean |r|)^power (toward the large ones)
 train_step:
   # dV/dx and dV/dtau for the residual: reverse (closed-form vector-Jacobian chain through the sine layers),
   # forward (tangents carried up; costs n + 1 streams) or autograd (double backward, the reference)

@@ -15,6 +15,7 @@ so it is a pure function of the step key and the parameters, both restored on re
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator, Mapping
 from typing import Any
@@ -26,6 +27,7 @@ from torch.utils.data import DataLoader, IterableDataset
 
 from neural_ras.metrics import GridReference, compare_on_reference
 from neural_ras.neural.derivatives import DERIVATIVE_MODES, terminal_with_gradient, value_with_input_derivatives
+from neural_ras.neural.losses import NORMS, residual_penalty
 from neural_ras.neural.residuals import ValueSpec, hji_residual, value_spec
 from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
@@ -36,10 +38,11 @@ MODEL_KEYS = ("width", "depth", "omega_0", "first_omega_0", "output_scale")
 VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary")
 SAMPLER_KEYS = (
     "batch_size", "curriculum_steps", "pretrain_steps", "terminal_fraction", "seed",
-    "focus_lo", "focus_hi", "focus_fraction", "band_fraction", "band_pool", "band_level",
+    "focus_lo", "focus_hi", "focus_fraction", "band_fraction", "band_pool", "band_level", "band_tau",
+    "band_tau_width", "curriculum", "pace_levels", "pace_points", "pace_tolerance",
 )
-OPTIM_KEYS = ("lr", "lr_final", "weight_decay")
-LOSS_KEYS = ("norm", "terminal_weight")
+OPTIM_KEYS = ("lr", "lr_final", "weight_decay", "warmup_steps")
+LOSS_KEYS = ("norm", "terminal_weight", "residual_power")
 STEP_KEYS = ("derivatives", "compile")
 
 
@@ -84,10 +87,13 @@ class ValueFunctionModule(L.LightningModule):
             ``boundary`` (``exact`` | ``soft``).
         sampler: :class:`CollocationSampler` settings (``batch_size``, ``curriculum_steps``,
             ``pretrain_steps``, ``terminal_fraction``, ``seed``, ``focus_lo``, ``focus_hi``,
-            ``focus_fraction``, ``band_fraction``, ``band_pool``, ``band_level``).
-        optim: Adam ``lr``, cosine decay to ``lr_final`` over ``trainer.max_steps``, ``weight_decay``.
+            ``focus_fraction``, ``band_fraction``, ``band_pool``, ``band_level``, ``band_tau``,
+            ``band_tau_width``, ``curriculum``, ``pace_levels``, ``pace_points``, ``pace_tolerance``).
+        optim: Adam ``lr``, an optional linear warm-up over ``warmup_steps``, then cosine decay to
+            ``lr_final`` at ``trainer.max_steps`` (:func:`lr_factor`), ``weight_decay``.
         loss: ``norm`` (``l2`` mean square or ``l1`` mean absolute residual), ``terminal_weight``
-            (soft boundary only).
+            (soft boundary only), ``residual_power`` (weights ``(|r| / mean |r|)^power`` toward the
+            large residuals, :func:`~neural_ras.neural.losses.residual_penalty`; 0: none).
         train_step: ``derivatives`` (how the residual gets ``dV/dx``, ``dV/dtau``: ``reverse``, the
             closed-form vector-Jacobian chain, default; ``forward``; ``autograd``, the double-backward
             reference; :mod:`neural_ras.neural.derivatives`) and ``compile`` (``torch.compile`` the
@@ -131,8 +137,12 @@ class ValueFunctionModule(L.LightningModule):
                 "sampler.pretrain_steps > 0 fits the terminal condition: it needs value_settings.boundary=soft"
             )
         self.norm = loss_cfg.get("norm", "l2")
-        if self.norm not in ("l1", "l2"):
+        if self.norm not in NORMS:
             raise ValueError(f"loss.norm must be 'l1' or 'l2', got {self.norm!r}")
+        self.residual_power = float(loss_cfg.get("residual_power", 0.0))
+        if not self.residual_power >= 0:
+            raise ValueError(f"loss.residual_power must be >= 0, got {self.residual_power}")
+        self.last_tau_max = 0.0
         self.terminal_weight = float(loss_cfg.get("terminal_weight", 1.0))
         step_cfg = _checked("train_step", train_step, STEP_KEYS)
         self.derivatives = str(step_cfg.get("derivatives", "reverse"))
@@ -151,15 +161,33 @@ class ValueFunctionModule(L.LightningModule):
         return NeuralValueFunction(self.net, self.spec)
 
     def _penalty(self, res: Tensor) -> Tensor:
-        return res.abs().mean() if self.norm == "l1" else res.square().mean()
+        return residual_penalty(res, self.norm)
+
+    def curriculum_tau_max(self, step: int) -> float:
+        """The curriculum's ``tau_max`` at ``step``: the sampler's linear schedule, or with
+        ``sampler.curriculum=residual`` the one paced by the current network's residual on the sampler's
+        probe points (closed-form derivatives, no parameter gradients; the same on every rank)."""
+        if self.sampler.curriculum == "linear" or self.sampler.pretraining(step):
+            return self.sampler.tau_max(step)
+        states, tau = self.sampler.pace_probe(step, device=self.device, dtype=self.dtype)
+        terminal = terminal_with_gradient(self.spec.terminal, states)
+        with torch.no_grad():
+            derivatives = value_with_input_derivatives(self.net, states, tau, *terminal, "reverse")
+            res = hji_residual(self.spec, self.problem.dynamics, states, *derivatives)
+        slab_rms = res.reshape(self.sampler.pace_levels, -1).square().mean(-1).sqrt()
+        return self.sampler.paced_tau_max(step, slab_rms)
 
     def collocation_points(self, step: int, rank: int = 0) -> tuple[Tensor, Tensor]:
         """``(states (B, n), tau (B,))`` of ``step`` on ``rank``: the sampler's batch followed by its band
-        share, the ``band_count`` candidates whose current ``V`` is closest to ``band_level``."""
-        states, tau = self.sampler.sample(step, rank, device=self.device, dtype=self.dtype)
+        share, the ``band_count`` candidates whose current ``V`` is closest to ``band_level``, both up to
+        :meth:`curriculum_tau_max`."""
+        tau_max = self.curriculum_tau_max(step)
+        self.last_tau_max = tau_max
+        points = {"device": self.device, "dtype": self.dtype, "tau_max": tau_max}
+        states, tau = self.sampler.sample(step, rank, **points)
         if self.sampler.band_count == 0:
             return states, tau
-        pool_x, pool_tau = self.sampler.band_candidates(step, rank, device=self.device, dtype=self.dtype)
+        pool_x, pool_tau = self.sampler.band_candidates(step, rank, **points)
         with torch.no_grad():
             keep = select_band(self.net(pool_x, pool_tau), self.sampler.band_level, self.sampler.band_count)
         return torch.cat([states, pool_x[keep]]), torch.cat([tau, pool_tau[keep]])
@@ -184,7 +212,7 @@ class ValueFunctionModule(L.LightningModule):
         states, tau = self.collocation_points(step, rank)
         if self.sampler.pretraining(step):
             return self._penalty(self.net(states, tau) - self.spec.terminal(states))
-        loss = self._penalty(self.residuals(states, tau))
+        loss = residual_penalty(self.residuals(states, tau), self.norm, self.residual_power)
         if self.net.boundary == "soft":
             zero = torch.zeros_like(tau)
             loss = loss + self.terminal_weight * self._penalty(self.net(states, zero) - self.spec.terminal(states))
@@ -194,7 +222,7 @@ class ValueFunctionModule(L.LightningModule):
         step = int(self.global_step)
         loss = self.loss_at(step, self.global_rank)
         self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=False, batch_size=1)
-        self.log("train/tau_max", self.sampler.tau_max(step), on_step=True, on_epoch=False, batch_size=1)
+        self.log("train/tau_max", self.last_tau_max, on_step=True, on_epoch=False, batch_size=1)
         return loss
 
     def validation_step(self, batch: Any, batch_idx: int) -> None:
@@ -212,17 +240,24 @@ class ValueFunctionModule(L.LightningModule):
 
     def configure_optimizers(self) -> dict[str, Any]:
         lr = float(self.optim_cfg.get("lr", 1e-4))
-        lr_final = float(self.optim_cfg.get("lr_final", lr))
         opt = torch.optim.Adam(
             self.parameters(), lr=lr, weight_decay=float(self.optim_cfg.get("weight_decay", 0.0)), fused=True
         )
         total = int(self.trainer.max_steps) if self.trainer is not None and self.trainer.max_steps > 0 else 0
-
-        def factor(step: int) -> float:
-            if total <= 0:
-                return 1.0
-            frac = min(step, total) / total
-            return (lr_final + 0.5 * (lr - lr_final) * (1.0 + math.cos(math.pi * frac))) / lr
-
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+        schedule = functools.partial(
+            lr_factor, lr=lr, lr_final=float(self.optim_cfg.get("lr_final", lr)), total=total,
+            warmup=int(self.optim_cfg.get("warmup_steps", 0)),
+        )
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, schedule)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+
+def lr_factor(step: int, *, lr: float, lr_final: float, total: int, warmup: int = 0) -> float:
+    """The learning rate of ``step`` over ``lr``: a linear warm-up from ``lr / warmup`` to ``lr`` over the
+    first ``warmup`` steps, then a cosine decay to ``lr_final`` at step ``total`` (constant without a total)."""
+    if step < warmup:
+        return (step + 1) / warmup
+    if total <= warmup:
+        return 1.0
+    frac = min(step - warmup, total - warmup) / (total - warmup)
+    return (lr_final + 0.5 * (lr - lr_final) * (1.0 + math.cos(math.pi * frac))) / lr

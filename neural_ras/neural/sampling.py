@@ -16,6 +16,15 @@ and, for the band, of the network's current parameters, which a checkpoint resto
 * ``band_fraction`` of the batch is chosen near the level set ``V = band_level``: the sampler draws
   ``band_pool`` times as many uniform candidates (:meth:`CollocationSampler.band_candidates`) and
   :func:`select_band` keeps those with the smallest ``|V - band_level|`` under the current network.
+  With ``band_tau="leading"`` the candidates' ``tau`` lies in the leading slab
+  ``[tau_max - band_tau_width T, tau_max]`` of the curriculum instead of in ``[0, tau_max]``.
+
+The curriculum (``curriculum="linear"``, default) grows ``tau_max`` with the step alone. With
+``curriculum="residual"`` it is paced by the network: :meth:`CollocationSampler.pace_probe` draws
+``pace_points`` states in each of ``pace_levels`` slabs of ``[0, T]`` (the same on every rank), and
+:meth:`CollocationSampler.paced_tau_max` sets ``tau_max`` to the top of the first slab whose RMS
+residual exceeds ``pace_tolerance`` (all of ``[0, T]`` when none does), never below the linear
+schedule, which stays the deadline. Both keep every batch a function of the step key and the network.
 """
 
 from __future__ import annotations
@@ -46,6 +55,13 @@ class CollocationSampler:
             ``focus_fraction`` it must leave at least one uniform point.
         band_pool: candidates per band point (``>= 1``; 1 means no selection, just uniform points).
         band_level: the level the band share concentrates on (0 for reach/avoid zero level sets).
+        band_tau: ``uniform`` (band candidates' ``tau`` in ``[0, tau_max]``) or ``leading`` (in the slab
+            ``[tau_max - band_tau_width T, tau_max]``).
+        band_tau_width: the leading slab's width as a fraction of ``T``, in ``(0, 1]``.
+        curriculum: ``linear`` (``tau_max`` from the step) or ``residual`` (paced by the residual,
+            the linear schedule as its floor).
+        pace_levels, pace_points: slabs of ``[0, T]`` and probe states per slab for ``residual``.
+        pace_tolerance: RMS residual (value units per unit time) a slab must not exceed to count as learnt.
     """
 
     lo: Sequence[float]
@@ -62,6 +78,12 @@ class CollocationSampler:
     band_fraction: float = 0.0
     band_pool: int = 4
     band_level: float = 0.0
+    band_tau: str = "uniform"
+    band_tau_width: float = 0.1
+    curriculum: str = "linear"
+    pace_levels: int = 8
+    pace_points: int = 64
+    pace_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "lo", tuple(float(v) for v in self.lo))
@@ -83,11 +105,26 @@ class CollocationSampler:
             raise ValueError(f"band_fraction must be in [0, 1), got {self.band_fraction}")
         if not isinstance(self.band_pool, int) or isinstance(self.band_pool, bool) or self.band_pool < 1:
             raise ValueError(f"band_pool must be an integer >= 1, got {self.band_pool!r}")
+        self._check_time_options()
         if self.focus_count + self.band_count >= self.batch_size:
             raise ValueError(
                 f"focus_fraction {self.focus_fraction} + band_fraction {self.band_fraction} leave no uniform point "
                 f"in a batch of {self.batch_size}"
             )
+
+    def _check_time_options(self) -> None:
+        if self.band_tau not in ("uniform", "leading"):
+            raise ValueError(f"band_tau must be 'uniform' or 'leading', got {self.band_tau!r}")
+        if not 0.0 < self.band_tau_width <= 1.0:
+            raise ValueError(f"band_tau_width must be in (0, 1], got {self.band_tau_width}")
+        if self.curriculum not in ("linear", "residual"):
+            raise ValueError(f"curriculum must be 'linear' or 'residual', got {self.curriculum!r}")
+        for name in ("pace_levels", "pace_points"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if not self.pace_tolerance > 0:
+            raise ValueError(f"pace_tolerance must be > 0, got {self.pace_tolerance}")
 
     def _check_focus(self) -> None:
         if (self.focus_lo is None) != (self.focus_hi is None):
@@ -141,31 +178,69 @@ class CollocationSampler:
         hi_t = torch.tensor(hi, dtype=torch.float64)
         return lo_t + (hi_t - lo_t) * torch.rand(count, len(lo), generator=gen, dtype=torch.float64)
 
-    def _domain_points(self, gen: torch.Generator, count: int, step: int) -> tuple[Tensor, Tensor]:
-        """``count`` uniform states of the domain and their ``tau`` in ``[0, tau_max(step)]`` (float64)."""
+    def paced_tau_max(self, step: int, slab_rms: Tensor) -> float:
+        """``tau_max`` of the residual-paced curriculum from the RMS residual ``(pace_levels,)`` of each slab of
+        :meth:`pace_probe`: the top of the first slab above ``pace_tolerance``, at least :meth:`tau_max`."""
+        if self.pretraining(step):
+            return 0.0
+        failing = (slab_rms > self.pace_tolerance).nonzero()
+        learnt = int(failing[0]) if failing.numel() else self.pace_levels
+        return max(self.horizon * min(learnt + 1, self.pace_levels) / self.pace_levels, self.tau_max(step))
+
+    def pace_probe(
+        self, step: int, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+    ) -> tuple[Tensor, Tensor]:
+        """``pace_levels * pace_points`` probe points ``(states, tau)``, slab by slab: slab ``j`` has ``tau``
+        uniform in ``[j T / L, (j + 1) T / L]``. Their own stream, the same on every rank."""
+        gen = self.generator(step, 0, stream=2)
+        count = self.pace_levels * self.pace_points
         states = self._uniform(gen, count, self.lo, self.hi)
-        return states, self.tau_max(step) * torch.rand(count, generator=gen, dtype=torch.float64)
+        slab = torch.arange(self.pace_levels, dtype=torch.float64).repeat_interleave(self.pace_points)
+        tau = (slab + torch.rand(count, generator=gen, dtype=torch.float64)) * (self.horizon / self.pace_levels)
+        return states.to(device=device, dtype=dtype), tau.to(device=device, dtype=dtype)
+
+    def _domain_points(
+        self, gen: torch.Generator, count: int, tau_max: float, tau_min: float = 0.0
+    ) -> tuple[Tensor, Tensor]:
+        """``count`` uniform states of the domain and their ``tau`` in ``[tau_min, tau_max]`` (float64)."""
+        states = self._uniform(gen, count, self.lo, self.hi)
+        return states, tau_min + (tau_max - tau_min) * torch.rand(count, generator=gen, dtype=torch.float64)
 
     def sample(
-        self, step: int, rank: int = 0, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+        self,
+        step: int,
+        rank: int = 0,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype = torch.float32,
+        tau_max: float | None = None,
     ) -> tuple[Tensor, Tensor]:
         """``(states (B, n), tau (B,))`` for ``step`` on ``rank``, ``B = batch_size - band_count`` (the band
         share comes from :meth:`band_candidates`). The first ``terminal_fraction`` share of the batch has
-        ``tau = 0``; the last ``focus_count`` states lie in the focus box."""
+        ``tau = 0``; the last ``focus_count`` states lie in the focus box. ``tau_max``: the curriculum's
+        (default :meth:`tau_max` of the step; :meth:`paced_tau_max` for the residual-paced one)."""
         gen = self.generator(step, rank)
         count = self.batch_size - self.band_count
-        states, tau = self._domain_points(gen, count, step)
+        states, tau = self._domain_points(gen, count, self.tau_max(step) if tau_max is None else tau_max)
         tau[: int(self.terminal_fraction * self.batch_size)] = 0.0
         if self.focus_count:
             states[count - self.focus_count :] = self._uniform(gen, self.focus_count, self.focus_lo, self.focus_hi)
         return states.to(device=device, dtype=dtype), tau.to(device=device, dtype=dtype)
 
     def band_candidates(
-        self, step: int, rank: int = 0, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+        self,
+        step: int,
+        rank: int = 0,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype = torch.float32,
+        tau_max: float | None = None,
     ) -> tuple[Tensor, Tensor]:
         """``band_pool * band_count`` uniform candidates ``(states, tau)`` for the band share of ``step``
-        (their own stream, so the uniform batch does not depend on the band settings)."""
-        states, tau = self._domain_points(self.generator(step, rank, stream=1), self.band_pool * self.band_count, step)
+        (their own stream, so the uniform batch does not depend on the band settings); ``tau`` in
+        ``[0, tau_max]``, or in the leading slab for ``band_tau="leading"``."""
+        top = self.tau_max(step) if tau_max is None else tau_max
+        bottom = max(0.0, top - self.band_tau_width * self.horizon) if self.band_tau == "leading" else 0.0
+        gen = self.generator(step, rank, stream=1)
+        states, tau = self._domain_points(gen, self.band_pool * self.band_count, top, bottom)
         return states.to(device=device, dtype=dtype), tau.to(device=device, dtype=dtype)
 
 
