@@ -11,6 +11,8 @@ defaults:
   - trainer: default
   - callbacks: default
   - logger: default
+  - supervision: none        # rollouts: hinge on rollout upper bounds (reach tubes)
+  - init: none               # coarse_grid: warm start from a coarse grid value
   - _self_
   - experiment: null
 

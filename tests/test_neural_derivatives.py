@@ -105,7 +105,7 @@ def test_training_loss_is_the_same_for_every_derivative_mode(mode):
     reference = ValueFunctionModule(**base, train_step={"derivatives": "autograd"}).double()
     module = ValueFunctionModule(**base, train_step={"derivatives": mode}).double()
     module.load_state_dict(reference.state_dict())
-    assert module.derivatives == mode
+    assert module.step_options.derivatives == mode
     loss, loss_ref = module.loss_at(3), reference.loss_at(3)
     assert loss.dtype == torch.float64 and float(loss) == pytest.approx(float(loss_ref), rel=1e-12)
     grads = torch.autograd.grad(loss, list(module.parameters()))

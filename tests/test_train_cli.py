@@ -75,6 +75,44 @@ def test_experiment_configs_compose_and_instantiate(name, tmp_path):
     assert str(tmp_path) in cfg.callbacks.last.dirpath
 
 
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_experiment_configs_train_one_step(name, tmp_path):
+    """Each shipped experiment, as shipped (network, batch, sampler, options), trains (fast_dev_run: one step)."""
+    cfg = compose_train([f"experiment={name}", f"output_dir={tmp_path}", "+trainer.fast_dev_run=true",
+                         "validation.reference=none", "plot=false", "trainer.enable_progress_bar=false"])
+    if cfg.value == "rclvf" and cfg.value_settings.rclvf_offset is None and cfg.problem.rclvf_offset is None:
+        with open_dict(cfg):
+            cfg.value_settings.rclvf_offset = 0.1  # normally read from the grid reference
+    result = train(cfg)[0]
+    assert result.steps == 1 and torch.isfinite(torch.tensor(result.final_loss))
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        ["sampler.curriculum=residual", "sampler.pace_points=8", "sampler.band_tau=leading", "loss.residual_power=1"],
+        ["supervision=rollouts", "supervision.count=8", "supervision.dt=0.25", "optim.warmup_steps=3"],
+        ["init=coarse_grid", "init.steps=6", "init.grid_shape=[41]", "train_step.derivatives=forward"],
+    ],
+)
+def test_training_options_resume_exactly(options, tmp_path):
+    """Each option keeps a run resumable to the same losses (its batches are functions of the step and the
+    network; the warm start's coarse grid is solved again on resume)."""
+    common = [*TINY, "problem=cart1d", "value=reach_1", "logger=csv", "trainer.log_every_n_steps=1",
+              "trainer.val_check_interval=4", "trainer.max_steps=10", "sampler.band_fraction=0.25",
+              "sampler.curriculum_steps=20", *options]
+    full = train(compose_train([*common, f"output_dir={tmp_path / 'full'}"]))[0]
+    cfg = compose_train([*common, f"output_dir={tmp_path / 'part'}"])
+    with open_dict(cfg):
+        cfg.callbacks.stop = {"_target_": "test_train_cli.StopAt", "step": 4}
+    last = train(cfg)[0].run_dir / "checkpoints" / "last.ckpt"
+    resumed = train(compose_train([*common, f"output_dir={tmp_path / 'resumed'}", f"ckpt_path={last}"]))[0]
+    a, b = _losses(full.run_dir), _losses(resumed.run_dir)
+    assert sorted(s for s in b if s >= 4) == list(range(4, 10))
+    for s in range(4, 10):
+        assert b[s] == pytest.approx(a[s], rel=1e-6, abs=1e-9), (s, a[s], b[s])
+
+
 @pytest.mark.parametrize(
     ("overrides", "error", "match"),
     [
@@ -89,6 +127,10 @@ def test_experiment_configs_compose_and_instantiate(name, tmp_path):
         (["+model.colour=red"], ValueError, "model has unknown keys"),
         (["sampler.focus_fraction=0.5", "trainer.max_steps=1"], ValueError, "needs a focus box"),
         (["sampler.band_fraction=0.5", "sampler.band_pool=0", "trainer.max_steps=1"], ValueError, "band_pool"),
+        (["train_step.derivatives=numeric", "trainer.max_steps=1"], ValueError, "train_step.derivatives must be"),
+        (["supervision=rollouts", "problem=cart1d", "value=rclvf", "value_settings.horizon=1",
+          "value_settings.rclvf_offset=0", "trainer.max_steps=1"], ValueError, "reach tubes only"),
+        (["init=coarse_grid", "init.steps=0", "trainer.max_steps=1"], ValueError, "needs init.steps > 0"),
     ],
 )
 def test_bad_configs_give_clear_errors(overrides, error, match, tmp_path):

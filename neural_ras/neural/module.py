@@ -1,16 +1,19 @@
 """The LightningModule that trains one value network on its HJI-VI residual.
 
 Everything needed to rebuild the network is a constructor argument saved as hyperparameters
-(problem config, value name, model, value settings, sampler, optimiser, loss), so a checkpoint
-alone reloads it. The grid reference for validation is *not* saved (it is data, passed at
-construction by the training CLI).
+(problem config, value name, model, value settings, sampler, optimiser, loss, training-step,
+supervision and warm-start options), so a checkpoint alone reloads it. The grid reference for
+validation and the coarse grid value of a warm start are *not* saved (they are data, passed at
+construction by the training workflow).
 
 Each training step draws its collocation points from
 :class:`neural_ras.neural.sampling.CollocationSampler` keyed on ``(seed, global_rank, global_step)``:
 the data loader only yields step tokens and holds no state, so resuming is exact and DDP ranks
 draw different points. The optional band share of a batch (``sampler.band_fraction``) is chosen
 from the sampler's candidates by the current network (:meth:`ValueFunctionModule.collocation_points`),
-so it is a pure function of the step key and the parameters, both restored on resume.
+so it is a pure function of the step key and the parameters, both restored on resume; so are the
+residual-paced curriculum (:meth:`ValueFunctionModule.curriculum_tau_max`), the rollout bounds of
+``supervision=rollouts`` (from the current network) and the warm-start batches of ``init=coarse_grid``.
 """
 
 from __future__ import annotations
@@ -26,13 +29,17 @@ from torch import Tensor
 from torch.utils.data import DataLoader, IterableDataset
 
 from neural_ras.metrics import GridReference, compare_on_reference
-from neural_ras.neural.derivatives import DERIVATIVE_MODES, terminal_with_gradient, value_with_input_derivatives
-from neural_ras.neural.losses import NORMS, residual_penalty
+from neural_ras.neural.derivatives import terminal_with_gradient, value_with_input_derivatives
+from neural_ras.neural.losses import residual_penalty, upper_bound_hinge
+from neural_ras.neural.options import InitOptions, LossOptions, StepOptions, SupervisionOptions, checked, section
 from neural_ras.neural.residuals import ValueSpec, hji_residual, value_spec
+from neural_ras.neural.rollouts import disturbance_drift_rate, reach_upper_bounds
 from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
 from neural_ras.neural.value_function import NeuralValueFunction
+from neural_ras.neural.warm_start import warm_start_batch
 from neural_ras.problem import Problem
+from neural_ras.value import ValueFunction
 
 MODEL_KEYS = ("width", "depth", "omega_0", "first_omega_0", "output_scale")
 VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary")
@@ -42,16 +49,6 @@ SAMPLER_KEYS = (
     "band_tau_width", "curriculum", "pace_levels", "pace_points", "pace_tolerance",
 )
 OPTIM_KEYS = ("lr", "lr_final", "weight_decay", "warmup_steps")
-LOSS_KEYS = ("norm", "terminal_weight", "residual_power")
-STEP_KEYS = ("derivatives", "compile")
-
-
-def _checked(section: str, cfg: Mapping[str, Any] | None, keys: tuple[str, ...]) -> dict[str, Any]:
-    cfg = dict(cfg or {})
-    unknown = sorted(set(cfg) - set(keys))
-    if unknown:
-        raise ValueError(f"{section} has unknown keys {unknown}; expected some of {list(keys)}")
-    return cfg
 
 
 class _StepTokens(IterableDataset):
@@ -64,7 +61,7 @@ class _StepTokens(IterableDataset):
 
 def build_network(problem: Problem, spec: ValueSpec, model: Mapping[str, Any], boundary: str) -> ValueNetwork:
     """The :class:`ValueNetwork` of ``spec`` on ``problem``'s domain from a model config."""
-    model = _checked("model", model, MODEL_KEYS)
+    model = checked("model", model, MODEL_KEYS)
     encoding = InputEncoding(problem.grid.lo, problem.grid.hi, problem.grid.periodic_dims, spec.horizon)
     siren = Siren(
         encoding.num_features,
@@ -91,14 +88,15 @@ class ValueFunctionModule(L.LightningModule):
             ``band_tau_width``, ``curriculum``, ``pace_levels``, ``pace_points``, ``pace_tolerance``).
         optim: Adam ``lr``, an optional linear warm-up over ``warmup_steps``, then cosine decay to
             ``lr_final`` at ``trainer.max_steps`` (:func:`lr_factor`), ``weight_decay``.
-        loss: ``norm`` (``l2`` mean square or ``l1`` mean absolute residual), ``terminal_weight``
-            (soft boundary only), ``residual_power`` (weights ``(|r| / mean |r|)^power`` toward the
-            large residuals, :func:`~neural_ras.neural.losses.residual_penalty`; 0: none).
-        train_step: ``derivatives`` (how the residual gets ``dV/dx``, ``dV/dtau``: ``reverse``, the
-            closed-form vector-Jacobian chain, default; ``forward``; ``autograd``, the double-backward
-            reference; :mod:`neural_ras.neural.derivatives`) and ``compile`` (``torch.compile`` the
-            residual with its derivatives at the first training step; not with ``autograd``).
+        loss: :class:`~neural_ras.neural.options.LossOptions` (``norm``, ``terminal_weight``,
+            ``residual_power``).
+        train_step: :class:`~neural_ras.neural.options.StepOptions` (``derivatives``, ``compile``).
+        supervision: :class:`~neural_ras.neural.options.SupervisionOptions` (rollout upper bounds of a
+            reach tube).
+        init: :class:`~neural_ras.neural.options.InitOptions` (a warm start from a coarse grid value).
         reference: grid reference for validation metrics (not saved in the checkpoint).
+        warm_start: the coarse grid value of ``init=coarse_grid`` (data, not saved: the training
+            workflow solves it again on resume).
     """
 
     def __init__(
@@ -111,14 +109,15 @@ class ValueFunctionModule(L.LightningModule):
         optim: Mapping[str, Any] | None = None,
         loss: Mapping[str, Any] | None = None,
         train_step: Mapping[str, Any] | None = None,
+        supervision: Mapping[str, Any] | None = None,
+        init: Mapping[str, Any] | None = None,
         reference: GridReference | None = None,
+        warm_start: ValueFunction | None = None,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters(ignore=["reference"])
-        settings = _checked("value_settings", value_settings, VALUE_KEYS)
-        sampler_cfg = _checked("sampler", sampler, SAMPLER_KEYS)
-        self.optim_cfg = _checked("optim", optim, OPTIM_KEYS)
-        loss_cfg = _checked("loss", loss, LOSS_KEYS)
+        self.save_hyperparameters(ignore=["reference", "warm_start"])
+        settings = checked("value_settings", value_settings, VALUE_KEYS)
+        self.optim_cfg = checked("optim", optim, OPTIM_KEYS)
         self.problem = Problem.from_config(problem)
         self.spec = value_spec(
             self.problem,
@@ -130,38 +129,41 @@ class ValueFunctionModule(L.LightningModule):
         boundary = settings.get("boundary", "exact")
         self.net = build_network(self.problem, self.spec, model or {}, boundary)
         self.sampler = CollocationSampler(
-            self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, **sampler_cfg
+            self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, **checked("sampler", sampler, SAMPLER_KEYS)
         )
         if boundary == "exact" and self.sampler.pretrain_steps > 0:
             raise ValueError(
                 "sampler.pretrain_steps > 0 fits the terminal condition: it needs value_settings.boundary=soft"
             )
-        self.norm = loss_cfg.get("norm", "l2")
-        if self.norm not in NORMS:
-            raise ValueError(f"loss.norm must be 'l1' or 'l2', got {self.norm!r}")
-        self.residual_power = float(loss_cfg.get("residual_power", 0.0))
-        if not self.residual_power >= 0:
-            raise ValueError(f"loss.residual_power must be >= 0, got {self.residual_power}")
-        self.last_tau_max = 0.0
-        self.terminal_weight = float(loss_cfg.get("terminal_weight", 1.0))
-        step_cfg = _checked("train_step", train_step, STEP_KEYS)
-        self.derivatives = str(step_cfg.get("derivatives", "reverse"))
-        if self.derivatives not in DERIVATIVE_MODES:
-            raise ValueError(
-                f"train_step.derivatives must be one of {list(DERIVATIVE_MODES)}, got {self.derivatives!r}"
-            )
-        self.compile_step = bool(step_cfg.get("compile", False))
-        if self.compile_step and self.derivatives == "autograd":
-            raise ValueError("train_step.compile needs closed-form derivatives (reverse or forward), not autograd")
-        self._residual_fn = None
+        self.loss_options = section(LossOptions, "loss", loss)
+        self.step_options = section(StepOptions, "train_step", train_step)
+        self.supervision = section(SupervisionOptions, "supervision", supervision)
+        self.init_options = section(InitOptions, "init", init)
+        self.drift_rate = self._check_supervision()
         self.reference = reference
+        self.warm_start = warm_start
+        self.last_tau_max = 0.0
+        self.last_terms: dict[str, Tensor] = {}
+        self._residual_fn = None
+
+    def _check_supervision(self) -> float:
+        """The disturbance drift rate of rollout bounds (0 without supervision); ValueError where they do not apply."""
+        if self.supervision.kind == "none":
+            return 0.0
+        if self.spec.kind != "reach":
+            raise ValueError(
+                f"supervision=rollouts bounds reach tubes only; {self.spec.name} is a {self.spec.kind} value"
+            )
+        lo = torch.tensor(self.problem.grid.lo, dtype=torch.float64)
+        hi = torch.tensor(self.problem.grid.hi, dtype=torch.float64)
+        return disturbance_drift_rate(self.problem.dynamics, lo, hi)
 
     def value_function(self) -> NeuralValueFunction:
         """The network as a :class:`NeuralValueFunction` (shares the parameters)."""
         return NeuralValueFunction(self.net, self.spec)
 
     def _penalty(self, res: Tensor) -> Tensor:
-        return residual_penalty(res, self.norm)
+        return residual_penalty(res, self.loss_options.norm)
 
     def curriculum_tau_max(self, step: int) -> float:
         """The curriculum's ``tau_max`` at ``step``: the sampler's linear schedule, or with
@@ -193,29 +195,66 @@ class ValueFunctionModule(L.LightningModule):
         return torch.cat([states, pool_x[keep]]), torch.cat([tau, pool_tau[keep]])
 
     def _closed_form_residual(self, states: Tensor, tau: Tensor, terminal: Tensor, terminal_grad: Tensor) -> Tensor:
-        derivatives = value_with_input_derivatives(self.net, states, tau, terminal, terminal_grad, self.derivatives)
+        mode = self.step_options.derivatives
+        derivatives = value_with_input_derivatives(self.net, states, tau, terminal, terminal_grad, mode)
         return hji_residual(self.spec, self.problem.dynamics, states, *derivatives)
 
     def residuals(self, states: Tensor, tau: Tensor) -> Tensor:
         """The HJI-VI residual ``(N,)`` at ``states (N, n)``, ``tau (N,)``, differentiable in the parameters
         (its closed form compiled on first use with ``train_step.compile``)."""
-        if self.derivatives == "autograd":
+        if self.step_options.derivatives == "autograd":
             derivatives = self.net.with_gradients(states, tau, create_graph=True)
             return hji_residual(self.spec, self.problem.dynamics, states, *derivatives)
         if self._residual_fn is None:
             fn = self._closed_form_residual
-            self._residual_fn = torch.compile(fn, dynamic=False) if self.compile_step else fn
+            self._residual_fn = torch.compile(fn, dynamic=False) if self.step_options.compile else fn
         return self._residual_fn(states, tau, *terminal_with_gradient(self.spec.terminal, states))
 
+    def _warm_start_loss(self, step: int, rank: int) -> Tensor:
+        if self.warm_start is None:
+            raise ValueError(
+                "init=coarse_grid trains on a coarse grid value: pass warm_start (the training workflow does)"
+            )
+        states, tau, targets = warm_start_batch(
+            self.sampler, self.spec, self.warm_start, step, self.init_options.levels, rank
+        )
+        like = {"device": self.device, "dtype": self.dtype}
+        states, tau, targets = states.to(**like), tau.to(**like), targets.to(**like)
+        return self._penalty(self.net(states, tau) - targets)
+
+    def _supervision_loss(self, step: int, rank: int) -> Tensor | None:
+        """The hinge on rollout upper bounds at ``step`` (None when this step has none)."""
+        if self.supervision.kind == "none" or step % self.supervision.every or self.last_tau_max <= 0:
+            return None
+        starts = self.sampler.states(step, rank, self.supervision.count, device=self.device, dtype=self.dtype)
+        states, tau, bounds = reach_upper_bounds(
+            self.net, self.problem.dynamics, self.spec.terminal, starts, self.last_tau_max,
+            dt=self.supervision.dt, drift_rate=self.drift_rate,
+        )
+        inside = self.problem.grid.contains(states)
+        return upper_bound_hinge(self.net(states[inside], tau[inside]), bounds[inside], self.loss_options.norm)
+
     def loss_at(self, step: int, rank: int = 0) -> Tensor:
-        """The training loss of ``step`` on ``rank`` (its collocation points, residual and penalties)."""
+        """The training loss of ``step`` on ``rank``: the warm-start regression for the first ``init.steps``
+        steps, else the (weighted) residual penalty, the soft boundary's terminal penalty and the rollout
+        hinge. :attr:`last_terms` holds its parts."""
+        if step < self.init_options.warm_steps:
+            loss = self._warm_start_loss(step, rank)
+            self.last_terms = {"warm_start": loss.detach()}
+            return loss
         states, tau = self.collocation_points(step, rank)
         if self.sampler.pretraining(step):
             return self._penalty(self.net(states, tau) - self.spec.terminal(states))
-        loss = residual_penalty(self.residuals(states, tau), self.norm, self.residual_power)
+        loss = residual_penalty(self.residuals(states, tau), self.loss_options.norm, self.loss_options.residual_power)
+        self.last_terms = {"residual": loss.detach()}
         if self.net.boundary == "soft":
             zero = torch.zeros_like(tau)
-            loss = loss + self.terminal_weight * self._penalty(self.net(states, zero) - self.spec.terminal(states))
+            terminal = self._penalty(self.net(states, zero) - self.spec.terminal(states))
+            loss = loss + self.loss_options.terminal_weight * terminal
+        hinge = self._supervision_loss(step, rank)
+        if hinge is not None:
+            self.last_terms["supervision"] = hinge.detach()
+            loss = loss + self.supervision.weight * hinge
         return loss
 
     def training_step(self, batch: Any, batch_idx: int) -> Tensor:
@@ -223,6 +262,8 @@ class ValueFunctionModule(L.LightningModule):
         loss = self.loss_at(step, self.global_rank)
         self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=False, batch_size=1)
         self.log("train/tau_max", self.last_tau_max, on_step=True, on_epoch=False, batch_size=1)
+        for name, term in self.last_terms.items():
+            self.log(f"train/{name}", term, on_step=True, on_epoch=False, batch_size=1)
         return loss
 
     def validation_step(self, batch: Any, batch_idx: int) -> None:

@@ -187,6 +187,19 @@ class CollocationSampler:
         learnt = int(failing[0]) if failing.numel() else self.pace_levels
         return max(self.horizon * min(learnt + 1, self.pace_levels) / self.pace_levels, self.tau_max(step))
 
+    def states(
+        self,
+        step: int,
+        rank: int,
+        count: int,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> Tensor:
+        """``count`` uniform states ``(count, n)`` of the domain for ``step`` on ``rank`` (their own stream;
+        the starts of supervision rollouts)."""
+        states = self._uniform(self.generator(step, rank, stream=3), count, self.lo, self.hi)
+        return states.to(device=device, dtype=dtype)
+
     def pace_probe(
         self, step: int, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
     ) -> tuple[Tensor, Tensor]:

@@ -1,6 +1,7 @@
 """The grid reference a network is validated against (training) and verified against
 (``neural-ras-verify``): the grid value of the same name, solved or read from a file, sampled at
-value-time slices, with the compared level and mask (:func:`build_reference`).
+value-time slices, with the compared level and mask (:func:`build_reference`); and the coarse grid
+value a network is warm-started from with ``init=coarse_grid`` (:func:`warm_start_value`).
 
 Levels: 0 for reach and avoid sets; for the R-CLVF (``level='auto'``) the grid's ``I_M`` level (the
 largest level clear of the forever obstacle; the median of the compared values without one). The
@@ -22,6 +23,7 @@ from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import solve_value
 from neural_ras.metrics import GridReference, reference_from_value_function, slice_times
+from neural_ras.neural.options import InitOptions, section
 from neural_ras.neural.residuals import value_spec
 from neural_ras.problem import Problem
 from neural_ras.propagation import compute_im_level
@@ -38,6 +40,28 @@ def value_settings_for(cfg: DictConfig, name: str) -> dict[str, Any]:
     return settings
 
 
+def _solved(
+    problem_cfg: Mapping[str, Any], name: str, offset: float | None, shape: Any, accuracy: str
+) -> GridValueFunction:
+    """Value ``name`` solved on ``shape`` (None: the problem's grid); the R-CLVF with ``offset`` when given."""
+    overrides = {"shape": list(shape)} if shape else None
+    if name == "rclvf" and offset is not None:
+        problem_cfg = {**problem_cfg, "rclvf_offset": offset}
+    problem = Problem.from_config(problem_cfg, overrides)
+    return solve_value(problem, name, SolverSettings(accuracy=str(accuracy)))
+
+
+def warm_start_value(cfg: DictConfig, name: str, settings: Mapping[str, Any]) -> GridValueFunction | None:
+    """The coarse grid value of ``init=coarse_grid`` (None otherwise): value ``name`` solved on
+    ``init.grid_shape`` (default ``validation.grid_shape``) with ``init.accuracy``, with the run's R-CLVF
+    offset."""
+    init = section(InitOptions, "init", to_plain(cfg.get("init")))
+    if init.warm_steps == 0:
+        return None
+    shape = init.grid_shape or cfg.validation.grid_shape
+    return _solved(to_plain(cfg.problem), name, settings.get("rclvf_offset"), shape, init.accuracy)
+
+
 def _reference_value_function(
     cfg: DictConfig, problem_cfg: Mapping[str, Any], name: str, offset: float | None
 ) -> GridValueFunction:
@@ -52,11 +76,7 @@ def _reference_value_function(
                 f"is trained with value_settings.rclvf_offset = {offset}; they must be the same function"
             )
         return ref_vf
-    overrides = {"shape": list(cfg.validation.grid_shape)} if cfg.validation.grid_shape else None
-    if name == "rclvf" and offset is not None:
-        problem_cfg = {**problem_cfg, "rclvf_offset": offset}
-    problem = Problem.from_config(problem_cfg, overrides)
-    return solve_value(problem, name, SolverSettings(accuracy=str(cfg.validation.accuracy)))
+    return _solved(problem_cfg, name, offset, cfg.validation.grid_shape, cfg.validation.accuracy)
 
 
 def build_reference(

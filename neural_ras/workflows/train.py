@@ -28,7 +28,7 @@ from neural_ras.io import atomic_path, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.problem import Problem
-from neural_ras.workflows.references import build_reference, value_settings_for
+from neural_ras.workflows.references import build_reference, value_settings_for, warm_start_value
 
 log = logging.getLogger("neural_ras.train")
 REFERENCE_SOURCES = ("none", "solve", "file")
@@ -149,7 +149,10 @@ def train_value(cfg: DictConfig, name: str, run_dir: Path) -> TrainResult:
         optim=to_plain(cfg.optim),
         loss=to_plain(cfg.loss),
         train_step=to_plain(cfg.train_step),
+        supervision=to_plain(cfg.supervision),
+        init=to_plain(cfg.init),
         reference=reference,
+        warm_start=warm_start_value(cfg, name, to_plain(cfg.value_settings)),
     )
     run_dir.mkdir(parents=True, exist_ok=True)
     if _is_rank_zero():

@@ -1,0 +1,3 @@
+# Training starts from the SIREN initialisation.
+kind: none
+steps: 0

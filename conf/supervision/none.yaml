@@ -1,0 +1,2 @@
+# Residual-only training (the headline setting).
+kind: none
