@@ -72,18 +72,12 @@ class _SineCosine(torch.autograd.Function):
         return torch.addcmul(grad_sin * cos, grad_cos, sin, value=-1.0)
 
 
-def _pre_activation(layer: torch.nn.Module, y: Tensor) -> Tensor:
-    """``omega (W y + b)`` of a sine layer for ``y (N, in)``, the scaling folded into the matrix product."""
-    omega = layer.omega_0
-    return torch.addmm(layer.linear.bias, y, layer.linear.weight.t(), beta=omega, alpha=omega)
-
-
 def siren_reverse(net: ValueNetwork, states: Tensor, tau: Tensor) -> tuple[Tensor, Tensor]:
     """``NN (N,)`` (before the output scale) and ``dNN/du (n + 1, N)`` by the vector-Jacobian chain."""
     y = net.encoding(states, tau)
     cosines = []
     for layer in net.siren.hidden:
-        y, cos = _SineCosine.apply(_pre_activation(layer, y))
+        y, cos = _SineCosine.apply(layer.pre_activation(y))
         cosines.append(cos)
     out = net.siren.output
     grad = out.weight
@@ -98,7 +92,7 @@ def siren_forward(net: ValueNetwork, states: Tensor, tau: Tensor) -> tuple[Tenso
     y = net.encoding(states, tau)
     tangents = net.encoding.jacobian(states)
     for layer in net.siren.hidden:
-        y, cos = _SineCosine.apply(_pre_activation(layer, y))
+        y, cos = _SineCosine.apply(layer.pre_activation(y))
         tangents = cos * torch.matmul(tangents, (layer.omega_0 * layer.linear.weight).t())
     out = net.siren.output
     return torch.addmm(out.bias, y, out.weight.t()).squeeze(-1), torch.matmul(tangents, out.weight.t()).squeeze(-1)

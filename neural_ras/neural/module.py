@@ -257,13 +257,21 @@ class ValueFunctionModule(L.LightningModule):
             loss = loss + self.supervision.weight * hinge
         return loss
 
+    def _logs_at(self, step: int) -> bool:
+        """Whether ``step`` writes its training metrics: the trainer's logging steps and the last step
+        (``self.log`` costs about as much as a small network's step; the loggers keep only these)."""
+        trainer = self.trainer
+        every = int(trainer.log_every_n_steps)
+        return (every > 0 and (step + 1) % every == 0) or (trainer.max_steps > 0 and step + 1 >= trainer.max_steps)
+
     def training_step(self, batch: Any, batch_idx: int) -> Tensor:
         step = int(self.global_step)
         loss = self.loss_at(step, self.global_rank)
-        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=False, batch_size=1)
-        self.log("train/tau_max", self.last_tau_max, on_step=True, on_epoch=False, batch_size=1)
-        for name, term in self.last_terms.items():
-            self.log(f"train/{name}", term, on_step=True, on_epoch=False, batch_size=1)
+        if self._logs_at(step):
+            self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=False, batch_size=1)
+            self.log("train/tau_max", self.last_tau_max, on_step=True, on_epoch=False, batch_size=1)
+            for name, term in self.last_terms.items():
+                self.log(f"train/{name}", term, on_step=True, on_epoch=False, batch_size=1)
         return loss
 
     def validation_step(self, batch: Any, batch_idx: int) -> None:

@@ -59,9 +59,16 @@ class SineLayer(nn.Module):
             b = 1.0 / math.sqrt(self.in_features) if self.is_first else bound
             self.linear.bias.uniform_(-b, b)
 
+    def pre_activation(self, inputs: Tensor) -> Tensor:
+        """``omega_0 (W x + b)``: ``(..., in)`` -> ``(..., out)``, the scaling folded into the matrix product."""
+        flat = inputs.reshape(-1, inputs.shape[-1])
+        omega = self.omega_0
+        pre = torch.addmm(self.linear.bias, flat, self.linear.weight.t(), beta=omega, alpha=omega)
+        return pre.reshape(*inputs.shape[:-1], pre.shape[-1])
+
     def forward(self, inputs: Tensor) -> Tensor:
         """``(..., in)`` -> ``(..., out)``."""
-        return torch.sin(self.omega_0 * self.linear(inputs))
+        return torch.sin(self.pre_activation(inputs))
 
 
 class Siren(nn.Module):
