@@ -30,6 +30,7 @@ value_settings:
   rclvf_offset: null         # a of h = ||x - p|| - a; null: the problem's, else the grid reference's
   divergence_cap: null       # R-CLVF cap (> max h): values learnt as min(V, cap)
   boundary: exact            # exact: V = l + (tau/T) NN;  soft: terminal loss (+ optional pretraining)
+  one_sided: false           # true: NN through a softplus, so V <= r (reach) / V >= c, h (avoid, R-CLVF) always
 # Per-value overrides for value=all, e.g. {rclvf: {horizon: 20, divergence_cap: 4}}.
 per_value: {}
 

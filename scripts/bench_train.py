@@ -114,7 +114,9 @@ def run_one(name: str, out: Path, refs: Path, extra: list[str]) -> dict:
     load_start = os.getloadavg()[1]
     result = train(cfg)[0]
     metrics = {"wall_time_s": result.wall_time_s, "cpu_time_s": result.cpu_time_s, "steps": result.steps,
-               "final_loss": result.final_loss}
+               "final_loss": result.final_loss,
+               "samples_per_s": int(cfg.sampler.batch_size) * result.steps / result.wall_time_s,
+               "cpu_ms_per_step": 1e3 * result.cpu_time_s / max(result.steps, 1)}
     if name == "cart1d_rclvf":
         vf = load_value_function(result.run_dir, which="last")
         x = torch.linspace(-0.9, 0.9, 1801, dtype=torch.float64).unsqueeze(-1)
@@ -143,9 +145,9 @@ def _fmt(metrics: dict, key: str, spec: str = ".4f") -> str:
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| experiment | steps | wall (s) | CPU (s) | load (5 min) | IoU | false-safe | band err | level | other "
-        "| targets met |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| experiment | steps | wall (s) | CPU (s) | CPU ms/step | samples/s | load (5 min) | IoU | false-safe "
+        "| band err | level | other | targets met |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         m = r["metrics"]
@@ -154,7 +156,7 @@ def table(rows: list[dict]) -> str:
         load = r["load_average_5min"]
         lines.append(
             f"| {r['experiment']} | {m['steps']} | {m['wall_time_s']:.0f} | {m['cpu_time_s']:.0f} | "
-            f"{load['start']:.1f}-{load['end']:.1f} | "
+            f"{m['cpu_ms_per_step']:.1f} | {m['samples_per_s']:.0f} | {load['start']:.1f}-{load['end']:.1f} | "
             f"{_fmt(m, 'iou')} | "
             f"{_fmt(m, 'false_safe', '.2%')} | {_fmt(m, 'max_error_band')} | {_fmt(m, 'level', '.3f')} | "
             f"{other} | {met} |"
@@ -199,7 +201,7 @@ def write_json(args: argparse.Namespace, rows: list[dict]) -> None:
     payload = {
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores (shared), torch {torch.__version__}, "
-                   "1 intra-op thread per run (experiment configs set threads=1)",
+                   "intra-op threads as each experiment config (or --set threads=...) says",
         "command": command,
         "results": rows,
     }

@@ -44,9 +44,9 @@ def _problem(name: str) -> Problem:
     return Problem.from_config(DI_AVOID) if name == "di_avoid" else load_problem(name, {"shape": [11, 11, 10]})
 
 
-def _random_network(problem: Problem, spec, boundary: str) -> torch.nn.Module:
+def _random_network(problem: Problem, spec, boundary: str, one_sided: bool = False) -> torch.nn.Module:
     net = build_network(problem, spec, {"width": 24, "depth": 3, "first_omega_0": 10.0, "output_scale": 3.0},
-                        boundary).double()
+                        boundary, one_sided).double()
     with torch.no_grad():  # weights and biases off their initial values, each entry scaled by 0.5 .. 2
         for param in net.parameters():
             param.mul_(0.5 + 1.5 * torch.rand_like(param)).add_(0.05 * torch.randn_like(param))
@@ -61,12 +61,12 @@ def _points(problem: Problem, horizon: float, count: int = 300) -> tuple[torch.T
 
 
 @pytest.mark.parametrize("mode", ["reverse", "forward"])
-@pytest.mark.parametrize("boundary", ["exact", "soft"])
+@pytest.mark.parametrize(("boundary", "one_sided"), [("exact", False), ("soft", False), ("exact", True)])
 @pytest.mark.parametrize(("problem_name", "value", "settings"), CASES)
-def test_closed_form_derivatives_equal_autograd(problem_name, value, settings, boundary, mode):
+def test_closed_form_derivatives_equal_autograd(problem_name, value, settings, boundary, one_sided, mode):
     problem = _problem(problem_name)
     spec = value_spec(problem, value, **settings)
-    net = _random_network(problem, spec, boundary)
+    net = _random_network(problem, spec, boundary, one_sided)
     states, tau = _points(problem, spec.horizon)
     reference = net.with_gradients(states, tau, create_graph=True)
     closed = value_with_input_derivatives(net, states, tau, *terminal_with_gradient(spec.terminal, states), mode)
@@ -81,6 +81,18 @@ def test_closed_form_derivatives_equal_autograd(problem_name, value, settings, b
     assert float(abs(loss - loss_ref)) <= 1e-11 * float(loss_ref)
     for g_ref, g in zip(torch.autograd.grad(loss_ref, params), torch.autograd.grad(loss, params)):
         assert float((g - g_ref).abs().max()) <= 1e-10 * float(g_ref.abs().max())
+
+
+@pytest.mark.parametrize(("value", "settings"), [("reach_1", {}), ("rclvf", {"horizon": 20.0, "rclvf_offset": 0.25})])
+def test_one_sided_networks_keep_the_bound_of_their_value(value, settings):
+    problem = _problem("di_avoid")
+    spec = value_spec(problem, value, **settings)
+    net = _random_network(problem, spec, "exact", one_sided=True)
+    states, tau = _points(problem, spec.horizon, 2000)
+    with torch.no_grad():
+        gap = net(states, tau) - spec.terminal(states)
+    assert (gap <= 0).all() if value == "reach_1" else (gap >= 0).all()
+    assert float(gap.abs().max()) > 0.1  # not the terminal function itself
 
 
 def test_encoding_jacobian_matches_autograd_on_the_periodic_seam():

@@ -18,7 +18,8 @@ Two ways of chaining these Jacobians (both equal autograd's derivatives up to ro
   streams (it costs more than ``reverse`` for every ``n >= 1``, kept for the measurements of
   BENCHMARKS.md).
 
-With ``NN`` and ``dNN/du``, :class:`~neural_ras.neural.siren.ValueNetwork`'s output
+With ``NN`` and ``dNN/du`` (passed through the network's one-sided squash ``g`` where it has one:
+``g(NN)``, ``g'(NN) dNN/du``), :class:`~neural_ras.neural.siren.ValueNetwork`'s output
 ``V = l(x) + (tau / T) s NN`` (exact boundary; ``l + s NN`` soft) gives
 ``dV/dx = dl/dx + (tau / T) s dNN/dx`` and ``dV/dtau = (s / T) NN + (tau / T) s dNN/dtau``.
 Each layer's ``sin z`` and ``cos z`` come from one autograd node whose backward reuses them (no
@@ -109,6 +110,9 @@ def value_with_input_derivatives(
         raise ValueError(f"closed-form derivatives are 'reverse' or 'forward', got {mode!r}")
     n = states.shape[-1]
     nn_out, nn_grad = (siren_reverse if mode == "reverse" else siren_forward)(net, states, tau)
+    if net.side:
+        nn_out, slope = net.squash(nn_out)
+        nn_grad = slope * nn_grad
     scale = net.output_scale
     if net.boundary == "exact":
         weight = (scale / net.horizon) * tau

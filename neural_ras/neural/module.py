@@ -42,7 +42,7 @@ from neural_ras.problem import Problem
 from neural_ras.value import ValueFunction
 
 MODEL_KEYS = ("width", "depth", "omega_0", "first_omega_0", "output_scale")
-VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary")
+VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary", "one_sided")
 SAMPLER_KEYS = (
     "batch_size", "curriculum_steps", "pretrain_steps", "terminal_fraction", "seed",
     "focus_lo", "focus_hi", "focus_fraction", "band_fraction", "band_pool", "band_level", "band_tau",
@@ -59,8 +59,11 @@ class _StepTokens(IterableDataset):
             yield 0
 
 
-def build_network(problem: Problem, spec: ValueSpec, model: Mapping[str, Any], boundary: str) -> ValueNetwork:
-    """The :class:`ValueNetwork` of ``spec`` on ``problem``'s domain from a model config."""
+def build_network(
+    problem: Problem, spec: ValueSpec, model: Mapping[str, Any], boundary: str, one_sided: bool = False
+) -> ValueNetwork:
+    """The :class:`ValueNetwork` of ``spec`` on ``problem``'s domain from a model config; ``one_sided``
+    bounds it by its terminal function by construction (``V <= r`` for a reach tube, ``V >= l`` otherwise)."""
     model = checked("model", model, MODEL_KEYS)
     encoding = InputEncoding(problem.grid.lo, problem.grid.hi, problem.grid.periodic_dims, spec.horizon)
     siren = Siren(
@@ -70,7 +73,8 @@ def build_network(problem: Problem, spec: ValueSpec, model: Mapping[str, Any], b
         omega_0=float(model.get("omega_0", 30.0)),
         first_omega_0=None if model.get("first_omega_0") is None else float(model["first_omega_0"]),
     )
-    return ValueNetwork(encoding, siren, spec.terminal, float(model.get("output_scale", 1.0)), boundary)
+    side = (-1 if spec.kind == "reach" else 1) if one_sided else 0
+    return ValueNetwork(encoding, siren, spec.terminal, float(model.get("output_scale", 1.0)), boundary, side)
 
 
 class ValueFunctionModule(L.LightningModule):
@@ -81,7 +85,8 @@ class ValueFunctionModule(L.LightningModule):
         value: one of the problem's ``value_names()``.
         model: ``width``, ``depth``, ``omega_0``, ``first_omega_0``, ``output_scale``.
         value_settings: ``horizon`` (stationary kinds), ``rclvf_offset``, ``divergence_cap``,
-            ``boundary`` (``exact`` | ``soft``).
+            ``boundary`` (``exact`` | ``soft``), ``one_sided`` (the VI's bound ``V <= r`` / ``V >= l`` by
+            construction, :class:`~neural_ras.neural.siren.ValueNetwork`).
         sampler: :class:`CollocationSampler` settings (``batch_size``, ``curriculum_steps``,
             ``pretrain_steps``, ``terminal_fraction``, ``seed``, ``focus_lo``, ``focus_hi``,
             ``focus_fraction``, ``band_fraction``, ``band_pool``, ``band_level``, ``band_tau``,
@@ -127,7 +132,7 @@ class ValueFunctionModule(L.LightningModule):
             divergence_cap=settings.get("divergence_cap"),
         )
         boundary = settings.get("boundary", "exact")
-        self.net = build_network(self.problem, self.spec, model or {}, boundary)
+        self.net = build_network(self.problem, self.spec, model or {}, boundary, bool(settings.get("one_sided", False)))
         self.sampler = CollocationSampler(
             self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, **checked("sampler", sampler, SAMPLER_KEYS)
         )

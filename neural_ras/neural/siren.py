@@ -193,8 +193,11 @@ class ValueNetwork(nn.Module):
     """``V(x, tau)`` from an :class:`InputEncoding` and a :class:`Siren`.
 
     ``boundary="exact"`` (default) imposes the terminal condition by construction:
-    ``V = l(x) + (tau / T) * output_scale * NN(x, tau)``, so ``V(x, 0) = l(x)`` exactly.
-    ``boundary="soft"`` gives ``V = l(x) + output_scale * NN(x, tau)``, trained with a terminal loss.
+    ``V = l(x) + (tau / T) * output_scale * g(NN(x, tau))``, so ``V(x, 0) = l(x)`` exactly.
+    ``boundary="soft"`` gives ``V = l(x) + output_scale * g(NN(x, tau))``, trained with a terminal loss.
+    ``g`` is the identity, or with ``side = +1`` the softplus (``V >= l``: avoid values ``V >= c``, the
+    R-CLVF ``V >= h``) and with ``side = -1`` its mirror ``-softplus(-z)`` (``V <= l``: reach tubes
+    ``V <= r``): the value's one-sided bound by construction (:meth:`squash`).
 
     Args:
         encoding: the input encoding (with ``horizon = T``).
@@ -202,6 +205,7 @@ class ValueNetwork(nn.Module):
         terminal: ``l(x)``, ``(..., n) -> (...)``.
         output_scale: multiplies the network output (value units).
         boundary: ``"exact"`` or ``"soft"``.
+        side: ``0`` (no bound), ``+1`` (``V >= l``) or ``-1`` (``V <= l``).
     """
 
     def __init__(
@@ -211,10 +215,14 @@ class ValueNetwork(nn.Module):
         terminal,
         output_scale: float = 1.0,
         boundary: str = "exact",
+        side: int = 0,
     ) -> None:
         super().__init__()
         if boundary not in ("exact", "soft"):
             raise ValueError(f"boundary must be 'exact' or 'soft', got {boundary!r}")
+        if side not in (-1, 0, 1):
+            raise ValueError(f"side must be -1, 0 or +1, got {side!r}")
+        self.side = int(side)
         if encoding.horizon is None:
             raise ValueError("a value network needs an encoding with a horizon (time-to-go input)")
         if not output_scale > 0:
@@ -230,9 +238,18 @@ class ValueNetwork(nn.Module):
         """``T``."""
         return float(self.encoding.horizon)
 
+    def squash(self, raw: Tensor) -> tuple[Tensor, Tensor]:
+        """``(g(z), g'(z))`` of the SIREN output ``z`` (the identity and 1 without a side)."""
+        if self.side == 0:
+            return raw, torch.ones_like(raw)
+        return self.side * nn.functional.softplus(self.side * raw), torch.sigmoid(self.side * raw)
+
     def forward(self, states: Tensor, tau: Tensor) -> Tensor:
         """``V``: states ``(N, n)``, tau ``(N,)`` -> ``(N,)``."""
-        out = self.siren(self.encoding(states, tau)).squeeze(-1) * self.output_scale
+        out = self.siren(self.encoding(states, tau)).squeeze(-1)
+        if self.side:
+            out = self.squash(out)[0]
+        out = out * self.output_scale
         if self.boundary == "exact":
             out = out * (tau / self.horizon)
         return self.terminal(states) + out
