@@ -11,6 +11,8 @@ defaults:
   - trainer: default
   - callbacks: default
   - logger: default
+  - supervision: none        # rollouts: hinge on rollout upper bounds (reach tubes)
+  - init: none               # coarse_grid: warm start from a coarse grid value
   - _self_
   - experiment: null
 
@@ -28,6 +30,7 @@ value_settings:
   rclvf_offset: null         # a of h = ||x - p|| - a; null: the problem's, else the grid reference's
   divergence_cap: null       # R-CLVF cap (> max h): values learnt as min(V, cap)
   boundary: exact            # exact: V = l + (tau/T) NN;  soft: terminal loss (+ optional pretraining)
+  one_sided: false           # true: NN through a softplus, so V <= r (reach) / V >= c, h (avoid, R-CLVF) always
 # Per-value overrides for value=all, e.g. {rclvf: {horizon: 20, divergence_cap: 4}}.
 per_value: {}
 
@@ -44,13 +47,29 @@ sampler:
   band_fraction: 0.0         # share of every batch chosen near V = band_level ...
   band_pool: 4               # ... as the closest of band_pool x as many uniform candidates
   band_level: 0.0
+  band_tau: uniform          # band candidates' tau: uniform in [0, tau_max], or leading: in the curriculum's
+  band_tau_width: 0.1        #   leading slab [tau_max - band_tau_width * T, tau_max]
+  # linear: tau_max grows with the step over curriculum_steps; residual: paced by the network's RMS residual on
+  # pace_levels slabs of [0, T] (pace_points probes each, a slab is learnt below pace_tolerance), the linear
+  # schedule as its floor
+  curriculum: linear
+  pace_levels: 8
+  pace_points: 64
+  pace_tolerance: 0.05
 optim:
   lr: 1.0e-4
   lr_final: 1.0e-5
   weight_decay: 0.0
+  warmup_steps: 0            # linear warm-up to lr, then cosine decay to lr_final at trainer.max_steps
 loss:
   norm: l2
   terminal_weight: 1.0
+  residual_power: 0.0        # > 0 weights each residual by (|r| / mean |r|)^power (toward the large ones)
+train_step:
+  # dV/dx and dV/dtau for the residual: reverse (closed-form vector-Jacobian chain through the sine layers),
+  # forward (tangents carried up; costs n + 1 streams) or autograd (double backward, the reference)
+  derivatives: reverse
+  compile: false             # torch.compile the residual and its derivatives (pays back only in long runs)
 
 validation:
   reference: solve           # none | solve (grid solve_value on `grid_shape`) | file (a GridValueFunction npz)

@@ -59,9 +59,16 @@ class SineLayer(nn.Module):
             b = 1.0 / math.sqrt(self.in_features) if self.is_first else bound
             self.linear.bias.uniform_(-b, b)
 
+    def pre_activation(self, inputs: Tensor) -> Tensor:
+        """``omega_0 (W x + b)``: ``(..., in)`` -> ``(..., out)``, the scaling folded into the matrix product."""
+        flat = inputs.reshape(-1, inputs.shape[-1])
+        omega = self.omega_0
+        pre = torch.addmm(self.linear.bias, flat, self.linear.weight.t(), beta=omega, alpha=omega)
+        return pre.reshape(*inputs.shape[:-1], pre.shape[-1])
+
     def forward(self, inputs: Tensor) -> Tensor:
         """``(..., in)`` -> ``(..., out)``."""
-        return torch.sin(self.omega_0 * self.linear(inputs))
+        return torch.sin(self.pre_activation(inputs))
 
 
 class Siren(nn.Module):
@@ -161,13 +168,36 @@ class InputEncoding(nn.Module):
             parts.append((2.0 * tau / self.horizon - 1.0).unsqueeze(-1).to(states.dtype))
         return torch.cat(parts, dim=-1)
 
+    def jacobian(self, states: Tensor) -> Tensor:
+        """``d features / d (x, tau)`` at states ``(N, n)`` as ``(n + 1, N, features)``: row ``d < n`` is the
+        derivative along state dim ``d``, row ``n`` along ``tau``, each in the feature order of :meth:`forward`
+        (a constant for plain dims and ``tau``; ``(cos, -sin)`` times the angle's scale for periodic dims)."""
+        if self.horizon is None:
+            raise ValueError("this encoding has no time input: its Jacobian has no tau row")
+        n, count = self.state_dim, states.shape[0]
+        jac = states.new_zeros(n + 1, count, self.num_features)
+        span = (self.hi - self.lo).to(states.dtype)
+        for col, d in enumerate(self.plain_dims):
+            jac[d, :, col] = 2.0 / span[d]
+        first = len(self.plain_dims)
+        for k, d in enumerate(self.periodic_dims):
+            scale = 2.0 * math.pi / span[d]
+            angle = scale * (states[:, d] - self.lo[d].to(states.dtype))
+            jac[d, :, first + k] = scale * torch.cos(angle)
+            jac[d, :, first + len(self.periodic_dims) + k] = -scale * torch.sin(angle)
+        jac[n, :, -1] = 2.0 / self.horizon
+        return jac
+
 
 class ValueNetwork(nn.Module):
     """``V(x, tau)`` from an :class:`InputEncoding` and a :class:`Siren`.
 
     ``boundary="exact"`` (default) imposes the terminal condition by construction:
-    ``V = l(x) + (tau / T) * output_scale * NN(x, tau)``, so ``V(x, 0) = l(x)`` exactly.
-    ``boundary="soft"`` gives ``V = l(x) + output_scale * NN(x, tau)``, trained with a terminal loss.
+    ``V = l(x) + (tau / T) * output_scale * g(NN(x, tau))``, so ``V(x, 0) = l(x)`` exactly.
+    ``boundary="soft"`` gives ``V = l(x) + output_scale * g(NN(x, tau))``, trained with a terminal loss.
+    ``g`` is the identity, or with ``side = +1`` the softplus (``V >= l``: avoid values ``V >= c``, the
+    R-CLVF ``V >= h``) and with ``side = -1`` its mirror ``-softplus(-z)`` (``V <= l``: reach tubes
+    ``V <= r``): the value's one-sided bound by construction (:meth:`squash`).
 
     Args:
         encoding: the input encoding (with ``horizon = T``).
@@ -175,6 +205,7 @@ class ValueNetwork(nn.Module):
         terminal: ``l(x)``, ``(..., n) -> (...)``.
         output_scale: multiplies the network output (value units).
         boundary: ``"exact"`` or ``"soft"``.
+        side: ``0`` (no bound), ``+1`` (``V >= l``) or ``-1`` (``V <= l``).
     """
 
     def __init__(
@@ -184,10 +215,14 @@ class ValueNetwork(nn.Module):
         terminal,
         output_scale: float = 1.0,
         boundary: str = "exact",
+        side: int = 0,
     ) -> None:
         super().__init__()
         if boundary not in ("exact", "soft"):
             raise ValueError(f"boundary must be 'exact' or 'soft', got {boundary!r}")
+        if side not in (-1, 0, 1):
+            raise ValueError(f"side must be -1, 0 or +1, got {side!r}")
+        self.side = int(side)
         if encoding.horizon is None:
             raise ValueError("a value network needs an encoding with a horizon (time-to-go input)")
         if not output_scale > 0:
@@ -203,9 +238,18 @@ class ValueNetwork(nn.Module):
         """``T``."""
         return float(self.encoding.horizon)
 
+    def squash(self, raw: Tensor) -> tuple[Tensor, Tensor]:
+        """``(g(z), g'(z))`` of the SIREN output ``z`` (the identity and 1 without a side)."""
+        if self.side == 0:
+            return raw, torch.ones_like(raw)
+        return self.side * nn.functional.softplus(self.side * raw), torch.sigmoid(self.side * raw)
+
     def forward(self, states: Tensor, tau: Tensor) -> Tensor:
         """``V``: states ``(N, n)``, tau ``(N,)`` -> ``(N,)``."""
-        out = self.siren(self.encoding(states, tau)).squeeze(-1) * self.output_scale
+        out = self.siren(self.encoding(states, tau)).squeeze(-1)
+        if self.side:
+            out = self.squash(out)[0]
+        out = out * self.output_scale
         if self.boundary == "exact":
             out = out * (tau / self.horizon)
         return self.terminal(states) + out
