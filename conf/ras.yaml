@@ -61,7 +61,7 @@ ras:
   im_refine: 2              # I_M level from the problem grid refined this many times
   dtype: float64
   device: cpu
-  num_threads: null         # torch CPU threads during the loop (null: torch's default)
+  num_threads: ${threads}   # torch CPU threads during the loop (the top-level `threads`)
   acs:                      # the admissible control sets (neural_ras.acs.settings.ACSSettings)
     _target_: neural_ras.acs.settings.ACSSettings
     band_lower: 1.0         # banded values: no constraint below -band_lower * w (w = max |dV| per step)
@@ -77,3 +77,6 @@ robustness:
   seeds: 0
   policies: [uniform, bang_bang]
 plot: true
+# torch intra-op threads of Algorithm 1 and of any solve of a missing value (null: one thread below 50000
+# candidates / nodes, else the cores other processes leave free; neural_ras.threads).
+threads: null

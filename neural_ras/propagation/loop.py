@@ -209,8 +209,7 @@ def propagate(
     """
     settings = settings or PropagationSettings()
     threads = torch.get_num_threads()
-    if settings.num_threads is not None:
-        torch.set_num_threads(settings.num_threads)
+    torch.set_num_threads(settings.threads(states.shape[0]))
     try:
         stepper = RASStepper(problem, values, settings, im_level)
         states, x, names = _initial_batch(problem, stepper, states, track)

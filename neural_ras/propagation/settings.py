@@ -8,12 +8,16 @@ from typing import Any
 
 from neural_ras.acs import SAMPLING_POLICIES, ACSSettings
 from neural_ras.dtypes import torch_dtype
+from neural_ras.threads import choose_threads
 from neural_ras.validation import check_number
 
 DISTURBANCE_POLICIES: tuple[str, ...] = ("worst_case", "uniform", "bang_bang", "zero")
 MAX_SUBSTEPS = 1000
 """RK4 sub-steps per held step above this are refused (a typo, not a setting: 1000 sub-steps of a
 0.01 s step already resolve 10 us)."""
+PARALLEL_STATES = 50_000
+"""With ``num_threads`` None, fewer candidate states than this run on one intra-op thread (each step's
+tensors are too small to split), more on the free cores (:func:`neural_ras.threads.choose_threads`)."""
 
 
 @dataclass(frozen=True)
@@ -34,9 +38,9 @@ class PropagationSettings:
         disturbance_seed: seed of random disturbances (None: ``seed``).
         im_refine: ``I_M``'s level is computed on the problem grid refined by this factor per dim.
         dtype, device: where the propagation runs.
-        num_threads: torch intra-op CPU threads while the loop runs (restored after); None leaves
-            torch's setting. The per-step tensors are small, and on a busy machine one thread is
-            often much faster than several (see BENCHMARKS.md).
+        num_threads: torch intra-op CPU threads while the loop runs (restored after); None chooses one
+            thread below ``PARALLEL_STATES`` candidates, else the free cores: the per-step tensors are
+            small, and on a busy machine one thread is much faster than several (BENCHMARKS.md, "Threads").
         acs: the band and tolerances of the ACS.
     """
 
@@ -68,6 +72,10 @@ class PropagationSettings:
         torch_dtype(self.dtype)
         if not isinstance(self.acs, ACSSettings):
             raise ValueError(f"PropagationSettings.acs must be an ACSSettings, got {type(self.acs).__name__}")
+
+    def threads(self, candidates: int) -> int:
+        """The intra-op thread count of a run on ``candidates`` states (``num_threads``, or chosen)."""
+        return choose_threads(self.num_threads, work=candidates, parallel_work=PARALLEL_STATES)
 
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON-ready dict (the constructor's arguments, ``acs`` nested)."""
