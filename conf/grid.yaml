@@ -17,3 +17,7 @@ values: null
 reach_avoid: false         # also compute the classic reach-avoid value (target 1, forever obstacle)
 plot: true
 progress: true
+# torch intra-op threads of the solves (null: one thread below 50000 nodes, else the cores other processes
+# leave free; neural_ras.threads). Compiled graphs are cached in TORCHINDUCTOR_CACHE_DIR, default
+# ~/.cache/neural_ras/inductor (neural_ras.grid.compilation), so a second run on this machine starts warm.
+threads: null

@@ -272,7 +272,7 @@ def test_compiled_stages_equal_eager_stages():
     if not compiled.meta["compiled"]:
         pytest.skip("torch.compile is unavailable here (the solver fell back to eager stages)")
     eager = solve_reach_tube(CART, CART_GRID, Z - 0.5, horizon=0.2, frame_dt=0.1, settings=EAGER)
-    assert torch.allclose(compiled.values, eager.values, atol=1e-13, rtol=0)
+    assert torch.equal(compiled.values, eager.values)  # the same IEEE operations in the same order
 
 
 def test_settings_presets_overrides_and_validation():

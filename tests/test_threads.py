@@ -7,6 +7,8 @@ import pytest
 import torch
 
 from neural_ras import threads
+from neural_ras.domain import Grid
+from neural_ras.grid.settings import PARALLEL_NODES, SolverSettings
 from neural_ras.propagation.settings import PARALLEL_STATES, PropagationSettings
 
 
@@ -48,11 +50,16 @@ def test_choose_threads_small_work_gets_one_and_a_request_wins(four_cores):
     assert threads.choose_threads(2, work=10, parallel_work=1000) == 2
 
 
-def test_settings_choose_for_candidates(four_cores):
+def test_settings_choose_for_grids_and_candidates(four_cores):
     four_cores(0.0)
+    small, large = Grid((0.0,), (1.0,), (PARALLEL_NODES - 1,)), Grid((0.0,), (1.0,), (PARALLEL_NODES,))
+    assert SolverSettings().threads(small) == 1 and SolverSettings().threads(large) == 4
+    assert SolverSettings(num_threads=2).threads(small) == 2
     ras = PropagationSettings()
     assert ras.threads(PARALLEL_STATES - 1) == 1 and ras.threads(PARALLEL_STATES) == 4
     assert PropagationSettings(num_threads=3).threads(10) == 3
+    with pytest.raises(ValueError, match="num_threads"):
+        SolverSettings(num_threads=0)
 
 
 def test_the_machine_readings_are_sane():

@@ -32,7 +32,17 @@ from torch import Tensor
 
 from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics
-from neural_ras.grid.runs import Freezer, as_field, check_inputs, check_times, min_change, run_converged, run_meta
+from neural_ras.grid.runs import (
+    Converged,
+    Freezer,
+    as_field,
+    check_inputs,
+    check_times,
+    min_change,
+    run_converged,
+    run_meta,
+    stationary_value,
+)
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
 
@@ -55,12 +65,12 @@ def rclvf_offset(
     frame_dt: float,
     settings: SolverSettings,
     progress: bool = False,
-) -> tuple[float, float, float, dict[str, Any]]:
+) -> tuple[float, float, float, dict[str, Any], Converged]:
     """The offset ``a = a_raw + margin`` of the R-CLVF of ``l`` = ``dist`` (node field ``(*shape)``).
 
     ``a_raw = min V_0`` is the minimum over the unfrozen nodes of the ``gamma = 0`` value of ``l``, run
     until that minimum stops moving (:func:`neural_ras.grid.runs.min_change`). Returns ``(a, a_raw,
-    margin, offset_pass)`` with ``offset_pass`` the pass's report for ``meta``.
+    margin, offset_pass, run)`` with ``offset_pass`` the pass's report for ``meta`` and ``run`` the pass.
     """
     start = time.perf_counter()
     freezer = Freezer(dist, float(settings.divergence_cap))
@@ -94,8 +104,9 @@ def rclvf_offset(
         "converged_at": first.converged_at,
         "outside_count": int(freezer.frozen.sum()),
         "seconds": time.perf_counter() - start,
+        "compile_seconds": first.integ.compile_seconds,
     }
-    return a_raw + float(margin), a_raw, float(margin), offset_pass
+    return a_raw + float(margin), a_raw, float(margin), offset_pass, first
 
 
 def solve_rclvf(
@@ -134,10 +145,12 @@ def solve_rclvf(
     cap = float(settings.divergence_cap)
     a_raw: float | None = None
     margin: float | None = None
+    passes = []
     if offset is None:
-        a, a_raw, margin, offset_pass = rclvf_offset(
+        a, a_raw, margin, offset_pass, first = rclvf_offset(
             dynamics, grid, dist, frame_dt=frame_dt, settings=settings, progress=progress
         )
+        passes.append(first.integ)
     else:
         a, offset_pass = float(offset), {"computed": False}
     h = dist - a
@@ -164,9 +177,7 @@ def solve_rclvf(
         "check_interval": run.check_interval,
     }
     info = run_meta(
-        {**(meta or {}), **extra}, "rclvf", settings, run.integ, start=start, steps=run.steps,
-        converged=run.converged, converged_at=run.converged_at,
+        {**(meta or {}), **extra}, "rclvf", settings, [*passes, run.integ], start=start, steps=run.steps,
+        threads=run.threads, converged=run.converged, converged_at=run.converged_at,
     )
-    return GridValueFunction(
-        grid, run.values.unsqueeze(0), torch.zeros(1), "rclvf", info, settings.torch_dtype, settings.device
-    )
+    return stationary_value(grid, run.values, "rclvf", info, settings, start=start)

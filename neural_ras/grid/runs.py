@@ -1,6 +1,10 @@
 """The solver's run loops: a finite horizon with stored frames, and a run to convergence.
 
-Both integrate in time-to-go ``tau = -t`` with the cached fused step (:mod:`neural_ras.grid.steps`).
+Both integrate in time-to-go ``tau = -t`` with the shared fused stage (:mod:`neural_ras.grid.steps`), on the
+settings' intra-op threads (``SolverSettings.threads``). A finite run knows its steps and decides before the
+first whether compiling pays back; a converged run decides for one check interval, then again after each
+interval, expecting as many steps again as it has taken (so it compiles once the eager time spent would
+have paid for the compile: at most twice the better choice's time).
 A run is *converged* once the change of its result (by default the sup-norm change of the non-frozen
 values) over one check interval (``frame_dt``, at least ``MIN_CHECK_STEPS`` CFL steps and
 ``MIN_CHECK_TIME``), divided by that interval, falls below ``convergence_tol``; ``converged_at`` is the
@@ -23,8 +27,9 @@ from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.steps import Integrator, integrator
-from neural_ras.grid.time_integration import advance
+from neural_ras.grid.time_integration import advance, substeps
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.threads import intra_op_threads
 
 MIN_CHECK_STEPS = 20
 """Converged kinds compare values at least this many CFL steps apart."""
@@ -76,8 +81,8 @@ def run_finite(
     grid: Grid,
     initial: Tensor,
     *,
-    post: str,
-    fields: Sequence[Tensor],
+    lower: Tensor | None,
+    upper: Tensor | None,
     horizon: float,
     frame_dt: float,
     settings: SolverSettings,
@@ -85,33 +90,60 @@ def run_finite(
     progress: bool,
     meta: Mapping[str, Any],
 ) -> GridValueFunction:
-    """Integrate ``horizon`` of time-to-go from ``initial``, storing frames every ``frame_dt``; the step
-    post-processes with ``post`` and ``fields`` (:data:`neural_ras.grid.steps.POST_KINDS`)."""
+    """Integrate ``horizon`` of time-to-go from ``initial``, storing frames every ``frame_dt``; each step's
+    result is clamped into ``[lower, upper]`` (None: unbounded on that side)."""
     start = time.perf_counter()
-    integ = integrator(dynamics, grid, settings, post=post, initial=initial, fields=fields)
+    integ = integrator(dynamics, grid, settings, lower=lower, upper=upper)
     taus = frame_taus(horizon, frame_dt)
     frames = [initial]
     values = initial
     steps = 0
     bar = progress_bar(horizon, progress, kind)
-    for tau0, tau1 in itertools.pairwise(taus):
-        values, n = advance(integ.step, values, tau1 - tau0, integ.max_dt, fields)
-        steps += n
-        frames.append(values)
-        if bar is not None:
-            bar.update(tau1 - tau0)
+    with intra_op_threads(settings.threads(grid)) as threads:
+        integ.plan(sum(len(substeps(b - a, integ.max_dt)) for a, b in itertools.pairwise(taus)))
+        for tau0, tau1 in itertools.pairwise(taus):
+            values, n = advance(integ.step, values, tau1 - tau0, integ.max_dt)
+            steps += n
+            frames.append(values)
+            if bar is not None:
+                bar.update(tau1 - tau0)
     if bar is not None:
         bar.close()
     stacked = torch.stack(frames[::-1])
     times = -torch.tensor(taus[::-1], dtype=torch.float64)
-    info = run_meta(meta, kind, settings, integ, start=start, steps=steps, converged=None, converged_at=None)
-    return GridValueFunction(grid, stacked, times, kind, info, settings.torch_dtype, settings.device)
+    info = run_meta(meta, kind, settings, [integ], start=start, steps=steps, threads=threads)
+    return value_function(grid, stacked, times, kind, info, settings, start=start)
+
+
+def value_function(
+    grid: Grid, frames: Tensor, times: Tensor, kind: str, info: dict[str, Any], settings: SolverSettings, *,
+    start: float,
+) -> GridValueFunction:
+    """The solved value of ``frames (F, *shape)`` at ``times (F,)``; its gradient packer compiles by
+    ``settings.compile``, and ``meta`` gains the packing's ``pack_seconds`` (its compile in ``compile_seconds``)
+    and the total ``seconds`` since ``start``."""
+    vf = GridValueFunction(grid, frames, times, kind, info, settings.torch_dtype, settings.device,
+                           compile=settings.compile)
+    pack = vf.pack_report
+    vf.meta["compile_seconds"] += pack["compile_seconds"]
+    vf.meta["pack_seconds"] = pack["seconds"] - pack["compile_seconds"]
+    vf.meta["pack_compiled"] = pack["compiled"]
+    vf.meta["seconds"] = time.perf_counter() - start
+    return vf
+
+
+def stationary_value(
+    grid: Grid, values: Tensor, kind: str, info: dict[str, Any], settings: SolverSettings, *, start: float
+) -> GridValueFunction:
+    """A converged kind's value: one frame ``values (*shape)`` at ``t = 0`` (see :func:`value_function`)."""
+    return value_function(grid, values.unsqueeze(0), torch.zeros(1), kind, info, settings, start=start)
 
 
 @dataclass
 class Converged:
     """The result of :func:`run_converged`: final values, whether and when (time-to-go) the run
-    converged, its steps, its integrator, the frozen nodes (or None) and the check interval used."""
+    converged, its steps, its integrator, the frozen nodes (or None), the check interval used and the
+    intra-op threads it ran on."""
 
     values: Tensor
     converged: bool
@@ -120,6 +152,7 @@ class Converged:
     integ: Integrator
     frozen: Tensor | None
     check_interval: float
+    threads: int
 
 
 ChangeMeasure = Callable[[Tensor, Tensor, Tensor | None], float]
@@ -164,7 +197,7 @@ def run_converged(
     bounded step-to-step chatter (ENO stencil switching at inflow edges) must not read as a large rate
     of change.
     """
-    integ = integrator(dynamics, grid, settings, post="lower", initial=initial, fields=(floor,), gamma=gamma)
+    integ = integrator(dynamics, grid, settings, lower=floor, upper=None, gamma=gamma)
     check_dt = max(check_dt, MIN_CHECK_STEPS * integ.max_dt, MIN_CHECK_TIME)
     values = initial
     tau = 0.0
@@ -172,51 +205,62 @@ def run_converged(
     converged = False
     frozen = None
     bar = progress_bar(settings.max_horizon, progress, kind)
-    while tau < settings.max_horizon - 1e-12:
-        interval = min(check_dt, settings.max_horizon - tau)
-        new, n = advance(integ.step, values, interval, integ.max_dt, (floor,), freezer)
-        steps += n
-        tau += interval
-        if freezer is not None:
-            frozen = freezer.frozen
-        change = measure(new, values, frozen)
-        values = new
-        if bar is not None:
-            bar.update(interval)
-        if change / interval < settings.convergence_tol:
-            converged = True
-            break
+    with intra_op_threads(settings.threads(grid)) as threads:
+        while tau < settings.max_horizon - 1e-12:
+            interval = min(check_dt, settings.max_horizon - tau)
+            integ.plan(max(steps, len(substeps(interval, integ.max_dt))))
+            new, n = advance(integ.step, values, interval, integ.max_dt, freezer)
+            steps += n
+            tau += interval
+            if freezer is not None:
+                frozen = freezer.frozen
+            change = measure(new, values, frozen)
+            values = new
+            if bar is not None:
+                bar.update(interval)
+            if change / interval < settings.convergence_tol:
+                converged = True
+                break
     if bar is not None:
         bar.close()
-    return Converged(values, converged, tau if converged else None, steps, integ, frozen, check_dt)
+    return Converged(values, converged, tau if converged else None, steps, integ, frozen, check_dt, threads)
 
 
 def run_meta(
     base: Mapping[str, Any],
     kind: str,
     settings: SolverSettings,
-    integ: Integrator,
+    integs: Sequence[Integrator],
     *,
     start: float,
     steps: int,
-    converged: bool | None,
-    converged_at: float | None,
+    threads: int,
+    converged: bool | None = None,
+    converged_at: float | None = None,
 ) -> dict[str, Any]:
-    """A solved value's ``meta``: ``base`` (problem, name, ...) and how the run went (``seconds`` since
-    ``start``)."""
+    """A solved value's ``meta``: ``base`` (problem, name, ...) and how its runs (``integs``, the last one
+    the value's own) went: ``seconds`` since ``start``, of which ``compile_seconds`` compiling and
+    ``step_seconds`` the rest (steps, frames, checks), the intra-op ``threads`` and the compile decision."""
+    integ = integs[-1]
+    seconds = time.perf_counter() - start
+    compile_seconds = sum(i.compile_seconds for i in integs)
     return {
         "problem": None,
         **base,
         "kind": kind,
         "scheme": integ.scheme,
-        "rk_order": integ.rk_order,
+        "rk_order": integ.order,
         "dissipation": settings.dissipation,
         "cfl": settings.cfl,
         "dtype": settings.dtype,
         "compiled": integ.compiled,
+        "compile_decision": integ.decision,
+        "threads": threads,
         "max_dt": integ.max_dt,
         "steps": steps,
-        "seconds": time.perf_counter() - start,
+        "seconds": seconds,
+        "compile_seconds": compile_seconds,
+        "step_seconds": seconds - compile_seconds,
         "converged": converged,
         "converged_at": converged_at,
     }

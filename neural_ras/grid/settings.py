@@ -13,6 +13,8 @@ from neural_ras.dtypes import dtype_name, torch_dtype
 from neural_ras.grid.hamiltonian import DISSIPATIONS
 from neural_ras.grid.schemes import get_scheme
 from neural_ras.grid.time_integration import check_rk_order
+from neural_ras.threads import choose_threads
+from neural_ras.validation import check_number
 
 ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
     "low": ("upwind1", 1),
@@ -20,8 +22,9 @@ ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
     "high": ("weno3", 3),
     "very_high": ("weno5", 3),
 }
-AUTO_COMPILE_MIN_NODES = 20_000
-"""``compile="auto"`` compiles grids with at least this many nodes (smaller ones run faster eager)."""
+PARALLEL_NODES = 50_000
+"""Grids with fewer nodes run on one intra-op thread when ``num_threads`` is None (too little work per
+operation to split); larger ones on the free cores (:func:`neural_ras.threads.choose_threads`)."""
 
 
 def _finite_number(value: Any) -> bool:
@@ -40,7 +43,10 @@ class SolverSettings:
         cfl: CFL number in ``(0, 1]``.
         dtype: ``"float64"`` or ``"float32"`` (a torch dtype is accepted and stored by name).
         device: torch device string (``"cpu"``, ``"cuda"``, ...).
-        compile: ``True``, ``False`` or ``"auto"`` (compile grids of ``>= AUTO_COMPILE_MIN_NODES`` nodes).
+        compile: ``True``, ``False`` or ``"auto"``: compile the step (and a value's gradient packer) when the
+            modelled time saved exceeds the compile time, cold or warm cache (:mod:`neural_ras.grid.compilation`).
+        num_threads: torch intra-op threads while a solve runs (restored after); None chooses: one thread
+            below ``PARALLEL_NODES`` nodes, else the free cores (:func:`neural_ras.threads.free_cores`).
         convergence_tol: sup-norm change per unit time below which converged kinds stop.
         max_horizon: the longest time-to-go a converged kind may run.
         divergence_cap: R-CLVF values reaching it are frozen there (outside ``D_gamma``).
@@ -61,6 +67,7 @@ class SolverSettings:
     max_horizon: float = 100.0
     divergence_cap: float = 100.0
     offset_margin: float | None = None
+    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.dtype, torch.dtype):
@@ -88,6 +95,7 @@ class SolverSettings:
             value = getattr(self, name)
             if not (_finite_number(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        check_number("SolverSettings.num_threads", self.num_threads, minimum=1, integer=True, allow_none=True)
         margin = self.offset_margin
         if margin is not None and not (_finite_number(margin) and margin >= 0):
             raise ValueError(f"offset_margin must be a finite number >= 0 or None, got {margin!r}")
@@ -106,11 +114,9 @@ class SolverSettings:
     def torch_dtype(self) -> torch.dtype:
         return torch_dtype(self.dtype)
 
-    def wants_compile(self, grid: Grid) -> bool:
-        """Whether this grid's stages should be compiled."""
-        if self.compile == "auto":
-            return grid.num_nodes >= AUTO_COMPILE_MIN_NODES
-        return bool(self.compile)
+    def threads(self, grid: Grid) -> int:
+        """The intra-op thread count of a solve on ``grid`` (``num_threads``, or chosen from the free cores)."""
+        return choose_threads(self.num_threads, work=grid.num_nodes, parallel_work=PARALLEL_NODES)
 
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON-ready dict (the constructor's arguments)."""

@@ -26,7 +26,15 @@ from torch import Tensor
 
 from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics
-from neural_ras.grid.runs import as_field, check_inputs, check_times, run_converged, run_finite, run_meta
+from neural_ras.grid.runs import (
+    as_field,
+    check_inputs,
+    check_times,
+    run_converged,
+    run_finite,
+    run_meta,
+    stationary_value,
+)
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
 
@@ -53,7 +61,7 @@ def solve_reach_tube(
     check_inputs(grid, dynamics, {"target_values": target_values})
     r = as_field(target_values, settings)
     return run_finite(
-        dynamics, grid, r, post="upper", fields=(r,), horizon=horizon, frame_dt=frame_dt, settings=settings,
+        dynamics, grid, r, lower=None, upper=r, horizon=horizon, frame_dt=frame_dt, settings=settings,
         kind="reach", progress=progress, meta=meta or {},
     )
 
@@ -74,7 +82,7 @@ def solve_avoid(
     check_inputs(grid, dynamics, {"obstacle_values": obstacle_values})
     c = as_field(obstacle_values, settings)
     return run_finite(
-        dynamics, grid, c, post="lower", fields=(c,), horizon=horizon, frame_dt=frame_dt, settings=settings,
+        dynamics, grid, c, lower=c, upper=None, horizon=horizon, frame_dt=frame_dt, settings=settings,
         kind="avoid", progress=progress, meta=meta or {},
     )
 
@@ -97,7 +105,7 @@ def solve_reach_avoid(
     r = as_field(target_values, settings)
     c = as_field(obstacle_values, settings)
     return run_finite(
-        dynamics, grid, torch.maximum(r, c), post="between", fields=(r, c), horizon=horizon, frame_dt=frame_dt,
+        dynamics, grid, torch.maximum(r, c), lower=c, upper=r, horizon=horizon, frame_dt=frame_dt,
         settings=settings, kind="reach_avoid", progress=progress, meta=meta or {},
     )
 
@@ -120,12 +128,11 @@ def solve_avoid_forever(
     start = time.perf_counter()
     c = as_field(obstacle_values, settings)
     run = run_converged(
-        dynamics, grid, c, floor=c, check_dt=frame_dt, settings=settings, kind="avoid_forever", progress=progress
+        dynamics, grid, c, floor=c, check_dt=frame_dt, settings=settings, kind="avoid_forever",
+        progress=progress,
     )
     info = run_meta(
-        {**(meta or {}), "check_interval": run.check_interval}, "avoid_forever", settings, run.integ, start=start,
-        steps=run.steps, converged=run.converged, converged_at=run.converged_at,
+        {**(meta or {}), "check_interval": run.check_interval}, "avoid_forever", settings, [run.integ], start=start,
+        steps=run.steps, threads=run.threads, converged=run.converged, converged_at=run.converged_at,
     )
-    return GridValueFunction(
-        grid, run.values.unsqueeze(0), torch.zeros(1), "avoid_forever", info, settings.torch_dtype, settings.device
-    )
+    return stationary_value(grid, run.values, "avoid_forever", info, settings, start=start)

@@ -1,16 +1,21 @@
-"""The fused grid step: all dimensions' upwind derivatives, the Lax-Friedrichs Hamiltonian, a TVD-RK
-step and the post-processing of a value kind in one function, optionally ``torch.compile``d (falling
-back to eager execution, with one warning, when compilation is unavailable or fails), built once per
-dynamics object, grid and configuration and cached.
+"""The fused grid stage shared by every value kind, and the integrator that runs it.
+
+One function computes a TVD-RK stage: all dimensions' upwind derivatives, the Lax-Friedrichs
+Hamiltonian, the stage combination, the R-CLVF's ``gamma V`` and the clamp into the kind's bounds
+(:func:`neural_ras.grid.time_integration.rk_stage`). Everything that differs between kinds and TVD-RK
+orders is a tensor argument, so reach, avoid, reach-avoid, avoid-forever, the R-CLVF and its offset
+pass share one stage per dynamics, grid, scheme, dissipation, dtype and device: it is built once,
+cached, and ``torch.compile``d at most once (when :mod:`neural_ras.grid.compilation` says it pays
+back; on a failure, one warning and eager stages).
 """
 
 from __future__ import annotations
 
-import types
+import time
 import warnings
 import weakref
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -18,14 +23,14 @@ from torch import Tensor
 
 from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics
+from neural_ras.grid import compilation
 from neural_ras.grid.hamiltonian import GridHamiltonian
 from neural_ras.grid.schemes import get_scheme
 from neural_ras.grid.settings import SolverSettings
-from neural_ras.grid.time_integration import RhsFunction, StepFunction, check_rk_order, tvd_rk_step
+from neural_ras.grid.time_integration import RK_STAGE_WEIGHTS, RhsFunction, check_rk_order, rk_stage
 
-POST_KINDS = ("upper", "lower", "between")
-"""Post-processing after each step: ``upper`` ``min(V, r)``; ``lower`` ``max(V, c)``; ``between``
-``max(c, min(r, V))`` (fields passed in that order: ``r`` then ``c``)."""
+StageFunction = Callable[..., Tensor]
+"""``stage(values, current, dt, weight, gamma, lower, upper) -> Tensor`` (see ``rk_stage``)."""
 
 _compile_warned = False
 
@@ -33,75 +38,191 @@ _compile_warned = False
 def _warn_compile_once(err: BaseException) -> None:
     global _compile_warned
     if not _compile_warned:
-        warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); using eager steps", stacklevel=3)
+        warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); using eager steps", stacklevel=4)
         _compile_warned = True
 
 
-def make_rhs(ham: GridHamiltonian, grid: Grid, scheme: str, gamma: float = 0.0) -> RhsFunction:
-    """``L(V) = LF(V) + gamma V``: all dimensions' upwind derivatives and the LF Hamiltonian
-    (``gamma = 0`` except for the R-CLVF). ``(*shape) -> (*shape)``."""
+def make_rhs(ham: GridHamiltonian, grid: Grid, scheme: str) -> RhsFunction:
+    """``L(V) = LF(V)``: all dimensions' upwind derivatives and the LF Hamiltonian. ``(*shape) -> (*shape)``."""
     derivative = get_scheme(scheme).function
     spacings = grid.spacings
     periodic = [grid.is_periodic(d) for d in range(grid.ndim)]
 
     def rhs(values: Tensor) -> Tensor:
         pairs = [derivative(values, d, spacings[d], periodic[d]) for d in range(grid.ndim)]
-        out = ham.lax_friedrichs([p[0] for p in pairs], [p[1] for p in pairs])
-        return out + gamma * values if gamma != 0.0 else out
+        return ham.lax_friedrichs([p[0] for p in pairs], [p[1] for p in pairs])
 
     return rhs
 
 
-def make_step(rhs: RhsFunction, order: int, post: str) -> StepFunction:
-    """The eager fused step ``(values, dt, *fields) -> post(TVD-RK(values))`` (see :data:`POST_KINDS`)."""
-    if post not in POST_KINDS:
-        raise ValueError(f"unknown post-processing {post!r}; expected one of {list(POST_KINDS)}")
-    check_rk_order(order)
+def make_stage(rhs: RhsFunction) -> StageFunction:
+    """The eager stage ``(values, current, dt, weight, gamma, lower, upper) -> Tensor`` of ``rhs``."""
 
-    def step(values: Tensor, dt: Tensor, *fields: Tensor) -> Tensor:
-        new = tvd_rk_step(rhs, values, dt, order)
-        if post == "upper":
-            return torch.minimum(new, fields[0])
-        if post == "lower":
-            return torch.maximum(new, fields[0])
-        return torch.maximum(fields[1], torch.minimum(fields[0], new))
+    def stage(values: Tensor, current: Tensor, dt: Tensor, weight: Tensor, gamma: Tensor, lower: Tensor,
+              upper: Tensor) -> Tensor:
+        return rk_stage(rhs, values, current, dt, weight, gamma, lower, upper)
 
-    return step
+    return stage
 
 
-def _fresh_function(fn: Callable[..., Tensor]) -> Callable[..., Tensor]:
-    """A copy of ``fn`` with its own code object, so that torch.compile's per-code-object cache (and its
-    recompilation limit) is not shared between steps built for different grids or dynamics."""
-    return types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+def _coefficient_signature(coefficient: Any) -> Any:
+    """What a Hamiltonian coefficient bakes into the traced graph: None, its float, or only that it is a field."""
+    return "field" if isinstance(coefficient, Tensor) else coefficient
 
 
-def compile_step(step: StepFunction, values: Tensor, fields: Sequence[Tensor]) -> tuple[StepFunction, bool]:
-    """``torch.compile`` a step and run it once on example inputs; on failure warn once and return
-    the eager step. Returns ``(step, compiled)``."""
-    try:
-        compiled = torch.compile(_fresh_function(step), dynamic=False)
-        compiled(values, torch.zeros((), dtype=values.dtype, device=values.device), *fields)
-    except Exception as err:  # any backend failure (no compiler, unsupported op, ...) -> eager
-        _warn_compile_once(err)
-        return step, False
-    return compiled, True
+def hamiltonian_signature(ham: GridHamiltonian) -> tuple[Any, ...]:
+    """The constants :class:`GridHamiltonian` contributes to a traced stage (fields enter as inputs)."""
+    sig = _coefficient_signature
+    return (
+        ham.dissipation,
+        tuple(sig(c) for c in ham.drift),
+        tuple(tuple(sig(c) for c in column) for column in ham.control),
+        tuple(tuple(sig(c) for c in column) for column in ham.disturbance),
+        tuple(ham.control_box),
+        tuple(ham.disturbance_box),
+        tuple(sig(a) for a in ham.alpha),
+    )
+
+
+@dataclass
+class SharedStage:
+    """One dynamics' stage on one grid (every kind, every TVD-RK order): eager, and compiled once it paid.
+
+    Attributes:
+        eager: the eager stage.
+        unit_dt: the CFL step at CFL number 1 (``GridHamiltonian.time_step(1.0)``).
+        key: the compiled graph's key in the persistent cache index.
+        ndim, nodes, scheme: what the cost model needs.
+        compiled: the compiled stage, None until compiled (or when compiling failed).
+        failed: compiling was tried and failed (never tried again).
+    """
+
+    eager: StageFunction
+    unit_dt: float
+    key: str
+    ndim: int
+    nodes: int
+    scheme: str
+    compiled: StageFunction | None = None
+    failed: bool = False
+
+    def compile(self, like: Tensor) -> tuple[bool, float, str]:
+        """Compile and run once on example inputs shaped like ``like`` (no two of them aliased, as in every
+        later call). Returns ``(compiled, seconds, cache)``; on failure warns once and keeps eager stages."""
+        cache = compilation.cache_state(self.key)
+        scalar = like.new_zeros(1)
+        example = (like.new_zeros(like.shape), like.new_zeros(like.shape), scalar, scalar.clone(), scalar.clone(),
+                   torch.full_like(like, -torch.inf), torch.full_like(like, torch.inf))
+        start = time.perf_counter()
+        try:
+            with compilation.one_shot_inductor():
+                fn = torch.compile(compilation.fresh_function(self.eager), dynamic=False)
+                fn(*example)
+        except Exception as err:  # any backend failure (no compiler, unsupported op, ...) -> eager
+            _warn_compile_once(err)
+            self.failed = True
+            return False, time.perf_counter() - start, cache
+        seconds = time.perf_counter() - start
+        self.compiled = fn
+        compilation.record_compile(self.key, seconds, cache)
+        return True, seconds, cache
+
+
+_STAGES: weakref.WeakKeyDictionary[ControlAffineDynamics, dict[tuple[Any, ...], SharedStage]]
+_STAGES = weakref.WeakKeyDictionary()
+"""Built (and possibly compiled) stages per dynamics object, reused by every later solve on the same grid."""
+
+
+def shared_stage(dynamics: ControlAffineDynamics, grid: Grid, settings: SolverSettings) -> SharedStage:
+    """The cached stage of ``dynamics`` on ``grid`` with the settings' scheme, dissipation, dtype and device."""
+    scheme, dtype = settings.resolved_scheme, settings.torch_dtype
+    key = (grid, scheme, settings.dissipation, dtype, settings.device)
+    cache = _STAGES.setdefault(dynamics, {})
+    if key not in cache:
+        ham = GridHamiltonian(dynamics, grid, settings.dissipation, dtype, settings.device)
+        graph = compilation.graph_key("stage", type(dynamics).__qualname__, hamiltonian_signature(ham), grid.lo,
+                                      grid.hi, grid.shape, grid.periodic_dims, scheme, str(dtype), settings.device)
+        cache[key] = SharedStage(make_stage(make_rhs(ham, grid, scheme)), ham.time_step(1.0), graph, grid.ndim,
+                                 grid.num_nodes, scheme)
+    return cache[key]
 
 
 @dataclass
 class Integrator:
-    """Everything a run needs: the step, the CFL step length and how it was built (compiled or not,
-    scheme, TVD-RK order)."""
+    """A run's step: the shared stage with this kind's bounds, ``gamma`` and TVD-RK order, the CFL step
+    length, and the compile decision (:meth:`plan`).
 
-    step: StepFunction
-    max_dt: float
-    compiled: bool
+    Attributes:
+        stage: the shared stage.
+        mode: ``settings.compile`` (True, False or ``"auto"``).
+        order, scheme: the TVD-RK order and spatial scheme.
+        lower, upper: the bounds of each step's result (``(*shape)``; ``-inf`` / ``+inf`` where a kind has none).
+        gamma: the R-CLVF's decay rate as a 1-element tensor (0 for the other kinds).
+        max_dt: the CFL step.
+        compile_seconds: seconds this run spent compiling.
+        decision: how the compile decision went (for ``meta``).
+    """
+
+    stage: SharedStage
+    mode: bool | str
+    order: int
     scheme: str
-    rk_order: int
+    lower: Tensor
+    upper: Tensor
+    gamma: Tensor
+    max_dt: float
+    compile_seconds: float = 0.0
+    decision: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        like = self.lower
+        self._weights = [like.new_full((1,), a) for a in RK_STAGE_WEIGHTS[self.order]]
+        self._free = (torch.full_like(like, -torch.inf), torch.full_like(like, torch.inf))
+        self._unused = torch.zeros_like(like)
+        self._steps_done = 0
 
-_STEPS: weakref.WeakKeyDictionary[ControlAffineDynamics, dict[tuple[Any, ...], tuple[StepFunction, bool, float]]]
-_STEPS = weakref.WeakKeyDictionary()
-"""Built (and possibly compiled) steps per dynamics object, reused by later solves on the same grid."""
+    @property
+    def compiled(self) -> bool:
+        """Whether this run's steps use the compiled stage (never with ``compile=False``)."""
+        return self.mode is not False and self.stage.compiled is not None
+
+    def costs(self) -> compilation.CompileCosts:
+        """The modelled costs of one step and of compiling the stage now (0 s when compiled in this process)."""
+        eager, compiled = compilation.step_costs(self.scheme, self.order, self.stage.ndim, self.stage.nodes)
+        if self.compiled:
+            return compilation.CompileCosts(eager, compiled, 0.0, "in-process")
+        cache = compilation.cache_state(self.stage.key)
+        return compilation.CompileCosts(eager, compiled, compilation.compile_seconds(self.stage.ndim, cache), cache)
+
+    def plan(self, steps: float) -> None:
+        """Compile now when ``compile=True``, or under ``"auto"`` when compiling pays back over ``steps`` more
+        steps (:func:`neural_ras.grid.compilation.pays_back`); the decision lands in :attr:`decision`."""
+        if self.compiled or self.mode is False or self.stage.failed:
+            if not self.decision:
+                self.decision = {"mode": self.mode, "compiled_at_step": 0 if self.compiled else None}
+            return
+        costs = self.costs()
+        wanted = self.mode is True or compilation.pays_back(costs, steps)
+        self.decision = {"mode": self.mode, "planned_steps": steps, "modelled": costs.to_json(),
+                         "compiled_at_step": None}
+        if wanted:
+            ok, seconds, cache = self.stage.compile(self.lower)
+            self.compile_seconds += seconds
+            self.decision.update(compiled_at_step=self._steps_done if ok else None, cache=cache,
+                                 compile_s=seconds)
+
+    def step(self, values: Tensor, dt: Tensor) -> Tensor:
+        """One full TVD-RK step of ``dt`` (a 1-element tensor), its result clamped into ``[lower, upper]``."""
+        fn = self.stage.compiled if self.compiled else self.stage.eager
+        if values is self.lower or values is self.upper:
+            values = values.clone()  # aliased inputs would make torch.compile trace a second graph
+        current = values
+        last = len(self._weights) - 1
+        for k, weight in enumerate(self._weights):
+            lower, upper = (self.lower, self.upper) if k == last else self._free
+            current = fn(self._unused if k == 0 else values, current, dt, weight, self.gamma, lower, upper)
+        self._steps_done += 1
+        return current
 
 
 def integrator(
@@ -109,25 +230,20 @@ def integrator(
     grid: Grid,
     settings: SolverSettings,
     *,
-    post: str,
-    initial: Tensor,
-    fields: Sequence[Tensor],
+    lower: Tensor | None,
+    upper: Tensor | None,
     gamma: float = 0.0,
 ) -> Integrator:
-    """The fused step for this configuration (built and compiled once) and its CFL step."""
-    scheme, order = settings.resolved_scheme, settings.resolved_rk_order
-    want = settings.wants_compile(grid)
-    key = (grid, scheme, order, settings.dissipation, initial.dtype, str(initial.device), gamma, post, want)
-    cache = _STEPS.setdefault(dynamics, {})
-    if key not in cache:
-        ham = GridHamiltonian(dynamics, grid, settings.dissipation, initial.dtype, initial.device)
-        step = make_step(make_rhs(ham, grid, scheme, gamma), order, post)
-        compiled = False
-        if want:
-            step, compiled = compile_step(step, initial, fields)
-        cache[key] = (step, compiled, ham.time_step(1.0))
-    step, compiled, unit_dt = cache[key]
-    max_dt = settings.cfl * unit_dt
+    """The step of one run: ``lower`` / ``upper`` bound each step's result (None: unbounded), ``gamma`` the
+    R-CLVF's decay; the CFL step is ``settings.cfl`` times the stage's, and at most ``cfl / gamma``."""
+    order = check_rk_order(settings.resolved_rk_order)
+    stage = shared_stage(dynamics, grid, settings)
+    like = lower if lower is not None else upper
+    if like is None:
+        raise ValueError("a run needs a lower or an upper bound field")
+    lo = lower if lower is not None else torch.full_like(like, -torch.inf)
+    hi = upper if upper is not None else torch.full_like(like, torch.inf)
+    max_dt = settings.cfl * stage.unit_dt
     if gamma > 0:
         max_dt = min(max_dt, settings.cfl / gamma)
-    return Integrator(step, max_dt, compiled, scheme, order)
+    return Integrator(stage, settings.compile, order, stage.scheme, lo, hi, like.new_full((1,), gamma), max_dt)

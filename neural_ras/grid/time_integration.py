@@ -2,23 +2,24 @@
 
 Every Shu-Osher stage has the form ``V_{s+1} = a V_0 + (1 - a) (V_s + dt L(V_s))`` with
 ``a = 0`` (TVD-RK1, forward Euler), ``0, 1/2`` (TVD-RK2) or ``0, 3/4, 1/3`` (TVD-RK3).
-:func:`tvd_rk_step` is a pure function of tensors, so the solver can compile a whole step
-(every stage's derivatives and Hamiltonian, plus the post-processing) into one call; ``dt`` is a
-0-d tensor so that the shortened last step of a frame never triggers a recompilation.
+:func:`rk_stage` is that stage as a pure function of tensors, with the stage weight ``a``, the step
+``dt``, the R-CLVF's ``gamma`` and the bounds a step's result is clamped into all passed as tensors,
+so that one (compiled) stage serves every TVD-RK order and every value kind. Scalars are 1-element
+tensors: a 0-d tensor would make ``torch.compile`` trace it as a Python number and start over.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
 
 RhsFunction = Callable[[Tensor], Tensor]
 """``L(V)``: node values -> ``dV/dtau`` at every node."""
-StepFunction = Callable[..., Tensor]
-"""``step(values, dt, *fields) -> values`` after one full (post-processed) step."""
+StepFunction = Callable[[Tensor, Tensor], Tensor]
+"""``step(values, dt) -> values`` after one full (bounded) step; ``dt`` is a 1-element tensor."""
 
 RK_STAGE_WEIGHTS: dict[int, tuple[float, ...]] = {
     1: (0.0,),
@@ -35,13 +36,27 @@ def check_rk_order(order: int) -> int:
     return order
 
 
-def tvd_rk_step(rhs: RhsFunction, values: Tensor, dt: Tensor | float, order: int) -> Tensor:
-    """One TVD-RK step of ``dV/dtau = rhs(V)`` of length ``dt``."""
-    current = values
-    for a in RK_STAGE_WEIGHTS[check_rk_order(order)]:
-        euler = current + dt * rhs(current)
-        current = euler if a == 0.0 else a * values + (1.0 - a) * euler
-    return current
+def rk_stage(
+    rhs: RhsFunction,
+    values: Tensor,
+    current: Tensor,
+    dt: Tensor,
+    weight: Tensor,
+    gamma: Tensor,
+    lower: Tensor,
+    upper: Tensor,
+) -> Tensor:
+    """One Shu-Osher stage of ``dV/dtau = rhs(V) + gamma V``, clamped into ``[lower, upper]``.
+
+    ``max(lower, min(upper, a V_0 + (1 - a) E))`` with ``E = V_s + dt (rhs(V_s) + gamma V_s)``, and ``E``
+    itself where ``a = 0``. ``values`` is ``V_0`` (the step's start), ``current`` is ``V_s``; node tensors
+    are ``(*shape)``, ``dt``, ``weight`` (``a``) and ``gamma`` are 1-element tensors. The bounds are the
+    kind's post-processing: ``min(V, r)`` is ``lower = -inf, upper = r``, ``max(V, c)`` is ``lower = c,
+    upper = +inf``, ``max(c, min(r, V))`` both; stages before a step's last take ``-inf, +inf``.
+    """
+    euler = current + dt * (rhs(current) + gamma * current)
+    mixed = torch.where(weight == 0, euler, weight * values + (1 - weight) * euler)
+    return torch.maximum(torch.minimum(mixed, upper), lower)
 
 
 def substeps(duration: float, max_dt: float) -> list[float]:
@@ -65,10 +80,9 @@ def advance(
     values: Tensor,
     duration: float,
     max_dt: float,
-    fields: Sequence[Tensor] = (),
     after: Callable[[Tensor], Tensor] | None = None,
 ) -> tuple[Tensor, int]:
-    """Integrate ``duration`` of time-to-go with ``step(values, dt, *fields)``, landing exactly on its end.
+    """Integrate ``duration`` of time-to-go with ``step(values, dt)``, landing exactly on its end.
 
     ``after`` (optional) runs on the values after every step (e.g. freezing diverged R-CLVF nodes).
 
@@ -77,7 +91,7 @@ def advance(
     """
     steps = substeps(duration, max_dt)
     for dt in steps:
-        values = step(values, torch.tensor(dt, dtype=values.dtype, device=values.device), *fields)
+        values = step(values, torch.tensor([dt], dtype=values.dtype, device=values.device))
         if after is not None:
             values = after(values)
     return values, len(steps)

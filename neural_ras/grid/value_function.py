@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -25,15 +26,15 @@ import torch
 from torch import Tensor
 
 from neural_ras.domain import Grid, Stencil
+from neural_ras.grid import compilation
 from neural_ras.io import atomic_path
 from neural_ras.value import STATIONARY_KINDS, VALUE_KINDS
 
 NPZ_KEYS = ("values", "times", "meta", "lo", "hi", "shape", "periodic_dims")
 
 
-PACK_COMPILE_MIN_NODES = 20_000
-"""Grids with at least this many nodes pack their frames with a compiled kernel (one fused pass)."""
 _PACKERS: dict[tuple[Grid, torch.dtype, str], Callable[[Tensor], Tensor] | None] = {}
+"""Compiled per-frame packers by grid, dtype and device (None: compiling failed, use the eager path)."""
 
 
 def _with_gradient(values: Tensor, grid: Grid) -> Tensor:
@@ -56,44 +57,72 @@ def _with_gradient(values: Tensor, grid: Grid) -> Tensor:
     return torch.stack(channels, dim=-1)
 
 
-def _packer(grid: Grid, like: Tensor) -> Callable[[Tensor], Tensor] | None:
-    """A compiled per-frame packer for large grids (None: use the eager path)."""
-    if grid.num_nodes < PACK_COMPILE_MIN_NODES:
-        return None
+def _pack_graph(grid: Grid, like: Tensor) -> str:
+    """The packer's key in the persistent cache index."""
+    return compilation.graph_key("pack", grid.lo, grid.hi, grid.shape, grid.periodic_dims, str(like.dtype),
+                                 str(like.device))
+
+
+def _compiled_packer(grid: Grid, like: Tensor) -> tuple[Callable[[Tensor], Tensor] | None, float]:
+    """The compiled per-frame packer of ``grid`` (None when compiling failed) and the seconds compiling took now."""
     key = (grid, like.dtype, str(like.device))
-    if key not in _PACKERS:
-        try:
-            fn = torch.compile(lambda frame: _with_gradient(frame, grid), dynamic=False)
-            fn(like)
-        except Exception as err:  # no compiler / unsupported backend: the eager path gives the same numbers
-            warnings.warn(
-                f"compiling the gradient packer failed ({type(err).__name__}: {err}); using eager", stacklevel=3
-            )
-            fn = None
-        _PACKERS[key] = fn
-    return _PACKERS[key]
+    if key in _PACKERS:
+        return _PACKERS[key], 0.0
+    graph = _pack_graph(grid, like)
+    cache = compilation.cache_state(graph)
+    start = time.perf_counter()
+    try:
+        with compilation.one_shot_inductor():
+            fn = torch.compile(compilation.fresh_function(lambda frame: _with_gradient(frame, grid)), dynamic=False)
+            fn(like.clone())
+    except Exception as err:  # no compiler / unsupported backend: the eager path gives the same numbers
+        warnings.warn(f"compiling the gradient packer failed ({type(err).__name__}: {err}); using eager", stacklevel=3)
+        fn = None
+    seconds = time.perf_counter() - start
+    if fn is not None:
+        compilation.record_compile(graph, seconds, cache)
+    _PACKERS[key] = fn
+    return fn, seconds
 
 
-def pack_with_gradient(values: Tensor, grid: Grid) -> Tensor:
-    """Node values ``(..., *shape)`` and their gradient in one tensor ``(..., *shape, 1 + n)``.
+def _pack_pays_back(grid: Grid, like: Tensor, frames: int) -> bool:
+    """Whether compiling the packer pays back over ``frames`` frames (:func:`neural_ras.grid.compilation.pays_back`)."""
+    key = (grid, like.dtype, str(like.device))
+    if key in _PACKERS:
+        return _PACKERS[key] is not None
+    graph = _pack_graph(grid, like)
+    cache = compilation.cache_state(graph)
+    eager, compiled = compilation.pack_costs(grid.num_nodes, 1 + grid.ndim)
+    costs = compilation.CompileCosts(eager, compiled, compilation.PACK_COMPILE_S[cache], cache)
+    return compilation.pays_back(costs, frames)
+
+
+def pack_with_gradient(values: Tensor, grid: Grid, *, compile: bool | str = False) -> tuple[Tensor, dict[str, Any]]:
+    """Node values ``(..., *shape)`` and their gradient in one tensor ``(..., *shape, 1 + n)``, and how it went.
 
     Channel 0 is ``V``, channel ``1 + d`` is ``dV/dx_d``: second-order central differences inside,
     second-order one-sided differences at non-periodic edges (first order when a dimension has only
-    two nodes), wrapped central differences on periodic dims. Leading dims are batch (frames).
+    two nodes), wrapped central differences on periodic dims. Leading dims are batch (frames), packed
+    one at a time (a whole batch at once is slower: its temporaries leave the caches). ``compile``:
+    True, False or ``"auto"`` (compile the per-frame packer when that pays back for these frames).
+    The report holds ``compiled``, ``compile_seconds`` and ``seconds`` (both included).
     """
+    start = time.perf_counter()
     frames = values.reshape(-1, *grid.shape)
-    packer = _packer(grid, frames[0])
-    if packer is None:
-        return _with_gradient(values, grid)
+    wanted = compile is True or (compile == "auto" and _pack_pays_back(grid, frames[0], frames.shape[0]))
+    packer, compile_seconds = _compiled_packer(grid, frames[0]) if wanted else (None, 0.0)
+    pack = packer if packer is not None else (lambda frame: _with_gradient(frame, grid))
     packed = values.new_empty(frames.shape[0], *grid.shape, 1 + grid.ndim)
     for k in range(frames.shape[0]):
-        packed[k] = packer(frames[k])
-    return packed.reshape(*values.shape, 1 + grid.ndim)
+        packed[k] = pack(frames[k])
+    report = {"compiled": packer is not None, "compile_seconds": compile_seconds,
+              "seconds": time.perf_counter() - start}
+    return packed.reshape(*values.shape, 1 + grid.ndim), report
 
 
 def central_gradient(values: Tensor, grid: Grid) -> Tensor:
     """``dV/dx`` of node values ``(..., *shape)`` -> ``(..., *shape, n)`` (see :func:`pack_with_gradient`)."""
-    return pack_with_gradient(values, grid)[..., 1:]
+    return pack_with_gradient(values, grid)[0][..., 1:]
 
 
 class _StencilMemo:
@@ -133,6 +162,8 @@ class GridValueFunction:
         kind: one of :data:`neural_ras.value.VALUE_KINDS`.
         meta: solver metadata (JSON-serialisable; see :func:`neural_ras.grid.runs.run_meta`).
         dtype, device: storage (float64 by default).
+        compile: whether the gradient packer may be compiled (True, False or ``"auto"``, see
+            :func:`pack_with_gradient`; its report is :attr:`pack_report`).
     """
 
     def __init__(
@@ -144,6 +175,8 @@ class GridValueFunction:
         meta: Mapping[str, Any] | None = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str = "cpu",
+        *,
+        compile: bool | str = "auto",
     ) -> None:
         if kind not in VALUE_KINDS:
             raise ValueError(f"unknown value kind {kind!r}; expected one of {list(VALUE_KINDS)}")
@@ -163,7 +196,7 @@ class GridValueFunction:
         self.times = times
         self._time_list = [float(t) for t in times]
         self.horizon = math.inf if kind in STATIONARY_KINDS else -self._time_list[0]
-        self._packed = pack_with_gradient(values, grid)
+        self._packed, self.pack_report = pack_with_gradient(values, grid, compile=compile)
 
     # ---- data ---------------------------------------------------------------------------------
 

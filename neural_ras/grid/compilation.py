@@ -1,0 +1,180 @@
+"""When compiling pays back, and how: the cost model behind ``compile="auto"``, the persistent inductor cache
+and the inductor options of a one-shot compile.
+
+A solve compiles its step (and a value function its gradient packer) only when the modelled eager time of the
+work ahead exceeds the compile time plus the compiled time of the same work (:func:`pays_back`). The eager
+and compiled costs per step are modelled from the scheme, the TVD-RK order, the grid's dimension and node
+count (:func:`step_costs`; constants measured on a 2-core Xeon, BENCHMARKS.md, "Compilation"). The compile
+time depends on whether this machine compiled the same graph before: compiled graphs are remembered in
+:data:`INDEX_NAME` beside inductor's own cache, with the seconds their compiles took, so a warm cache is
+known before anything is traced.
+
+The inductor cache lives in ``TORCHINDUCTOR_CACHE_DIR`` when the user sets it, else in
+``$NEURAL_RAS_CACHE/inductor``, ``$XDG_CACHE_HOME/neural_ras/inductor`` or ``~/.cache/neural_ras/inductor``
+(not inductor's default under the temporary folder, which a reboot clears), so a second run on the same
+machine starts warm.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import math
+import os
+import types
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from neural_ras.io import write_json_atomic
+
+INDEX_NAME = "neural_ras_compiles.json"
+"""The file in the inductor cache folder that lists the graphs compiled there and their compile seconds."""
+
+EAGER_STAGE_DIM_S: dict[str, tuple[float, float]] = {
+    "upwind1": (0.5e-3, 75e-9),
+    "eno2": (1.1e-3, 190e-9),
+    "weno3": (2.3e-3, 300e-9),
+    "weno5": (4.0e-3, 840e-9),
+}
+"""Eager cost of one TVD-RK stage per grid dimension: ``(fixed seconds, seconds per node)`` by scheme."""
+COMPILED_STAGE_S = (0.3e-3, 12e-9)
+"""Compiled cost of one stage: fixed seconds (call and guards) and seconds per node and grid dimension."""
+COMPILE_S: dict[str, tuple[float, float]] = {"cold": (20.0, 15.0), "warm": (4.0, 0.5)}
+"""Seconds to compile a step, ``base + per_dimension * ndim``, with an empty and with a warm cache."""
+PACK_NODE_S = (60e-9, 15e-9)
+"""Gradient packer, per node, frame and channel: eager and compiled seconds."""
+PACK_COMPILE_S: dict[str, float] = {"cold": 15.0, "warm": 3.0}
+"""Seconds to compile the gradient packer with an empty and with a warm cache."""
+
+
+@dataclass(frozen=True)
+class CompileCosts:
+    """Modelled or measured costs of one unit of work (a step, a frame) and of compiling it.
+
+    Attributes:
+        eager_s: seconds per unit without compilation.
+        compiled_s: seconds per unit once compiled.
+        compile_s: seconds to compile (with the cache as it is).
+        cache: ``"warm"`` when this machine compiled the same graph before, else ``"cold"``.
+    """
+
+    eager_s: float
+    compiled_s: float
+    compile_s: float
+    cache: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {"eager_s": self.eager_s, "compiled_s": self.compiled_s, "compile_s": self.compile_s,
+                "cache": self.cache}
+
+
+def pays_back(costs: CompileCosts, units: float) -> bool:
+    """Whether compiling, then running ``units`` compiled, takes less time than ``units`` eager units."""
+    return costs.compile_s + units * costs.compiled_s < units * costs.eager_s
+
+
+def break_even(costs: CompileCosts) -> float:
+    """The number of units from which compiling pays back (inf when compiled units are not faster)."""
+    saving = costs.eager_s - costs.compiled_s
+    return costs.compile_s / saving if saving > 0 else math.inf
+
+
+def step_costs(scheme: str, order: int, ndim: int, nodes: int) -> tuple[float, float]:
+    """Modelled ``(eager, compiled)`` seconds of one TVD-RK step of ``order`` stages."""
+    fixed, per_node = EAGER_STAGE_DIM_S[scheme]
+    eager = order * ndim * (fixed + per_node * nodes)
+    compiled = order * (COMPILED_STAGE_S[0] + COMPILED_STAGE_S[1] * ndim * nodes)
+    return eager, compiled
+
+
+def compile_seconds(ndim: int, cache: str) -> float:
+    """Modelled seconds to compile a step on a grid of ``ndim`` dimensions (``cache``: cold or warm)."""
+    base, per_dim = COMPILE_S[cache]
+    return base + per_dim * ndim
+
+
+def pack_costs(nodes: int, channels: int) -> tuple[float, float]:
+    """Modelled ``(eager, compiled)`` seconds to pack one frame of ``nodes`` values into ``channels``."""
+    return PACK_NODE_S[0] * nodes * channels, PACK_NODE_S[1] * nodes * channels + COMPILED_STAGE_S[0]
+
+
+def fresh_function(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """A copy of ``fn`` with its own code object, so that torch.compile's per-code-object cache (and its
+    recompilation limit) is not shared between functions built for different grids or dynamics."""
+    return types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+
+
+def graph_key(*parts: Any) -> str:
+    """A stable key of a compiled graph: the torch version and ``parts`` (their ``repr``)."""
+    text = repr((torch.__version__, *parts))
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+# ---- the persistent cache ----------------------------------------------------------------------
+
+
+def default_cache_dir() -> Path:
+    """``$NEURAL_RAS_CACHE/inductor``, ``$XDG_CACHE_HOME/neural_ras/inductor`` or ``~/.cache/neural_ras/inductor``."""
+    if os.environ.get("NEURAL_RAS_CACHE"):
+        return Path(os.environ["NEURAL_RAS_CACHE"]) / "inductor"
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "neural_ras" / "inductor"
+
+
+def cache_dir() -> Path:
+    """The inductor cache folder, set to :func:`default_cache_dir` unless ``TORCHINDUCTOR_CACHE_DIR`` names one."""
+    if not os.environ.get("TORCHINDUCTOR_CACHE_DIR"):
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(default_cache_dir())
+    return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
+
+
+def _read_index() -> dict[str, dict[str, float]]:
+    """The index of compiled graphs (key -> the seconds of its cold and warm compiles); {} when unreadable."""
+    path = cache_dir() / INDEX_NAME
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def cache_state(key: str) -> str:
+    """``"warm"`` when graph ``key`` was compiled into this cache folder before, else ``"cold"``."""
+    return "warm" if key in _read_index() else "cold"
+
+
+def record_compile(key: str, seconds: float, cache: str) -> None:
+    """Remember that graph ``key`` is in the cache, with the seconds of this (``cache``: cold or warm) compile."""
+    index = _read_index()
+    entry = index.setdefault(key, {})
+    entry[f"{cache}_s"] = round(float(seconds), 3)
+    with contextlib.suppress(OSError):
+        write_json_atomic(cache_dir() / INDEX_NAME, index)
+
+
+@contextlib.contextmanager
+def one_shot_inductor() -> Iterator[None]:
+    """Inductor options for compiling one graph in a short-lived process, for the duration of the block.
+
+    ``compile_threads = 1``: one C++ kernel gains nothing from a pool of compile workers, which cost a
+    Python start each; ``cpp.vec_isa_ok = True`` when torch's own kernels already run with AVX2 or AVX-512
+    (skips inductor's test build of the vector headers and the dlopen probe in a child process, about
+    half of a cold compile and 4 s of a warm one); ``cpp.dynamic_threads = True``: the kernels read the
+    thread count when they run instead of baking in the count of the compiling process, so one cached
+    graph serves every thread count. Options the user set through the environment are kept.
+    """
+    import torch._inductor.config as config
+
+    cache_dir()
+    options: dict[str, Any] = {"cpp.dynamic_threads": True}
+    if "TORCHINDUCTOR_COMPILE_THREADS" not in os.environ:
+        options["compile_threads"] = 1
+    if config.cpp.vec_isa_ok is None and torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512"):
+        options["cpp.vec_isa_ok"] = True
+    with config.patch(options):
+        yield
