@@ -54,6 +54,10 @@ def test_grid_cli_writes_every_value_with_its_metadata(tmp_path: Path) -> None:
     assert rclvf.meta["gamma"] == 0.2
     summary = json.loads((out / "summary.json").read_text())
     assert [row["name"] for row in summary["values"]] == expected
+    for row in summary["values"]:  # compile and step seconds apart, as in each value's meta
+        assert row["step_seconds"] > 0 and row["compile_seconds"] >= 0 and row["threads"] >= 1, row
+        assert row["seconds"] >= row["compile_seconds"] + row["step_seconds"] + row["pack_seconds"] - 1e-9, row
+    assert summary["step_seconds"] == pytest.approx(sum(row["step_seconds"] for row in summary["values"]))
 
 
 def test_grid_cli_refuses_bad_overrides_before_solving(tmp_path: Path) -> None:

@@ -4,7 +4,8 @@ each and a summary (:func:`run_grid`).
 Writes ``<output_dir>/<name>.npz`` for each value asked (``values``: default every one of
 ``reach_1 .. reach_q1``, ``avoid_1 .. avoid_q2``, ``avoid_forever``, ``rclvf``; ``reach_avoid=true``
 adds the classic reach-avoid value), a figure ``<name>.png`` of each zero level set over the
-targets and obstacles, and ``summary.json`` (one row per value).
+targets and obstacles, and ``summary.json`` (one row per value: :data:`SUMMARY_KEYS`, compile and step
+seconds apart, and their totals).
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ from neural_ras.problem import Problem
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
 
 log = logging.getLogger("neural_ras.grid")
+SUMMARY_KEYS = ("kind", "seconds", "compile_seconds", "step_seconds", "pack_seconds", "compiled", "threads",
+                "converged")
+"""The ``meta`` entries of each value that ``summary.json`` repeats (``seconds``: compile, steps and packing)."""
 
 
 def run_grid(cfg: DictConfig) -> dict[str, Path]:
@@ -45,7 +49,7 @@ def run_grid(cfg: DictConfig) -> dict[str, Path]:
         path = out / f"{name}.npz"
         vf.save(path)
         paths[name] = path
-        row = {"name": name, "file": path.name, **{k: vf.meta.get(k) for k in ("kind", "seconds", "converged")}}
+        row = {"name": name, "file": path.name, **{k: vf.meta.get(k) for k in SUMMARY_KEYS}}
         summary.append(row)
         log.info("%s: %s", name, json.dumps(row))
         if cfg.plot:
@@ -54,5 +58,6 @@ def run_grid(cfg: DictConfig) -> dict[str, Path]:
 
             frame = vf.frame(vf.times[0].item())
             save_figure(value_figure(frame, vf.grid, problem, vf.kind, f"{problem.name}: {name}"), out / f"{name}.png")
-    write_json_atomic(out / "summary.json", {"problem": problem.name, "values": summary})
+    totals = {k: sum(row[k] or 0.0 for row in summary) for k in ("compile_seconds", "step_seconds")}
+    write_json_atomic(out / "summary.json", {"problem": problem.name, **totals, "values": summary})
     return paths
