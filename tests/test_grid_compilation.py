@@ -15,7 +15,7 @@ from neural_ras.domain import Grid
 from neural_ras.dynamics import Cart1D, ControlAffineDynamics, DoubleIntegrator, Dubins3D
 from neural_ras.grid import compilation, steps, value_function
 from neural_ras.grid.hamiltonian import GridHamiltonian
-from neural_ras.grid.runs import run_converged
+from neural_ras.grid.runs import expected_steps, run_converged
 from neural_ras.grid.schemes import get_scheme
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_reach_tube
@@ -133,7 +133,7 @@ def _patch_costs(monkeypatch, *, eager: float, compiled: float, compile_s: float
     """Model the step and compile costs as given; compiling records the step it happened at (no real compile)."""
     compiled_at: list[int] = []
     monkeypatch.setattr(compilation, "step_costs", lambda *args: (eager, compiled))
-    monkeypatch.setattr(compilation, "compile_seconds", lambda ndim, cache: compile_s)
+    monkeypatch.setattr(compilation, "compile_seconds", lambda scheme, ndim, cache: compile_s)
 
     def fake_compile(self, like):
         self.compiled = self.eager
@@ -178,6 +178,17 @@ def test_auto_compiles_a_converged_run_once_its_eager_steps_would_have_paid(monk
     assert run.integ.decision["compiled_at_step"] == 120  # after 40 and 80 steps it does not pay, after 120 it does
 
 
+def test_a_converged_run_expects_the_steps_its_falling_change_rate_leaves():
+    """Rates falling 10x per interval reach the tolerance 1e-4 from 1e-3 in one more interval; halving from
+    5e-3, in log2(50) = 5.6; a rate that does not fall expects as many steps again as taken (one interval at
+    least), and nothing beyond what the horizon leaves."""
+    assert expected_steps([1e-2, 1e-3], 1e-4, 40, 80, 1000) == pytest.approx(40)
+    assert expected_steps([1e-2, 5e-3], 1e-4, 40, 80, 1000) == pytest.approx(40 * math.log2(50))
+    assert expected_steps([1e-2, 5e-3], 1e-4, 40, 80, 120) == 120
+    assert expected_steps([1e-3, 2e-3], 1e-4, 40, 80, 1000) == 80
+    assert expected_steps([], 1e-4, 40, 0, 1000) == 40
+
+
 def test_pays_back_and_break_even_follow_the_cost_model():
     costs = compilation.CompileCosts(eager_s=0.02, compiled_s=0.002, compile_s=9.0, cache="cold")
     assert compilation.break_even(costs) == pytest.approx(500.0)
@@ -186,7 +197,8 @@ def test_pays_back_and_break_even_follow_the_cost_model():
     assert not compilation.pays_back(compilation.CompileCosts(0.01, 0.02, 0.0, "warm"), 10**9)
     eager, compiled = compilation.step_costs("weno5", 3, 2, 401 * 401)
     assert 0.5 < eager < 1.5 and compiled < eager / 20  # 401^2 WENO5 + TVD-RK3: about 0.8 s eager, 40x faster
-    assert compilation.compile_seconds(2, "warm") < compilation.compile_seconds(2, "cold")
+    assert compilation.compile_seconds("weno5", 2, "warm") < compilation.compile_seconds("weno5", 2, "cold")
+    assert compilation.compile_seconds("eno2", 2, "cold") < compilation.compile_seconds("weno5", 2, "cold")
     assert compilation.step_costs("weno5", 3, 2, 10_000)[0] > compilation.step_costs("eno2", 2, 2, 10_000)[0]
 
 

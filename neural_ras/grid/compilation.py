@@ -4,10 +4,13 @@ and the inductor options of a one-shot compile.
 A solve compiles its step (and a value function its gradient packer) only when the modelled eager time of the
 work ahead exceeds the compile time plus the compiled time of the same work (:func:`pays_back`). The eager
 and compiled costs per step are modelled from the scheme, the TVD-RK order, the grid's dimension and node
-count (:func:`step_costs`; constants measured on a 2-core Xeon, BENCHMARKS.md, "Compilation"). The compile
-time depends on whether this machine compiled the same graph before: compiled graphs are remembered in
-:data:`INDEX_NAME` beside inductor's own cache, with the seconds their compiles took, so a warm cache is
-known before anything is traced.
+count (:func:`step_costs`), the compile time from the scheme and dimension, whether this process has loaded
+the compiler yet and whether this machine compiled the same graph before (:func:`compile_seconds`): compiled
+graphs are listed in :data:`INDEX_NAME` beside inductor's own cache (with the seconds their compiles took),
+so a warm cache is known before anything is traced. The constants were measured on a 2-core Xeon at a load
+average of 5-6 (BENCHMARKS.md, "Compilation and threads"); eager and compile times scale alike with the
+machine, so their ratios carry over. The model, not a timing, decides, so a run's decisions depend only on
+its settings, the process and the cache.
 
 The inductor cache lives in ``TORCHINDUCTOR_CACHE_DIR`` when the user sets it, else in
 ``$NEURAL_RAS_CACHE/inductor``, ``$XDG_CACHE_HOME/neural_ras/inductor`` or ``~/.cache/neural_ras/inductor``
@@ -22,6 +25,7 @@ import hashlib
 import json
 import math
 import os
+import sys
 import types
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -42,14 +46,19 @@ EAGER_STAGE_DIM_S: dict[str, tuple[float, float]] = {
     "weno5": (4.0e-3, 840e-9),
 }
 """Eager cost of one TVD-RK stage per grid dimension: ``(fixed seconds, seconds per node)`` by scheme."""
-COMPILED_STAGE_S = (0.3e-3, 12e-9)
+COMPILED_STAGE_S = (0.5e-3, 12e-9)
 """Compiled cost of one stage: fixed seconds (call and guards) and seconds per node and grid dimension."""
-COMPILE_S: dict[str, tuple[float, float]] = {"cold": (20.0, 15.0), "warm": (4.0, 0.5)}
-"""Seconds to compile a step, ``base + per_dimension * ndim``, with an empty and with a warm cache."""
-PACK_NODE_S = (60e-9, 15e-9)
+SCHEME_WEIGHT: dict[str, float] = {"upwind1": 0.3, "eno2": 0.5, "weno3": 0.6, "weno5": 1.0}
+"""The size of a scheme's share of the stage graph, relative to WENO5's."""
+COMPILE_S: dict[str, tuple[float, float]] = {"cold": (15.0, 30.0), "warm": (3.0, 3.0)}
+"""Seconds to compile a stage, ``base + per_dimension * ndim * SCHEME_WEIGHT``, with an empty and a warm cache
+(plus ``IMPORT_S`` for the first compile of a process)."""
+IMPORT_S = 10.0
+"""Seconds of importing and setting up dynamo and inductor, paid by the first compile of a process."""
+PACK_NODE_S = (25e-9, 5e-9)
 """Gradient packer, per node, frame and channel: eager and compiled seconds."""
-PACK_COMPILE_S: dict[str, float] = {"cold": 15.0, "warm": 3.0}
-"""Seconds to compile the gradient packer with an empty and with a warm cache."""
+PACK_COMPILE_S: dict[str, float] = {"cold": 10.0, "warm": 1.0}
+"""Seconds to compile the gradient packer with an empty and a warm cache (plus ``IMPORT_S`` when first)."""
 
 
 @dataclass(frozen=True)
@@ -92,15 +101,25 @@ def step_costs(scheme: str, order: int, ndim: int, nodes: int) -> tuple[float, f
     return eager, compiled
 
 
-def compile_seconds(ndim: int, cache: str) -> float:
-    """Modelled seconds to compile a step on a grid of ``ndim`` dimensions (``cache``: cold or warm)."""
+def import_seconds() -> float:
+    """``IMPORT_S`` until this process has loaded inductor's compiler, then 0."""
+    return 0.0 if "torch._inductor.compile_fx" in sys.modules else IMPORT_S
+
+
+def compile_seconds(scheme: str, ndim: int, cache: str) -> float:
+    """Modelled seconds to compile the stage of ``scheme`` on ``ndim`` dimensions now (``cache``: cold or warm)."""
     base, per_dim = COMPILE_S[cache]
-    return base + per_dim * ndim
+    return import_seconds() + base + per_dim * ndim * SCHEME_WEIGHT[scheme]
 
 
 def pack_costs(nodes: int, channels: int) -> tuple[float, float]:
     """Modelled ``(eager, compiled)`` seconds to pack one frame of ``nodes`` values into ``channels``."""
     return PACK_NODE_S[0] * nodes * channels, PACK_NODE_S[1] * nodes * channels + COMPILED_STAGE_S[0]
+
+
+def pack_compile_seconds(cache: str) -> float:
+    """Modelled seconds to compile the gradient packer now (``cache``: cold or warm)."""
+    return import_seconds() + PACK_COMPILE_S[cache]
 
 
 def fresh_function(fn: Callable[..., Any]) -> Callable[..., Any]:

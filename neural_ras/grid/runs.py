@@ -3,8 +3,7 @@
 Both integrate in time-to-go ``tau = -t`` with the shared fused stage (:mod:`neural_ras.grid.steps`), on the
 settings' intra-op threads (``SolverSettings.threads``). A finite run knows its steps and decides before the
 first whether compiling pays back; a converged run decides for one check interval, then again after each
-interval, expecting as many steps again as it has taken (so it compiles once the eager time spent would
-have paid for the compile: at most twice the better choice's time).
+interval with the steps it is expected to take from there (:func:`expected_steps`).
 A run is *converged* once the change of its result (by default the sup-norm change of the non-frozen
 values) over one check interval (``frame_dt``, at least ``MIN_CHECK_STEPS`` CFL steps and
 ``MIN_CHECK_TIME``), divided by that interval, falls below ``convergence_tol``; ``converged_at`` is the
@@ -205,25 +204,42 @@ def run_converged(
     converged = False
     frozen = None
     bar = progress_bar(settings.max_horizon, progress, kind)
+    rates: list[float] = []
     with intra_op_threads(settings.threads(grid)) as threads:
         while tau < settings.max_horizon - 1e-12:
             interval = min(check_dt, settings.max_horizon - tau)
-            integ.plan(max(steps, len(substeps(interval, integ.max_dt))))
+            per_interval = len(substeps(interval, integ.max_dt))
+            left = math.ceil((settings.max_horizon - tau) / interval - 1e-9) * per_interval
+            integ.plan(expected_steps(rates, settings.convergence_tol, per_interval, steps, left))
             new, n = advance(integ.step, values, interval, integ.max_dt, freezer)
             steps += n
             tau += interval
             if freezer is not None:
                 frozen = freezer.frozen
-            change = measure(new, values, frozen)
+            rates.append(measure(new, values, frozen) / interval)
             values = new
             if bar is not None:
                 bar.update(interval)
-            if change / interval < settings.convergence_tol:
+            if rates[-1] < settings.convergence_tol:
                 converged = True
                 break
     if bar is not None:
         bar.close()
     return Converged(values, converged, tau if converged else None, steps, integ, frozen, check_dt, threads)
+
+
+def expected_steps(rates: Sequence[float], tol: float, per_interval: int, done: int, left: int) -> float:
+    """The steps a converged run is expected to take from here (at most ``left``), for the compile decision.
+
+    With the change rates of the intervals so far (``rates``, per unit time) falling, the intervals until
+    the rate reaches ``tol`` at the last interval's rate of decay; otherwise as many steps again as
+    ``done`` (at least one interval of ``per_interval`` steps), which compiles once the eager steps taken
+    would have paid for the compile (at most twice the time of the better choice).
+    """
+    if len(rates) >= 2 and tol < rates[-1] < rates[-2]:
+        intervals = math.log(rates[-1] / tol) / math.log(rates[-2] / rates[-1])
+        return min(max(intervals, 1.0) * per_interval, left)
+    return min(max(done, per_interval), left)
 
 
 def run_meta(

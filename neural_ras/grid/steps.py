@@ -192,7 +192,8 @@ class Integrator:
         if self.compiled:
             return compilation.CompileCosts(eager, compiled, 0.0, "in-process")
         cache = compilation.cache_state(self.stage.key)
-        return compilation.CompileCosts(eager, compiled, compilation.compile_seconds(self.stage.ndim, cache), cache)
+        seconds = compilation.compile_seconds(self.scheme, self.stage.ndim, cache)
+        return compilation.CompileCosts(eager, compiled, seconds, cache)
 
     def plan(self, steps: float) -> None:
         """Compile now when ``compile=True``, or under ``"auto"`` when compiling pays back over ``steps`` more

@@ -93,7 +93,7 @@ def _pack_pays_back(grid: Grid, like: Tensor, frames: int) -> bool:
     graph = _pack_graph(grid, like)
     cache = compilation.cache_state(graph)
     eager, compiled = compilation.pack_costs(grid.num_nodes, 1 + grid.ndim)
-    costs = compilation.CompileCosts(eager, compiled, compilation.PACK_COMPILE_S[cache], cache)
+    costs = compilation.CompileCosts(eager, compiled, compilation.pack_compile_seconds(cache), cache)
     return compilation.pays_back(costs, frames)
 
 
