@@ -72,30 +72,45 @@ class _Candidates:
 
 
 class _Tracks:
-    """The recorded trajectories of the tracked states (rows ``first, first + 1, ...`` of the batch)."""
+    """The recorded trajectories of the tracked states (rows ``first, first + 1, ...`` of the batch):
+    step-start states, held controls and realised disturbances."""
 
     def __init__(self, names: Sequence[str], x: Tensor, first: int) -> None:
         self.names = list(names)
         self.first = first
         self.paths: dict[int, list[Tensor]] = {first + i: [x[first + i]] for i in range(len(self.names))}
         self.controls: dict[int, list[Tensor]] = {first + i: [] for i in range(len(self.names))}
+        self.disturbances: dict[int, list[Tensor]] = {first + i: [] for i in range(len(self.names))}
 
-    def record(self, index: Tensor, controls: Tensor, end_points: Tensor, empty: Tensor) -> None:
-        """Append the held control and the end point of every tracked state that took the step."""
+    def record(self, index: Tensor, controls: Tensor, disturbances: Tensor, end_points: Tensor, empty: Tensor) -> None:
+        """Append the held control ``(m,)``, the realised disturbance ``(k,)`` and the end point ``(n,)``
+        of every tracked state that took the step."""
         for pos in ((index >= self.first) & ~empty).nonzero().flatten().tolist():
-            self.controls[int(index[pos])].append(controls[pos])
-            self.paths[int(index[pos])].append(end_points[pos])
+            row = int(index[pos])
+            self.controls[row].append(controls[pos])
+            self.disturbances[row].append(disturbances[pos])
+            self.paths[row].append(end_points[pos])
 
-    def trajectories(self, stepper: RASStepper, candidates: _Candidates, control_dim: int) -> dict[str, Trajectory]:
+    def trajectories(self, stepper: RASStepper, candidates: _Candidates) -> dict[str, Trajectory]:
+        dynamics = stepper.dynamics
         out = {}
         for i, name in enumerate(self.names):
             row = self.first + i
             path = torch.stack(self.paths[row])
-            controls = torch.stack(self.controls[row]) if self.controls[row] else path.new_zeros(0, control_dim)
-            times = torch.arange(path.shape[0], dtype=stepper.dtype) * stepper.delta
-            reason = Reason(int(candidates.reasons[row]))
-            out[name] = Trajectory(times, path, controls, reason, float(candidates.end_times[row]))
+            out[name] = Trajectory(
+                times=torch.arange(path.shape[0], dtype=stepper.dtype) * stepper.delta,
+                states=path,
+                controls=_stacked(self.controls[row], path.new_zeros(0, dynamics.control_dim)),
+                disturbances=_stacked(self.disturbances[row], path.new_zeros(0, dynamics.disturbance_dim)),
+                reason=Reason(int(candidates.reasons[row])),
+                end_time=float(candidates.end_times[row]),
+            )
         return out
+
+
+def _stacked(rows: list[Tensor], empty: Tensor) -> Tensor:
+    """``rows`` stacked along a new first dim; ``empty`` (``(0, c)``) when there are none."""
+    return torch.stack(rows) if rows else empty
 
 
 def _initial_batch(
@@ -166,7 +181,7 @@ def _step(problem: Problem, stepper: RASStepper, candidates: _Candidates, tracks
     d = stepper.disturbance(halfspaces, candidates.keys, step)
     points = stepper.hold(x, u, d)
     hit = stepper.obstacle_hit(x, points, step) & ~empty
-    tracks.record(candidates.index, u, points[-1], empty)
+    tracks.record(candidates.index, u, d, points[-1], empty)
     candidates.x = x = points[-1]
     code = torch.full_like(candidates.index, -1)
     code[empty] = int(Reason.EMPTY_ACS)
@@ -196,7 +211,8 @@ def propagate(
         values: value functions by name (see :class:`RASStepper`).
         states: ``(N, n)`` candidate initial states, inside ``problem.grid``.
         settings: propagation settings (defaults if None).
-        track: named initial states whose full trajectories (states and controls) are recorded;
+        track: named initial states whose full trajectories (step-start states, held controls and
+            realised disturbances) are recorded;
             they are propagated in the same batch but are not part of ``accepted``.
         checks: extra tests (:class:`StepCheck`, e.g. :func:`neural_ras.certification.grid_checks`); at
             the start of every step, before the acceptance test, the states a check flags are removed
@@ -239,5 +255,5 @@ def propagate(
         settings=settings,
         im_level=stepper.im_level,
         delta=stepper.delta,
-        trajectories=tracks.trajectories(stepper, candidates, problem.dynamics.control_dim),
+        trajectories=tracks.trajectories(stepper, candidates),
     )

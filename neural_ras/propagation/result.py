@@ -30,12 +30,14 @@ class Reason(IntEnum):
 
 @dataclass
 class Trajectory:
-    """One tracked state's sample-and-hold trajectory.
+    """One tracked state's sample-and-hold trajectory: over ``[times[i], times[i + 1]]`` the control
+    ``controls[i]`` and the disturbance ``disturbances[i]`` are held, from ``states[i]`` to ``states[i + 1]``.
 
     Attributes:
         times: ``(K + 1,)`` forward times of the step starts (and the final point).
-        states: ``(K + 1, n)``.
+        states: ``(K + 1, n)`` (periodic dims wrapped into the grid).
         controls: ``(K, m)`` the held controls.
+        disturbances: ``(K, k)`` the realised disturbances (``k = 0`` without a disturbance input).
         reason: how it ended.
         end_time: forward time of acceptance or removal.
     """
@@ -43,6 +45,7 @@ class Trajectory:
     times: Tensor
     states: Tensor
     controls: Tensor
+    disturbances: Tensor
     reason: Reason
     end_time: float
 
