@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 from analytic_values import CartAvoid, CartRCLVF, CartReach
+from coarse_values import coarse_values
 
 from neural_ras.acs import ACSSettings, intersect, sample, stabilize_halfspace, tightened, value_halfspace
 from neural_ras.domain import Grid
@@ -151,9 +152,7 @@ def test_cart_accepts_reach_set_and_rejects_the_rest():
 
 @pytest.fixture(scope="module")
 def di1_values():
-    problem = load_problem("paper_di1", {"shape": [81, 81]})
-    values = compute_problem_values(problem, SolverSettings(accuracy="high"), reach_avoid=True)
-    return problem, values
+    return coarse_values("paper_di1", (81, 81), "high", reach_avoid=True)
 
 
 def test_problem1_ras_inside_classic_reach_avoid_and_nearly_all_of_it(di1_values):
@@ -192,6 +191,39 @@ def test_problem1_named_trajectory(di1_values):
     result = propagate(problem, values, states, settings=PropagationSettings(), track={"paper": (-1.0, 1.0)})
     assert result.trajectories["paper"].reason == Reason.ACCEPTED
     assert Reason(int(result.reasons[0])) == Reason.EMPTY_ACS
+
+
+def test_problem2_named_trajectory_reaches_both_targets_on_a_coarse_grid():
+    """Problem 2's (-1, 1) succeeds as in the paper on 61^2 values with the value-optimal sampler: target
+    1 by 1 s, target 2 by 2 s (both checked on the recorded states), then ``I_M``, where the state is
+    accepted after about 11 s (so the budget is 20 s)."""
+    problem, values = coarse_values("paper_di2", (61, 61), "medium", convergence_tol=1e-3)
+    settings = PropagationSettings(delta=0.01, substeps=2, sampling="value_optimal", disturbance="worst_case",
+                                   stabilize_budget=20.0, seed=0)
+    track = {"paper": problem.named_states[0].state}
+    result = propagate(problem, values, torch.zeros(1, 2, dtype=DT), settings=settings, track=track)
+    tr = result.trajectories["paper"]
+    assert problem.named_states[0].expected == "success" and tr.reason == Reason.ACCEPTED, tr.reason.name
+    for target, deadline in zip(problem.targets, problem.reach_times[1:]):
+        assert float(target.target_function(tr.states[round(deadline / result.delta)])) <= 0
+    assert float(values["rclvf"].value(tr.states[-1:], 0.0)) < result.im_level and tr.end_time > 2.0
+
+
+@pytest.mark.parametrize("sampling", ["uniform", "value_optimal"])
+def test_problem3_named_failures_fail(sampling):
+    """Problem 3's (-0.96, 0.86) and (-0.49, 0.78) fail as in the paper: the first has an empty ACS at
+    once (it lies outside the reach set of target 1), the second is removed before acceptance."""
+    problem, values = coarse_values("paper_di3", (61, 61), "medium", rclvf_offset=0.3, convergence_tol=1e-3)
+    settings = PropagationSettings(delta=0.01, substeps=2, sampling=sampling, disturbance="worst_case",
+                                   stabilize_budget=1.0, seed=0)
+    named = {ns.name: ns for ns in problem.named_states}
+    track = {name: named[name].state for name in ("paper_fail_a", "paper_fail_b")}
+    result = propagate(problem, values, torch.zeros(1, 2, dtype=DT), settings=settings, track=track)
+    for name, tr in result.trajectories.items():
+        assert named[name].expected == "failure" and tr.reason != Reason.ACCEPTED, (name, tr.reason.name)
+    fail_a = result.trajectories["paper_fail_a"]
+    assert fail_a.reason == Reason.EMPTY_ACS and fail_a.end_time == 0.0
+    assert result.trajectories["paper_fail_b"].end_time >= 1.0, "it passes target 1's deadline first"
 
 
 @pytest.mark.slow
