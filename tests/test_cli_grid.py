@@ -54,6 +54,18 @@ def test_grid_cli_writes_every_value_with_its_metadata(tmp_path: Path) -> None:
     assert rclvf.meta["gamma"] == 0.2
     summary = json.loads((out / "summary.json").read_text())
     assert [row["name"] for row in summary["values"]] == expected
+    # the files hold exactly what the library solves in process with the same composed settings
+    # (the R-CLVF, the slowest, is left out)
+    from neural_ras.ground_truth import solve_value
+    from neural_ras.problem import load_problem
+    from neural_ras.workflows.common import instantiate_settings
+
+    settings = instantiate_settings(_compose_grid(tmp_path, accuracy="high").solver, "solver")
+    problem = load_problem("paper_di2", {"shape": [41, 41]})
+    for name in ("reach_1", "reach_2", "avoid_forever", "reach_avoid"):
+        direct, saved = solve_value(problem, name, settings), GridValueFunction.load(out / f"{name}.npz")
+        assert np.array_equal(saved.values.numpy(), direct.values.numpy()), name
+        assert np.array_equal(saved.times.numpy(), direct.times.numpy()), name
 
 
 def test_grid_cli_refuses_bad_overrides_before_solving(tmp_path: Path) -> None:
@@ -75,13 +87,13 @@ def test_wheel_ships_the_configs(tmp_path: Path) -> None:
         assert f"neural_ras/conf/{cfg}" in names
 
 
-def _compose_grid(tmp_path: Path, *overrides: str):
+def _compose_grid(tmp_path: Path, *overrides: str, accuracy: str = "low"):
     from hydra import compose, initialize_config_dir
 
     from neural_ras.configs import config_dir
 
     with initialize_config_dir(version_base="1.3", config_dir=str(config_dir())):
-        return compose("grid", overrides=["problem=paper_di2", "grid.shape=[41,41]", "solver.accuracy=low",
+        return compose("grid", overrides=["problem=paper_di2", "grid.shape=[41,41]", f"solver.accuracy={accuracy}",
                                           f"output_dir={tmp_path}", "plot=false", "progress=false", *overrides])
 
 

@@ -7,6 +7,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from neural_ras.configs import config_dir
+from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.workflows.ras import run_ras
 
 
@@ -44,11 +45,19 @@ def test_cli_writes_ras_npz_report_and_figure(tmp_path):
     assert abs(saved["accepted_area"] - saved["accepted"] * (4 / 30) ** 2) < 1e-9
     assert sum(saved["reasons"].values()) == 961
     assert saved["trajectories"]["paper_success"]["paper_expected"] == "success"
-    assert saved["trajectories"]["paper_success"]["reason"] in saved["reasons"]
+    assert saved["trajectories"]["paper_success"]["reason"] == "ACCEPTED"
+    assert saved["accepted"] > 0
     assert "robustness" in saved and saved == json.loads(json.dumps(report))
     assert (out / "ras.png").stat().st_size > 1000
     again = run_ras(_cfg(tmp_path, "plot=false"))
-    assert again["accepted"] == saved["accepted"], "second run reads the saved values"
+    assert again["accepted"] == saved["accepted"]
+    # a second run reads the saved values rather than solving them again: a reach value raised by 10
+    # everywhere (no state can reach the target) leaves nothing to accept
+    path = tmp_path / "grid" / "reach_1.npz"
+    raised = GridValueFunction.load(path)
+    GridValueFunction(raised.grid, raised.values + 10.0, raised.times, raised.kind, raised.meta).save(path)
+    blocked = run_ras(_cfg(tmp_path, "plot=false"))
+    assert blocked["accepted"] == 0 and blocked["trajectories"]["paper_success"]["reason"] == "EMPTY_ACS"
 
 
 def test_cli_rejects_unknown_value_source_and_mismatched_grid(tmp_path):

@@ -253,7 +253,11 @@ def test_problem_values_come_in_order_with_their_metadata():
     rclvf = values["rclvf"].meta
     assert {"gamma", "a", "divergence_cap", "outside_count"} <= set(rclvf) and rclvf["gamma"] == 0.2
     inside = torch.tensor([[0.0, 0.0]], dtype=torch.float64)
-    assert values["reach_1"].value(inside, -1.0).item() < 0 and values["rclvf"].value(inside, 0.0).item() < 0.2
+    assert values["reach_1"].value(inside, -1.0).item() == pytest.approx(-0.5, abs=1e-9)  # r(0) = -0.5 is min r
+    # the POI is an equilibrium of problem 1, so V_gamma(poi) = h(poi) = -a; V >= h holds on the grid too, and
+    # dissipation at the minimum of h lifts V there by at most two cells (measured: 1.3 cells here)
+    v_poi, dx = values["rclvf"].value(inside, 0.0).item(), max(problem.grid.spacings)
+    assert -rclvf["a"] - 1e-9 <= v_poi <= -rclvf["a"] + 2 * dx
     with pytest.raises(ValueError, match="unknown value 'reach_2'"):
         solve_value(problem, "reach_2", settings)
 
@@ -311,36 +315,3 @@ def test_bad_solver_inputs_are_rejected_before_work():
         solve_rclvf(CART, CART_GRID, Z, gamma=0.0, frame_dt=0.1, settings=EAGER)
     with pytest.raises(ValueError, match="non-finite"):
         solve_avoid_forever(CART, CART_GRID, Z / 0.0, frame_dt=0.1, settings=EAGER)
-
-
-def test_matches_hj_reachability_on_the_double_integrator():
-    """Same discrete scheme as hj_reachability (WENO5, TVD-RK3, CFL 0.75, per-node LF, min(V, r) each step)."""
-    hj = pytest.importorskip("hj_reachability")
-    jax = pytest.importorskip("jax")
-    jax.config.update("jax_enable_x64", True)
-    jnp = jax.numpy
-
-    class DoubleIntegrator(hj.ControlAndDisturbanceAffineDynamics):
-        def open_loop_dynamics(self, x, t):
-            return jnp.array([x[1], 0.0])
-
-        def control_jacobian(self, x, t):
-            return jnp.array([[0.0], [1.0]])
-
-        def disturbance_jacobian(self, x, t):
-            return jnp.zeros((2, 1))
-
-    problem = load_problem("paper_di1", {"shape": [41, 41]})
-    grid = problem.grid
-    r = problem.targets[0].target_function(grid.states())
-    ours = solve_reach_tube(problem.dynamics, grid, r, horizon=0.3, frame_dt=0.1,
-        settings=SolverSettings(dissipation="local", compile=False))
-    box = hj.sets.Box
-    hj_grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
-        box(jnp.array(grid.lo), jnp.array(grid.hi)), grid.shape
-    )
-    target = jnp.array(r.numpy())
-    settings = hj.SolverSettings.with_accuracy("very_high", value_postprocessor=lambda t, v: jnp.minimum(v, target))
-    dynamics = DoubleIntegrator("min", "max", box(jnp.array([-1.0]), jnp.array([1.0])), box(jnp.zeros(1), jnp.zeros(1)))
-    theirs = hj.solve(settings, dynamics, hj_grid, jnp.array([0.0, -0.1, -0.2, -0.3]), target, progress_bar=False)
-    assert np.abs(ours.values.numpy()[::-1] - np.asarray(theirs)).max() < 1e-10

@@ -21,8 +21,11 @@ def test_failed_write_keeps_the_old_file(tmp_path) -> None:
 
 
 def test_npz_round_trip_and_numpy_json(tmp_path) -> None:
-    save_npz_atomic(tmp_path / "a.npz", values=np.arange(6.0).reshape(2, 3))
+    values = np.arange(6.0).reshape(2, 3)
+    save_npz_atomic(tmp_path / "a.npz", values=values, flags=np.array([True, False]))
     with np.load(tmp_path / "a.npz") as data:
-        assert data["values"].shape == (2, 3)
+        assert sorted(data.files) == ["flags", "values"]
+        assert np.array_equal(data["values"], values) and data["values"].dtype == values.dtype
+        assert data["flags"].tolist() == [True, False]
     write_json_atomic(tmp_path / "b.json", {"n": np.int64(4), "x": np.array([1.5])})
     assert json.loads((tmp_path / "b.json").read_text()) == {"n": 4, "x": [1.5]}

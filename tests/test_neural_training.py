@@ -1,19 +1,25 @@
-"""A short training run lowers the residual loss and raises the IoU against the grid reference;
-the sampler is stateless (same points for the same seed, rank and step) and follows its curriculum."""
+"""A short training run lowers the residual loss and raises the IoU against the grid reference (a
+reach tube; the R-CLVF and an avoid-forever value agree with the grid where they depart from their
+terminal condition); the sampler is stateless (same points for the same seed, rank and step) and
+follows its curriculum."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import lightning as L
 import pytest
 import torch
+import yaml
 from lightning.pytorch.callbacks import Callback
 
+from neural_ras.configs import config_dir
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import solve_value
 from neural_ras.metrics import GridReference, compare_on_reference, reference_from_value_function
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.neural.sampling import CollocationSampler, select_band
-from neural_ras.problem import load_problem
+from neural_ras.problem import Problem, load_problem
 
 CART_CFG = {
     "name": "cart_short",
@@ -174,3 +180,71 @@ def test_soft_boundary_pretraining_fits_the_terminal_condition():
     assert end < 0.2 * start
     with pytest.raises(ValueError, match="boundary=soft"):
         ValueFunctionModule(problem=CART_CFG, value="reach_1", sampler={"batch_size": 8, "pretrain_steps": 5})
+
+
+def _train(module: ValueFunctionModule, steps: int) -> None:
+    trainer = L.Trainer(max_steps=steps, accelerator="cpu", logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, inference_mode=False,
+                        limit_val_batches=0)
+    trainer.fit(module)
+
+
+def test_short_rclvf_training_agrees_with_the_grid():
+    """The cart's R-CLVF (gamma 0.5, a = 0, cap 2.2) from a 32 x 2 SIREN after 400 steps against the
+    grid's (201 nodes, high accuracy) on ``0.7 <= |x| <= 0.9``, where it departs from ``h = |x|`` (the
+    closed form ``K (1 - |x|)^-gamma``), so the exact terminal condition alone does not fit it.
+
+    Thresholds from a known-good run (seed 0, torch 2.13 CPU): the untrained network has mean squared
+    error 0.074 and max error 0.62 there, the trained one 0.0034 and 0.18; the test asks for under 0.01
+    and 0.35 (about 3x and 2x the trained values, far below the untrained ones) after training, and for
+    the untrained network to miss them (so the bounds mean something)."""
+    torch.manual_seed(0)
+    problem = dataclasses.replace(load_problem("cart1d", {"shape": [201]}), rclvf_offset=0.0)
+    gvf = solve_value(problem, "rclvf", SolverSettings(accuracy="high", divergence_cap=2.2, convergence_tol=1e-3))
+    z = problem.grid.axis(0).abs()
+    mask = (z >= 0.7) & (z <= 0.9)
+    reference = reference_from_value_function(gvf, problem.grid, [0.0], level=0.75, mask=mask, name="rclvf")
+    module = ValueFunctionModule(
+        problem=CART_CFG, value="rclvf",
+        model={"width": 32, "depth": 2, "first_omega_0": 10.0},
+        value_settings={"horizon": 2.0, "rclvf_offset": 0.0, "divergence_cap": 2.2},
+        sampler={"batch_size": 256, "curriculum_steps": 100, "seed": 0, "focus_lo": [-0.95], "focus_hi": [0.95],
+                 "focus_fraction": 0.75},
+        optim={"lr": 1e-3, "lr_final": 1e-4}, loss={"norm": "l1"},
+    )
+    before = compare_on_reference(module.value_function(), reference).summary()
+    _train(module, 400)
+    after = compare_on_reference(module.value_function(), reference).summary()
+    assert before["mse"] > 0.05, before
+    assert after["mse"] < 0.01 and after["max_abs_error"] < 0.35, after
+
+
+def test_short_avoid_forever_training_agrees_with_the_grid():
+    """Problem 1's avoid-forever value from a 32 x 2 SIREN trained 400 steps over 1.5 s of time-to-go,
+    against the grid's converged value (41^2, high accuracy) on the nodes where it exceeds the obstacle
+    function ``c`` by over 0.05 (195 nodes: the states whose motion carries them towards the obstacle),
+    where the exact terminal condition ``V = c`` alone does not fit it.
+
+    Thresholds from a known-good run (seed 0, torch 2.13 CPU): the untrained network has mean squared
+    error 0.109 and max error 0.71 there, the trained one 0.021 and 0.43; the test asks for under 0.05
+    and 0.6 after training and for the untrained network to miss the first (above 0.08)."""
+    torch.manual_seed(0)
+    with (config_dir() / "problem" / "paper_di1.yaml").open() as fh:
+        cfg = {**yaml.safe_load(fh), "grid": {"lo": [-2.0, -2.0], "hi": [2.0, 2.0], "shape": [41, 41]}}
+    problem = Problem.from_config(cfg)
+    gvf = solve_value(problem, "avoid_forever", SolverSettings(accuracy="high", convergence_tol=1e-3))
+    c = problem.forever_obstacle.obstacle_function(problem.grid.states())
+    mask = gvf.values[0] - c > 0.05
+    reference = reference_from_value_function(gvf, problem.grid, [0.0], mask=mask, name="avoid_forever")
+    module = ValueFunctionModule(
+        problem=cfg, value="avoid_forever",
+        model={"width": 32, "depth": 2, "first_omega_0": 10.0},
+        value_settings={"horizon": 1.5},
+        sampler={"batch_size": 256, "curriculum_steps": 100, "seed": 0},
+        optim={"lr": 1e-3, "lr_final": 1e-4},
+    )
+    before = compare_on_reference(module.value_function(), reference).summary()
+    _train(module, 400)
+    after = compare_on_reference(module.value_function(), reference).summary()
+    assert int(mask.sum()) > 100 and before["mse"] > 0.08, before
+    assert after["mse"] < 0.05 and after["max_abs_error"] < 0.6, after

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -26,11 +27,19 @@ def test_notebook_runs_in_quick_mode(notebook: str, figures: list[str], tmp_path
         [sys.executable, str(NOTEBOOKS / notebook)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
     )
     assert res.returncode == 0, res.stderr[-4000:]
-    if notebook == "dubins.py" and "I_M is empty" in res.stdout:
-        # quick mode's 30-step Dubins networks (or its 25x25x15 grid) have no I_M: the notebook must say so
-        # and skip the RAS section rather than certify with an unsound level
+    if "I_M is empty" in res.stdout:
+        # a grid too coarse for the R-CLVF has no I_M: the notebook must say so and skip the RAS section
+        # rather than certify with an unsound level
+        assert notebook == "dubins.py" and not (tmp_path / "dubins_ras.png").exists()
         figures = [name for name in figures if not name.endswith("_ras")]
-    else:
-        assert '"certified"' in res.stdout and '"grid_removed"' in res.stdout
     for name in figures:
         assert (tmp_path / f"{name}.png").stat().st_size > 0, name
+    if "I_M is empty" not in res.stdout:
+        certified = int(re.findall(r'"certified": (\d+)', res.stdout)[-1])
+        level = float(re.findall(r'"grid_im_level": ([-+.e0-9]+)', res.stdout)[-1])
+        if notebook == "dubins.py" and level >= 0.99 * 100.0:
+            # quick mode's 25 x 25 x 15 grid R-CLVF is at its cap (100) on every node, and compute_im_level
+            # returns 99.99999999999999 instead of raising EmptyIMError (tests/test_propagation.py,
+            # test_rclvf_at_its_cap_everywhere_has_no_im): the notebook certifies against a bogus I_M
+            pytest.xfail("the grid I_M level sits at the R-CLVF's divergence cap (compute_im_level)")
+        assert certified > 0, "the notebook certifies a non-empty RAS set"

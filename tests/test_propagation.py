@@ -14,9 +14,18 @@ from neural_ras.acs import ACSSettings, intersect, sample, stabilize_halfspace, 
 from neural_ras.domain import Grid
 from neural_ras.dynamics import Cart1D
 from neural_ras.grid.settings import SolverSettings
+from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import compute_problem_values
 from neural_ras.problem import Problem, load_problem
-from neural_ras.propagation import PropagationSettings, Reason, hash_uniform, propagate, state_keys
+from neural_ras.propagation import (
+    EmptyIMError,
+    PropagationSettings,
+    Reason,
+    compute_im_level,
+    hash_uniform,
+    propagate,
+    state_keys,
+)
 from neural_ras.sets import Ball, Complement
 
 DT = torch.float64
@@ -270,6 +279,21 @@ def test_srcis_meeting_the_obstacle_leaves_no_im():
     problem = dataclasses.replace(cart_problem(), forever_obstacle=Ball([0.0], 0.05))
     with pytest.raises(ValueError, match="I_M is empty"):
         propagate(problem, cart_values(), torch.zeros(1, 1, dtype=DT))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="compute_im_level takes interpolated values that round just below the divergence cap for values inside "
+    "D_gamma: on a 2-D or 3-D grid an R-CLVF at its cap on every node (no SRCIS) gets l* = 99.99999999999999 "
+    "(cap 100) instead of EmptyIMError, and states whose interpolated V rounds below l* can be ACCEPTED",
+)
+def test_rclvf_at_its_cap_everywhere_has_no_im():
+    """Every node at the divergence cap: ``D_gamma`` is empty on the grid, so there is no ``I_M``."""
+    problem = dataclasses.replace(load_problem("paper_di1", {"shape": [41, 41]}), rclvf_offset=0.3)
+    capped = GridValueFunction(problem.grid, torch.full((1, 41, 41), 100.0, dtype=DT), torch.zeros(1), "rclvf",
+                               {"divergence_cap": 100.0})
+    with pytest.raises(EmptyIMError):
+        compute_im_level(problem, capped)
 
 
 def test_settings_round_trip():

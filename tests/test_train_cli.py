@@ -119,7 +119,36 @@ def test_run_folder_and_exact_resume(tmp_path):
     later = sorted(s for s in b if s >= 5)
     assert later, b
     for s in later:
-        assert b[s] == pytest.approx(a[s], rel=1e-6, abs=1e-9), (s, a[s], b[s])
+        assert b[s] == a[s], (s, a[s], b[s])
+    # the resumed run ends with the uninterrupted run's weights, optimiser moments and schedule, bit for bit
+    ends = [torch.load(run.run_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+            for run in (full, resumed)]
+    assert ends[0]["global_step"] == ends[1]["global_step"] == 10
+    _assert_bitwise_equal(ends[0]["state_dict"], ends[1]["state_dict"], "state_dict")
+    _assert_bitwise_equal(ends[0]["optimizer_states"], ends[1]["optimizer_states"], "optimizer_states")
+    _assert_bitwise_equal(ends[0]["lr_schedulers"], ends[1]["lr_schedulers"], "lr_schedulers")
+    assert any(not torch.equal(v, ends[0]["state_dict"][k]) for k, v in _start_weights(part).items())
+
+
+def _start_weights(run) -> dict:
+    """The weights the interrupted run stopped at (step 5), to show that the last five steps moved them."""
+    return torch.load(run.run_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["state_dict"]
+
+
+def _assert_bitwise_equal(a, b, where: str) -> None:
+    """Nested dicts / lists of tensors and numbers are equal, tensors bit for bit (same dtype and shape)."""
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b), where
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for key in a:
+            _assert_bitwise_equal(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert isinstance(b, (list, tuple)) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_bitwise_equal(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, (where, a, b)
 
 
 def test_value_all_trains_every_value(tmp_path):
