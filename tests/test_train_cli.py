@@ -118,6 +118,7 @@ def test_run_folder_and_exact_resume(tmp_path):
     a, b = _losses(full.run_dir), _losses(resumed.run_dir)
     later = sorted(s for s in b if s >= 5)
     assert later, b
+    assert len(b) <= len(a) - 4, "the resumed run trains only the steps after the checkpoint, not all ten"
     for s in later:
         assert b[s] == a[s], (s, a[s], b[s])
     # the resumed run ends with the uninterrupted run's weights, optimiser moments and schedule, bit for bit
