@@ -23,7 +23,6 @@ from neural_ras.ground_truth import compute_problem_values
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
 
-DT = torch.float64
 DI_OBSTACLE = ball([0.0, 1.0], 0.5)
 DI_TARGETS = [ball([0.0, 0.0], 0.5), ball([-0.5, -1.0], 0.5)]
 DI_SPECS = {
@@ -63,12 +62,14 @@ def check_replays(spec: Spec, result: RASResult, *, tolerance: float, periodic: 
     return counts
 
 
-def continue_accepted(spec: Spec, problem, values, result: RASResult, settings, *, seconds: float) -> float:
+def continue_accepted(spec: Spec, problem, values, result: RASResult, settings, *, seconds: float) -> None:
     """Drive the accepted tracked states on for ``seconds`` with the ACS controller in its stabilize-avoid
     block (its controls, the run's disturbance policy, motion from the exact flow); assert that every
-    step start stays inside ``I_M`` and the dense path clear of the forever obstacle. Returns the share
-    of (state, step) pairs whose ACS was empty (where the controller falls back to the R-CLVF's optimal
-    control)."""
+    step start stays inside ``I_M`` and the dense path clear of the forever obstacle.
+
+    On these coarse grids the R-CLVF's stabilize ACS is empty at some states inside ``I_M`` (where the
+    grid's ``dV/dx2`` is nearly 0; measured 2-15 % of the (state, step) pairs), and the controller then
+    takes the R-CLVF's optimal control; more than 30 % would mean the stabilize block does not work."""
     x = torch.stack([tr.states[-1] for tr in result.trajectories.values() if tr.reason == Reason.ACCEPTED])
     controller = ACSController(problem, values, settings)
     stepper = controller.stepper
@@ -86,7 +87,7 @@ def continue_accepted(spec: Spec, problem, values, result: RASResult, settings, 
         dense = spec.flow(x.numpy(), decision.controls.numpy(), d.numpy(), tau)
         assert spec.forever_obstacle(dense).max() <= 0, f"entered the forever obstacle in step {step}"
         x = problem.grid.wrap(torch.from_numpy(np.ascontiguousarray(dense[:, -1])))
-    return empty / (x.shape[0] * len(steps))
+    assert empty <= 0.3 * x.shape[0] * len(steps), f"empty stabilize-avoid ACS in {empty} (state, step) pairs"
 
 
 CASES = {
