@@ -185,13 +185,13 @@ def test_small_dubins_runs_replay_soundly():
     """A small Dubins car (``|u| <= pi``, ``|d_i| <= 0.1``, periodic heading, a disc and a box avoided
     forever) on 29 x 29 x 16 values solved over at most 5 s (unconverged values are fine: soundness
     must hold for any values). RK4 departs from the exact arcs by its truncation error, so the replay
-    agrees to 1e-4 only; some headings wrap past pi."""
+    agrees to 1e-5 only (measured: 4e-7 over at most 26 steps); some headings wrap past pi."""
     problem = Problem.from_config(SMALL_DUBINS)
     values = compute_problem_values(problem, SolverSettings(accuracy="medium", compile=False, max_horizon=5.0))
     settings = settings_for(delta=0.1, substeps=2)
     states = Grid((-3.0, -3.0, -math.pi), (3.0, 3.0, math.pi), (9, 9, 8), periodic_dims=(2,)).states().reshape(-1, 3)
     result = tracked_run(problem, values, states, settings)
-    counts = check_replays(DUBINS_SPEC, result, tolerance=1e-4, periodic=(2,))
+    counts = check_replays(DUBINS_SPEC, result, tolerance=1e-5, periodic=(2,))
     assert counts["ACCEPTED"] >= 50, counts
     jumps = torch.cat([tr.states[1:, 2] - tr.states[:-1, 2] for tr in result.trajectories.values()])
     assert float(jumps.abs().max()) > math.pi, "some heading wraps past pi (the periodic dimension is used)"
