@@ -223,7 +223,7 @@ class ACSController:
         for step in range(steps):
             decision, halfspaces = self._decide(x, step, keys)
             schedule = schedule_for(st, disturbance or st.settings.disturbance, halfspaces, keys, step, x)
-            points = st.hold(x, decision.controls, schedule)
+            points, _ = st.hold(x, decision.controls, schedule)
             hits.append(st.obstacle_hit(x, points, step))
             x = points[-1]
             path.append(x)

@@ -125,31 +125,46 @@ class Candidates:
 
 
 class Tracks:
-    """The recorded trajectories of the tracked states (rows ``first, first + 1, ...`` of the batch)."""
+    """The recorded trajectories of the tracked states (rows ``first, first + 1, ...`` of the batch):
+    step-start states, held controls and the realised disturbance of every sub-step."""
 
     def __init__(self, names: Sequence[str], x: Tensor, first: int) -> None:
         self.names = list(names)
         self.first = first
         self.paths: dict[int, list[Tensor]] = {first + i: [x[first + i]] for i in range(len(self.names))}
         self.controls: dict[int, list[Tensor]] = {first + i: [] for i in range(len(self.names))}
+        self.disturbances: dict[int, list[Tensor]] = {first + i: [] for i in range(len(self.names))}
 
-    def record(self, index: Tensor, controls: Tensor, end_points: Tensor, empty: Tensor) -> None:
-        """Append the held control and the end point of every tracked state that took the step."""
+    def record(self, index: Tensor, controls: Tensor, disturbances: Tensor, end_points: Tensor, empty: Tensor) -> None:
+        """Append the held control ``controls (N, m)``, the sub-steps' disturbances ``disturbances
+        (substeps, N, k)`` and the end point ``end_points (N, n)`` of every tracked state that took the step."""
         for pos in ((index >= self.first) & ~empty).nonzero().flatten().tolist():
-            self.controls[int(index[pos])].append(controls[pos])
-            self.paths[int(index[pos])].append(end_points[pos])
+            row = int(index[pos])
+            self.controls[row].append(controls[pos])
+            self.disturbances[row].append(disturbances[:, pos])
+            self.paths[row].append(end_points[pos])
 
-    def trajectories(self, stepper: RASStepper, candidates: Candidates, control_dim: int) -> dict[str, Trajectory]:
+    def trajectories(self, stepper: RASStepper, candidates: Candidates) -> dict[str, Trajectory]:
         """The tracked states' trajectories by name."""
+        dynamics, substeps = stepper.dynamics, stepper.settings.substeps
         out = {}
         for i, name in enumerate(self.names):
             row = self.first + i
             path = torch.stack(self.paths[row])
-            controls = torch.stack(self.controls[row]) if self.controls[row] else path.new_zeros(0, control_dim)
-            times = torch.arange(path.shape[0], dtype=stepper.dtype) * stepper.delta
-            reason = Reason(int(candidates.reasons[row]))
-            out[name] = Trajectory(times, path, controls, reason, float(candidates.end_times[row]))
+            out[name] = Trajectory(
+                times=torch.arange(path.shape[0], dtype=stepper.dtype) * stepper.delta,
+                states=path,
+                controls=_stacked(self.controls[row], path.new_zeros(0, dynamics.control_dim)),
+                disturbances=_stacked(self.disturbances[row], path.new_zeros(0, substeps, dynamics.disturbance_dim)),
+                reason=Reason(int(candidates.reasons[row])),
+                end_time=float(candidates.end_times[row]),
+            )
         return out
+
+
+def _stacked(rows: list[Tensor], empty: Tensor) -> Tensor:
+    """``rows`` stacked along a new first dim; ``empty`` when there are none."""
+    return torch.stack(rows) if rows else empty
 
 
 def per_candidate(candidates: Candidates, n_cand: int, draws: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:

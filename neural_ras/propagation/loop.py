@@ -79,9 +79,9 @@ def _step(problem: Problem, stepper: RASStepper, candidates: Candidates, tracks:
     x, empty = candidates.x, aset.empty
     u = stepper.choose_control(aset, halfspaces, candidates.keys, step)
     schedule = schedule_for(stepper, stepper.settings.disturbance, halfspaces, candidates.disturbance_keys, step, x)
-    points = stepper.hold(x, u, schedule)
+    points, realised = stepper.hold(x, u, schedule)
     hit = stepper.obstacle_hit(x, points, step) & ~empty
-    tracks.record(candidates.index, u, points[-1], empty)
+    tracks.record(candidates.index, u, realised, points[-1], empty)
     candidates.x = x = points[-1]
     code = torch.full_like(candidates.index, -1)
     code[empty] = int(Reason.EMPTY_ACS)
@@ -115,8 +115,9 @@ def propagate(
         values: value functions by name (see :class:`RASStepper`).
         states: ``(N, n)`` candidate initial states, inside ``problem.grid``.
         settings: propagation settings (defaults if None).
-        track: named initial states whose full trajectories (states and controls) are recorded;
-            they are propagated in the same batch (draw 0 only) but are not part of ``accepted``.
+        track: named initial states whose full trajectories (step-start states, held controls and
+            realised disturbances) are recorded; they are propagated in the same batch (draw 0 only)
+            but are not part of ``accepted``.
         checks: extra tests (:class:`StepCheck`, e.g. :func:`neural_ras.certification.grid_checks`); at
             the start of every step, before the acceptance test, the states a check flags are removed
             with its reason; a check whose reason is ``ACCEPTED`` finishes them instead (e.g.
@@ -164,7 +165,7 @@ def propagate(
         settings=settings,
         im_level=stepper.im_level,
         delta=stepper.delta,
-        trajectories=tracks.trajectories(stepper, candidates, problem.dynamics.control_dim),
+        trajectories=tracks.trajectories(stepper, candidates),
         draw=draw,
         draw_accepted=draw_accepted,
         draw_keys=batch.keys[: n_cand * settings.draws].reshape(settings.draws, n_cand).T,

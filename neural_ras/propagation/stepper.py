@@ -222,22 +222,27 @@ class RASStepper:
 
     # ---- motion and real constraints --------------------------------------------------------
 
-    def hold(self, states: Tensor, controls: Tensor, disturbance: Callable[[int, Tensor], Tensor]) -> Tensor:
+    def hold(
+        self, states: Tensor, controls: Tensor, disturbance: Callable[[int, Tensor], Tensor]
+    ) -> tuple[Tensor, Tensor]:
         """Integrate one held step with RK4, the disturbance of sub-step ``i`` starting at ``x`` being
-        ``disturbance(i, x)`` ``(N, k)``: the points after each sub-step, ``(substeps, N, n)``."""
+        ``disturbance(i, x)`` ``(N, k)``: the points after each sub-step ``(substeps, N, n)`` and the
+        realised disturbances ``(substeps, N, k)``."""
         h = self.delta / self.settings.substeps
         dyn = self.dynamics.dynamics
-        points = []
+        k = self.dynamics.disturbance_dim
+        points, realised = [], []
         x = states
         for i in range(self.settings.substeps):
-            d = disturbance(i, x) if self.dynamics.disturbance_dim > 0 else None
+            d = disturbance(i, x) if k > 0 else None
             k1 = dyn(x, controls, d)
             k2 = dyn(x + 0.5 * h * k1, controls, d)
             k3 = dyn(x + 0.5 * h * k2, controls, d)
             k4 = dyn(x + h * k3, controls, d)
             x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
             points.append(x)
-        return self.problem.grid.wrap(torch.stack(points))
+            realised.append(d if d is not None else states.new_zeros(states.shape[0], 0))
+        return self.problem.grid.wrap(torch.stack(points)), torch.stack(realised)
 
     def obstacle_hit(self, start: Tensor, points: Tensor, step: int) -> Tensor:
         """Whether the step's start or any sub-step point lies in an active obstacle: ``(N,)`` bool."""
