@@ -37,9 +37,5 @@ def test_notebook_runs_in_quick_mode(notebook: str, figures: list[str], tmp_path
     if "I_M is empty" not in res.stdout:
         certified = int(re.findall(r'"certified": (\d+)', res.stdout)[-1])
         level = float(re.findall(r'"grid_im_level": ([-+.e0-9]+)', res.stdout)[-1])
-        if notebook == "dubins.py" and level >= 0.99 * 100.0:
-            # quick mode's 25 x 25 x 15 grid R-CLVF is at its cap (100) on every node, and compute_im_level
-            # returns 99.99999999999999 instead of raising EmptyIMError (tests/test_propagation.py,
-            # test_rclvf_at_its_cap_everywhere_has_no_im): the notebook certifies against a bogus I_M
-            pytest.xfail("the grid I_M level sits at the R-CLVF's divergence cap (compute_im_level)")
+        assert level < 0.99 * 100.0, "an I_M level at the R-CLVF's divergence cap is no I_M"
         assert certified > 0, "the notebook certifies a non-empty RAS set"

@@ -223,7 +223,7 @@ def test_problem3_named_failures_fail(sampling):
     """Problem 3's (-0.96, 0.86) and (-0.49, 0.78) fail as in the paper: the first has an empty ACS at
     once (it lies outside the reach set of target 1), the second is removed before acceptance."""
     problem, values = coarse_values("paper_di3", (61, 61), "medium", rclvf_offset=0.3, convergence_tol=1e-3)
-    settings = PropagationSettings(delta=0.01, substeps=2, sampling=sampling, disturbance="worst_case",
+    settings = PropagationSettings(mode="paper", delta=0.01, substeps=2, sampling=sampling, disturbance="worst_case",
                                    stabilize_budget=1.0, seed=0)
     named = {ns.name: ns for ns in problem.named_states}
     track = {name: named[name].state for name in ("paper_fail_a", "paper_fail_b")}
@@ -281,14 +281,9 @@ def test_srcis_meeting_the_obstacle_leaves_no_im():
         propagate(problem, cart_values(), torch.zeros(1, 1, dtype=DT))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="compute_im_level takes interpolated values that round just below the divergence cap for values inside "
-    "D_gamma: on a 2-D or 3-D grid an R-CLVF at its cap on every node (no SRCIS) gets l* = 99.99999999999999 "
-    "(cap 100) instead of EmptyIMError, and states whose interpolated V rounds below l* can be ACCEPTED",
-)
 def test_rclvf_at_its_cap_everywhere_has_no_im():
-    """Every node at the divergence cap: ``D_gamma`` is empty on the grid, so there is no ``I_M``."""
+    """Every node at the divergence cap: ``D_gamma`` is empty on the grid, so there is no ``I_M`` (values
+    interpolated between capped nodes round to just below the cap, and count as capped)."""
     problem = dataclasses.replace(load_problem("paper_di1", {"shape": [41, 41]}), rclvf_offset=0.3)
     capped = GridValueFunction(problem.grid, torch.full((1, 41, 41), 100.0, dtype=DT), torch.zeros(1), "rclvf",
                                {"divergence_cap": 100.0})

@@ -58,7 +58,7 @@ def test_each_disturbance_policy_moves_the_trajectories():
     corners of both signs, uniform draws inside the box, zeros), and every disturbed trajectory departs
     from the undisturbed one, so the robustness re-runs are not repeats of one run."""
     problem, values = disturbed_problem1()
-    base = PropagationSettings(delta=0.01, substeps=2, sampling="uniform", disturbance="worst_case",
+    base = PropagationSettings(mode="paper", delta=0.01, substeps=2, sampling="uniform", disturbance="worst_case",
                                stabilize_budget=10.0, seed=0, disturbance_seed=1)
     states = torch.tensor([[-1.0, 1.0], [0.8, -0.4], [-0.3, 0.3], [0.6, -0.8]], dtype=DT)
     runs = {}

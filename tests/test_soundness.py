@@ -22,6 +22,7 @@ from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import compute_problem_values
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
+from neural_ras.propagation.disturbances import schedule_for
 
 DI_OBSTACLE = ball([0.0, 1.0], 0.5)
 DI_TARGETS = [ball([0.0, 0.0], 0.5), ball([-0.5, -1.0], 0.5)]
@@ -33,8 +34,8 @@ DI_SPECS["paper_di3"] = DI_SPECS["paper_di2"]
 
 
 def settings_for(**changes) -> PropagationSettings:
-    """Algorithm 1's settings in full (the paper's uniform sampling, worst-case disturbance)."""
-    base = {"delta": 0.01, "substeps": 2, "sampling": "uniform", "disturbance": "worst_case", "stabilize_budget": 5.0,
+    """Algorithm 1's settings in full (paper mode: the paper's uniform sampling, worst-case disturbance)."""
+    base = {"mode": "paper", "delta": 0.01, "substeps": 2, "sampling": "uniform", "disturbance": "worst_case", "stabilize_budget": 5.0,
             "seed": 0}
     return PropagationSettings(**{**base, **changes})
 
@@ -83,7 +84,8 @@ def continue_accepted(spec: Spec, problem, values, result: RASResult, settings, 
         assert bool((level < result.im_level).all()), f"left I_M at step {step}: V = {float(level.max())}"
         decision = controller.control(x, step * stepper.delta, keys)
         empty += int(decision.empty.sum())
-        d = stepper.disturbance(stepper.constraints(x, step), keys, step)
+        schedule = schedule_for(stepper, settings.disturbance, stepper.constraints(x, step), keys, step, x)
+        d = schedule(0, x)  # the run's worst-case policy holds one disturbance over the step
         dense = spec.flow(x.numpy(), decision.controls.numpy(), d.numpy(), tau)
         assert spec.forever_obstacle(dense).max() <= 0, f"entered the forever obstacle in step {step}"
         x = problem.grid.wrap(torch.from_numpy(np.ascontiguousarray(dense[:, -1])))
