@@ -11,11 +11,14 @@ periodic ones.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
+
+from neural_ras.validation import check_numbers
 
 
 @dataclass(frozen=True)
@@ -35,6 +38,16 @@ class Stencil:
     outside: Tensor
 
 
+def _axis_entries(name: str, values: Sequence[float], integer: bool) -> Sequence[float]:
+    """``values`` if it is a sequence of finite real numbers (integers when ``integer``; no bools)."""
+    kind = numbers.Integral if integer else numbers.Real
+    ok = isinstance(values, Sequence) and not isinstance(values, str)
+    ok = ok and all(isinstance(v, kind) and not isinstance(v, bool) and math.isfinite(v) for v in values)
+    if not ok:
+        raise ValueError(f"grid {name} must be a list of {'integers' if integer else 'finite numbers'}, got {values!r}")
+    return values
+
+
 @dataclass(frozen=True)
 class Grid:
     """Axis-aligned grid.
@@ -51,10 +64,11 @@ class Grid:
     periodic_dims: tuple[int, ...] = field(default=())
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "lo", tuple(float(v) for v in self.lo))
-        object.__setattr__(self, "hi", tuple(float(v) for v in self.hi))
-        object.__setattr__(self, "shape", tuple(int(v) for v in self.shape))
-        object.__setattr__(self, "periodic_dims", tuple(sorted(int(d) for d in self.periodic_dims)))
+        object.__setattr__(self, "lo", tuple(float(v) for v in _axis_entries("lo", self.lo, integer=False)))
+        object.__setattr__(self, "hi", tuple(float(v) for v in _axis_entries("hi", self.hi, integer=False)))
+        object.__setattr__(self, "shape", tuple(int(v) for v in _axis_entries("shape", self.shape, integer=True)))
+        periodic = _axis_entries("periodic_dims", self.periodic_dims, integer=True)
+        object.__setattr__(self, "periodic_dims", tuple(sorted(int(d) for d in periodic)))
         n = len(self.lo)
         if n < 1 or len(self.hi) != n or len(self.shape) != n:
             raise ValueError(
@@ -200,7 +214,21 @@ class Grid:
 
     @classmethod
     def from_config(
-        cls, lo: Sequence[float], hi: Sequence[float], shape: Sequence[int], periodic_dims: Sequence[int] = ()
+        cls,
+        lo: Sequence[float],
+        hi: Sequence[float],
+        shape: Sequence[int],
+        periodic_dims: Sequence[int] = (),
+        *,
+        label: str = "grid",
     ) -> Grid:
-        """Build from config lists (same arguments as the constructor)."""
-        return cls(tuple(lo), tuple(hi), tuple(shape), tuple(periodic_dims))
+        """Build from config lists (same arguments as the constructor); errors name the config key
+        ``<label>.lo`` / ``.hi`` / ``.shape`` (``label``: where the grid sits in the config)."""
+        lo = check_numbers(f"{label}.lo", lo)
+        hi = check_numbers(f"{label}.hi", hi)
+        shape = check_numbers(f"{label}.shape", shape, integer=True, minimum=2)
+        periodic_dims = check_numbers(f"{label}.periodic_dims", periodic_dims, integer=True, minimum=0)
+        try:
+            return cls(lo, hi, shape, periodic_dims)
+        except ValueError as err:
+            raise ValueError(f"{label}: {err}") from err

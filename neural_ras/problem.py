@@ -22,12 +22,13 @@ from neural_ras.configs import config_dir, to_plain
 from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics, make_dynamics
 from neural_ras.sets import ImplicitSet, make_set
+from neural_ras.validation import check_file_name, check_finite_tree, check_number, check_numbers
 from neural_ras.value import ValueName
 
 
 def _time_series(values: Sequence[float], count: int, name: str, what: str) -> tuple[float, ...]:
     """Validate a time series of ``count`` windows: ``count + 1`` strictly increasing entries from 0."""
-    series = tuple(float(v) for v in values)
+    series = tuple(float(v) for v in check_numbers(f"problem.{name}", values))
     if len(series) != count + 1:
         raise ValueError(
             f"{name} {list(series)} has {len(series)} entries; {count} {what} need {count + 1} "
@@ -94,6 +95,7 @@ class Problem:
 
     def __post_init__(self) -> None:
         n = self.dynamics.state_dim
+        check_file_name("problem.name", self.name)
         object.__setattr__(self, "targets", tuple(self.targets))
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
         object.__setattr__(
@@ -121,22 +123,25 @@ class Problem:
                 f"candidate grid [{list(self.candidates.lo)}, {list(self.candidates.hi)}] must lie inside the grid "
                 f"[{list(self.grid.lo)}, {list(self.grid.hi)}] with {n} dimensions"
             )
-        object.__setattr__(self, "poi", tuple(float(v) for v in self.poi))
+        object.__setattr__(self, "poi", tuple(float(v) for v in check_numbers("problem.poi", self.poi)))
         if len(self.poi) != n:
             raise ValueError(f"poi {list(self.poi)} has {len(self.poi)} entries, expected {n}")
         if not self._inside_domain(self.poi):
             raise ValueError(f"poi {list(self.poi)} lies outside the grid [{list(self.grid.lo)}, {list(self.grid.hi)}]")
-        object.__setattr__(self, "norm_dims", tuple(int(d) for d in self.norm_dims))
+        object.__setattr__(self, "norm_dims", check_numbers("problem.norm_dims", self.norm_dims, integer=True))
         if not self.norm_dims or any(not 0 <= d < n for d in self.norm_dims):
             raise ValueError(f"norm_dims {list(self.norm_dims)} must be a non-empty subset of 0..{n - 1}")
-        if not self.gamma > 0:
-            raise ValueError(f"gamma must be > 0, got {self.gamma}")
-        if not 0 <= self.hat_gamma < self.gamma:
-            raise ValueError(f"hat_gamma must satisfy 0 <= hat_gamma < gamma = {self.gamma}, got {self.hat_gamma}")
-        if self.rclvf_offset is not None and self.rclvf_offset < 0:
-            raise ValueError(f"rclvf_offset must be >= 0 or null, got {self.rclvf_offset}")
-        if not self.frame_dt > 0:
-            raise ValueError(f"frame_dt must be > 0, got {self.frame_dt}")
+        gamma = check_number("problem.gamma", self.gamma, minimum=0, strict_minimum=True)
+        object.__setattr__(self, "gamma", float(gamma))
+        object.__setattr__(self, "hat_gamma", float(check_number("problem.hat_gamma", self.hat_gamma, minimum=0)))
+        if not self.hat_gamma < self.gamma:
+            raise ValueError(
+                f"problem.hat_gamma must satisfy 0 <= hat_gamma < gamma = {self.gamma}, got {self.hat_gamma}"
+            )
+        if check_number("problem.rclvf_offset", self.rclvf_offset, minimum=0, allow_none=True) is not None:
+            object.__setattr__(self, "rclvf_offset", float(self.rclvf_offset))
+        object.__setattr__(self, "frame_dt", float(check_number("problem.frame_dt", self.frame_dt, minimum=0,
+                                                                strict_minimum=True)))
         for label, sets in (("target", self.targets), ("obstacle", self.obstacles)):
             for i, s in enumerate(sets, start=1):
                 self._check_set(s, f"{label} {i}")
@@ -224,64 +229,106 @@ class Problem:
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any], grid_overrides: Mapping[str, Any] | None = None) -> Problem:
-        """Build from a mapping shaped like ``conf/problem/*.yaml`` (an OmegaConf node works)."""
+        """Build from a mapping shaped like ``conf/problem/*.yaml`` (an OmegaConf node works).
+
+        Every number must be finite (a NaN or infinite entry is refused by its key, e.g.
+        ``problem.dynamics.params.control_bound``), and errors name the config key they concern.
+        """
         cfg = to_plain(cfg)
-        required = ["name", "dynamics", "targets", "reach_times", "poi", "gamma", "hat_gamma", "grid"]
-        missing = [k for k in required if k not in cfg]
+        _mapping("problem", cfg)
+        missing = [k for k in _REQUIRED_KEYS if k not in cfg]
         if missing:
             raise ValueError(f"problem config lacks {missing}; it has {sorted(cfg)}")
-        known = set(required) | {
-            "obstacles",
-            "avoid_times",
-            "forever_obstacle",
-            "norm_dims",
-            "rclvf_offset",
-            "frame_dt",
-            "candidates",
-            "named_states",
-            "description",
-        }
-        unknown = sorted(set(cfg) - known)
+        unknown = sorted(set(cfg) - set(_REQUIRED_KEYS) - set(_OPTIONAL_KEYS))
         if unknown:
-            raise ValueError(f"problem config has unknown keys {unknown}; expected some of {sorted(known)}")
-        dyn_cfg = dict(cfg["dynamics"])
-        if "system" not in dyn_cfg:
-            raise ValueError(f"problem dynamics {dyn_cfg} lacks 'system'")
-        system = {"system": dyn_cfg.pop("system"), "params": dict(dyn_cfg.pop("params", {}) or {})}
-        if dyn_cfg:
-            raise ValueError(f"problem dynamics has unknown keys {sorted(dyn_cfg)}; expected system, params")
-        dynamics = make_dynamics(system["system"], **system["params"])
-        grid_cfg = {**cfg["grid"], **(grid_overrides or {})}
-        grid_cfg.setdefault("periodic_dims", list(dynamics.periodic_dims))
-        grid = Grid.from_config(**grid_cfg)
+            raise ValueError(
+                f"problem config has unknown keys {unknown}; expected some of {sorted(_REQUIRED_KEYS + _OPTIONAL_KEYS)}"
+            )
+        check_finite_tree("problem", cfg)
+        check_finite_tree("grid", dict(grid_overrides or {}))
+        system, dynamics = _dynamics_from_config(cfg["dynamics"])
+        grid_cfg = {**_mapping("problem.grid", cfg["grid"]), **(grid_overrides or {})}
+        grid = _grid_from_config(grid_cfg, dynamics, "grid")
         candidates = cfg.get("candidates")
         if candidates is not None:
-            candidates = Grid.from_config(**{"periodic_dims": list(dynamics.periodic_dims), **candidates})
-        named = tuple(
-            NamedState(str(k), tuple(float(x) for x in v["state"]), v.get("expected"))
-            for k, v in (cfg.get("named_states") or {}).items()
-        )
-        n = dynamics.state_dim
+            candidates = _grid_from_config(_mapping("problem.candidates", candidates), dynamics, "problem.candidates")
         forever = cfg.get("forever_obstacle")
         return cls(
             name=str(cfg["name"]),
             dynamics=dynamics,
-            targets=tuple(make_set(s) for s in cfg["targets"]),
-            reach_times=tuple(cfg["reach_times"]),
-            obstacles=tuple(make_set(s) for s in cfg.get("obstacles") or []),
-            avoid_times=tuple(cfg.get("avoid_times", [0.0])),
+            targets=_sets("problem.targets", cfg["targets"]),
+            reach_times=cfg["reach_times"],
+            obstacles=_sets("problem.obstacles", cfg.get("obstacles") or []),
+            avoid_times=cfg.get("avoid_times", [0.0]),
             forever_obstacle=make_set(forever) if forever else None,
-            poi=tuple(cfg["poi"]),
-            norm_dims=tuple(cfg.get("norm_dims", range(n))),
-            gamma=float(cfg["gamma"]),
-            hat_gamma=float(cfg["hat_gamma"]),
+            poi=cfg["poi"],
+            norm_dims=cfg.get("norm_dims", range(dynamics.state_dim)),
+            gamma=cfg["gamma"],
+            hat_gamma=cfg["hat_gamma"],
             grid=grid,
-            rclvf_offset=None if cfg.get("rclvf_offset") is None else float(cfg["rclvf_offset"]),
-            frame_dt=float(cfg.get("frame_dt", 0.01)),
+            rclvf_offset=cfg.get("rclvf_offset"),
+            frame_dt=cfg.get("frame_dt", 0.01),
             candidates=candidates,
-            named_states=named,
+            named_states=_named_states(cfg.get("named_states") or {}),
             system=system,
         )
+
+
+_REQUIRED_KEYS = ("name", "dynamics", "targets", "reach_times", "poi", "gamma", "hat_gamma", "grid")
+_OPTIONAL_KEYS = ("obstacles", "avoid_times", "forever_obstacle", "norm_dims", "rclvf_offset", "frame_dt",
+                  "candidates", "named_states", "description")
+
+
+def _mapping(label: str, value: Any) -> Mapping[str, Any]:
+    """``value`` if it is a mapping, else a ValueError naming the config key ``label``."""
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{label} must be a mapping, got {value!r}")
+    return value
+
+
+def _named_states(cfg: Any) -> tuple[NamedState, ...]:
+    """The ``problem.named_states`` mapping ``{name: {state: [...], expected: ...}}``."""
+    out = []
+    for name, spec in _mapping("problem.named_states", cfg).items():
+        label = f"problem.named_states.{name}"
+        state = check_numbers(f"{label}.state", _mapping(label, spec).get("state"))
+        out.append(NamedState(str(name), tuple(float(x) for x in state), spec.get("expected")))
+    return tuple(out)
+
+
+def _sets(label: str, specs: Any) -> tuple[ImplicitSet, ...]:
+    """The sets of a config list (``problem.targets``, ``problem.obstacles``); errors name the entry."""
+    if not isinstance(specs, Sequence) or isinstance(specs, str):
+        raise ValueError(f"{label} must be a list of set specs, got {specs!r}")
+    out = []
+    for i, spec in enumerate(specs):
+        try:
+            out.append(make_set(spec))
+        except ValueError as err:
+            raise ValueError(f"{label}.{i}: {err}") from err
+    return tuple(out)
+
+
+def _dynamics_from_config(cfg: Any) -> tuple[dict[str, Any], ControlAffineDynamics]:
+    """``({"system": name, "params": {...}}, dynamics)`` of a ``problem.dynamics`` node."""
+    dyn_cfg = dict(_mapping("problem.dynamics", cfg))
+    if "system" not in dyn_cfg:
+        raise ValueError(f"problem dynamics {dyn_cfg} lacks 'system'")
+    params = dyn_cfg.pop("params", {}) or {}
+    system = {"system": dyn_cfg.pop("system"), "params": dict(_mapping("problem.dynamics.params", params))}
+    if dyn_cfg:
+        raise ValueError(f"problem dynamics has unknown keys {sorted(dyn_cfg)}; expected system, params")
+    return system, make_dynamics(system["system"], **system["params"])
+
+
+def _grid_from_config(cfg: Mapping[str, Any], dynamics: ControlAffineDynamics, label: str) -> Grid:
+    """A grid node (``lo``, ``hi``, ``shape``, optional ``periodic_dims``: the dynamics' by default)."""
+    unknown = sorted(set(cfg) - {"lo", "hi", "shape", "periodic_dims"})
+    missing = sorted({"lo", "hi", "shape"} - set(cfg))
+    if unknown or missing:
+        raise ValueError(f"{label} needs lo, hi and shape (and optional periodic_dims); "
+                         f"missing {missing}, unknown {unknown}")
+    return Grid.from_config(**{"periodic_dims": list(dynamics.periodic_dims), **cfg}, label=label)
 
 
 def load_problem(name_or_path: str | Path, grid_overrides: Mapping[str, Any] | None = None) -> Problem:

@@ -16,6 +16,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from neural_ras.validation import check_number, check_numbers
+
 
 class ImplicitSet(abc.ABC):
     """A set given by the sublevel ``{x : phi(x) <= 0}`` of a Lipschitz function."""
@@ -51,7 +53,7 @@ class ImplicitSet(abc.ABC):
 
 
 def _vector(values: Sequence[float], name: str) -> tuple[float, ...]:
-    out = tuple(float(v) for v in values)
+    out = tuple(float(v) for v in check_numbers(name, values))
     if not out:
         raise ValueError(f"{name} must have at least one entry, got {list(values)}")
     return out
@@ -79,9 +81,7 @@ class Ball(ImplicitSet):
         self._dims = tuple(range(len(self.center))) if dims is None else tuple(int(d) for d in dims)
         if len(self._dims) != len(self.center):
             raise ValueError(f"ball dims {list(self._dims)} do not match center {list(self.center)}")
-        if radius <= 0:
-            raise ValueError(f"ball radius must be > 0, got {radius}")
-        self.radius = float(radius)
+        self.radius = float(check_number("ball radius", radius, minimum=0, strict_minimum=True))
 
     def dims(self) -> tuple[int, ...]:
         return self._dims

@@ -138,7 +138,7 @@ def test_bad_systems_raise_clear_errors() -> None:
         make_dynamics("nope")
     with pytest.raises(ValueError, match="bad parameters"):
         make_dynamics("cart1d", wheels=4)
-    with pytest.raises(ValueError, match="disturbance_bound must be >= 0"):
+    with pytest.raises(ValueError, match="disturbance_bound must be a finite number >= 0"):
         DoubleIntegrator(disturbance_bound=-0.1)
     with pytest.raises(ValueError, match="above hi"):
         make_dynamics("cart1d", control_bound=-1.0)

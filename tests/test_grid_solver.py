@@ -293,7 +293,7 @@ def test_settings_presets_overrides_and_validation():
         ({"max_horizon": "10"}, "max_horizon must be a finite number > 0, got '10'"),
         ({"offset_margin": -0.1}, "offset_margin must be a finite number >= 0 or None"),
         ({"offset_margin": "0.1"}, "offset_margin must be a finite number >= 0 or None"),
-        ({"device": "gpu0"}, "bad device 'gpu0'"),
+        ({"device": "gpu0"}, "device 'gpu0' is not a torch device"),
     ]
     for cfg, message in bad:
         with pytest.raises(ValueError, match=message):

@@ -72,7 +72,7 @@ def test_make_set_builds_the_dubins_obstacle() -> None:
 @pytest.mark.parametrize(
     ("spec", "message"),
     [
-        ({"type": "ball", "center": [0.0], "radius": -1.0}, "radius must be > 0"),
+        ({"type": "ball", "center": [0.0], "radius": -1.0}, "radius must be a finite number > 0"),
         ({"type": "ball", "center": [0.0, 0.0], "radius": 1.0, "dims": [0]}, "do not match center"),
         ({"type": "box", "lo": [1.0], "hi": [0.0]}, "lo < hi"),
         ({"type": "ellipse"}, "unknown set type 'ellipse'"),

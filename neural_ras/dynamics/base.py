@@ -20,12 +20,14 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from neural_ras.validation import check_number, check_numbers
+
 
 def _as_bound(values: Sequence[float] | float, size: int, name: str) -> tuple[float, ...]:
     """Return ``values`` as a tuple of ``size`` floats (a scalar is broadcast)."""
     if isinstance(values, (int, float)):
-        return (float(values),) * size
-    out = tuple(float(v) for v in values)
+        values = [values] * size
+    out = tuple(float(v) for v in check_numbers(name, values))
     if len(out) != size:
         raise ValueError(f"{name} has {len(out)} entries {list(out)}, expected {size}")
     return out
@@ -71,8 +73,7 @@ class ControlAffineDynamics(abc.ABC):
         disturbance_hi: Sequence[float] = (),
         periodic_dims: Sequence[int] = (),
     ) -> None:
-        if state_dim < 1:
-            raise ValueError(f"state_dim must be >= 1, got {state_dim}")
+        check_number("state_dim", state_dim, minimum=1, integer=True)
         self.state_dim = int(state_dim)
         self.control_lo = _as_bound(control_lo, len(control_lo), "control_lo")
         self.control_hi = _as_bound(control_hi, len(self.control_lo), "control_hi")

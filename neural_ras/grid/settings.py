@@ -13,6 +13,7 @@ from neural_ras.dtypes import dtype_name, torch_dtype
 from neural_ras.grid.hamiltonian import DISSIPATIONS
 from neural_ras.grid.schemes import get_scheme
 from neural_ras.grid.time_integration import check_rk_order
+from neural_ras.validation import check_device
 
 ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
     "low": ("upwind1", 1),
@@ -76,12 +77,7 @@ class SolverSettings:
         if not (_finite_number(self.cfl) and 0 < self.cfl <= 1):
             raise ValueError(f"cfl must be a number in (0, 1], got {self.cfl!r}")
         dtype_name(self.dtype)
-        if not isinstance(self.device, str):
-            object.__setattr__(self, "device", str(self.device))
-        try:
-            torch.device(self.device)
-        except RuntimeError as err:
-            raise ValueError(f"bad device {self.device!r}: {err}") from err
+        object.__setattr__(self, "device", check_device("SolverSettings.device", self.device))
         if self.compile not in (True, False, "auto"):
             raise ValueError(f"compile must be True, False or 'auto', got {self.compile!r}")
         for name in ("convergence_tol", "max_horizon", "divergence_cap"):

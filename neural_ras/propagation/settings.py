@@ -8,7 +8,7 @@ from typing import Any
 
 from neural_ras.acs import SAMPLING_POLICIES, ACSSettings
 from neural_ras.dtypes import torch_dtype
-from neural_ras.validation import check_number
+from neural_ras.validation import check_device, check_number
 
 DISTURBANCE_POLICIES: tuple[str, ...] = ("worst_case", "uniform", "bang_bang", "zero")
 MAX_SUBSTEPS = 1000
@@ -66,6 +66,7 @@ class PropagationSettings:
         check_number("PropagationSettings.im_refine", self.im_refine, minimum=1, integer=True)
         check_number("PropagationSettings.num_threads", self.num_threads, minimum=1, integer=True, allow_none=True)
         torch_dtype(self.dtype)
+        object.__setattr__(self, "device", check_device("PropagationSettings.device", self.device))
         if not isinstance(self.acs, ACSSettings):
             raise ValueError(f"PropagationSettings.acs must be an ACSSettings, got {type(self.acs).__name__}")
 

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.dynamics.base import ControlAffineDynamics
+from neural_ras.validation import check_number
 
 
 class DoubleIntegrator(ControlAffineDynamics):
@@ -15,8 +16,7 @@ class DoubleIntegrator(ControlAffineDynamics):
     """
 
     def __init__(self, control_bound: float = 1.0, disturbance_bound: float = 0.0) -> None:
-        if disturbance_bound < 0:
-            raise ValueError(f"disturbance_bound must be >= 0, got {disturbance_bound}")
+        check_number("disturbance_bound", disturbance_bound, minimum=0)
         d = [disturbance_bound] if disturbance_bound > 0 else []
         super().__init__(2, [-control_bound], [control_bound], [-v for v in d], d)
 

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.dynamics.base import ControlAffineDynamics
+from neural_ras.validation import check_number
 
 
 class Dubins3D(ControlAffineDynamics):
@@ -13,9 +14,8 @@ class Dubins3D(ControlAffineDynamics):
     a planar velocity disturbance ``|d_i| <= disturbance_bound``."""
 
     def __init__(self, speed: float = 1.0, control_bound: float = 1.0, disturbance_bound: float = 0.0) -> None:
-        if disturbance_bound < 0:
-            raise ValueError(f"disturbance_bound must be >= 0, got {disturbance_bound}")
-        self.speed = float(speed)
+        check_number("disturbance_bound", disturbance_bound, minimum=0)
+        self.speed = float(check_number("speed", speed))
         d = [disturbance_bound] * 2 if disturbance_bound > 0 else []
         super().__init__(3, [-control_bound], [control_bound], [-v for v in d], d, periodic_dims=[2])
 
