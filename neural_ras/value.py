@@ -13,12 +13,17 @@ classic reach-avoid value (for comparison figures only).
 Conventions:
     * value time ``t <= 0`` with terminal time 0 (the paper's); a value of horizon ``T`` is defined
       on ``[-T, 0]``; stationary values (avoid forever, R-CLVF) ignore ``t`` and have ``dV/dt = 0``.
+      A query at ``t > 0``, at NaN or (finite horizon) below ``-T`` is a ValueError.
+    * a stationary value whose ``meta["converged"]`` is False (the solver stopped at its
+      ``max_horizon``) is an approximation; :func:`warn_if_unconverged` says so where one is used.
     * signs: ``V <= 0`` is good (reachable / avoidable / inside the SRCIS) for every kind.
     * shapes: states ``(N, n)``, values ``(N,)``, ``dV/dx`` ``(N, n)``, ``dV/dt`` ``(N,)``.
 """
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -112,3 +117,24 @@ class ValueFunction(Protocol):
         caller needs all three, as every admissible control set does.
         """
         ...
+
+
+class UnconvergedValueWarning(UserWarning):
+    """A converged kind (avoid_forever, rclvf) that did not converge is being used."""
+
+
+def warn_if_unconverged(values: Mapping[str, Any], user: str) -> None:
+    """Warn (:class:`UnconvergedValueWarning`, once per value and file: the message names them) for every
+    stationary value in ``values`` whose ``meta["converged"]`` is False; ``user`` says what uses it."""
+    for name, vf in values.items():
+        meta = getattr(vf, "meta", None) or {}
+        if getattr(vf, "kind", None) in STATIONARY_KINDS and meta.get("converged") is False:
+            source = getattr(vf, "path", None)
+            where = f" ({source})" if source is not None else ""
+            warnings.warn(
+                f"{user} uses {name}{where}, which did not converge (meta converged: false: the solver stopped at "
+                "its max_horizon), so its values only approximate the converged ones; re-solve it with a larger "
+                "solver.max_horizon or a looser solver.convergence_tol",
+                UnconvergedValueWarning,
+                stacklevel=3,
+            )

@@ -50,7 +50,7 @@ def test_affine_values_gradients_and_time_derivative_are_exact():
         grad, dv_dt = vf.gradients(states, t)
         assert torch.allclose(grad, slope.expand_as(grad), atol=1e-12)
         assert torch.allclose(dv_dt, torch.full_like(dv_dt, rate), atol=1e-12)
-    assert torch.allclose(vf.value(states, -5.0), vf.value(states, -1.0))  # clamped to [times[0], 0]
+    assert torch.equal(vf.value(states, -1.0 - 1e-12), vf.value(states, -1.0))  # round-off: clamped to [-T, 0]
     assert torch.allclose(vf.frame(-0.8), 0.5 * (frames[0] + frames[1]), atol=1e-12)
 
 
@@ -167,7 +167,7 @@ def test_evaluate_equals_value_and_gradients_exactly(grid):
     frames = torch.randn(len(times), *grid.shape, dtype=torch.float64, generator=g)
     states = _queries(grid, 400, seed=6)
     cases = [
-        (GridValueFunction(grid, frames, times, "reach"), (-2.0, -1.0, -0.8, -0.6, -0.3, 0.0, 0.5)),
+        (GridValueFunction(grid, frames, times, "reach"), (-1.0, -0.8, -0.6, -0.3, 0.0)),
         (GridValueFunction(grid, frames[-1:], torch.zeros(1), "rclvf"), (0.0, -3.0)),
     ]
     for vf, value_times in cases:

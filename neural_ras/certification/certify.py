@@ -17,7 +17,7 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import json_ready
 from neural_ras.problem import Problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, RASResult, propagate
-from neural_ras.value import ValueFunction
+from neural_ras.value import ValueFunction, warn_if_unconverged
 
 
 def set_overlap(a: Tensor, b: Tensor) -> dict[str, float | int]:
@@ -222,6 +222,7 @@ def certify(
     """
     certification = certification or CertificationSettings()
     settings = settings or PropagationSettings()
+    warn_if_unconverged(grid_values, "the certification")
     checks = grid_checks(problem, grid_values, certification)
     raw = propagate(
         problem, neural_values, states, settings=settings, track=track, checks=checks,

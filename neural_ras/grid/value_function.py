@@ -7,8 +7,10 @@ has ``times[0] = -T``). Stationary kinds (``avoid_forever``, ``rclvf``) have one
 
 Spatial gradients of every frame are computed once at construction (second-order central
 differences; second-order one-sided at non-periodic edges; wrapped on periodic dims) and
-interpolated multilinearly, like the values (NaN off the grid). Time is linear between frames and
-clamped to ``[times[0], 0]``; ``dV/dt`` is the difference quotient of the two neighbouring frames.
+interpolated multilinearly, like the values (NaN off the grid). Time is linear between frames;
+``dV/dt`` is the difference quotient of the two neighbouring frames. A query at a value time outside
+``[times[0], 0]`` (beyond :data:`TIME_TOL`), or at NaN, is a ValueError; a stationary value answers
+every ``t <= 0``.
 """
 
 from __future__ import annotations
@@ -25,10 +27,12 @@ import torch
 from torch import Tensor
 
 from neural_ras.domain import Grid, Stencil
-from neural_ras.io import atomic_path
+from neural_ras.io import atomic_path, strict_json
 from neural_ras.value import STATIONARY_KINDS, VALUE_KINDS
 
 NPZ_KEYS = ("values", "times", "meta", "lo", "hi", "shape", "periodic_dims")
+TIME_TOL = 1e-9
+"""Value times this far outside ``[times[0], 0]`` count as round-off and are clamped."""
 
 
 PACK_COMPILE_MIN_NODES = 20_000
@@ -123,6 +127,18 @@ class _StencilMemo:
 _STENCILS = _StencilMemo()
 
 
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of an npz file (no pickles), or a ValueError naming the file when it cannot be read."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {key: data[key] for key in data.files}
+    except Exception as err:  # any failure to parse the bytes (empty, truncated, random, a pickle, a .npy) is bad input
+        raise ValueError(
+            f"{path} is not a readable value file ({type(err).__name__}: {err}); "
+            "expected an npz written by neural-ras-grid"
+        ) from err
+
+
 class GridValueFunction:
     """A value function on a grid, implementing :class:`neural_ras.value.ValueFunction`.
 
@@ -133,6 +149,9 @@ class GridValueFunction:
         kind: one of :data:`neural_ras.value.VALUE_KINDS`.
         meta: solver metadata (JSON-serialisable; see :func:`neural_ras.grid.runs.run_meta`).
         dtype, device: storage (float64 by default).
+
+    Attributes:
+        path: the file :meth:`load` read it from or :meth:`save` last wrote (None when only in memory).
     """
 
     def __init__(
@@ -160,6 +179,7 @@ class GridValueFunction:
         self.grid = grid
         self.kind = kind
         self.meta: dict[str, Any] = dict(meta or {})
+        self.path: Path | None = None
         self.times = times
         self._time_list = [float(t) for t in times]
         self.horizon = math.inf if kind in STATIONARY_KINDS else -self._time_list[0]
@@ -195,12 +215,25 @@ class GridValueFunction:
 
     # ---- time lookup --------------------------------------------------------------------------
 
+    def _check_time(self, t: float) -> float:
+        """``t`` as a float if it is a value time of this function (module docstring), else a ValueError."""
+        t = float(t)
+        start = -math.inf if self.kind in STATIONARY_KINDS else self._time_list[0]
+        if math.isnan(t) or t > TIME_TOL or t < start - TIME_TOL * max(1.0, -start):
+            name = self.meta.get("name", self.kind)
+            raise ValueError(
+                f"value time t={t} is outside [{start:g}, 0] of {name} (value time t <= 0, terminal time 0)"
+            )
+        return t
+
     def _bracket(self, t: float) -> tuple[int, int, float]:
-        """Frames ``(k0, k1)`` around ``t`` (clamped to ``[times[0], 0]``) and the weight of ``k1``."""
+        """Frames ``(k0, k1)`` around ``t`` (checked by :meth:`_check_time`, round-off clamped to
+        ``[times[0], 0]``) and the weight of ``k1``."""
+        t = self._check_time(t)
         times = self._time_list
         if len(times) == 1:
             return 0, 0, 0.0
-        t = min(max(float(t), times[0]), times[-1])
+        t = min(max(t, times[0]), times[-1])
         k1 = int(np.searchsorted(times, t, side="right"))
         k1 = min(max(k1, 1), len(times) - 1)
         k0 = k1 - 1
@@ -263,7 +296,7 @@ class GridValueFunction:
         arrays: dict[str, np.ndarray] = {
             "values": self.values.detach().to("cpu", torch.float64).numpy(),
             "times": self.times.numpy(),
-            "meta": np.array(json.dumps(self.meta)),
+            "meta": np.array(strict_json(self.meta)),
             "kind": np.array(self.kind),
             "lo": np.array(self.grid.lo),
             "hi": np.array(self.grid.hi),
@@ -274,42 +307,52 @@ class GridValueFunction:
             arrays[f"axis_{d}"] = self.grid.axis(d).numpy()
         with atomic_path(path) as tmp, tmp.open("wb") as fh:
             np.savez(fh, **arrays)
+        self.path = path
         return path
 
     @classmethod
     def load(
         cls, path: str | Path, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu"
     ) -> GridValueFunction:
-        """Read a file written by :meth:`save`; missing keys or inconsistent shapes raise ValueError."""
+        """Read a file written by :meth:`save`. A missing file is a FileNotFoundError; an unreadable one
+        (empty, truncated, not an npz), missing keys or inconsistent shapes a ValueError naming the file."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no value file {path}")
-        with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in NPZ_KEYS if k not in data.files]
-            if missing:
-                raise ValueError(f"{path} lacks keys {missing}; it has {sorted(data.files)}")
+        data = _read_npz(path)
+        missing = [k for k in NPZ_KEYS if k not in data]
+        if missing:
+            raise ValueError(f"{path} lacks keys {missing}; it has {sorted(data)} (expected a neural-ras-grid npz)")
+        try:
             meta = json.loads(str(data["meta"]))
-            kind = str(data["kind"]) if "kind" in data.files else meta.get("kind")
-            if kind is None:
-                raise ValueError(f"{path} names no value kind (no 'kind' key and no meta['kind'])")
+            kind = str(data["kind"]) if "kind" in data else meta.get("kind")
             grid = Grid(
                 tuple(data["lo"].tolist()),
                 tuple(data["hi"].tolist()),
                 tuple(int(s) for s in data["shape"].tolist()),
                 tuple(int(d) for d in data["periodic_dims"].tolist()),
             )
-            values, times = data["values"], data["times"]
-            if values.shape[1:] != grid.shape or values.shape[0] != times.shape[0]:
-                raise ValueError(
-                    f"{path}: values {values.shape} do not match times {times.shape} and grid shape {grid.shape}"
-                )
-            for d in range(grid.ndim):
-                key = f"axis_{d}"
-                if key not in data.files:
-                    raise ValueError(f"{path} lacks key {key!r}")
-                if data[key].shape != (grid.shape[d],) or not np.allclose(data[key], grid.axis(d).numpy()):
-                    raise ValueError(f"{path}: {key} does not match lo/hi/shape of dimension {d}")
-            return cls(grid, torch.from_numpy(values), torch.from_numpy(times), kind, meta, dtype, device)
+        except (ValueError, TypeError, AttributeError) as err:
+            raise ValueError(f"{path}: unreadable meta or grid ({err}); expected a neural-ras-grid npz") from err
+        if kind is None:
+            raise ValueError(f"{path} names no value kind (no 'kind' key and no meta['kind'])")
+        values, times = data["values"], data["times"]
+        if values.ndim != grid.ndim + 1 or values.shape[1:] != grid.shape or values.shape[0] != times.shape[0]:
+            raise ValueError(
+                f"{path}: values {values.shape} do not match times {times.shape} and grid shape {grid.shape}"
+            )
+        for d in range(grid.ndim):
+            key = f"axis_{d}"
+            if key not in data:
+                raise ValueError(f"{path} lacks key {key!r}")
+            if data[key].shape != (grid.shape[d],) or not np.allclose(data[key], grid.axis(d).numpy()):
+                raise ValueError(f"{path}: {key} does not match lo/hi/shape of dimension {d}")
+        try:
+            out = cls(grid, torch.from_numpy(values), torch.from_numpy(times), kind, meta, dtype, device)
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"{path}: {err}") from err
+        out.path = path
+        return out
 
     def __repr__(self) -> str:
         return (

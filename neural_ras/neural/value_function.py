@@ -3,7 +3,8 @@
 Conventions: value time ``t <= 0`` (terminal time 0); the network takes time-to-go ``tau = -t``.
 A finite-horizon value (reach, avoid) of horizon ``T`` is defined for ``t in [-T, 0]``. A converged
 value (avoid_forever, rclvf) was trained on ``tau in [0, T]`` past convergence and is read at
-``tau = T`` whatever ``t`` is, with ``dV/dt = 0``; its ``horizon`` is ``inf``.
+``tau = T`` for every ``t <= 0``, with ``dV/dt = 0``; its ``horizon`` is ``inf``. A value time ``t > 0``
+or NaN (and below ``-T`` for a finite horizon), beyond round-off, is a ValueError.
 Signs: ``V <= 0`` is good for every kind. Shapes: states ``(N, n)`` -> values ``(N,)``,
 ``dV/dx`` ``(N, n)``, ``dV/dt`` ``(N,)``. Queries run in chunks of ``chunk_size`` states so memory
 stays bounded; tensors come back on the caller's device and dtype, NumPy input gives NumPy output.
@@ -51,11 +52,13 @@ class NeuralValueFunction:
         return next(self.network.parameters()).device
 
     def _tau(self, t: float) -> float:
-        if self.spec.stationary:
-            return self.spec.horizon
-        if not -self.spec.horizon - 1e-9 <= t <= 1e-9:
-            raise ValueError(f"value time t={t} outside [-{self.spec.horizon}, 0] of {self.spec.name}")
-        return -float(t)
+        """Time-to-go of value time ``t``: ``-t`` on ``[-T, 0]`` (``T`` for a converged value, any ``t <= 0``);
+        NaN, ``t > 0`` or (finite horizon) ``t < -T`` beyond round-off is a ValueError."""
+        t = float(t)
+        start = -math.inf if self.spec.stationary else -self.spec.horizon
+        if math.isnan(t) or not start - 1e-9 <= t <= 1e-9:
+            raise ValueError(f"value time t={t} outside [{start:g}, 0] of {self.spec.name} (value time t <= 0)")
+        return self.spec.horizon if self.spec.stationary else -t
 
     def _prepare(self, states: Tensor | np.ndarray) -> tuple[Tensor, bool, torch.dtype, torch.device]:
         is_numpy = not isinstance(states, Tensor)

@@ -17,7 +17,7 @@ from neural_ras.propagation.result import RASResult, Reason, Trajectory
 from neural_ras.propagation.settings import PropagationSettings
 from neural_ras.propagation.stepper import RASStepper
 from neural_ras.propagation.streams import state_keys
-from neural_ras.value import ValueFunction
+from neural_ras.value import ValueFunction, warn_if_unconverged
 
 
 class StepCheck(Protocol):
@@ -208,6 +208,7 @@ def propagate(
             with :func:`~neural_ras.propagation.im_level.compute_im_level`.
     """
     settings = settings or PropagationSettings()
+    warn_if_unconverged(values, "Algorithm 1")
     threads = torch.get_num_threads()
     if settings.num_threads is not None:
         torch.set_num_threads(settings.num_threads)
