@@ -6,13 +6,20 @@ solver (:mod:`neural_ras.grid`, which knows nothing of problems): target ``i``'s
 ``avoid_forever``, ``l = ||x - p||`` for the R-CLVF, and target 1 against the forever obstacle (else
 obstacle 1) for the classic ``reach_avoid`` value. :func:`load_grid_values` reads the files
 ``neural-ras-grid`` writes (``<folder>/<name>.npz``), solving and saving the missing ones.
+
+Every solved value carries in ``meta["fingerprint"]`` a JSON record of everything it was solved from
+(:func:`value_fingerprint`: the problem and value names, the set's definition, the horizon, the
+dynamics, gamma and offset for the R-CLVF, ``frame_dt``, the grid and the solver settings that change
+its numbers). :func:`load_grid_values` refuses a file whose fingerprint differs from what the current
+problem and solver would produce, naming the differing fields and the command that re-solves it.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from torch import Tensor
 
@@ -21,8 +28,9 @@ from neural_ras.grid.rclvf import solve_rclvf
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_avoid, solve_avoid_forever, solve_reach_avoid, solve_reach_tube
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.io import check_writable, json_ready
 from neural_ras.problem import Problem
-from neural_ras.value import ValueName
+from neural_ras.value import STATIONARY_KINDS, ValueName
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +48,83 @@ def _set_field(problem: Problem, name: ValueName, states: Tensor, label: str) ->
     return c
 
 
+def _obstacle_of_reach_avoid(problem: Problem) -> ValueName:
+    """The obstacle of the classic reach-avoid value: the forever obstacle, else obstacle 1."""
+    if problem.forever_obstacle is not None:
+        return ValueName("avoid_forever")
+    if problem.num_obstacles:
+        return ValueName("avoid", 1)
+    raise ValueError(f"problem {problem.name!r} has no obstacle for a reach-avoid value")
+
+
+def _value_inputs(problem: Problem, name: ValueName) -> dict[str, Any]:
+    """The problem's data value ``name`` is solved from (sets by their repr, horizon, R-CLVF parameters)."""
+    if name.kind == "reach":
+        return {"target": repr(problem.targets[name.index - 1]), "horizon": problem.reach_horizon(name.index)}
+    if name.kind == "avoid":
+        return {"obstacle": repr(problem.obstacles[name.index - 1]), "horizon": problem.avoid_horizon(name.index)}
+    if name.kind == "avoid_forever":
+        return {"obstacle": repr(problem.forever_obstacle)}
+    if name.kind == "rclvf":
+        return {"poi": problem.poi, "norm_dims": problem.norm_dims, "gamma": problem.gamma,
+                "offset": problem.rclvf_offset}
+    obstacle = _obstacle_of_reach_avoid(problem)
+    obstacle_set = problem.forever_obstacle if obstacle.kind == "avoid_forever" else problem.obstacles[0]
+    return {"target": repr(problem.targets[0]), "obstacle": repr(obstacle_set), "horizon": problem.reach_horizon(1)}
+
+
+def _solver_inputs(problem: Problem, name: ValueName, settings: SolverSettings) -> dict[str, Any]:
+    """The solver settings that change value ``name``'s numbers (the preset by the scheme and order it
+    resolves to; the convergence test only for converged kinds; cap and offset margin only for the R-CLVF)."""
+    out: dict[str, Any] = {"scheme": settings.resolved_scheme, "rk_order": settings.resolved_rk_order,
+                           "dissipation": settings.dissipation, "cfl": settings.cfl, "dtype": settings.dtype}
+    if name.kind in STATIONARY_KINDS:
+        out.update(convergence_tol=settings.convergence_tol, max_horizon=settings.max_horizon)
+    if name.kind == "rclvf":
+        out["divergence_cap"] = settings.divergence_cap
+        if problem.rclvf_offset is None:
+            out["offset_margin"] = settings.offset_margin
+    return out
+
+
+def value_fingerprint(
+    problem: Problem, name: str | ValueName, settings: SolverSettings | None
+) -> dict[str, Any]:
+    """A JSON-ready record of everything value ``name`` of ``problem`` is solved from: ``problem``,
+    ``value``, the value's own inputs (its set's repr and horizon; for the R-CLVF ``poi``, ``norm_dims``,
+    ``gamma`` and ``offset``), ``dynamics`` (registry name, parameters and repr), ``frame_dt``, ``grid``
+    and ``solver`` (left out when ``settings`` is None). Two solves with equal fingerprints give the
+    same numbers. New inputs of a value (e.g. a target given by another value) go in :func:`_value_inputs`."""
+    parsed = problem.check_value_name(name, allow_reach_avoid=True)
+    grid = problem.grid
+    record: dict[str, Any] = {
+        "problem": problem.name,
+        "value": str(parsed),
+        **_value_inputs(problem, parsed),
+        "dynamics": {"system": dict(problem.system), "repr": repr(problem.dynamics)},
+        "frame_dt": problem.frame_dt,
+        "grid": {"lo": grid.lo, "hi": grid.hi, "shape": grid.shape, "periodic_dims": grid.periodic_dims},
+    }
+    if settings is not None:
+        record["solver"] = _solver_inputs(problem, parsed, settings)
+    return json_ready(record)
+
+
+def fingerprint_differences(stored: Mapping[str, Any], expected: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """The dotted keys of ``expected`` whose value in ``stored`` differs or is missing, each as
+    ``"key: file X, expected Y"`` (keys only ``stored`` has are not compared)."""
+    out = []
+    for key, want in expected.items():
+        label = f"{prefix}{key}"
+        if key not in stored:
+            out.append(f"{label}: missing in the file, expected {want!r}")
+        elif isinstance(want, Mapping) and isinstance(stored[key], Mapping):
+            out += fingerprint_differences(stored[key], want, f"{label}.")
+        elif stored[key] != want:
+            out.append(f"{label}: file {stored[key]!r}, expected {want!r}")
+    return out
+
+
 def solve_value(
     problem: Problem, name: str | ValueName, settings: SolverSettings, progress: bool = False
 ) -> GridValueFunction:
@@ -48,8 +133,8 @@ def solve_value(
     parsed = problem.check_value_name(name, allow_reach_avoid=True)
     grid, dyn = problem.grid, problem.dynamics
     states = grid.states(dtype=settings.torch_dtype, device=settings.device)
-    common = {"frame_dt": problem.frame_dt, "settings": settings, "progress": progress,
-              "meta": {"problem": problem.name, "name": str(parsed)}}
+    meta = {"problem": problem.name, "name": str(parsed), "fingerprint": value_fingerprint(problem, parsed, settings)}
+    common = {"frame_dt": problem.frame_dt, "settings": settings, "progress": progress, "meta": meta}
     if parsed.kind == "reach":
         r = _set_field(problem, parsed, states, f"{problem.name} target {parsed.index}")
         return solve_reach_tube(dyn, grid, r, horizon=problem.reach_horizon(parsed.index), **common)
@@ -62,12 +147,7 @@ def solve_value(
     if parsed.kind == "rclvf":
         dist = problem.poi_distance(states)
         return solve_rclvf(dyn, grid, dist, gamma=problem.gamma, offset=problem.rclvf_offset, **common)
-    if problem.forever_obstacle is not None:
-        obstacle = ValueName("avoid_forever")
-    elif problem.num_obstacles:
-        obstacle = ValueName("avoid", 1)
-    else:
-        raise ValueError(f"problem {problem.name!r} has no obstacle for a reach-avoid value")
+    obstacle = _obstacle_of_reach_avoid(problem)
     r = _set_field(problem, ValueName("reach", 1), states, f"{problem.name} target 1")
     c = _set_field(problem, obstacle, states, f"{problem.name} {str(obstacle).replace('_', ' ')} obstacle")
     return solve_reach_avoid(dyn, grid, r, c, horizon=problem.reach_horizon(1), **common)
@@ -98,28 +178,51 @@ def compute_problem_values(
     return {name: solve_value(problem, name, settings, progress) for name in chosen}
 
 
+def check_grid_value(problem: Problem, name: str, vf: GridValueFunction, solver: SolverSettings | None) -> None:
+    """A ValueError unless the loaded value ``vf`` has the fingerprint :func:`value_fingerprint` gives
+    for ``name`` of ``problem`` with ``solver`` (None: the solver's part is not compared). The message
+    names the file, the differing fields and the command that re-solves the value."""
+    where = vf.path if vf.path is not None else f"value {name}"
+    folder = vf.path.parent if vf.path is not None else "<grid_dir>"
+    resolve = (
+        f"re-solve it with `neural-ras-grid problem={problem.name} values=[{name}] output_dir={folder}` and this "
+        "run's problem.*, grid.* and solver.* overrides (or delete the file to have it solved here)"
+    )
+    stored = vf.meta.get("fingerprint")
+    if not isinstance(stored, Mapping):
+        raise ValueError(f"{where} has no fingerprint of what it was solved from (written before fingerprints were "
+                         f"stored, or not by neural-ras-grid); {resolve}")
+    differences = fingerprint_differences(stored, value_fingerprint(problem, name, solver))
+    if differences:
+        raise ValueError(f"{where} was solved from other inputs than {problem.name}'s {name} now: "
+                         + "; ".join(differences) + f"; {resolve}")
+
+
 def load_grid_values(
     problem: Problem, grid_dir: str | Path, solver: SolverSettings | None = None
 ) -> dict[str, GridValueFunction]:
-    """Load ``<grid_dir>/<name>.npz`` for every ``problem.value_names()``; missing ones are solved
-    with ``solver`` and saved there (a ValueError if ``solver`` is None). Grids must match the problem's."""
+    """Load ``<grid_dir>/<name>.npz`` for every ``problem.value_names()``, each checked by its fingerprint
+    (:func:`check_grid_value`); missing ones are solved with ``solver`` and saved there (a ValueError if
+    ``solver`` is None). Every file is checked, and ``grid_dir`` checked writable, before the first solve."""
     grid_dir = Path(grid_dir)
     out: dict[str, GridValueFunction] = {}
+    missing = []
     for name in problem.value_names():
         path = grid_dir / f"{name}.npz"
-        if path.is_file():
-            vf = GridValueFunction.load(path)
-            if vf.grid.lo != problem.grid.lo or vf.grid.hi != problem.grid.hi or vf.grid.shape != problem.grid.shape:
-                raise ValueError(
-                    f"{path} is on grid [{list(vf.grid.lo)}, {list(vf.grid.hi)}] x {list(vf.grid.shape)}, the "
-                    f"problem's grid is [{list(problem.grid.lo)}, {list(problem.grid.hi)}] x "
-                    f"{list(problem.grid.shape)}; pass the same grid.* overrides as to neural-ras-grid"
-                )
-        elif solver is None:
-            raise ValueError(f"value file {path} is missing and no solver settings were given")
-        else:
-            log.info("%s missing: solving it", path)
-            vf = solve_value(problem, name, solver)
-            vf.save(path)
+        if not path.is_file():
+            missing.append(name)
+            continue
+        vf = GridValueFunction.load(path)
+        check_grid_value(problem, name, vf, solver)
         out[name] = vf
-    return out
+    if missing and solver is None:
+        raise ValueError(f"value files {[str(grid_dir / f'{n}.npz') for n in missing]} are missing and no solver "
+                         "settings were given")
+    if missing:
+        check_writable(grid_dir, "grid_dir")
+    for name in missing:
+        log.info("%s missing: solving it", grid_dir / f"{name}.npz")
+        vf = solve_value(problem, name, solver)
+        vf.save(grid_dir / f"{name}.npz")
+        out[name] = vf
+    return {name: out[name] for name in problem.value_names()}

@@ -55,7 +55,7 @@ def test_cli_rejects_unknown_value_source_and_mismatched_grid(tmp_path):
     with pytest.raises(ValueError, match="values='bogus' is not available"):
         run_ras(_cfg(tmp_path, "values=bogus"))
     run_ras(_cfg(tmp_path, "plot=false"))
-    with pytest.raises(ValueError, match="same grid"):
+    with pytest.raises(ValueError, match=r"grid\.shape: file \[31, 31\], expected \[21, 21\]"):
         run_ras(_cfg(tmp_path, "grid.shape=[21,21]", "plot=false"))
     with pytest.raises(ValueError, match=r"ras: .*unexpected keyword argument 'bogus'"):
         run_ras(_cfg(tmp_path, "+ras.bogus=1"))
