@@ -18,6 +18,7 @@ import torch
 from omegaconf import DictConfig
 
 from neural_ras.configs import to_plain
+from neural_ras.domain import Grid
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import solve_value
@@ -83,13 +84,38 @@ def build_reference(
     mask = None
     if spec.kind == "rclvf":
         caps = [c for c in (ref_vf.meta.get("divergence_cap"), spec.cap) if c is not None]
-        inside = frames.values[0] < 0.95 * min(caps) if caps else torch.isfinite(frames.values[0])
-        mask = inside
+        mask = frames.values[0] < 0.95 * min(caps) if caps else torch.isfinite(frames.values[0])
+        if not bool(mask.any()):
+            raise ValueError(
+                f"the grid reference of {name} ({_source(cfg)}, grid {list(grid.shape)}) is at or near its divergence "
+                f"cap {min(caps) if caps else 'inf'} on every node (D_gamma is empty on it), so no node can be "
+                "compared and the check would pass vacuously; use a finer grid or a higher accuracy for the reference"
+            )
         if level == "auto":
-            if problem.forever_obstacle is not None:
-                level = compute_im_level(dataclasses.replace(problem, grid=grid), ref_vf)
-            else:
-                level = float(frames.values[0][inside].median())
+            level = _rclvf_level(problem, grid, ref_vf, frames.values[0][mask], name, cfg)
     level = 0.0 if level == "auto" else float(level)
     reference = GridReference(name, grid, times, frames.values, level, float(cfg.validation.band), mask)
     return reference, settings
+
+
+def _source(cfg: DictConfig) -> str:
+    """Where the reference comes from, in words (for messages)."""
+    if cfg.validation.reference == "file":
+        return f"file {cfg.validation.path}"
+    return f"solved at accuracy {cfg.validation.accuracy}"
+
+
+def _rclvf_level(
+    problem: Problem, grid: Grid, ref_vf: GridValueFunction, compared: torch.Tensor, name: str, cfg: DictConfig
+) -> float:
+    """The R-CLVF's ``level='auto'``: the grid's ``I_M`` level with a forever obstacle, else the median
+    of the compared values; a ValueError says why when it is undefined (an empty comparison)."""
+    try:
+        if problem.forever_obstacle is not None:
+            return float(compute_im_level(dataclasses.replace(problem, grid=grid), ref_vf))
+        return float(compared.median())
+    except ValueError as err:
+        raise ValueError(
+            f"the I_M level of the grid reference of {name} ({_source(cfg)}) is undefined, so the comparison would be "
+            f"empty: {err}; use a finer grid or a higher accuracy for the reference, or give level=<number>"
+        ) from err
