@@ -189,9 +189,9 @@ def test_rclvf_reference_must_have_the_trained_offset(tmp_path):
     from neural_ras.ground_truth import solve_value
     from neural_ras.problem import load_problem
 
-    problem = load_problem("cart1d", {"shape": [41]})
+    problem = load_problem("cart1d", {"shape": [61]})  # coarser or lower: D_gamma empty, a vacuous reference
     path = solve_value(dataclasses.replace(problem, rclvf_offset=0.0), "rclvf",
-        SolverSettings(accuracy="low")).save(tmp_path / "rclvf.npz")
+        SolverSettings(accuracy="high")).save(tmp_path / "rclvf.npz")
     base = [*TINY, f"output_dir={tmp_path / 'run'}", "logger={}", "problem=cart1d", "value=rclvf",
             "value_settings.horizon=2", "value_settings.divergence_cap=10", "trainer.max_steps=1",
             "validation.reference=file", f"validation.path={path}"]

@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from neural_ras.neural.checkpoints import check_checkpoint_name, load_checkpoint
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
@@ -24,7 +25,9 @@ class RunInputError(ValueError):
 
 
 def find_checkpoint(run_dir: str | Path, which: str = "best") -> Path:
-    """``run_dir/checkpoints/<which>.ckpt`` (``best`` falls back to ``last``), with a clear error."""
+    """``run_dir/checkpoints/<which>.ckpt`` (``which``: ``best``, falling back to ``last``, or ``last``),
+    with a clear error."""
+    which = check_checkpoint_name(which)
     ckpt_dir = Path(run_dir) / "checkpoints"
     names = [f"{which}.ckpt"] + ([] if which == "last" else ["last.ckpt"])
     for name in names:
@@ -41,8 +44,9 @@ def load_value_function(
 
     Raises:
         FileNotFoundError: the folder, its ``config.yaml`` or its checkpoint is missing.
-        ValueError: the checkpoint is unreadable (truncated, not a checkpoint) or does not match the
-            config (other problem, value or network).
+        ValueError: the checkpoint is unreadable (truncated, not a checkpoint, holding other objects than
+            tensors and plain data: :func:`~neural_ras.neural.checkpoints.load_checkpoint`) or does not
+            match the config (other problem, value or network).
     """
     run_dir = Path(run_dir)
     config_path = run_dir / "config.yaml"
@@ -50,12 +54,7 @@ def load_value_function(
         raise FileNotFoundError(f"{run_dir} has no config.yaml (is it a neural-ras-train run folder?)")
     cfg = OmegaConf.to_container(OmegaConf.load(config_path), resolve=False)
     ckpt_path = find_checkpoint(run_dir, which)
-    try:
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-    except Exception as err:
-        raise ValueError(f"checkpoint {ckpt_path} is unreadable (truncated or not a checkpoint): {err}") from err
-    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
-        raise ValueError(f"checkpoint {ckpt_path} lacks state_dict/hyper_parameters; not a neural-ras-train checkpoint")
+    ckpt = load_checkpoint(ckpt_path)
     hp = ckpt["hyper_parameters"]
     expected = {
         "value": cfg.get("value"),
@@ -110,6 +109,7 @@ def load_run_config(run_dir: str | Path) -> DictConfig:
 
 def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> tuple[DictConfig, NeuralValueFunction]:
     """The run's config and its :class:`NeuralValueFunction` (:class:`RunInputError` on bad files)."""
+    check_checkpoint_name(which)
     cfg = load_run_config(run_dir)
     try:
         find_checkpoint(run_dir, which)
@@ -124,6 +124,7 @@ def load_neural_values(
 ) -> dict[str, NeuralValueFunction]:
     """``<runs_dir>/<name>`` for every ``problem.value_names()``, each checked to be that value of
     that problem (:class:`RunInputError` naming the folder otherwise)."""
+    check_checkpoint_name(which)
     if runs_dir is None:
         raise RunInputError("values=neural needs runs=<folder> holding one neural-ras-train run per value name")
     runs_dir = Path(runs_dir)

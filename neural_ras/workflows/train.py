@@ -5,6 +5,12 @@ TensorBoard logs, ``metrics.json`` (final metrics against the grid reference) an
 :func:`neural_ras.neural.runs.load_value_function` rebuilds the value function from the folder
 alone. :func:`train_runs` trains several values of a problem into a runs folder (one run per value
 name), the layout ``neural-ras-ras values=neural`` reads.
+
+Everything that can be checked is checked before the first step: every value's settings (``value=all``
+included), every value's validation reference, the writability of every run folder and, for a resume
+(``ckpt_path``), the checkpoint and the run folder's ``config.yaml`` against the new config
+(:func:`neural_ras.neural.checkpoints.check_resume`); a resume logs to a new CSV segment
+(:mod:`neural_ras.neural.csv_history`), so the history before it stays.
 """
 
 from __future__ import annotations
@@ -24,10 +30,13 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from neural_ras.configs import config_dir, to_plain
-from neural_ras.io import atomic_path, write_json_atomic
+from neural_ras.io import atomic_path, check_writable, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
+from neural_ras.neural.checkpoints import check_resume
+from neural_ras.neural.csv_history import segment_version
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.problem import Problem
+from neural_ras.validation import check_number
 from neural_ras.workflows.references import build_reference, value_settings_for
 
 log = logging.getLogger("neural_ras.train")
@@ -48,7 +57,9 @@ class TrainResult:
 
 
 def check_config(cfg: DictConfig) -> list[str]:
-    """Validate the top-level choices before any long work; return the value names to train."""
+    """Validate the top-level choices and every selected value's settings (its module is built once, so a
+    bad model, sampler, optimiser, loss or value setting fails here) before any long work; return the
+    value names to train."""
     problem = Problem.from_config(cfg.problem)
     names = problem.value_names()
     if cfg.value == "all":
@@ -67,14 +78,45 @@ def check_config(cfg: DictConfig) -> list[str]:
         raise ValueError("validation.reference=file needs validation.path (a GridValueFunction npz)")
     if cfg.ckpt_path and not Path(cfg.ckpt_path).is_file():
         raise FileNotFoundError(f"ckpt_path {cfg.ckpt_path} does not exist")
-    max_steps = int(cfg.trainer.max_steps)
-    if max_steps < 1:
-        raise ValueError(f"trainer.max_steps must be >= 1, got {max_steps}")
+    if not isinstance(cfg.trainer.max_steps, int) or cfg.trainer.max_steps < 1:
+        raise ValueError(f"trainer.max_steps must be >= 1 (an integer), got {cfg.trainer.max_steps!r}")
+    check_number("seed", cfg.seed, integer=True)
+    check_number("threads", cfg.get("threads"), minimum=1, integer=True, allow_none=True)
     for name in selected:
-        settings = value_settings_for(cfg, name)
-        if settings.get("horizon") is not None and not settings["horizon"] > 0:
-            raise ValueError(f"value_settings.horizon for {name} must be > 0, got {settings['horizon']}")
+        _module(cfg, name, _checked_settings(cfg, problem, name), None)
     return selected
+
+
+def _checked_settings(cfg: DictConfig, problem: Problem, name: str) -> dict[str, Any]:
+    """Value ``name``'s settings, checked; an R-CLVF offset left to the grid reference is stood in by 0
+    (and its cap, which depends on it, checked once the reference has given it)."""
+    settings = value_settings_for(cfg, name)
+    if settings.get("horizon") is not None and not settings["horizon"] > 0:
+        raise ValueError(f"value_settings.horizon for {name} must be > 0, got {settings['horizon']}")
+    deferred = (name == "rclvf" and settings.get("rclvf_offset") is None and problem.rclvf_offset is None
+                and cfg.validation.reference != "none")
+    if deferred:
+        settings = {**settings, "rclvf_offset": 0.0, "divergence_cap": None}
+    return settings
+
+
+def _module(
+    cfg: DictConfig, name: str, settings: dict[str, Any], reference: GridReference | None
+) -> ValueFunctionModule:
+    """The Lightning module of value ``name`` with ``settings`` as its value settings."""
+    try:
+        return ValueFunctionModule(
+            problem=to_plain(cfg.problem),
+            value=name,
+            model=to_plain(cfg.model),
+            value_settings=settings,
+            sampler=to_plain(cfg.sampler),
+            optim=to_plain(cfg.optim),
+            loss=to_plain(cfg.loss),
+            reference=reference,
+        )
+    except ValueError as err:
+        raise ValueError(f"value {name}: {err}") from err
 
 
 def _instantiate_group(group: DictConfig | None) -> list[Any]:
@@ -119,7 +161,18 @@ def _prepared(cfg: DictConfig, name: str, run_dir: Path) -> tuple[DictConfig, Gr
     return cfg, reference
 
 
-def _trainer(cfg: DictConfig, reference: GridReference | None) -> L.Trainer:
+def _loggers(cfg: DictConfig, resume_step: int | None) -> list[Any]:
+    """The run's loggers; a resumed run's CSV loggers write a new segment (:func:`segment_version`)."""
+    nodes = cfg.logger.copy() if cfg.logger else {}
+    if resume_step is not None:
+        with open_dict(nodes):
+            for node in nodes.values():
+                if node is not None and str(node.get("_target_", "")).endswith("CSVLogger"):
+                    node.version = segment_version(Path(node.save_dir), resume_step, str(node.get("name", "csv")))
+    return _instantiate_group(nodes)
+
+
+def _trainer(cfg: DictConfig, reference: GridReference | None, resume_step: int | None) -> L.Trainer:
     """The Lightning trainer of a run: its callbacks (no best checkpoint without a monitor) and loggers."""
     callbacks_cfg = cfg.callbacks.copy()
     if cfg.validation.monitor is None and "best" in callbacks_cfg:
@@ -127,7 +180,7 @@ def _trainer(cfg: DictConfig, reference: GridReference | None) -> L.Trainer:
             del callbacks_cfg["best"]
     extra: dict[str, Any] = {} if reference is not None else {"limit_val_batches": 0}
     return hydra.utils.instantiate(
-        cfg.trainer, callbacks=_instantiate_group(callbacks_cfg), logger=_instantiate_group(cfg.logger), **extra
+        cfg.trainer, callbacks=_instantiate_group(callbacks_cfg), logger=_loggers(cfg, resume_step), **extra
     )
 
 
@@ -136,27 +189,19 @@ def write_metrics(run_dir: Path, report: VerificationReport | None, extra: dict[
     write_json_atomic(run_dir / "metrics.json", {**extra, "verification": None if report is None else report.to_json()})
 
 
-def train_value(cfg: DictConfig, name: str, run_dir: Path) -> TrainResult:
-    """Train value ``name`` into ``run_dir`` (resolved config, checkpoints, logs, metrics, figure)."""
-    cfg, reference = _prepared(cfg, name, run_dir)
+def train_value(cfg: DictConfig, name: str, run_dir: Path, reference: GridReference | None) -> TrainResult:
+    """Train value ``name`` into ``run_dir`` (resolved config, checkpoints, logs, metrics, figure) from its
+    prepared config (:func:`_prepared`) and reference; a resume is checked before anything is written."""
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
-    module = ValueFunctionModule(
-        problem=to_plain(cfg.problem),
-        value=name,
-        model=to_plain(cfg.model),
-        value_settings=to_plain(cfg.value_settings),
-        sampler=to_plain(cfg.sampler),
-        optim=to_plain(cfg.optim),
-        loss=to_plain(cfg.loss),
-        reference=reference,
-    )
+    module = _module(cfg, name, to_plain(cfg.value_settings), reference)
+    resume_step = check_resume(cfg.ckpt_path, dict(module.hparams), module, run_dir) if cfg.ckpt_path else None
     run_dir.mkdir(parents=True, exist_ok=True)
     if _is_rank_zero():
         with atomic_path(run_dir / "config.yaml") as tmp:
             tmp.write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    trainer = _trainer(cfg, reference)
+    trainer = _trainer(cfg, reference, resume_step)
     start, cpu_start = time.perf_counter(), time.process_time()
-    trainer.fit(module, ckpt_path=cfg.ckpt_path)
+    trainer.fit(module, ckpt_path=cfg.ckpt_path, weights_only=True)
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     trainer.save_checkpoint(run_dir / "checkpoints" / "last.ckpt")
     final_loss = float(trainer.callback_metrics.get("train/loss", torch.tensor(math.nan)))
@@ -190,11 +235,13 @@ def train(cfg: DictConfig) -> list[TrainResult]:
     if cfg.get("threads") is not None:
         torch.set_num_threads(int(cfg.threads))
     root = run_dir_of(cfg)
-    results = []
-    for name in names:
-        run_dir = root / name if cfg.value == "all" else root
-        results.append(train_value(cfg, name, run_dir))
-    return results
+    run_dirs = {name: root / name if cfg.value == "all" else root for name in names}
+    prepared = {name: _prepared(cfg, name, run_dirs[name]) for name in names}  # every reference before training
+    for name, (run_cfg, _) in prepared.items():  # the settings the references completed (the R-CLVF cap vs a)
+        _module(run_cfg, name, to_plain(run_cfg.value_settings), None)
+    for run_dir in run_dirs.values():
+        check_writable(run_dir, "output_dir")
+    return [train_value(prepared[name][0], name, run_dirs[name], prepared[name][1]) for name in names]
 
 
 def experiment_name(problem_name: str, value: str) -> str | None:
