@@ -11,7 +11,7 @@ defaults:
 
 task_name: grid
 # Deterministic folder so that neural-ras-ras finds the values: <output_root>/grid/<problem>.
-output_dir: ${paths.output_root}/grid/${problem.name}
+output_dir: ${paths.output_root}/grid/${file_name:${problem.name},problem.name}
 # The values to solve (null: every value Algorithm 1 needs), e.g. values=[reach_2].
 values: null
 reach_avoid: false         # also compute the classic reach-avoid value (target 1, forever obstacle)

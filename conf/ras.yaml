@@ -12,14 +12,14 @@ defaults:
   - _self_
 
 task_name: ras
-output_dir: ${paths.output_root}/ras/${problem.name}
+output_dir: ${paths.output_root}/ras/${file_name:${problem.name},problem.name}
 # Where the value functions come from. `grid`: <grid_dir>/<name>.npz as written by neural-ras-grid,
 # computed with `solver` (and saved there) when a file is missing. `neural`: the networks in
 # <runs>/<name>/ (one neural-ras-train run per value name, as `neural-ras-train value=all` writes)
 # drive Algorithm 1 and every state is cross-checked against those grid values
 # (neural_ras.certification); report.json gains `certification`.
 values: grid
-grid_dir: ${paths.output_root}/grid/${problem.name}
+grid_dir: ${paths.output_root}/grid/${file_name:${problem.name},problem.name}
 runs: null                  # values=neural: the folder of training runs
 checkpoint: best            # values=neural: best (falls back to last) | last
 compare_grid: true          # values=neural: also run the grid-only Algorithm 1 (IoU against it)

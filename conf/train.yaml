@@ -20,7 +20,7 @@ seed: 0
 # torch intra-op CPU threads (null: torch's default). On small CPU machines 1 is often fastest.
 threads: null
 # One folder per run: resolved config.yaml, checkpoints/, logs, figures/ (value=all: one subfolder per value).
-output_dir: ${paths.output_root}/train/${problem.name}/${value}/${now:%Y-%m-%d_%H-%M-%S}
+output_dir: ${paths.output_root}/train/${file_name:${problem.name},problem.name}/${file_name:${value},value}/${now:%Y-%m-%d_%H-%M-%S}
 ckpt_path: null              # resume from this checkpoint (value must not be `all`)
 
 value_settings:

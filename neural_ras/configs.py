@@ -1,10 +1,18 @@
-"""The shipped Hydra configs: where they live, and config nodes as plain Python containers."""
+"""The shipped Hydra configs: where they live, the resolver their output paths use, and config nodes as
+plain Python containers.
+
+Output paths name a part by ``${file_name:${problem.name},problem.name}``: the resolver returns the name
+when it is a plain file name and otherwise fails naming the key, so a name such as ``../../escape``
+stops Hydra before it creates any folder (:func:`neural_ras.validation.check_file_name`).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+from neural_ras.validation import check_file_name
 
 
 def config_dir() -> Path:
@@ -24,3 +32,14 @@ def to_plain(cfg: Any) -> Any:
     if isinstance(cfg, Mapping):
         return dict(cfg)
     return cfg
+
+
+def register_resolvers() -> None:
+    """Register the ``file_name`` resolver (``${file_name:<value>,<key>}``) once per process."""
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("file_name"):
+        OmegaConf.register_new_resolver("file_name", lambda value, key="name": check_file_name(str(key), str(value)))
+
+
+register_resolvers()

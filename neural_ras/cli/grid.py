@@ -14,16 +14,22 @@ import hydra
 import matplotlib
 from omegaconf import DictConfig
 
+from neural_ras.cli.errors import run_tool
 from neural_ras.configs import config_dir
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="grid")
-def main(cfg: DictConfig) -> None:
-    """Console entry point."""
+def _task(cfg: DictConfig) -> None:
     matplotlib.use("Agg")
     from neural_ras.workflows.grid import run_grid
 
     run_grid(cfg)
+
+
+def main() -> None:
+    """Console entry point: exit code 0 on success, 2 on bad input (one line on stderr), 3 on an internal
+    error (:mod:`neural_ras.cli.errors`)."""
+    run_tool("neural-ras-grid", _task)
 
 
 if __name__ == "__main__":

@@ -6,34 +6,34 @@
     neural-ras-train ... ckpt_path=<run>/checkpoints/last.ckpt  # resume exactly where it stopped
     neural-ras-train ... trainer=ddp trainer.devices=4          # each rank samples its own points
 
-See :mod:`neural_ras.workflows.train` for the run folder it writes. Exit code 1 when training diverged.
+See :mod:`neural_ras.workflows.train` for the run folder it writes. Exit codes: 0 trained, 1 training
+diverged, 2 bad input (one line on stderr naming the key or file), 3 an internal error.
 """
 
 from __future__ import annotations
-
-import logging
 
 import hydra
 import matplotlib
 from omegaconf import DictConfig
 
+from neural_ras.cli.errors import run_tool
 from neural_ras.configs import config_dir
-
-log = logging.getLogger("neural_ras.train")
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="train")
-def main(cfg: DictConfig) -> None:
-    """Console entry point."""
+def _task(cfg: DictConfig) -> None:
     matplotlib.use("Agg")
-    from neural_ras.neural.callbacks import TrainingDiverged
     from neural_ras.workflows.train import train
 
-    try:
-        train(cfg)
-    except TrainingDiverged as err:
-        log.error("training diverged: %s", err)
-        raise SystemExit(1) from err
+    train(cfg)
+
+
+def main() -> None:
+    """Console entry point: exit code 0 on success, 1 when training diverged, 2 on bad input (one line on
+    stderr), 3 on an internal error (:mod:`neural_ras.cli.errors`)."""
+    from neural_ras.neural.callbacks import TrainingDiverged
+
+    run_tool("neural-ras-train", _task, failures=(TrainingDiverged,))
 
 
 if __name__ == "__main__":

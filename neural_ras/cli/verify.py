@@ -14,7 +14,8 @@ into ``output_dir`` (default ``RUN_DIR/verify``), each file through a temporary 
 ``figures/<value>.png``. See :mod:`neural_ras.workflows.verify`.
 
 Exit codes: 0 every gate passed, 1 a gate failed (each failure printed), 2 bad input (a missing,
-truncated or mismatched config, checkpoint or grid file, or a bad option; the message names it).
+truncated or mismatched config, checkpoint or grid file, a bad option, an output folder that cannot be
+written, or a reference that leaves nothing to compare; one line naming it), 3 an internal error.
 """
 
 from __future__ import annotations
@@ -26,11 +27,9 @@ from collections.abc import Sequence
 
 import matplotlib
 from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
 
-from neural_ras.configs import config_dir
-
-EXIT_PASSED, EXIT_GATE_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+from neural_ras.cli.errors import EXIT_FAILED, EXIT_OK, run_tool
+from neural_ras.configs import config_dir, to_plain
 
 
 def build_config(overrides: Sequence[str]) -> DictConfig:
@@ -43,45 +42,49 @@ def build_config(overrides: Sequence[str]) -> DictConfig:
     return OmegaConf.merge(base, OmegaConf.from_dotlist(list(overrides)))
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """Console entry point: exits with 0 (passed), 1 (a gate failed) or 2 (bad input)."""
-    parser = argparse.ArgumentParser(
-        prog="neural-ras-verify",
-        description="Compare a trained neural-ras-train run with its grid ground truth; gate on the metrics.",
-        epilog="Options (key=value): " + ", ".join(OmegaConf.load(config_dir() / "verify.yaml").keys())
-        + ". Exit codes: 0 passed, 1 a gate failed, 2 bad input.",
-    )
-    parser.add_argument("run_dir", help="a neural-ras-train run folder (config.yaml + checkpoints/)")
-    parser.add_argument("overrides", nargs="*", help="key=value overrides of conf/verify.yaml")
-    args = parser.parse_args(argv)
-    matplotlib.use("Agg")
-    from neural_ras.neural.runs import RunInputError
+def _verify(run_dir: str, overrides: Sequence[str]) -> int:
+    """Verify, write the outputs and report; returns the exit code (0 passed, 1 a gate failed)."""
     from neural_ras.workflows.verify import verify_run, write_outputs
 
-    try:
-        cfg = build_config(args.overrides)
-        result = verify_run(
-            args.run_dir,
-            grid_values=cfg.grid_values,
-            grid_shape=None if cfg.grid_shape is None else [int(s) for s in cfg.grid_shape],
-            accuracy=str(cfg.accuracy),
-            slices=int(cfg.slices),
-            band=float(cfg.band),
-            level=cfg.level,
-            which=str(cfg.checkpoint),
-            gates=OmegaConf.to_container(cfg.gates),
-        )
-    except (RunInputError, ValueError, OmegaConfBaseException) as err:
-        print(f"neural-ras-verify: error: {err}", file=sys.stderr)
-        sys.exit(EXIT_BAD_INPUT)
-    out = cfg.output_dir or f"{args.run_dir}/verify"
-    paths = write_outputs(result, out, plot=bool(cfg.plot))
+    cfg = build_config(overrides)
+    if not isinstance(cfg.plot, bool):
+        raise ValueError(f"plot must be true or false, got {cfg.plot!r}")
+    out = cfg.output_dir or f"{run_dir}/verify"
+    result = verify_run(
+        run_dir,
+        grid_values=cfg.grid_values,
+        grid_shape=to_plain(cfg.grid_shape),
+        accuracy=cfg.accuracy,
+        slices=cfg.slices,
+        band=cfg.band,
+        level=cfg.level,
+        which=cfg.checkpoint,
+        gates=to_plain(cfg.gates),
+        output_dir=out,
+    )
+    paths = write_outputs(result, out, plot=cfg.plot)
     summary = result.to_json()["summary"]
     print(f"{result.problem.name} {result.name}: " + json.dumps(summary))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     for failure in result.failures:
         print(f"gate failed: {failure}", file=sys.stderr)
-    sys.exit(EXIT_GATE_FAILED if result.failures else EXIT_PASSED)
+    return EXIT_FAILED if result.failures else EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console entry point: exits with 0 (passed), 1 (a gate failed), 2 (bad input) or 3 (an internal
+    error; :mod:`neural_ras.cli.errors`)."""
+    parser = argparse.ArgumentParser(
+        prog="neural-ras-verify",
+        description="Compare a trained neural-ras-train run with its grid ground truth; gate on the metrics.",
+        epilog="Options (key=value): " + ", ".join(OmegaConf.load(config_dir() / "verify.yaml").keys())
+        + ". Exit codes: 0 passed, 1 a gate failed, 2 bad input, 3 an internal error.",
+    )
+    parser.add_argument("run_dir", help="a neural-ras-train run folder (config.yaml + checkpoints/)")
+    parser.add_argument("overrides", nargs="*", help="key=value overrides of conf/verify.yaml")
+    args = parser.parse_args(argv)
+    matplotlib.use("Agg")
+    run_tool("neural-ras-verify", lambda: _verify(args.run_dir, args.overrides))
 
 
 if __name__ == "__main__":

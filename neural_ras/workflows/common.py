@@ -22,6 +22,11 @@ def instantiate_settings(node: DictConfig, key: str) -> Any:
         raise ValueError(f"{key}: {cause}") from err
 
 
-def grid_overrides(cfg: Mapping[str, Any] | DictConfig | None) -> dict[str, Any]:
-    """The non-null entries of a ``grid:`` (or ``candidates:``) override block (``lo``, ``hi``, ``shape``)."""
-    return {k: list(v) for k, v in (to_plain(cfg) or {}).items() if v is not None}
+def grid_overrides(cfg: Mapping[str, Any] | DictConfig | None, key: str) -> dict[str, Any]:
+    """The non-null entries of a ``grid:`` (or ``candidates:``) override block (``lo``, ``hi``, ``shape``),
+    each a list; ``key`` names the block in errors (``grid.shape must be a list ...``)."""
+    out = {k: v for k, v in (to_plain(cfg) or {}).items() if v is not None}
+    for name, value in out.items():
+        if not isinstance(value, list):
+            raise ValueError(f"{key}.{name} must be a list with one entry per state dimension, got {value!r}")
+    return out

@@ -17,7 +17,7 @@ from omegaconf import DictConfig
 
 from neural_ras.configs import to_plain
 from neural_ras.ground_truth import selected_names, solve_value
-from neural_ras.io import write_json_atomic
+from neural_ras.io import check_writable, write_json_atomic
 from neural_ras.problem import Problem
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
 
@@ -31,12 +31,13 @@ def run_grid(cfg: DictConfig) -> dict[str, Path]:
     All inputs (problem, value names, grid overrides, solver settings, output folder) are validated
     before the first solve starts.
     """
-    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid))
+    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid, "grid"))
     settings = instantiate_settings(cfg.solver, "solver")
     requested = to_plain(cfg.get("values"))
+    if requested is not None and not (isinstance(requested, list) and all(isinstance(n, str) for n in requested)):
+        raise ValueError(f"values must be a list of value names such as [reach_1] or null, got {requested!r}")
     names = selected_names(problem, requested, bool(cfg.reach_avoid))
-    out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_writable(cfg.output_dir, "output_dir")
     log.info("problem %s on grid %s: solving %s", problem.name, list(problem.grid.shape), names)
     paths: dict[str, Path] = {}
     summary = []

@@ -44,11 +44,14 @@ from neural_ras.configs import to_plain
 from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import load_grid_values
-from neural_ras.io import save_npz_atomic, write_json_atomic
+from neural_ras.io import check_writable, save_npz_atomic, write_json_atomic
+from neural_ras.neural.checkpoints import check_checkpoint_name
 from neural_ras.neural.runs import load_neural_values
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
+from neural_ras.propagation.settings import DISTURBANCE_POLICIES
+from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
 
@@ -57,10 +60,20 @@ VALUE_SOURCES = ("grid", "neural")
 
 
 def candidate_grid(problem: Problem, overrides: Mapping[str, Any]) -> Grid:
-    """``problem.candidate_grid()`` with non-null ``lo``/``hi``/``shape`` overrides."""
+    """``problem.candidate_grid()`` with non-null ``lo``/``hi``/``shape`` overrides (errors name
+    ``candidates.<key>``)."""
     base = problem.candidate_grid()
     spec = {"lo": base.lo, "hi": base.hi, "shape": base.shape, **overrides}
-    return Grid(tuple(spec["lo"]), tuple(spec["hi"]), tuple(spec["shape"]), base.periodic_dims)
+    return Grid.from_config(spec["lo"], spec["hi"], spec["shape"], base.periodic_dims, label="candidates")
+
+
+def check_robustness_options(cfg: Mapping[str, Any]) -> None:
+    """``robustness.seeds`` (an integer >= 0) and ``robustness.policies`` (disturbance policy names),
+    checked before Algorithm 1 runs."""
+    check_number("robustness.seeds", cfg.get("seeds"), minimum=0, integer=True)
+    policies = to_plain(cfg.get("policies"))
+    if not isinstance(policies, list) or any(p not in DISTURBANCE_POLICIES for p in policies):
+        raise ValueError(f"robustness.policies must be a list of {list(DISTURBANCE_POLICIES)}, got {policies!r}")
 
 
 def ras_report(problem: Problem, result: RASResult, candidates: Grid) -> dict[str, Any]:
@@ -187,13 +200,14 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
     source = cfg["values"]
     if source not in VALUE_SOURCES:
         raise ValueError(f"values={source!r} is not available; expected one of {list(VALUE_SOURCES)}")
-    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid))
+    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid, "grid"))
     settings: PropagationSettings = instantiate_settings(cfg.ras, "ras")
     solver = instantiate_settings(cfg.solver, "solver")
-    candidates = candidate_grid(problem, grid_overrides(cfg.candidates))
+    candidates = candidate_grid(problem, grid_overrides(cfg.candidates, "candidates"))
+    check_robustness_options(cfg.robustness)
+    check_checkpoint_name(cfg.checkpoint)
     neural = load_neural_values(problem, cfg.runs, cfg.checkpoint) if source == "neural" else None
-    out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_writable(cfg.output_dir, "output_dir")
     grid_values = load_grid_values(problem, Path(cfg.grid_dir), solver)
     states = candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
     log.info("%s: Algorithm 1 on %d candidates", problem.name, states.shape[0])

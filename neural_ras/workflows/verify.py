@@ -26,11 +26,13 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, open_dict
 
+from neural_ras.grid.settings import ACCURACY_PRESETS
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.io import json_ready, write_json_atomic
+from neural_ras.io import check_writable, json_ready, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.runs import RunInputError, load_run
 from neural_ras.problem import Problem
+from neural_ras.validation import check_number, check_numbers
 from neural_ras.value import value_kind
 from neural_ras.workflows.references import build_reference, value_settings_for
 
@@ -145,6 +147,7 @@ def verify_run(
     level: str | float = "auto",
     which: str = "best",
     gates: dict[str, float | None] | None = None,
+    output_dir: str | Path | None = None,
 ) -> RunVerification:
     """Compare a trained run with its grid ground truth (see the module docstring).
 
@@ -158,16 +161,25 @@ def verify_run(
         level: ``auto`` (0; the grid's I_M level for the R-CLVF) or a number.
         which: checkpoint, ``best`` (falls back to ``last``) or ``last``.
         gates: bounds on the summary (:data:`GATES`); failures are listed, not raised.
+        output_dir: where :func:`write_outputs` will write; checked writable before the comparison starts.
+
+    Every option is checked (a ValueError names it) before the run is loaded.
     """
     gates = dict(gates or {})
+    for gate, bound in gates.items():
+        check_number(f"gates.{gate}", bound, allow_none=True)
     check_gates({metric: 0.0 for metric, _ in GATES.values()}, gates)
-    if int(slices) < 2:
-        raise ValueError(f"slices must be >= 2 (value times -T .. 0), got {slices}")
-    if not band > 0:
-        raise ValueError(f"band must be > 0, got {band}")
-    if not (level == "auto" or isinstance(level, (int, float))):
-        raise ValueError(f"level must be 'auto' or a number, got {level!r}")
+    check_number("slices", slices, minimum=2, integer=True)
+    check_number("band", band, minimum=0, strict_minimum=True)
+    if level != "auto":
+        check_number("level ('auto' or a number)", level)
+    if accuracy not in ACCURACY_PRESETS:
+        raise ValueError(f"accuracy must be one of {list(ACCURACY_PRESETS)}, got {accuracy!r}")
+    if grid_shape is not None:
+        grid_shape = list(check_numbers("grid_shape", grid_shape, minimum=2, integer=True))
     cfg, neural = load_run(run_dir, which)
+    if output_dir is not None:
+        check_writable(output_dir, "output_dir")
     name = str(cfg.value)
     if grid_values is not None:
         check_grid_file(grid_values, cfg)
