@@ -137,8 +137,8 @@ def test_corrupt_value_files_exit_2_naming_the_file(tmp_path: Path) -> None:
 
 def _compose(config: str, tmp_path: Path, *overrides: str):
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        return compose(config, overrides=["problem=paper_di1", "solver.accuracy=low", f"output_dir={tmp_path / 'o'}",
-                                          "plot=false", *overrides])
+        return compose(config, overrides=["problem=paper_di1", "grid.shape=[21,21]", "solver.accuracy=low",
+                                          f"output_dir={tmp_path / 'o'}", "plot=false", *overrides])
 
 
 @pytest.mark.parametrize(
@@ -201,6 +201,23 @@ def test_verify_bad_options_and_files_exit_2(reach_run: Path, tmp_path: Path, ca
     assert "output_dir" in capsys.readouterr().err
 
 
+def test_verify_refuses_a_reference_of_another_function(reach_run: Path, tmp_path: Path, capsys) -> None:
+    import dataclasses
+
+    from neural_ras.grid.settings import SolverSettings
+    from neural_ras.ground_truth import solve_value
+    from neural_ras.problem import load_problem
+    from neural_ras.sets import Ball
+
+    problem = load_problem("cart1d", {"shape": [41]})
+    same = solve_value(problem, "reach_1", SolverSettings(accuracy="low")).save(tmp_path / "same" / "reach_1.npz")
+    assert _verify([str(reach_run), f"grid_values={same}", "plot=false", f"output_dir={tmp_path / 'v'}"]) == 0
+    other = dataclasses.replace(problem, targets=(Ball([0.0], 0.4),))  # same problem name and value name
+    path = solve_value(other, "reach_1", SolverSettings(accuracy="low")).save(tmp_path / "other" / "reach_1.npz")
+    assert _verify([str(reach_run), f"grid_values={path}", "plot=false", f"output_dir={tmp_path / 'v'}"]) == 2
+    assert "target: file 'Ball(center=[0.0], radius=0.4" in capsys.readouterr().err
+
+
 def test_an_empty_comparison_is_an_error_not_a_pass(tmp_path: Path, capsys) -> None:
     run = tmp_path / "rclvf"
     train(compose_train([*TINY, *CART_RCLVF, f"output_dir={run}", "trainer.max_steps=4"]))
@@ -260,8 +277,6 @@ def test_a_resume_with_a_wrong_override_changes_nothing(reach_run: Path, tmp_pat
 
 
 def test_a_resume_keeps_the_csv_history(tmp_path: Path) -> None:
-    from neural_ras.neural.csv_history import read_history
-
     run = tmp_path / "run"
     cfg = compose_train([*TINY, "value=reach_1", f"output_dir={run}", "trainer.max_steps=12"])
     with open_dict(cfg):
@@ -271,6 +286,8 @@ def test_a_resume_keeps_the_csv_history(tmp_path: Path) -> None:
     train(compose_train([*TINY, "value=reach_1", f"output_dir={run}", "trainer.max_steps=12",
                          f"ckpt_path={run / 'checkpoints' / 'last.ckpt'}"]))
     assert (run / "csv" / "metrics.csv").read_text() == first, "the first segment is kept as it was"
+    from neural_ras.neural.csv_history import read_history
+
     steps = [int(r["step"]) for r in read_history(run) if r.get("train/loss")]
     assert steps == list(range(12)), steps
 

@@ -28,6 +28,7 @@ from omegaconf import DictConfig, open_dict
 
 from neural_ras.grid.settings import ACCURACY_PRESETS
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.ground_truth import fingerprint_differences, value_fingerprint
 from neural_ras.io import check_writable, json_ready, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.runs import RunInputError, load_run
@@ -47,8 +48,14 @@ GATES: dict[str, tuple[str, str]] = {
 """Gate name -> (summary metric, whether the gate is an upper ``max`` or lower ``min`` bound)."""
 
 
+REFERENCE_FREE = ("grid", "frame_dt", "offset")
+"""Fingerprint fields a reference file may choose freely: its grid and frames, and the R-CLVF offset (the
+reference is solved with the network's own)."""
+
+
 def check_grid_file(path: str | Path, cfg: DictConfig) -> GridValueFunction:
-    """Load a grid-values npz and check it is the run's value: kind, state dim, name and problem if recorded."""
+    """Load a grid-values npz and check it is the run's value: kind, state dim, name and problem if recorded,
+    and, when the file has a fingerprint, the inputs that define the function (:data:`REFERENCE_FREE` aside)."""
     path = Path(path)
     try:
         vf = GridValueFunction.load(path)
@@ -66,6 +73,10 @@ def check_grid_file(path: str | Path, cfg: DictConfig) -> GridValueFunction:
         problems.append(f"value {vf.meta['name']!r}, expected {name!r}")
     if vf.meta.get("problem") not in (None, problem.name):
         problems.append(f"problem {vf.meta['problem']!r}, expected {problem.name!r}")
+    stored = vf.meta.get("fingerprint")
+    if isinstance(stored, dict) and not problems:  # the same function: set, horizon, dynamics (any grid or solver)
+        expected = {k: v for k, v in value_fingerprint(problem, name, None).items() if k not in REFERENCE_FREE}
+        problems += fingerprint_differences(stored, expected)
     if problems:
         raise RunInputError(f"grid values {path} do not match the run's value {name!r}: " + "; ".join(problems))
     return vf
