@@ -90,7 +90,7 @@ def ras_report(problem: Problem, result: RASResult, candidates: Grid) -> dict[st
 
 def stabilize_rate_from_config(cfg: Mapping[str, Any]) -> float:
     """``cfg.neural_stabilize_rate`` (null or absent = 1, the problem's ``hat_gamma``)."""
-    rate = cfg.get("neural_stabilize_rate")
+    rate = check_number("neural_stabilize_rate", cfg.get("neural_stabilize_rate"), minimum=0, allow_none=True)
     return 1.0 if rate is None else float(rate)
 
 
@@ -109,9 +109,10 @@ def neural_options_from_config(
     if unknown:
         raise ValueError(f"unknown neural_margin settings {unknown}; expected some of ['band', 'factor']")
     margin = None
-    if margin_cfg.get("factor") is not None:
+    if check_number("neural_margin.factor", margin_cfg.get("factor"), minimum=0, allow_none=True) is not None:
+        band = check_number("neural_margin.band", margin_cfg.get("band", 0.1), minimum=0, strict_minimum=True)
         margin = neural_margin(problem, neural_values, grid_values, settings, factor=float(margin_cfg["factor"]),
-                               band=float(margin_cfg.get("band", 0.1)))
+                               band=float(band))
     return margin, stabilize_rate_from_config(cfg)
 
 

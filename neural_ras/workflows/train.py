@@ -91,8 +91,10 @@ def _checked_settings(cfg: DictConfig, problem: Problem, name: str) -> dict[str,
     """Value ``name``'s settings, checked; an R-CLVF offset left to the grid reference is stood in by 0
     (and its cap, which depends on it, checked once the reference has given it)."""
     settings = value_settings_for(cfg, name)
-    if settings.get("horizon") is not None and not settings["horizon"] > 0:
-        raise ValueError(f"value_settings.horizon for {name} must be > 0, got {settings['horizon']}")
+    check_number(f"value_settings.horizon for {name}", settings.get("horizon"), minimum=0, strict_minimum=True,
+                 allow_none=True)
+    for key in ("rclvf_offset", "divergence_cap"):
+        check_number(f"value_settings.{key} for {name}", settings.get(key), minimum=0, allow_none=True)
     deferred = (name == "rclvf" and settings.get("rclvf_offset") is None and problem.rclvf_offset is None
                 and cfg.validation.reference != "none")
     if deferred:
