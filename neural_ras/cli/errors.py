@@ -35,7 +35,7 @@ def one_line(err: BaseException) -> str:
         parts.append(f"({cause})")
     text = " ".join(parts)
     lines = [line.strip() for line in text.splitlines() if line.strip()]
-    return "; ".join(lines) or type(err).__name__
+    return "; ".join([line.removesuffix(".") for line in lines[:-1]] + lines[-1:]) or type(err).__name__
 
 
 def run_tool(

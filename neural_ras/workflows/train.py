@@ -205,7 +205,7 @@ def train_value(cfg: DictConfig, name: str, run_dir: Path, reference: GridRefere
     start, cpu_start = time.perf_counter(), time.process_time()
     trainer.fit(module, ckpt_path=cfg.ckpt_path, weights_only=True)
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-    trainer.save_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    trainer.save_checkpoint(run_dir / "checkpoints" / "last.ckpt", weights_only=False)  # all a resume needs
     final_loss = float(trainer.callback_metrics.get("train/loss", torch.tensor(math.nan)))
     report = compare_on_reference(module.value_function(), reference) if reference is not None else None
     if _is_rank_zero():

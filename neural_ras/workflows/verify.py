@@ -59,8 +59,8 @@ def check_grid_file(path: str | Path, cfg: DictConfig) -> GridValueFunction:
     path = Path(path)
     try:
         vf = GridValueFunction.load(path)
-    except (FileNotFoundError, ValueError, OSError, KeyError) as err:
-        raise RunInputError(f"grid values {path}: {err} (expected an npz written by neural-ras-grid)") from err
+    except (FileNotFoundError, ValueError, OSError, KeyError) as err:  # the message names the file
+        raise RunInputError(f"grid_values: {err}") from err
     problem = Problem.from_config(cfg.problem)
     name = str(cfg.value)
     kind = value_kind(name)
