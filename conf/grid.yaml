@@ -11,7 +11,7 @@ defaults:
 
 task_name: grid
 # Deterministic folder so that neural-ras-ras finds the values: <output_root>/grid/<problem>.
-output_dir: ${paths.output_root}/grid/${problem.name}
+output_dir: ${paths.output_root}/grid/${file_name:${problem.name},problem.name}
 # The values to solve, e.g. values=[reach_2] (a chained value brings the values it is chained to);
 # null: those of `mode`: auto (what neural-ras-ras reads by default: robust mode's values for a problem
 # with a disturbance input, the paper's otherwise) | robust | paper | both.

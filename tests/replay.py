@@ -1,6 +1,6 @@
 """An independent replay of Algorithm 1's recorded trajectories: the exact flow of a held control and
-each RK4 sub-step's disturbance in closed form (numpy, no code shared with ``neural_ras.propagation``), the problem's sets
-restated in numpy, and the real constraints checked on the replayed path, densely between frames.
+each RK4 sub-step's disturbance in closed form (numpy, no code shared with ``neural_ras.propagation``),
+the problem's sets restated in numpy, and the real constraints checked on the replayed path, densely between frames.
 
 Conventions as in neural_ras: states ``(..., n)``; a target is ``{r <= 0}``, an obstacle ``{c > 0}``
 (a point on its boundary is clear); forward time ``s >= 0``.

@@ -101,6 +101,7 @@ def test_robust_mode_accepts_a_set_no_adversary_falsifies(runs, cart):
     result, gated, report = runs["robust"]
     paper = runs["paper"][1]
     assert int(result.accepted.sum()) >= int(paper.accepted.sum())
+    assert torch.equal(gated.accepted, result.accepted)
     assert report.falsified_states == 0
     assert report.scenario is not None and report.scenario.failures == 0
     accepted = states[result.accepted, 0]

@@ -35,8 +35,8 @@ DI_SPECS["paper_di3"] = DI_SPECS["paper_di2"]
 
 def settings_for(**changes) -> PropagationSettings:
     """Algorithm 1's settings in full (paper mode: the paper's uniform sampling, worst-case disturbance)."""
-    base = {"mode": "paper", "delta": 0.01, "substeps": 2, "sampling": "uniform", "disturbance": "worst_case", "stabilize_budget": 5.0,
-            "seed": 0}
+    base = {"mode": "paper", "delta": 0.01, "substeps": 2, "sampling": "uniform", "disturbance": "worst_case",
+            "stabilize_budget": 5.0, "seed": 0}
     return PropagationSettings(**{**base, **changes})
 
 

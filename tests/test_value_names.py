@@ -23,7 +23,8 @@ def test_names_parse_and_print_back(text, family, index):
 
 
 @pytest.mark.parametrize(
-    "text", ["reach", "reach_0", "reach_01", "reach_x", "avoid_", "rclvf_1", "Reach_1", "obstacle_1", "chain", "finish_1"]
+    "text",
+    ["reach", "reach_0", "reach_01", "reach_x", "avoid_", "rclvf_1", "Reach_1", "obstacle_1", "chain", "finish_1"],
 )
 def test_bad_names_are_refused_with_the_expected_forms(text):
     with pytest.raises(ValueError, match=rf"unknown value name '{text}'; expected reach_<i>"):

@@ -227,7 +227,7 @@ class HeldStepBound:
         """The bounds at ``states`` ``(N, n)`` for the step from value time ``t`` to ``t + delta`` (NaN rows
         off the grid)."""
         value = self.value
-        start, end = value.bracket(t), value.bracket(t + self.delta)
+        start, end = value.bracket(t), value.bracket(min(t + self.delta, 0.0))
         first_frame = start[0]
         last_frame = max(first_frame, end[1] if end[2] > 0 else end[0])
         crossing = len(value.frame_times) > 1 and end[0] > start[0] and end[2] > 1e-9

@@ -18,7 +18,7 @@ from neural_ras.propagation.disturbances import schedule_for
 from neural_ras.propagation.result import RASResult, Reason
 from neural_ras.propagation.settings import PropagationSettings
 from neural_ras.propagation.stepper import RASStepper
-from neural_ras.value import ValueFunction
+from neural_ras.value import ValueFunction, warn_if_unconverged
 
 
 class StepCheck(Protocol):
@@ -135,6 +135,7 @@ def propagate(
             (robust mode; see :class:`RASStepper`).
     """
     settings = settings or PropagationSettings()
+    warn_if_unconverged(values, "Algorithm 1")
     threads = torch.get_num_threads()
     torch.set_num_threads(settings.threads(states.shape[0]))
     try:

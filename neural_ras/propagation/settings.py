@@ -12,7 +12,7 @@ from neural_ras.dtypes import torch_dtype
 from neural_ras.problem import Problem
 from neural_ras.propagation.policies import check_policy
 from neural_ras.threads import choose_threads
-from neural_ras.validation import check_number
+from neural_ras.validation import check_device, check_number
 from neural_ras.value import MODES
 
 MAX_DRAWS = 256
@@ -89,6 +89,7 @@ class PropagationSettings:
         check_number("PropagationSettings.im_refine", self.im_refine, minimum=1, integer=True)
         check_number("PropagationSettings.num_threads", self.num_threads, minimum=1, integer=True, allow_none=True)
         torch_dtype(self.dtype)
+        object.__setattr__(self, "device", check_device("PropagationSettings.device", self.device))
         if not isinstance(self.acs, ACSSettings):
             raise ValueError(f"PropagationSettings.acs must be an ACSSettings, got {type(self.acs).__name__}")
 

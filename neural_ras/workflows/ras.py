@@ -34,8 +34,8 @@ certified procedure with the neural runs' settings.
 from __future__ import annotations
 
 import logging
-from dataclasses import replace
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -56,10 +56,13 @@ from neural_ras.controller_spec import ControllerSpec
 from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import load_grid_values
-from neural_ras.io import save_npz_atomic, write_json_atomic
+from neural_ras.io import check_writable, save_npz_atomic, write_json_atomic
+from neural_ras.neural.checkpoints import check_checkpoint_name
 from neural_ras.neural.runs import load_neural_values
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
+from neural_ras.propagation.policies import check_policy
+from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
 from neural_ras.workflows.ras_neural import CertifiedRun, certified_from_config, stabilize_rate_from_config
@@ -69,10 +72,22 @@ VALUE_SOURCES = ("grid", "neural")
 
 
 def candidate_grid(problem: Problem, overrides: Mapping[str, Any]) -> Grid:
-    """``problem.candidate_grid()`` with non-null ``lo``/``hi``/``shape`` overrides."""
+    """``problem.candidate_grid()`` with non-null ``lo``/``hi``/``shape`` overrides (errors name
+    ``candidates.<key>``)."""
     base = problem.candidate_grid()
     spec = {"lo": base.lo, "hi": base.hi, "shape": base.shape, **overrides}
-    return Grid(tuple(spec["lo"]), tuple(spec["hi"]), tuple(spec["shape"]), base.periodic_dims)
+    return Grid.from_config(spec["lo"], spec["hi"], spec["shape"], base.periodic_dims, label="candidates")
+
+
+def check_robustness_options(cfg: Mapping[str, Any]) -> None:
+    """``robustness.seeds`` (an integer >= 0) and ``robustness.policies`` (disturbance policy names),
+    checked before Algorithm 1 runs."""
+    check_number("robustness.seeds", cfg.get("seeds"), minimum=0, integer=True)
+    policies = to_plain(cfg.get("policies"))
+    if not isinstance(policies, list) or not all(isinstance(p, str) for p in policies):
+        raise ValueError(f"robustness.policies must be a list of disturbance policy names, got {policies!r}")
+    for policy in policies:
+        check_policy(policy)
 
 
 def ras_report(problem: Problem, result: RASResult, candidates: Grid) -> dict[str, Any]:
@@ -203,15 +218,16 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
     source = cfg["values"]
     if source not in VALUE_SOURCES:
         raise ValueError(f"values={source!r} is not available; expected one of {list(VALUE_SOURCES)}")
-    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid))
+    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid, "grid"))
     settings: PropagationSettings = instantiate_settings(cfg.ras, "ras")
     settings = _neural_mode(settings, source)
     mode = settings.resolved_mode(problem)
     solver = instantiate_settings(cfg.solver, "solver")
-    candidates = candidate_grid(problem, grid_overrides(cfg.candidates))
+    candidates = candidate_grid(problem, grid_overrides(cfg.candidates, "candidates"))
+    check_robustness_options(cfg.robustness)
+    check_checkpoint_name(cfg.checkpoint)
     neural = load_neural_values(problem, cfg.runs, cfg.checkpoint, mode=mode) if source == "neural" else None
-    out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_writable(cfg.output_dir, "output_dir")
     grid_values = load_grid_values(problem, Path(cfg.grid_dir), solver, mode=mode)
     states = candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
     log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode, states.shape[0])

@@ -26,11 +26,14 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, open_dict
 
+from neural_ras.grid.settings import ACCURACY_PRESETS
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.io import json_ready, write_json_atomic
+from neural_ras.ground_truth import fingerprint_differences, value_fingerprint
+from neural_ras.io import check_writable, json_ready, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.runs import RunInputError, load_run
 from neural_ras.problem import Problem
+from neural_ras.validation import check_number, check_numbers
 from neural_ras.workflows.references import build_reference, value_settings_for
 
 GATES: dict[str, tuple[str, str]] = {
@@ -44,13 +47,19 @@ GATES: dict[str, tuple[str, str]] = {
 """Gate name -> (summary metric, whether the gate is an upper ``max`` or lower ``min`` bound)."""
 
 
+REFERENCE_FREE = ("grid", "frame_dt", "offset")
+"""Fingerprint fields a reference file may choose freely: its grid and frames, and the R-CLVF offset (the
+reference is solved with the network's own)."""
+
+
 def check_grid_file(path: str | Path, cfg: DictConfig) -> GridValueFunction:
-    """Load a grid-values npz and check it is the run's value: kind, state dim, name and problem if recorded."""
+    """Load a grid-values npz and check it is the run's value: kind, state dim, name and problem if recorded,
+    and, when the file has a fingerprint, the inputs that define the function (:data:`REFERENCE_FREE` aside)."""
     path = Path(path)
     try:
         vf = GridValueFunction.load(path)
-    except (FileNotFoundError, ValueError, OSError, KeyError) as err:
-        raise RunInputError(f"grid values {path}: {err} (expected an npz written by neural-ras-grid)") from err
+    except (FileNotFoundError, ValueError, OSError, KeyError) as err:  # the message names the file
+        raise RunInputError(f"grid_values: {err}") from err
     problem = Problem.from_config(cfg.problem)
     name = str(cfg.value)
     kind = problem.value_kind(name)
@@ -63,6 +72,10 @@ def check_grid_file(path: str | Path, cfg: DictConfig) -> GridValueFunction:
         problems.append(f"value {vf.meta['name']!r}, expected {name!r}")
     if vf.meta.get("problem") not in (None, problem.name):
         problems.append(f"problem {vf.meta['problem']!r}, expected {problem.name!r}")
+    stored = vf.meta.get("fingerprint")
+    if isinstance(stored, dict) and not problems:  # the same function: set, horizon, dynamics (any grid or solver)
+        expected = {k: v for k, v in value_fingerprint(problem, name, None).items() if k not in REFERENCE_FREE}
+        problems += fingerprint_differences(stored, expected)
     if problems:
         raise RunInputError(f"grid values {path} do not match the run's value {name!r}: " + "; ".join(problems))
     return vf
@@ -144,6 +157,7 @@ def verify_run(
     level: str | float = "auto",
     which: str = "best",
     gates: dict[str, float | None] | None = None,
+    output_dir: str | Path | None = None,
 ) -> RunVerification:
     """Compare a trained run with its grid ground truth (see the module docstring).
 
@@ -157,16 +171,25 @@ def verify_run(
         level: ``auto`` (0; the grid's I_M level for the R-CLVF) or a number.
         which: checkpoint, ``best`` (falls back to ``last``) or ``last``.
         gates: bounds on the summary (:data:`GATES`); failures are listed, not raised.
+        output_dir: where :func:`write_outputs` will write; checked writable before the comparison starts.
+
+    Every option is checked (a ValueError names it) before the run is loaded.
     """
     gates = dict(gates or {})
+    for gate, bound in gates.items():
+        check_number(f"gates.{gate}", bound, allow_none=True)
     check_gates({metric: 0.0 for metric, _ in GATES.values()}, gates)
-    if int(slices) < 2:
-        raise ValueError(f"slices must be >= 2 (value times -T .. 0), got {slices}")
-    if not band > 0:
-        raise ValueError(f"band must be > 0, got {band}")
-    if not (level == "auto" or isinstance(level, (int, float))):
-        raise ValueError(f"level must be 'auto' or a number, got {level!r}")
+    check_number("slices", slices, minimum=2, integer=True)
+    check_number("band", band, minimum=0, strict_minimum=True)
+    if level != "auto":
+        check_number("level ('auto' or a number)", level)
+    if accuracy not in ACCURACY_PRESETS:
+        raise ValueError(f"accuracy must be one of {list(ACCURACY_PRESETS)}, got {accuracy!r}")
+    if grid_shape is not None:
+        grid_shape = list(check_numbers("grid_shape", grid_shape, minimum=2, integer=True))
     cfg, neural = load_run(run_dir, which)
+    if output_dir is not None:
+        check_writable(output_dir, "output_dir")
     name = str(cfg.value)
     if grid_values is not None:
         check_grid_file(grid_values, cfg)
