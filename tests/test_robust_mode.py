@@ -17,15 +17,21 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from scipy import stats
 
 from neural_ras.certification import GateSettings, clopper_pearson_upper, falsification_gate
+from neural_ras.configs import config_dir
+from neural_ras.controller import ACSController
 from neural_ras.grid.settings import SolverSettings
+from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import solve_value
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, Reason, propagate
+from neural_ras.workflows.ras import run_ras
 
 SHAPE = 101
 H = 4.0 / (SHAPE - 1)
@@ -132,3 +138,33 @@ def test_robust_obstacle_is_the_edge_strip_without_a_forever_obstacle(cart):
     x = torch.tensor([[-2.0], [-2.0 + 1.9 * H], [-2.0 + 2.1 * H], [0.0], [2.0 - 1.9 * H], [2.0]], dtype=torch.float64)
     inside = problem.robust_obstacle_function(x) >= 0
     assert inside.tolist() == [True, True, False, False, True, True]
+
+
+def test_robust_ras_run_hands_out_a_controller_that_meets_every_deadline(tmp_path):
+    """``neural-ras-ras`` on the disturbed cart: robust by default, the chained values solved and
+    fingerprinted, the gate's certificate in the report, and the controller rebuilt from the run's
+    folder meets both deadlines and enters I_M under a bang-bang signal the run never saw."""
+    with initialize_config_dir(version_base="1.3", config_dir=str(config_dir())):
+        cfg = compose(config_name="ras", overrides=[
+            "problem=cart1d_disturbed", "grid.shape=[81]", "candidates.shape=[41]", "gate.scenario_runs=200",
+            "plot=false", f"grid_dir={tmp_path}/grid", f"output_dir={tmp_path}/ras",
+        ])
+    report = run_ras(cfg)
+    assert report["mode"] == "robust" and report["accepted"] > 0
+    assert report["gate"]["falsified_states"] == 0 and report["gate"]["scenario"]["failures"] == 0
+    assert any("adversaries" in line for line in report["certificate"]["passed"])
+    for name in ("chain_1", "chain_2", "finish", "rclvf"):
+        meta = GridValueFunction.load(tmp_path / "grid" / f"{name}.npz").meta
+        assert meta["fingerprint"]["value"] == name
+    chain_1 = GridValueFunction.load(tmp_path / "grid" / "chain_1.npz")
+    assert chain_1.meta["fingerprint"]["chained_to"]["value"] == "chain_2"
+    with np.load(tmp_path / "ras" / "ras.npz") as ras:
+        states = torch.from_numpy(ras["states"][ras["accepted"]])
+    controller = ACSController.from_ras_run(tmp_path / "ras")
+    rollout = controller.rollout(states, 3.5, disturbance="bang_bang_substep", seed=7,
+                                 keys=controller.keys_for(states))
+    problem = controller.problem
+    step = round(1 / controller.delta)
+    assert bool((problem.targets[0].target_function(rollout.states[step // 2]) <= 0).all())
+    assert bool((problem.targets[1].target_function(rollout.states[3 * step // 2]) <= 0).all())
+    assert bool(rollout.in_im[-1].all())

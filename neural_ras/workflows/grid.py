@@ -18,6 +18,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from neural_ras.configs import to_plain
+from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import selected_names, solve_value
 from neural_ras.io import check_writable, write_json_atomic
 from neural_ras.problem import Problem
@@ -59,9 +60,11 @@ def run_grid(cfg: DictConfig) -> dict[str, Path]:
     out = check_writable(cfg.output_dir, "output_dir")
     log.info("problem %s on grid %s: solving %s", problem.name, list(problem.grid.shape), names)
     paths: dict[str, Path] = {}
+    solved: dict[str, GridValueFunction] = {}
     summary = []
     for name in names:
-        vf = solve_value(problem, name, settings, progress=bool(cfg.progress))
+        vf = solve_value(problem, name, settings, progress=bool(cfg.progress), dependencies=solved)
+        solved[name] = vf
         path = out / f"{name}.npz"
         vf.save(path)
         paths[name] = path
