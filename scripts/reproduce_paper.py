@@ -27,7 +27,9 @@ code's ``|u| <= pi``, ``a = 1.2``) runs the 3-D pipeline end to end.
 ``--quick`` grids: DI problem 3 stays at 201^2 because on 101^2 the R-CLVF's valley near the
 obstacle side of the SRCIS is too coarse for ``hat_gamma = 0.1`` and every stabilize ACS empties.
 Problems with a disturbance also get a robustness re-run of their accepted states
-(``--robustness-seeds`` uniform and bang-bang disturbance sequences).
+(``--robustness-seeds`` uniform and bang-bang disturbance sequences). Each example runs in every mode
+of ``--modes`` (default ``paper robust``): the paper's Algorithm 1, and robust mode (the chained values,
+held-step margins and the falsification gate, ``--scenario-runs`` random runs for its bound).
 """
 
 from __future__ import annotations
@@ -46,10 +48,10 @@ import matplotlib.pyplot as plt
 import torch
 
 from neural_ras.acs import ACSSettings, intersect, stabilize_halfspace
-from neural_ras.certification import check_robustness
+from neural_ras.certification import GateSettings, check_robustness, falsification_gate
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.ground_truth import solve_value
+from neural_ras.ground_truth import selected_names, solve_value
 from neural_ras.io import atomic_path, write_json_atomic
 from neural_ras.plotting.figures import save_figure
 from neural_ras.plotting.ras import ras_figure
@@ -124,10 +126,13 @@ def cart_figure(out: Path, solver: SolverSettings) -> dict:
     return {"cases": rows, "figure": "cart1d_acs.png"}
 
 
-def load_or_solve(problem: Problem, roots: list[Path], solver: SolverSettings) -> dict[str, GridValueFunction]:
-    """Values on ``problem.grid`` from the first root holding them all, else solved into ``roots[-1]``."""
-    classic = problem.num_targets == 1 and problem.forever_obstacle is not None
-    names = [*problem.value_names(), "reach_avoid"] if classic else problem.value_names()
+def load_or_solve(
+    problem: Problem, roots: list[Path], solver: SolverSettings, mode: str
+) -> dict[str, GridValueFunction]:
+    """The values of ``mode`` on ``problem.grid`` from the first root holding them all, else solved (in
+    solve order, chained ones from the values they are chained to) into ``roots[-1]``."""
+    classic = mode == "paper" and problem.num_targets == 1 and problem.forever_obstacle is not None
+    names = selected_names(problem, None, classic, mode)
     for root in roots:
         folder = root / problem.name
         if all((folder / f"{n}.npz").is_file() for n in names):
@@ -138,14 +143,14 @@ def load_or_solve(problem: Problem, roots: list[Path], solver: SolverSettings) -
     values = {}
     for n in names:
         path = folder / f"{n}.npz"
-        values[n] = GridValueFunction.load(path) if path.is_file() else solve_value(problem, n, solver)
-        if values[n].grid != problem.grid:
-            values[n] = solve_value(problem, n, solver)
+        values[n] = GridValueFunction.load(path) if path.is_file() else None
+        if values[n] is None or values[n].grid != problem.grid:
+            values[n] = solve_value(problem, n, solver, dependencies=values)
         values[n].save(path)
     return values
 
 
-def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
+def ras_example(name: str, mode: str, args, out: Path, solver: SolverSettings) -> dict:
     problem = load_problem(name, QUICK_GRIDS.get(name) if args.quick else None)
     problem = dataclasses.replace(problem, rclvf_offset=OFFSETS[name])
     if args.quick and name in QUICK_CANDIDATES:
@@ -153,19 +158,20 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
         problem = dataclasses.replace(
             problem, candidates=type(cand)(cand.lo, cand.hi, QUICK_CANDIDATES[name], cand.periodic_dims)
         )
-    values = load_or_solve(problem, [*args.values_root, out / "values"], solver)
+    values = load_or_solve(problem, [*args.values_root, out / "values"], solver, mode)
     a = values["rclvf"].meta.get("a")
     if OFFSETS[name] is not None and a is not None and not math.isclose(a, OFFSETS[name]):
         print(f"note: {name} rclvf has a = {a}, the script's choice is {OFFSETS[name]}")
     candidates = problem.candidate_grid()
     states = candidates.states(torch.float64).reshape(-1, problem.dynamics.state_dim)
-    settings = PropagationSettings(num_threads=args.threads)
+    settings = PropagationSettings(mode=mode, num_threads=args.threads)
     start = time.perf_counter()
     try:
         im_level = compute_im_level(problem, values["rclvf"], settings.im_refine)
     except EmptyIMError as err:
         return {
             "problem": name,
+            "mode": mode,
             "value_grid": list(problem.grid.shape),
             "candidates": list(candidates.shape),
             "rclvf_a": a,
@@ -176,7 +182,7 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
     result = propagate(problem, values, states, settings=settings, track=track, im_level=im_level)
     seconds = time.perf_counter() - start
     fig = ras_figure(problem, result, candidates, values)
-    save_figure(fig, out / f"{name}.png")
+    save_figure(fig, out / f"{name}_{mode}.png")
     named = {}
     probe = states[:1]
     for ns in problem.named_states:
@@ -199,6 +205,7 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
         }
     row = {
         "problem": name,
+        "mode": mode,
         "value_grid": list(problem.grid.shape),
         "candidates": list(candidates.shape),
         "iterations": result.iterations,
@@ -210,8 +217,15 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
         "rclvf_a": values["rclvf"].meta.get("a"),
         "named": named,
         "paper": PAPER[name],
-        "figure": f"{name}.png",
+        "figure": f"{name}_{mode}.png",
     }
+    if mode == "robust":
+        gated, report = falsification_gate(problem, values, result, gate=GateSettings(scenario_runs=args.scenario_runs))
+        row["gate"] = report.to_json()
+        row["accepted_before_gate"] = row["accepted"]
+        row["accepted"] = int(gated.accepted.sum())
+        row["accepted_area"] = row["accepted"] * candidates.cell_volume
+        result = gated
     if args.robustness_seeds > 0 and problem.dynamics.disturbance_dim > 0:
         robust = check_robustness(
             problem, values, states[result.accepted], settings=settings, seeds=range(args.robustness_seeds),
@@ -232,14 +246,15 @@ def ras_example(name: str, args, out: Path, solver: SolverSettings) -> dict:
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| example | candidates | iterations (paper) | seconds (paper) | accepted | area | named: ours / paper "
+        "| example | mode | candidates | iterations (paper) | seconds (paper) | accepted | area | named: ours / paper "
         "(success rate over seeds, value_optimal) |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "no_im" in r:
             lines.append(
-                f"| {r['problem']} | {'x'.join(map(str, r['candidates']))} | - | - | no I_M: {r['no_im']} | | |"
+                f"| {r['problem']} | {r['mode']} | {'x'.join(map(str, r['candidates']))} | - | - "
+                f"| no I_M: {r['no_im']} | | |"
             )
             continue
         named = "; ".join(
@@ -248,7 +263,8 @@ def table(rows: list[dict]) -> str:
         )
         p = r["paper"]
         lines.append(
-            f"| {r['problem']} | {'x'.join(map(str, r['candidates']))} | {r['iterations']} ({p['iterations']}) | "
+            f"| {r['problem']} | {r['mode']} | {'x'.join(map(str, r['candidates']))} | {r['iterations']} "
+            f"({p['iterations']}) | "
             f"{r['seconds']:.2f} ({p['seconds']}) | {r['accepted']} | {r['accepted_area']:.3f} | {named} |"
         )
     for r in rows:
@@ -256,8 +272,8 @@ def table(rows: list[dict]) -> str:
             rob = r["robustness"]
             runs = ", ".join(f"{run['policy']} seed {run['seed']}: {run['failed']}" for run in rob["runs"])
             lines.append(
-                f"\n{r['problem']} robustness: {rob['failed_in_any_run']} of {rob['states']} accepted states fail in "
-                f"at least one re-run with another realised disturbance ({runs})."
+                f"\n{r['problem']} ({r['mode']}) robustness: {rob['failed_in_any_run']} of {rob['states']} accepted "
+                f"states fail in at least one re-run with another realised disturbance ({runs})."
             )
         if "classic_ra" in r:
             c = r["classic_ra"]
@@ -277,6 +293,8 @@ def main() -> None:
     parser.add_argument("--accuracy", default=None, help="solver accuracy (default: high if --quick, else very_high)")
     parser.add_argument("--seeds", type=int, default=5, help="control seeds for the named-trajectory success rate")
     parser.add_argument("--threads", type=int, default=1, help="torch threads in Algorithm 1")
+    parser.add_argument("--modes", nargs="+", default=["paper", "robust"], choices=["paper", "robust"])
+    parser.add_argument("--scenario-runs", type=int, default=2000, help="robust mode: the gate's scenario runs")
     parser.add_argument(
         "--robustness-seeds",
         type=int,
@@ -294,9 +312,12 @@ def main() -> None:
         if name == "cart1d":
             results["examples"][name] = cart_figure(args.out, solver)
         else:
-            row = ras_example(name, args, args.out, solver)
-            rows.append(row)
-            results["examples"][name] = row
+            for mode in args.modes:
+                row = ras_example(name, mode, args, args.out, solver)
+                rows.append(row)
+                results["examples"][f"{name}_{mode}"] = row
+                print(json.dumps(row, default=str)[:600], flush=True)
+            continue
         print(json.dumps(results["examples"][name], default=str)[:600], flush=True)
     text = table(rows)
     print(text)

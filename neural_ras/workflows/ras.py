@@ -45,6 +45,7 @@ from omegaconf import DictConfig
 from torch import Tensor
 
 from neural_ras.certification import (
+    GateReport,
     GateSettings,
     certified_robustness,
     check_robustness,
@@ -189,14 +190,34 @@ def _gated(
     values: Mapping[str, ValueFunction],
     grid_values: Mapping[str, GridValueFunction],
 ) -> dict[str, Any]:
-    """Robust mode: run the falsification gate on ``run`` (its result replaced by the gated one);
-    returns the gate's report."""
+    """Run the falsification gate on ``run`` (its result replaced by the gated one); returns the gate's
+    report and ``certificate``, what an accepted state's guarantee rests on."""
     gate: GateSettings = instantiate_settings(cfg.gate, "gate")
     run.result, report = falsification_gate(
         run.problem, values, run.result, gate=gate, checks=run.checks, held_step_values=grid_values,
         im_level=run.im_level,
     )
-    return {"gate": report.to_json(), "gate_settings": gate.to_json()}
+    return {"gate": report.to_json(), "gate_settings": gate.to_json(), "certificate": _certificate(run, report)}
+
+
+def _certificate(run: CertifiedRun, report: GateReport) -> dict[str, Any]:
+    """The checks every accepted state of a gated run passed, and the scenario bound."""
+    settings = run.result.settings
+    robust = settings.resolved_mode(run.problem) == "robust"
+    passed = ["Algorithm 1 with the chained and finish values (neural_ras.chaining)" if robust
+              else "Algorithm 1 as in the paper (one trajectory under the worst case of the value in charge)"]
+    if robust and settings.acs.held_step:
+        passed.append("held-step margins on every grid half-space")
+    passed.append(f"no failure under any of the {len(report.adversaries)} adversaries {report.adversaries}")
+    scenario = report.scenario
+    return {
+        "passed": passed,
+        "scenario": None if scenario is None else (
+            f"{scenario.failures} failures in {scenario.runs} random ({scenario.policy}) runs: failure probability "
+            f"<= {scenario.epsilon:.3g} with confidence {scenario.confidence}"),
+        "assumes": "the grid values' numerical error stays inside their margins (chain_margin_cells, the "
+                   "held-step bound); the values are a grid's, not exact",
+    }
 
 
 def _neural_mode(settings: PropagationSettings, source: str) -> PropagationSettings:
