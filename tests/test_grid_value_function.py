@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from neural_ras.domain import Grid
-from neural_ras.grid.value_function import GridValueFunction, central_gradient
+from neural_ras.grid.packing import central_gradient
+from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.value import ValueFunction
 
 GRID_2D = Grid((-1.0, -2.0), (1.0, 2.0), (11, 21))

@@ -88,7 +88,10 @@ def check_robustness_options(cfg: Mapping[str, Any]) -> None:
     if not isinstance(policies, list) or not all(isinstance(p, str) for p in policies):
         raise ValueError(f"robustness.policies must be a list of disturbance policy names, got {policies!r}")
     for policy in policies:
-        check_policy(policy)
+        try:
+            check_policy(policy)
+        except ValueError as err:
+            raise ValueError(f"robustness.policies must be a list of disturbance policy names: {err}") from None
 
 
 def ras_report(problem: Problem, result: RASResult, candidates: Grid) -> dict[str, Any]:
