@@ -28,7 +28,7 @@ from neural_ras.configs import config_dir
 from neural_ras.controller import ACSController
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.ground_truth import solve_value
+from neural_ras.ground_truth import compute_problem_values, solve_value
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, Reason, propagate
 from neural_ras.workflows.ras import run_ras
@@ -168,3 +168,16 @@ def test_robust_ras_run_hands_out_a_controller_that_meets_every_deadline(tmp_pat
     assert bool((problem.targets[0].target_function(rollout.states[step // 2]) <= 0).all())
     assert bool((problem.targets[1].target_function(rollout.states[3 * step // 2]) <= 0).all())
     assert bool(rollout.in_im[-1].all())
+
+
+def test_without_a_disturbance_the_gate_removes_nothing_and_auto_is_paper():
+    problem = load_problem("cart1d", {"shape": [61]})
+    values = compute_problem_values(problem, SolverSettings(accuracy="medium"))
+    states = torch.linspace(-1.0, 1.0, 41, dtype=torch.float64).unsqueeze(-1)
+    settings = PropagationSettings()
+    assert settings.resolved_mode(problem) == "paper"
+    result = propagate(problem, values, states, settings=settings)
+    gated, report = falsification_gate(problem, values, result)
+    assert int(result.accepted.sum()) > 0
+    assert report.adversaries == [] and report.scenario is None and report.falsified_states == 0
+    assert torch.equal(gated.accepted, result.accepted) and torch.equal(gated.reasons, result.reasons)
