@@ -13,7 +13,7 @@ from torch import Tensor
 
 from neural_ras.domain import Grid
 from neural_ras.dynamics import Cart1D, ControlAffineDynamics, DoubleIntegrator, Dubins3D
-from neural_ras.grid import compilation, steps, value_function
+from neural_ras.grid import compilation, packing, steps
 from neural_ras.grid.hamiltonian import GridHamiltonian
 from neural_ras.grid.runs import expected_steps, run_converged
 from neural_ras.grid.schemes import get_scheme
@@ -115,7 +115,7 @@ def test_one_stage_is_built_for_every_kind_of_a_problem(monkeypatch, tmp_path):
     monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(torch, "compile", fake_compile)
     monkeypatch.setattr(compilation, "one_shot_inductor", contextlib.nullcontext)
-    monkeypatch.setattr(value_function, "_PACKERS", {})
+    monkeypatch.setattr(packing, "_PACKERS", {})
     problem = load_problem("paper_di1", {"shape": [21, 23]})
     settings = SolverSettings(accuracy="low", compile=True, convergence_tol=1e-2, max_horizon=3.0)
     values = compute_problem_values(problem, settings, reach_avoid=True)
