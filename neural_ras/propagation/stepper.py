@@ -116,10 +116,12 @@ class RASStepper:
     def phase_values(self, step: int) -> tuple[str, str | None]:
         """``(primary, following)``: the value whose half-space leads step ``step`` and the value of the
         next phase (None in the last): reach_i / reach_{i+1} and rclvf (paper), chain_i / chain_{i+1} or
-        finish, and finish (robust)."""
+        finish, and finish (robust; after the finish window, where only a closed loop that keeps going
+        comes, the R-CLVF's stabilize half-space)."""
         i = self.reach_window(step)
         if i is None:
-            return ("finish" if self.robust else "rclvf"), None
+            finishing = self.robust and step < self.stabilize_start + self.budget_steps
+            return ("finish" if finishing else "rclvf"), None
         family = "chain" if self.robust else "reach"
         if i < self.problem.num_targets:
             return f"{family}_{i}", f"{family}_{i + 1}"
