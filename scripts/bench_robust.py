@@ -87,6 +87,8 @@ def main() -> None:
     parser.add_argument("--candidates", type=int, nargs="+", default=None,
                         help="candidate grid shape (default: the problem's candidate grid)")
     parser.add_argument("--draws", type=int, default=4)
+    parser.add_argument("--cases", nargs="+", default=None,
+                        help="run only these cases (default: all), e.g. paper robust")
     parser.add_argument("--scenario-runs", type=int, default=2000)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None)
@@ -107,16 +109,19 @@ def main() -> None:
         f"robust, {args.draws} draws": dataclasses.replace(robust, draws=args.draws),
         "paper, seed 1": PropagationSettings(mode="paper", seed=1),
     }
+    if args.cases is not None:
+        unknown = sorted(set(args.cases) - set(cases))
+        if unknown:
+            raise SystemExit(f"unknown cases {unknown}; expected some of {list(cases)}")
+        cases = {label: cases[label] for label in args.cases}
     load_start = os.getloadavg()[0]
     rows = {}
     for label, settings in cases.items():
         rows[label] = run_case(problem, values, states, settings, gate)
         print(f"{label}: {json.dumps({k: v for k, v in rows[label].items() if not k.startswith('_')})}",
               file=sys.stderr, flush=True)
-    seeds = {
-        "paper": iou(rows["paper"]["_accepted"], rows["paper, seed 1"]["_accepted"]),
-        "robust": iou(rows["robust"]["_accepted"], rows["robust, seed 1"]["_accepted"]),
-    }
+    seeds = {mode: iou(rows[mode]["_accepted"], rows[f"{mode}, seed 1"]["_accepted"])
+             for mode in ("paper", "robust") if mode in rows and f"{mode}, seed 1" in rows}
     print(f"{args.problem}: {states.shape[0]} candidates on values {list(problem.grid.shape)}")
     print(f"{'case':<22} {'accepted':>8} {'gated':>6} {'falsified':>9} {'scenario':>10} {'epsilon':>8} "
           f"{'run s':>7} {'gate s':>7}")
@@ -124,7 +129,8 @@ def main() -> None:
         print(f"{label:<22} {r['accepted']:>8} {r['accepted_after_gate']:>6} {r['falsified_states']:>9} "
               f"{r['scenario_failures']:>4}/{r['scenario_runs']:<5} {r['scenario_epsilon'] or 0:>8.2g} "
               f"{r['run_seconds']:>7.1f} {r['gate_seconds']:>7.1f}")
-    print(f"IoU of the gated sets of seeds 0 and 1: paper {seeds['paper']:.3f}, robust {seeds['robust']:.3f}")
+    for mode, value in seeds.items():
+        print(f"IoU of the gated sets of seeds 0 and 1, {mode}: {value:.3f}")
     out = args.out or Path(f"bench_results/robust_{args.problem}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out, {
