@@ -7,6 +7,7 @@ import math
 
 import pytest
 import torch
+from train_configs import cart_config
 
 from neural_ras.neural.losses import residual_penalty, upper_bound_hinge
 from neural_ras.neural.module import ValueFunctionModule, lr_factor
@@ -15,16 +16,7 @@ from neural_ras.neural.sampling import CollocationSampler
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 BASE = {"lo": [-2.0, -1.0], "hi": [2.0, 1.0], "horizon": 2.0, "batch_size": 200, "curriculum_steps": 100, "seed": 5}
-CART = {
-    "name": "cart_curriculum",
-    "dynamics": {"system": "cart1d", "params": {"control_bound": 1.0}},
-    "targets": [{"type": "ball", "center": [0.0], "radius": 0.5}],
-    "reach_times": [0.0, 1.0],
-    "poi": [0.0],
-    "gamma": 0.5,
-    "hat_gamma": 0.3,
-    "grid": {"lo": [-2.0], "hi": [2.0], "shape": [41]},
-}
+CART = cart_config("cart_curriculum", 41)
 
 
 def test_leading_band_candidates_lie_in_the_curriculum_slab_and_leave_the_batch_alone():

@@ -12,6 +12,7 @@ import pytest
 import torch
 import yaml
 from lightning.pytorch.callbacks import Callback
+from train_configs import cart_config
 
 from neural_ras.configs import config_dir
 from neural_ras.grid.settings import SolverSettings
@@ -21,16 +22,7 @@ from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.problem import Problem, load_problem
 
-CART_CFG = {
-    "name": "cart_short",
-    "dynamics": {"system": "cart1d", "params": {"control_bound": 1.0}},
-    "targets": [{"type": "ball", "center": [0.0], "radius": 0.5}],
-    "reach_times": [0.0, 1.0],
-    "poi": [0.0],
-    "gamma": 0.5,
-    "hat_gamma": 0.3,
-    "grid": {"lo": [-2.0], "hi": [2.0], "shape": [201]},
-}
+CART_CFG = cart_config("cart_short", 201)
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")

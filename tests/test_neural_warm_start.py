@@ -6,6 +6,7 @@ from __future__ import annotations
 import lightning as L
 import pytest
 import torch
+from train_configs import cart_config
 
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import solve_value
@@ -17,17 +18,7 @@ from neural_ras.problem import Problem
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-CART = {
-    "name": "cart_warm",
-    "dynamics": {"system": "cart1d", "params": {"control_bound": 1.0}},
-    "targets": [{"type": "ball", "center": [0.0], "radius": 0.5}],
-    "reach_times": [0.0, 1.0],
-    "poi": [0.0],
-    "gamma": 0.5,
-    "hat_gamma": 0.3,
-    "rclvf_offset": 0.0,
-    "grid": {"lo": [-2.0], "hi": [2.0], "shape": [81]},
-}
+CART = cart_config("cart_warm", 81, rclvf_offset=0.0)
 
 
 def _grid_value(name: str):

@@ -14,7 +14,6 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
-from lightning.pytorch.callbacks import Callback
 from omegaconf import open_dict
 from train_configs import compose_train
 
@@ -29,17 +28,6 @@ CART_RCLVF = ["value=rclvf", "value_settings.horizon=1", "value_settings.rclvf_o
               "value_settings.divergence_cap=2.2"]
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-class StopAt(Callback):
-    """Ends training after ``step`` optimiser steps (a stand-in for a killed run)."""
-
-    def __init__(self, step: int) -> None:
-        self.step = step
-
-    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if trainer.global_step >= self.step:
-            trainer.should_stop = True
 
 
 def _tool(tool: str, *args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -280,7 +268,7 @@ def test_a_resume_keeps_the_csv_history(tmp_path: Path) -> None:
     run = tmp_path / "run"
     cfg = compose_train([*TINY, "value=reach_1", f"output_dir={run}", "trainer.max_steps=12"])
     with open_dict(cfg):
-        cfg.callbacks.stop = {"_target_": "test_tool_errors.StopAt", "step": 7}
+        cfg.callbacks.stop = {"_target_": "train_configs.StopAt", "step": 7}
     train(cfg)
     first = (run / "csv" / "metrics.csv").read_text()
     train(compose_train([*TINY, "value=reach_1", f"output_dir={run}", "trainer.max_steps=12",

@@ -35,17 +35,6 @@ EXPERIMENTS = sorted(p.stem for p in (config_dir() / "experiment").glob("*.yaml"
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-class StopAt(Callback):
-    """Ends training gracefully after ``step`` optimiser steps (a stand-in for a killed run)."""
-
-    def __init__(self, step: int) -> None:
-        self.step = step
-
-    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if trainer.global_step >= self.step:
-            trainer.should_stop = True
-
-
 def _losses(run_dir: Path) -> dict[int, float]:
     with (run_dir / "csv" / "metrics.csv").open() as fh:
         return {int(r["step"]): float(r["train/loss"]) for r in csv.DictReader(fh) if r.get("train/loss")}
@@ -104,7 +93,7 @@ def test_training_options_resume_exactly(options, tmp_path):
     full = train(compose_train([*common, f"output_dir={tmp_path / 'full'}"]))[0]
     cfg = compose_train([*common, f"output_dir={tmp_path / 'part'}"])
     with open_dict(cfg):
-        cfg.callbacks.stop = {"_target_": "test_train_cli.StopAt", "step": 4}
+        cfg.callbacks.stop = {"_target_": "train_configs.StopAt", "step": 4}
     last = train(cfg)[0].run_dir / "checkpoints" / "last.ckpt"
     resumed = train(compose_train([*common, f"output_dir={tmp_path / 'resumed'}", f"ckpt_path={last}"]))[0]
     a, b = _losses(full.run_dir), _losses(resumed.run_dir)
@@ -152,7 +141,7 @@ def test_run_folder_and_exact_resume(tmp_path):
 
     cfg = compose_train([*common, f"output_dir={tmp_path / 'part'}"])
     with open_dict(cfg):
-        cfg.callbacks.stop = {"_target_": "test_train_cli.StopAt", "step": 5}
+        cfg.callbacks.stop = {"_target_": "train_configs.StopAt", "step": 5}
     part = train(cfg)[0]
     assert part.steps == 5
     last = part.run_dir / "checkpoints" / "last.ckpt"
