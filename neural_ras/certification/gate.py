@@ -171,7 +171,7 @@ def _scenario(
         return None
     gen = torch.Generator().manual_seed(gate.seed)
     pick = accepted[torch.randint(accepted.numel(), (gate.scenario_runs,), generator=gen)]
-    keys = result.draw_keys[pick, result.draw[pick]]
+    keys = result.certified_keys()[pick]
     signal = draw_keys(torch.arange(gate.scenario_runs, dtype=torch.int64) + (gate.seed << 32), 1)
     scenario_settings = dataclasses.replace(settings, disturbance=gate.scenario_policy)
     run = _rerun(problem, values, result.states[pick], keys, scenario_settings, context, disturbance_keys=signal)

@@ -27,7 +27,6 @@ import torch
 from torch import Tensor
 
 from neural_ras.acs import HalfSpace
-from neural_ras.dynamics.base import apply_transpose
 from neural_ras.propagation.stepper import RASStepper
 from neural_ras.propagation.streams import hash_uniform
 
@@ -78,9 +77,7 @@ def _worst_of(stepper: RASStepper, name: str, x: Tensor, step: int, fallback: Te
 
 def _corner_along(stepper: RASStepper, x: Tensor, direction: Tensor) -> Tensor:
     """The box corner maximising ``direction . G_d d`` at ``x`` (the centre where the coefficient is 0)."""
-    e = apply_transpose(stepper.dynamics.disturbance_matrix(x), torch.nan_to_num(direction))
-    lo, hi = stepper.d_lo, stepper.d_hi
-    return torch.where(e > 0, hi, torch.where(e < 0, lo, 0.5 * (lo + hi)))
+    return stepper.dynamics.optimal_disturbance(x, torch.nan_to_num(direction))
 
 
 def _unit(grad: Tensor) -> Tensor:

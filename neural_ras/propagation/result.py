@@ -98,6 +98,12 @@ class RASResult:
     draw_accepted: Tensor | None = None
     draw_keys: Tensor | None = None
 
+    def certified_keys(self) -> Tensor:
+        """``(N,)`` int64: each candidate's certified control draw's random-stream key (draw 0's for a
+        rejected one)."""
+        draw = self.draw.clamp_min(0)
+        return self.draw_keys.gather(1, draw.unsqueeze(-1))[:, 0]
+
     def reason_counts(self) -> dict[str, int]:
         """Number of candidates per reason name."""
         counts = torch.bincount(self.reasons, minlength=len(Reason))

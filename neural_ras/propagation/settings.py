@@ -25,6 +25,12 @@ PARALLEL_STATES = 50_000
 tensors are too small to split), more on the free cores (:func:`neural_ras.threads.choose_threads`)."""
 
 
+def auto_mode(problem: Problem) -> str:
+    """What ``mode=auto`` means for ``problem``: ``robust`` with a disturbance input, ``paper`` without one
+    (then the one trajectory Algorithm 1 checks is the only one)."""
+    return "robust" if problem.dynamics.disturbance_dim > 0 else "paper"
+
+
 @dataclass(frozen=True)
 class PropagationSettings:
     """Settings of Algorithm 1.
@@ -94,10 +100,8 @@ class PropagationSettings:
             raise ValueError(f"PropagationSettings.acs must be an ACSSettings, got {type(self.acs).__name__}")
 
     def resolved_mode(self, problem: Problem) -> str:
-        """``robust`` or ``paper``: ``mode``, with ``auto`` resolved for ``problem``."""
-        if self.mode != "auto":
-            return self.mode
-        return "robust" if problem.dynamics.disturbance_dim > 0 else "paper"
+        """``robust`` or ``paper``: ``mode``, with ``auto`` resolved for ``problem`` (:func:`auto_mode`)."""
+        return auto_mode(problem) if self.mode == "auto" else self.mode
 
     def threads(self, candidates: int) -> int:
         """The intra-op thread count of a run on ``candidates`` states (``num_threads``, or chosen)."""

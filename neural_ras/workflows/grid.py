@@ -22,6 +22,7 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import selected_names, solve_value
 from neural_ras.io import check_writable, write_json_atomic
 from neural_ras.problem import Problem
+from neural_ras.propagation.settings import auto_mode
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
 
 log = logging.getLogger("neural_ras.grid")
@@ -37,7 +38,7 @@ def mode_names(problem: Problem, mode: str) -> list[str]:
     if mode not in GRID_MODES:
         raise ValueError(f"mode={mode!r} is not a grid mode; expected one of {list(GRID_MODES)}")
     if mode == "auto":
-        mode = "robust" if problem.dynamics.disturbance_dim > 0 else "paper"
+        mode = auto_mode(problem)
     modes = ("robust", "paper") if mode == "both" else (mode,)
     return list(dict.fromkeys(name for m in modes for name in problem.value_names(m)))
 

@@ -106,12 +106,6 @@ def ras_report(problem: Problem, result: RASResult, candidates: Grid) -> dict[st
     return report
 
 
-def _accepted_keys(result: RASResult) -> Tensor:
-    """``(N,)`` int64: each candidate's certified control draw's key (draw 0's for a rejected one)."""
-    draw = result.draw.clamp_min(0)
-    return result.draw_keys.gather(1, draw.unsqueeze(-1))[:, 0]
-
-
 def _robustness(
     cfg: DictConfig,
     problem: Problem,
@@ -126,7 +120,7 @@ def _robustness(
     Algorithm 1 (``values=grid``)."""
     seeds, policies = range(int(cfg.robustness.seeds)), list(cfg.robustness.policies)
     accepted = states[result.accepted]
-    keys = _accepted_keys(result)[result.accepted]
+    keys = result.certified_keys()[result.accepted]
     if cfg["values"] == "neural":
         report = certified_robustness(
             neural_problem(problem, stabilize_rate_from_config(cfg)), values, grid_values, accepted,
@@ -160,7 +154,7 @@ def _write(
         removal_time=result.removal_times.numpy(),
         candidate_shape=np.array(candidates.shape),
         draw=torch.where(result.accepted, result.draw, torch.full_like(result.draw, -1)).numpy(),
-        draw_key=_accepted_keys(result).numpy(),
+        draw_key=result.certified_keys().numpy(),
     )
     write_json_atomic(out / "report.json", report)
     if cfg.plot:
