@@ -131,10 +131,12 @@ def _rerun(
     settings: PropagationSettings,
     context: dict[str, Any],
     disturbance_keys: Tensor | None = None,
+    disturbances: Sequence[str] | None = None,
 ) -> RASResult:
-    """One re-run of ``states`` with control ``keys`` under ``settings`` (one draw each)."""
+    """One re-run of ``states`` with control ``keys`` under ``settings`` (one draw each), each row under
+    its own disturbance policy where ``disturbances`` names them."""
     return propagate(problem, values, states, settings=dataclasses.replace(settings, draws=1), keys=keys,
-                     disturbance_keys=disturbance_keys, **context)
+                     disturbance_keys=disturbance_keys, disturbances=disturbances, **context)
 
 
 def _survivors(
@@ -147,14 +149,15 @@ def _survivors(
     context: dict[str, Any],
     report: GateReport,
 ) -> Tensor:
-    """``(P,)`` bool: the pairs ``(states, keys)`` accepted under every adversary."""
-    alive = torch.ones(states.shape[0], dtype=torch.bool)
-    for adversary in adversaries:
-        run = _rerun(problem, values, states, keys, dataclasses.replace(settings, disturbance=adversary), context)
-        failed = ~run.accepted.cpu()
-        report.falsified_pairs[adversary] = report.falsified_pairs.get(adversary, 0) + int(failed.sum())
-        alive &= ~failed
-    return alive
+    """``(P,)`` bool: the pairs ``(states, keys)`` accepted under every adversary, all adversaries' re-runs
+    in one batch (each row's run is the one its adversary alone gives it)."""
+    count = states.shape[0]
+    run = _rerun(problem, values, states.repeat(len(adversaries), 1), keys.repeat(len(adversaries)), settings,
+                 context, disturbances=[adversary for adversary in adversaries for _ in range(count)])
+    failed = ~run.accepted.cpu().reshape(len(adversaries), count)
+    for adversary, row in zip(adversaries, failed):
+        report.falsified_pairs[adversary] = report.falsified_pairs.get(adversary, 0) + int(row.sum())
+    return ~failed.any(0)
 
 
 def _scenario(

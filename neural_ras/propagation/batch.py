@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.problem import Problem
+from neural_ras.propagation.policies import check_policy
 from neural_ras.propagation.result import Reason, Trajectory
 from neural_ras.propagation.stepper import RASStepper
 from neural_ras.propagation.streams import draw_keys, state_keys
@@ -20,13 +21,16 @@ from neural_ras.propagation.streams import draw_keys, state_keys
 @dataclass
 class Batch:
     """The rows of a run: ``x`` ``(K N + T, n)`` (draw ``k`` of candidate ``c`` is row ``k N + c``; the
-    ``T`` tracked states follow), their control and disturbance ``keys`` ``(K N + T,)``, the candidates
-    ``states`` ``(N, n)`` and the tracked ``names``."""
+    ``T`` tracked states follow), their control and disturbance ``keys`` ``(K N + T,)``, each row's
+    disturbance policy ``policies[policy_index[r]]`` (``policies[0]`` is the settings', the tracked
+    states'), the candidates ``states`` ``(N, n)`` and the tracked ``names``."""
 
     states: Tensor
     x: Tensor
     keys: Tensor
     disturbance_keys: Tensor
+    policies: tuple[str, ...]
+    policy_index: Tensor
     names: list[str]
 
 
@@ -46,10 +50,12 @@ def initial_batch(
     track: Mapping[str, Sequence[float] | Tensor] | None,
     keys: Tensor | None = None,
     disturbance_keys: Tensor | None = None,
+    disturbances: Sequence[str] | None = None,
 ) -> Batch:
     """The rows of a run of ``states`` ``(N, n)`` with ``stepper.settings.draws`` draws each: the candidates
     checked (inside the grid), their keys (default :func:`state_keys`, mixed per draw by :func:`draw_keys`;
-    the disturbance keys default to the control keys), the tracked states appended with their own keys."""
+    the disturbance keys default to the control keys), their disturbance policies (``disturbances``, one
+    per candidate; default the settings'), the tracked states appended with their own keys."""
     n = problem.dynamics.state_dim
     states = torch.as_tensor(states, dtype=stepper.dtype, device=stepper.device)
     if states.ndim != 2 or states.shape[-1] != n or states.shape[0] == 0:
@@ -70,28 +76,44 @@ def initial_batch(
     control = [draw_keys(base, k) for k in range(draws)]
     disturbance = [dbase if disturbance_keys is not None else c for c in control]
     x = torch.cat([states.repeat(draws, 1), tracked])
+    policies, index = _policy_rows(stepper.settings.disturbance, disturbances, states.shape[0])
+    policy_index = torch.cat([index.repeat(draws), index.new_zeros(tracked.shape[0])]).to(stepper.device)
     return Batch(states, x, torch.cat([*control, state_keys(tracked)]),
-                 torch.cat([*disturbance, state_keys(tracked)]), names)
+                 torch.cat([*disturbance, state_keys(tracked)]), policies, policy_index, names)
+
+
+def _policy_rows(default: str, disturbances: Sequence[str] | None, count: int) -> tuple[tuple[str, ...], Tensor]:
+    """``(policies, index)``: the distinct policies, ``default`` first, and each candidate's index into
+    them ``(count,)``."""
+    if disturbances is None:
+        return (default,), torch.zeros(count, dtype=torch.int64)
+    if isinstance(disturbances, str) or len(disturbances) != count:
+        raise ValueError(f"disturbances must name one policy per candidate ({count}), got {disturbances!r:.80}")
+    policies = [default, *sorted({check_policy(str(p)) for p in disturbances} - {default})]
+    position = {p: i for i, p in enumerate(policies)}
+    return tuple(policies), torch.tensor([position[str(p)] for p in disturbances], dtype=torch.int64)
 
 
 class Candidates:
     """The rows still propagating: their current points ``x``, rows in the batch (``index``), control
-    and disturbance random-stream keys, and every row's reason code and removal time so far (-1 / NaN:
-    still in).
+    and disturbance random-stream keys, disturbance policies (``policy_index`` into ``policies``), and
+    every row's reason code and removal time so far (-1 / NaN: still in).
 
     Args:
-        x: ``(R, n)`` the rows' initial states.
-        keys, disturbance_keys: ``(R,)`` int64 each.
+        x: ``(R, n)`` the rows' initial states (the batch's ``x``, or those wrapped into the grid).
+        batch: the run's rows (keys and policies).
         stepper: where the tensors live.
     """
 
-    def __init__(self, x: Tensor, keys: Tensor, disturbance_keys: Tensor, stepper: RASStepper) -> None:
+    def __init__(self, x: Tensor, batch: Batch, stepper: RASStepper) -> None:
         total = x.shape[0]
         self.reasons = torch.full((total,), -1, dtype=torch.int64, device=stepper.device)
         self.end_times = torch.full((total,), math.nan, dtype=stepper.dtype, device=stepper.device)
         self.index = torch.arange(total, device=stepper.device)
-        self.keys = keys
-        self.disturbance_keys = disturbance_keys
+        self.keys = batch.keys
+        self.disturbance_keys = batch.disturbance_keys
+        self.policies = batch.policies
+        self.policy_index = batch.policy_index
         self.x = x
 
     @property
@@ -103,6 +125,7 @@ class Candidates:
         """Keep the rows ``keep`` (a mask) only."""
         self.x, self.index = self.x[keep], self.index[keep]
         self.keys, self.disturbance_keys = self.keys[keep], self.disturbance_keys[keep]
+        self.policy_index = self.policy_index[keep]
 
     def remove(self, mask: Tensor, reason: Reason, when: float) -> None:
         """Remove the states ``mask`` flags with ``reason`` at forward time ``when``."""

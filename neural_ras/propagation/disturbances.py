@@ -15,6 +15,9 @@ sub-step ``i`` of the step, which starts at the states ``x``. Policies:
   the active obstacle functions: it pushes the state out of its tube, away from the next hand-over and
   towards the obstacles at once.
 
+A run can give each row its own policy (:func:`mixed_schedule`): the falsification gate runs its whole
+adversary suite as one batch that way.
+
 Random draws are counter-based (:func:`~neural_ras.propagation.streams.hash_uniform`) on the rows'
 disturbance keys, so a run is reproducible and independent of the batch.
 """
@@ -130,3 +133,33 @@ def schedule_for(
     if policy.startswith("worst_of_"):
         chosen = _worst_of(stepper, policy[len("worst_of_"):], x, step, chosen)
     return lambda _i, _x: chosen
+
+
+def mixed_schedule(
+    stepper: RASStepper,
+    policies: Sequence[str],
+    index: Tensor,
+    halfspaces: Sequence[HalfSpace],
+    keys: Tensor,
+    step: int,
+    x: Tensor,
+) -> Schedule:
+    """The schedule of rows that each follow their own policy, ``policies[index[r]]`` for row ``r``
+    (``index`` ``(N,)`` int64): each policy's :func:`schedule_for` on its own rows, so a row's disturbance
+    is the one a run of that policy alone would give it."""
+    used = torch.unique(index).tolist()
+    if len(used) == 1:
+        return schedule_for(stepper, policies[used[0]], halfspaces, keys, step, x)
+    parts = []
+    for p in used:
+        rows = index == p
+        part = schedule_for(stepper, policies[p], [hs.select(rows) for hs in halfspaces], keys[rows], step, x[rows])
+        parts.append((rows, part))
+
+    def schedule(i: int, y: Tensor) -> Tensor:
+        out = y.new_empty(y.shape[0], stepper.dynamics.disturbance_dim)
+        for rows, part in parts:
+            out[rows] = part(i, y[rows])
+        return out
+
+    return schedule

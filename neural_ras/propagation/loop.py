@@ -14,7 +14,7 @@ from neural_ras.acs import AdmissibleSet, HalfSpace
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation.batch import Candidates, Tracks, initial_batch, per_candidate
-from neural_ras.propagation.disturbances import schedule_for
+from neural_ras.propagation.disturbances import mixed_schedule
 from neural_ras.propagation.result import RASResult, Reason
 from neural_ras.propagation.settings import PropagationSettings
 from neural_ras.propagation.stepper import RASStepper
@@ -78,7 +78,8 @@ def _step(problem: Problem, stepper: RASStepper, candidates: Candidates, tracks:
         return False
     x, empty = candidates.x, aset.empty
     u = stepper.choose_control(aset, halfspaces, candidates.keys, step)
-    schedule = schedule_for(stepper, stepper.settings.disturbance, halfspaces, candidates.disturbance_keys, step, x)
+    schedule = mixed_schedule(stepper, candidates.policies, candidates.policy_index, halfspaces,
+                              candidates.disturbance_keys, step, x)
     points, realised = stepper.hold(x, u, schedule)
     hit = stepper.obstacle_hit(x, points, step) & ~empty
     tracks.record(candidates.index, u, realised, points[-1], empty)
@@ -105,6 +106,7 @@ def propagate(
     im_level: float | None = None,
     keys: Tensor | None = None,
     disturbance_keys: Tensor | None = None,
+    disturbances: Sequence[str] | None = None,
     held_step_values: Mapping[str, GridValueFunction] | None = None,
 ) -> RASResult:
     """Run Algorithm 1 on every candidate at once (``settings.draws`` times each, each draw with its own
@@ -131,6 +133,9 @@ def propagate(
             one of its draws (``RASResult.draw_keys``) repeats that draw.
         disturbance_keys: ``(N,)`` int64, the keys of the random disturbance policies (default: each
             draw's control keys), so one state can be re-run under several independent signals.
+        disturbances: one disturbance policy per candidate (default: ``settings.disturbance`` for all),
+            so one batch can re-run states under several adversaries; a row's run is the one it would
+            have under its policy alone.
         held_step_values: grid values whose held-step margins serve the values that are not grid values
             (robust mode; see :class:`RASStepper`).
     """
@@ -140,9 +145,9 @@ def propagate(
     torch.set_num_threads(settings.threads(states.shape[0]))
     try:
         stepper = RASStepper(problem, values, settings, im_level, held_step_values)
-        batch = initial_batch(problem, stepper, states, track, keys, disturbance_keys)
+        batch = initial_batch(problem, stepper, states, track, keys, disturbance_keys, disturbances)
         n_cand = batch.states.shape[0]
-        candidates = Candidates(problem.grid.wrap(batch.x), batch.keys, batch.disturbance_keys, stepper)
+        candidates = Candidates(problem.grid.wrap(batch.x), batch, stepper)
         tracks = Tracks(batch.names, batch.x, n_cand * settings.draws)
         start = time.perf_counter()
         step = 0
