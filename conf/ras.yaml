@@ -58,7 +58,7 @@ ras:
   draws: 1                  # control signals drawn per candidate (accepted when any succeeds)
   delta: null               # sample-and-hold step [s]; null = problem.frame_dt
   substeps: 2               # RK4 sub-steps per held step (obstacles are checked at each)
-  sampling: uniform         # uniform (the paper) | center | value_optimal
+  sampling: auto            # auto (paper: uniform; robust: value_optimal) | uniform | center | value_optimal
   disturbance: worst_case   # worst_case (active value, the paper) | uniform | bang_bang | zero
   stabilize_budget: 30.0    # seconds allowed in the stabilize-avoid block
   seed: 0

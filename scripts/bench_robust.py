@@ -8,8 +8,9 @@ problem's grid is taken from the files; missing ones are an error, not solved he
 
 * ``paper``: Algorithm 1 as written (reach values, worst-case disturbance of the active value);
 * ``robust, no held-step``: the chained and finish values, held-step margins off;
-* ``robust``: the defaults of ``neural-ras-ras`` (held-step margins on);
-* ``robust, K draws``: ``--draws`` control signals per candidate;
+* ``robust``: the defaults of ``neural-ras-ras`` (held-step margins on, value-optimal sampling);
+* ``robust, uniform``: the paper's random control instead (and ``seed 1``, ``K draws``: ``--draws``
+  control signals per candidate);
 
 it reports the accepted count, the run's seconds, the falsification gate's removals per adversary,
 the scenario bound (``--scenario-runs`` random (state, signal) pairs, failure probability <= epsilon at
@@ -101,12 +102,14 @@ def main() -> None:
     states = cand.states(torch.float64).reshape(-1, problem.dynamics.state_dim)
     gate = GateSettings(scenario_runs=args.scenario_runs)
     robust = PropagationSettings(mode="robust")
+    uniform = dataclasses.replace(robust, sampling="uniform")
     cases = {
         "paper": PropagationSettings(mode="paper"),
         "robust, no held-step": dataclasses.replace(robust, acs=ACSSettings(held_step=False)),
         "robust": robust,
-        "robust, seed 1": dataclasses.replace(robust, seed=1),
-        f"robust, {args.draws} draws": dataclasses.replace(robust, draws=args.draws),
+        "robust, uniform": uniform,
+        "robust, uniform, seed 1": dataclasses.replace(uniform, seed=1),
+        f"robust, uniform, {args.draws} draws": dataclasses.replace(uniform, draws=args.draws),
         "paper, seed 1": PropagationSettings(mode="paper", seed=1),
     }
     if args.cases is not None:
@@ -120,17 +123,17 @@ def main() -> None:
         rows[label] = run_case(problem, values, states, settings, gate)
         print(f"{label}: {json.dumps({k: v for k, v in rows[label].items() if not k.startswith('_')})}",
               file=sys.stderr, flush=True)
-    seeds = {mode: iou(rows[mode]["_accepted"], rows[f"{mode}, seed 1"]["_accepted"])
-             for mode in ("paper", "robust") if mode in rows and f"{mode}, seed 1" in rows}
+    seeds = {case: iou(rows[case]["_accepted"], rows[f"{case}, seed 1"]["_accepted"])
+             for case in ("paper", "robust, uniform") if case in rows and f"{case}, seed 1" in rows}
     print(f"{args.problem}: {states.shape[0]} candidates on values {list(problem.grid.shape)}")
-    print(f"{'case':<22} {'accepted':>8} {'gated':>6} {'falsified':>9} {'scenario':>10} {'epsilon':>8} "
+    print(f"{'case':<26} {'accepted':>8} {'gated':>6} {'falsified':>9} {'scenario':>10} {'epsilon':>8} "
           f"{'run s':>7} {'gate s':>7}")
     for label, r in rows.items():
-        print(f"{label:<22} {r['accepted']:>8} {r['accepted_after_gate']:>6} {r['falsified_states']:>9} "
+        print(f"{label:<26} {r['accepted']:>8} {r['accepted_after_gate']:>6} {r['falsified_states']:>9} "
               f"{r['scenario_failures']:>4}/{r['scenario_runs']:<5} {r['scenario_epsilon'] or 0:>8.2g} "
               f"{r['run_seconds']:>7.1f} {r['gate_seconds']:>7.1f}")
-    for mode, value in seeds.items():
-        print(f"IoU of the gated sets of seeds 0 and 1, {mode}: {value:.3f}")
+    for case, value in seeds.items():
+        print(f"IoU of the gated sets of seeds 0 and 1, {case}: {value:.3f}")
     out = args.out or Path(f"bench_results/robust_{args.problem}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out, {

@@ -15,6 +15,7 @@ solver's control reserve of 0.1), ``c = 0.6``:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -122,6 +123,45 @@ def test_more_draws_keep_draw_zero_and_only_add_states(cart):
     assert torch.equal(three.draw_accepted[:, 0], one.accepted)
     assert bool((three.accepted | ~one.accepted).all())
     assert torch.equal(three.accepted, three.draw_accepted.any(-1))
+
+
+def test_one_batch_of_mixed_adversaries_runs_each_row_as_its_adversary_alone(runs, cart):
+    """The gate's single batch (every adversary's rows together) against one run per adversary."""
+    problem, values, states = cart
+    result, _, report = runs["robust"]
+    settings = dataclasses.replace(result.settings, sampling="uniform")
+    suite = report.adversaries
+    assert len(suite) >= 5
+    count = states.shape[0]
+    mixed = propagate(problem, values, states.repeat(len(suite), 1), settings=settings,
+                      keys=result.draw_keys[:, 0].repeat(len(suite)),
+                      disturbances=[policy for policy in suite for _ in range(count)], im_level=result.im_level)
+    for i, policy in enumerate(suite):
+        alone = propagate(problem, values, states, settings=dataclasses.replace(settings, disturbance=policy),
+                          keys=result.draw_keys[:, 0], im_level=result.im_level)
+        rows = slice(i * count, (i + 1) * count)
+        assert torch.equal(mixed.reasons[rows], alone.reasons), policy
+        assert torch.equal(mixed.removal_times[rows].isnan(), alone.removal_times.isnan()), policy
+        assert torch.allclose(mixed.removal_times[rows].nan_to_num(), alone.removal_times.nan_to_num(), atol=0), policy
+
+
+def test_sampling_auto_is_value_optimal_in_robust_mode_and_refuses_repeated_draws(cart):
+    problem = cart[0]
+    assert PropagationSettings(mode="robust").resolved_sampling(problem) == "value_optimal"
+    assert PropagationSettings(mode="paper").resolved_sampling(problem) == "uniform"
+    assert PropagationSettings(mode="robust", sampling="uniform", draws=4).resolved_sampling(problem) == "uniform"
+    with pytest.raises(ValueError, match="draws=4 with sampling 'value_optimal'"):
+        PropagationSettings(mode="robust", draws=4).resolved_sampling(problem)
+    with pytest.raises(ValueError, match="draws=2 with sampling 'center'"):
+        PropagationSettings(sampling="center", draws=2)
+
+
+def test_disturbances_must_name_one_policy_per_candidate(cart):
+    problem, values, states = cart
+    with pytest.raises(ValueError, match="one policy per candidate"):
+        propagate(problem, values, states, settings=PropagationSettings(mode="paper"), disturbances=["zero"])
+    with pytest.raises(ValueError, match="unknown disturbance 'gust'"):
+        propagate(problem, values, states[:1], settings=PropagationSettings(mode="paper"), disturbances=["gust"])
 
 
 @pytest.mark.parametrize(("failures", "runs_"), [(0, 500), (3, 500), (10, 14000)])

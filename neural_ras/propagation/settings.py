@@ -25,10 +25,25 @@ PARALLEL_STATES = 50_000
 tensors are too small to split), more on the free cores (:func:`neural_ras.threads.choose_threads`)."""
 
 
+SAMPLING_CHOICES: tuple[str, ...] = ("auto", *SAMPLING_POLICIES)
+DETERMINISTIC_SAMPLING: tuple[str, ...] = ("center", "value_optimal")
+"""Sampling policies that pick the same control whatever the random stream: every draw repeats draw 0."""
+
+
 def auto_mode(problem: Problem) -> str:
     """What ``mode=auto`` means for ``problem``: ``robust`` with a disturbance input, ``paper`` without one
     (then the one trajectory Algorithm 1 checks is the only one)."""
     return "robust" if problem.dynamics.disturbance_dim > 0 else "paper"
+
+
+def auto_sampling(mode: str) -> str:
+    """What ``sampling=auto`` means in ``mode`` (``robust`` or ``paper``): ``uniform`` (the paper's random
+    control) in paper mode; ``value_optimal`` in robust mode, where the primary (chained) value's best
+    control within the ACS keeps each state as deep inside its tube as the other constraints allow,
+    instead of letting it ride the tube's zero level where the values' numerical error decides (on DI
+    problem 3 it certifies more states than four uniform draws, and the set no longer depends on a
+    seed: BENCHMARKS.md, "Robust mode")."""
+    return "value_optimal" if mode == "robust" else "uniform"
 
 
 @dataclass(frozen=True)
@@ -39,14 +54,17 @@ class PropagationSettings:
         delta: sample-and-hold step in seconds; None uses ``problem.frame_dt``. Every reach and
             avoid time must be a multiple of it.
         substeps: RK4 sub-steps per held step (the obstacles are checked at each).
-        sampling: ACS sampling policy, see :func:`neural_ras.acs.sample` (``uniform`` is the paper's).
+        sampling: ACS sampling policy, see :func:`neural_ras.acs.sample` (``uniform`` is the paper's), or
+            ``auto`` (:func:`auto_sampling`: ``uniform`` in paper mode, ``value_optimal`` in robust mode;
+            :meth:`resolved_sampling`).
         mode: ``robust`` (the chained and finish values, held-step margins: see
             :mod:`neural_ras.propagation.stepper`), ``paper`` (the paper's Algorithm 1 as written) or
             ``auto`` (robust for a problem with a disturbance input, paper otherwise: without a
             disturbance the one trajectory Algorithm 1 checks is the only one, so paper mode already
             certifies it; :meth:`resolved_mode`).
         draws: control signals drawn per candidate, each with its own random stream (draw 0 is the
-            paper's); a candidate is accepted when any draw succeeds.
+            paper's); a candidate is accepted when any draw succeeds. A deterministic sampling policy
+            (:data:`DETERMINISTIC_SAMPLING`) draws one signal only, so it takes ``draws=1``.
         disturbance: realised disturbance (:mod:`neural_ras.propagation.disturbances`): ``worst_case``
             (the ``d*`` of the active value, as in Algorithm 1: the first in-band value among primary,
             windowed avoid, forever avoid, else the primary), ``uniform`` (random in the box),
@@ -67,7 +85,7 @@ class PropagationSettings:
     draws: int = 1
     delta: float | None = None
     substeps: int = 2
-    sampling: str = "uniform"
+    sampling: str = "auto"
     disturbance: str = "worst_case"
     stabilize_budget: float = 30.0
     seed: int = 0
@@ -81,11 +99,13 @@ class PropagationSettings:
     def __post_init__(self) -> None:
         check_number("PropagationSettings.delta", self.delta, minimum=0, strict_minimum=True, allow_none=True)
         check_number("PropagationSettings.substeps", self.substeps, minimum=1, maximum=MAX_SUBSTEPS, integer=True)
-        if self.sampling not in SAMPLING_POLICIES:
-            raise ValueError(f"unknown sampling {self.sampling!r}; expected one of {SAMPLING_POLICIES}")
+        if self.sampling not in SAMPLING_CHOICES:
+            raise ValueError(f"unknown sampling {self.sampling!r}; expected one of {SAMPLING_CHOICES}")
         if self.mode not in ("auto", *MODES):
             raise ValueError(f"unknown mode {self.mode!r}; expected one of {['auto', *MODES]}")
         check_number("PropagationSettings.draws", self.draws, minimum=1, maximum=MAX_DRAWS, integer=True)
+        if self.sampling in DETERMINISTIC_SAMPLING:
+            self._check_draws(self.sampling)
         if not isinstance(self.disturbance, str):
             raise ValueError(f"PropagationSettings.disturbance must be a policy name, got {self.disturbance!r}")
         check_policy(self.disturbance)
@@ -102,6 +122,23 @@ class PropagationSettings:
     def resolved_mode(self, problem: Problem) -> str:
         """``robust`` or ``paper``: ``mode``, with ``auto`` resolved for ``problem`` (:func:`auto_mode`)."""
         return auto_mode(problem) if self.mode == "auto" else self.mode
+
+    def resolved_sampling(self, problem: Problem) -> str:
+        """The sampling policy of a run on ``problem``: ``sampling``, with ``auto`` resolved for the run's
+        mode (:func:`auto_sampling`); a ValueError when ``draws > 1`` asks a deterministic policy for
+        several signals."""
+        policy = auto_sampling(self.resolved_mode(problem)) if self.sampling == "auto" else self.sampling
+        if policy in DETERMINISTIC_SAMPLING:
+            self._check_draws(policy)
+        return policy
+
+    def _check_draws(self, policy: str) -> None:
+        if self.draws > 1:
+            raise ValueError(
+                f"draws={self.draws} with sampling {policy!r}: that policy picks the same control whatever the "
+                "random stream, so every draw would repeat draw 0; use draws=1, or sampling='uniform' for "
+                "several random signals"
+            )
 
     def threads(self, candidates: int) -> int:
         """The intra-op thread count of a run on ``candidates`` states (``num_threads``, or chosen)."""

@@ -78,6 +78,7 @@ class RASStepper:
         self.settings = settings
         self.mode = settings.resolved_mode(problem)
         self.robust = self.mode == "robust"
+        self.policy = settings.resolved_sampling(problem)
         self.dynamics = problem.dynamics
         self.dtype = torch_dtype(settings.dtype)
         self.device = torch.device(settings.device)
@@ -195,14 +196,13 @@ class RASStepper:
         return intersect(halfspaces, self.u_lo, self.u_hi, self.settings.acs)
 
     def sampling(self, step: int) -> str:
-        """The sampling policy of step ``step``: the settings' (:class:`~neural_ras.acs.settings.ACSSettings`
-        ``sampling``), except in robust mode's finish window, where it is ``value_optimal``: the finish
-        value's best control within the ACS heads for the depth of ``I_M`` at once, where a random control
-        lets the state ride the value's zero level to the end of the window and arrive, if at all, on the
-        target's edge."""
+        """The sampling policy of step ``step``: the settings' (:meth:`PropagationSettings.resolved_sampling`),
+        except in robust mode's finish window, where it is ``value_optimal``: the finish value's best control
+        within the ACS heads for the depth of ``I_M`` at once, where a random control lets the state ride
+        the value's zero level to the end of the window and arrive, if at all, on the target's edge."""
         if self.robust and step >= self.stabilize_start:
             return "value_optimal"
-        return self.settings.sampling
+        return self.policy
 
     def choose_control(
         self, aset: AdmissibleSet, halfspaces: Sequence[HalfSpace], keys: Tensor, step: int, policy: str | None = None
