@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from neural_ras.acs import HeldStepBound
+from neural_ras.acs.held_step import _shift, _window_max
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import solve_value
 from neural_ras.problem import load_problem
@@ -118,3 +119,21 @@ def test_the_window_covers_a_held_step():
     reach = [1.2 * delta, 1.2 * delta, problem.dynamics.control_hi[0] * delta]
     for d, h in enumerate(problem.grid.spacings):
         assert bound.widths[d] * h >= reach[d] + h - 1e-12
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+@pytest.mark.parametrize("shape", [(7,), (5, 9), (3, 4, 6)])
+def test_window_max_and_shift_equal_a_gathered_brute_force(shape, periodic):
+    """The pooling's doubling windows and the sliced shifts against gathering every offset's nodes."""
+    x = torch.rand(*shape, generator=torch.Generator().manual_seed(len(shape)), dtype=torch.float64)
+
+    def moved(dim: int, offset: int) -> torch.Tensor:
+        index = torch.arange(shape[dim]) + offset
+        return x.index_select(dim, index % shape[dim] if periodic else index.clamp(0, shape[dim] - 1))
+
+    for dim in range(len(shape)):
+        for step in (1, -1):
+            assert torch.equal(_shift(x, dim, step, periodic), moved(dim, step))
+        for width in range(6):
+            expected = torch.stack([moved(dim, o) for o in range(-width, width + 1)]).amax(0)
+            assert torch.equal(_window_max(x, dim, width, periodic), expected), (dim, width)

@@ -57,28 +57,40 @@ FRAME_CACHE = 8
 """Pooled frames kept per value (Algorithm 1 reads the frames in time order)."""
 
 
+def _padded(field: Tensor, dim: int, width: int, periodic: bool) -> Tensor:
+    """``field`` with ``width`` nodes added at both ends of ``dim``: wrapped on a periodic dim, the edge
+    value repeated past a non-periodic edge (slices and one concatenation, no gather)."""
+    size = field.shape[dim]
+    if periodic:
+        reps, rest = divmod(width, size)
+        tail, head = field.narrow(dim, size - rest, rest), field.narrow(dim, 0, rest)
+        return torch.cat([tail, *[field] * (2 * reps + 1), head], dim)
+    shape = list(field.shape)
+    shape[dim] = width
+    first, last = field.narrow(dim, 0, 1).expand(shape), field.narrow(dim, size - 1, 1).expand(shape)
+    return torch.cat([first, field, last], dim)
+
+
 def _window_max(field: Tensor, dim: int, width: int, periodic: bool) -> Tensor:
     """Max of ``field`` over ``[-width, width]`` nodes along tensor dim ``dim`` (wrapped on a periodic
-    dim, the edge value repeated past a non-periodic edge)."""
+    dim, the edge value repeated past a non-periodic edge): windows of 1, 2, 4, ... nodes by doubling,
+    then two overlapping ones, so ``log2(2 width + 1) + 1`` maxima instead of ``2 width``."""
     if width == 0:
         return field
     size = field.shape[dim]
-    index = torch.arange(-width, size + width, device=field.device)
-    index = index % size if periodic else index.clamp(0, size - 1)
-    padded = field.index_select(dim, index)
-    out = padded.narrow(dim, 0, size)
-    for offset in range(1, 2 * width + 1):
-        out = torch.maximum(out, padded.narrow(dim, offset, size))
-    return out
+    windows, span, need = _padded(field, dim, width, periodic), 1, 2 * width + 1
+    while 2 * span <= need:
+        length = windows.shape[dim] - span
+        windows = torch.maximum(windows.narrow(dim, 0, length), windows.narrow(dim, span, length))
+        span *= 2
+    if span == need:
+        return windows.narrow(dim, 0, size)
+    return torch.maximum(windows.narrow(dim, 0, size), windows.narrow(dim, need - span, size))
 
 
 def _shift(values: Tensor, dim: int, step: int, periodic: bool) -> Tensor:
     """``values`` moved by ``step`` (+1 or -1) nodes along ``dim`` (the edge value repeated at an edge)."""
-    if periodic:
-        return values.roll(-step, dim)
-    size = values.shape[dim]
-    index = (torch.arange(size, device=values.device) + step).clamp(0, size - 1)
-    return values.index_select(dim, index)
+    return _padded(values, dim, 1, periodic).narrow(dim, 1 + step, values.shape[dim])
 
 
 @dataclass
@@ -184,17 +196,19 @@ class HeldStepBound:
             ahead, behind = _shift(values, d, 1, grid.is_periodic(d)), _shift(values, d, -1, grid.is_periodic(d))
             convex.append(((ahead - 2 * values + behind) / grid.spacings[d] ** 2).clamp_min(0))
             slope.append(torch.maximum((ahead - values).abs(), (values - behind).abs()) / grid.spacings[d])
-        c = self._pool(torch.stack(convex))
+        pairs = list(itertools.combinations(range(grid.ndim), 2))
+        speed = (torch.stack(slope) * alpha).sum(0) + rate.abs()
+        channels = [*convex, *self._slopes(rate), *grad_rate, *(self._mixed(values, i, j) for i, j in pairs),
+                    (rate_next - rate).clamp_min(0), speed]
+        pooled = self._pool(torch.stack(channels))  # one pass over every channel
+        n = grid.ndim
+        c, rate_slopes, grad_rates, mixed = pooled[:n], pooled[n:2 * n], pooled[2 * n:3 * n], pooled[3 * n:-2]
         spacing = torch.tensor(grid.spacings, dtype=values.dtype, device=values.device).reshape(-1, *[1] * grid.ndim)
         first = 0.5 * (c * alpha * spacing).sum(0)
-        second = 0.5 * (c * alpha**2).sum(0)
-        second = second + 0.5 * ((self._pool(self._slopes(rate)) + self._pool(grad_rate)) * alpha).sum(0)
-        for i, j in itertools.combinations(range(grid.ndim), 2):
-            mixed = self._mixed(values, i, j)
-            second = second + self._pool(mixed.unsqueeze(0))[0] * alpha[i] * alpha[j]
-        speed = (torch.stack(slope) * alpha).sum(0) + rate.abs()
-        extra = self._pool(torch.stack([(rate_next - rate).clamp_min(0), speed]))
-        return first, second, extra
+        second = 0.5 * (c * alpha**2).sum(0) + 0.5 * ((rate_slopes + grad_rates) * alpha).sum(0)
+        for (i, j), pooled_mixed in zip(pairs, mixed):
+            second = second + pooled_mixed * alpha[i] * alpha[j]
+        return first, second, pooled[-2:]
 
     def _mixed(self, values: Tensor, i: int, j: int) -> Tensor:
         """``|mixed central difference|`` of ``V`` along dims ``i``, ``j`` at every node."""
