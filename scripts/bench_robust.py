@@ -31,7 +31,7 @@ from pathlib import Path
 
 import torch
 
-from neural_ras.acs import ACSSettings
+from neural_ras.acs import ACSSettings, HeldStepCache
 from neural_ras.certification import GateSettings, falsification_gate
 from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction
@@ -61,10 +61,11 @@ def iou(a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 def run_case(problem, values, states, settings: PropagationSettings, gate: GateSettings) -> dict:
+    cache = HeldStepCache()  # the run's held-step frames reused by the gate, as neural-ras-ras does
     start = time.perf_counter()
-    result = propagate(problem, values, states, settings=settings)
+    result = propagate(problem, values, states, settings=settings, held_step_cache=cache)
     run_seconds = time.perf_counter() - start
-    gated, report = falsification_gate(problem, values, result, gate=gate)
+    gated, report = falsification_gate(problem, values, result, gate=gate, held_step_cache=cache)
     scenario = report.scenario
     return {
         "accepted": int(result.accepted.sum()),

@@ -24,7 +24,9 @@ import torch
 from hydra import compose, initialize_config_dir
 from scipy import stats
 
+from neural_ras.acs import HeldStepBound, HeldStepCache
 from neural_ras.certification import GateSettings, clopper_pearson_upper, falsification_gate
+from neural_ras.certification.gate import _scenario_pairs
 from neural_ras.configs import config_dir
 from neural_ras.controller import ACSController
 from neural_ras.grid.settings import SolverSettings
@@ -143,6 +145,42 @@ def test_one_batch_of_mixed_adversaries_runs_each_row_as_its_adversary_alone(run
         assert torch.equal(mixed.reasons[rows], alone.reasons), policy
         assert torch.equal(mixed.removal_times[rows].isnan(), alone.removal_times.isnan()), policy
         assert torch.allclose(mixed.removal_times[rows].nan_to_num(), alone.removal_times.nan_to_num(), atol=0), policy
+
+
+def test_a_held_step_cache_reuses_the_frames_and_changes_no_outcome(cart, monkeypatch):
+    problem, values, states = cart
+    computed = []
+    frame = HeldStepBound._frame
+    monkeypatch.setattr(HeldStepBound, "_frame", lambda self, k: computed.append(k) or frame(self, k))
+    settings = PropagationSettings(mode="robust")
+    alone = propagate(problem, values, states, settings=settings)
+    first_run = len(computed)
+    cache = HeldStepCache()
+    runs_ = [propagate(problem, values, states, settings=settings, held_step_cache=cache) for _ in range(2)]
+    assert first_run > 0 and len(computed) == 2 * first_run
+    assert 0 < cache.used_bytes <= cache.budget_bytes
+    for run in runs_:
+        assert torch.equal(run.reasons, alone.reasons)
+        assert torch.equal(run.removal_times.nan_to_num(-1.0), alone.removal_times.nan_to_num(-1.0))
+    none_kept = HeldStepCache(budget_bytes=0)
+    for _ in range(2):
+        propagate(problem, values, states, settings=settings, held_step_cache=none_kept)
+    assert len(computed) == 4 * first_run and none_kept.used_bytes == 0
+
+
+def test_the_scenario_pairs_ride_the_gate_batch_and_count_only_on_surviving_states(runs, cart):
+    """Paper mode's gate removes states: the bound keeps the pairs drawn on the survivors, and their
+    failures are those of re-running exactly those pairs alone."""
+    problem, values, _ = cart
+    result, gated, report = runs["paper"]
+    pick, signal = _scenario_pairs(result, GateSettings(scenario_runs=300))
+    kept = gated.accepted[pick]
+    assert 0 < report.scenario.runs == int(kept.sum()) < 300
+    alone = propagate(problem, values, result.states[pick[kept]], im_level=result.im_level,
+                      settings=dataclasses.replace(result.settings, disturbance="bang_bang_substep"),
+                      keys=result.certified_keys()[pick[kept]], disturbance_keys=signal[kept])
+    assert report.scenario.failures == int((~alone.accepted).sum())
+    assert report.scenario.epsilon == clopper_pearson_upper(report.scenario.failures, report.scenario.runs, 1e-6)
 
 
 def test_sampling_auto_is_value_optimal_in_robust_mode_and_refuses_repeated_draws(cart):

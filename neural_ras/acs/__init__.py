@@ -29,7 +29,7 @@ from neural_ras.acs.halfspaces import (
     tightened,
     value_halfspace,
 )
-from neural_ras.acs.held_step import HeldStepBound, StepVariation
+from neural_ras.acs.held_step import HeldStepBound, HeldStepCache, StepVariation
 from neural_ras.acs.intersection import AdmissibleSet, contains, intersect
 from neural_ras.acs.sampling import SAMPLING_POLICIES, sample
 from neural_ras.acs.settings import BANDED_KINDS, HALFSPACE_FORMS, ACSSettings
@@ -43,6 +43,7 @@ __all__ = [
     "DynamicsTerms",
     "HalfSpace",
     "HeldStepBound",
+    "HeldStepCache",
     "StepVariation",
     "contains",
     "dynamics_terms",

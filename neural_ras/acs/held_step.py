@@ -55,6 +55,8 @@ from neural_ras.grid.value_function import GridValueFunction
 
 FRAME_CACHE = 8
 """Pooled frames kept per value (Algorithm 1 reads the frames in time order)."""
+STORE_BYTES = 1 << 30
+"""What a :class:`HeldStepCache` keeps of pooled frames for the runs after the first, at most (bytes)."""
 
 
 def _padded(field: Tensor, dim: int, width: int, periodic: bool) -> Tensor:
@@ -117,13 +119,23 @@ class HeldStepBound:
         value: the grid value function.
         dynamics: the system (its node fields ``f``, ``G_u``, ``G_d`` and speed bound).
         delta: the held step in seconds.
+        cache: where pooled frames are kept for later runs (None: only the last ``FRAME_CACHE``).
     """
 
-    def __init__(self, value: GridValueFunction, dynamics: ControlAffineDynamics, delta: float) -> None:
+    def __init__(
+        self,
+        value: GridValueFunction,
+        dynamics: ControlAffineDynamics,
+        delta: float,
+        cache: HeldStepCache | None = None,
+    ) -> None:
         if not delta > 0:
             raise ValueError(f"delta must be > 0, got {delta}")
         self.value = value
+        self.dynamics = dynamics
         self.delta = float(delta)
+        self._cache = cache
+        self._kept: dict[int, tuple[Tensor, Tensor, Tensor]] = {}
         grid = value.grid
         nodes = grid.states(dtype=value.dtype, device=value.device)
         speed = dynamics.max_speed(nodes)
@@ -133,7 +145,7 @@ class HeldStepBound:
         )
         self._alpha = self._pool(speed.movedim(-1, 0))
         self._velocity = 0.5 * self._velocity_rate(dynamics, nodes)
-        self._pooled = lru_cache(maxsize=FRAME_CACHE)(self._frame)
+        self._recent = lru_cache(maxsize=FRAME_CACHE)(self._computed)
         self._last: tuple[tuple[int, int, bool], Tensor] | None = None
 
     def _pool(self, channels: Tensor) -> Tensor:
@@ -172,6 +184,18 @@ class HeldStepBound:
                 slopes = self._pool(self._slopes(part[..., i]))  # (n, *shape)
                 total[i] = total[i] + (slopes.movedim(0, -1) * alpha).sum(-1)
         return total
+
+    def _pooled(self, k: int) -> tuple[Tensor, Tensor, Tensor]:
+        """Frame ``k``'s pooled fields (:meth:`_frame`), kept or recent ones reused."""
+        kept = self._kept.get(k)
+        return kept if kept is not None else self._recent(k)
+
+    def _computed(self, k: int) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`_frame`, kept for later runs while the cache's byte budget lasts."""
+        frame = self._frame(k)
+        if self._cache is not None and self._cache.reserve(sum(t.numel() * t.element_size() for t in frame)):
+            self._kept[k] = frame
+        return frame
 
     def _frame(self, k: int) -> tuple[Tensor, Tensor, Tensor]:
         """Frame ``k``'s pooled ``(first, second, extra)`` node fields: ``first`` ``sum_i c_i alpha_i h_i / 2``,
@@ -250,3 +274,34 @@ class HeldStepBound:
         g = value.grid.gather(rows, stencil).to(states)
         n = value.grid.ndim
         return StepVariation(g[:, 0], g[:, 1], g[:, 2 : 2 + n], self.delta * g[:, 2 + n], self.delta)
+
+
+class HeldStepCache:
+    """Held-step bounds kept across runs on the same values (the falsification gate re-runs the accepted
+    states under its adversaries and scenario signals): a bound is reused for the very value object,
+    dynamics and step it was built for, and keeps its pooled frames up to ``budget_bytes`` in all (the
+    first frames in time order; the rest are recomputed in each run).
+
+    Args:
+        budget_bytes: the pooled frames kept, at most, over every bound of the cache.
+    """
+
+    def __init__(self, budget_bytes: int = STORE_BYTES) -> None:
+        self.budget_bytes = int(budget_bytes)
+        self.used_bytes = 0
+        self._bounds: dict[tuple[int, int, float], HeldStepBound] = {}
+
+    def bound(self, value: GridValueFunction, dynamics: ControlAffineDynamics, delta: float) -> HeldStepBound:
+        """The held-step bound of ``value`` (built on first use; the cache holds the value, so its id is
+        not reused while it is here)."""
+        key = (id(value), id(dynamics), float(delta))
+        if key not in self._bounds:
+            self._bounds[key] = HeldStepBound(value, dynamics, delta, cache=self)
+        return self._bounds[key]
+
+    def reserve(self, nbytes: int) -> bool:
+        """Whether ``nbytes`` more fit the budget (and count them when they do)."""
+        if self.used_bytes + nbytes > self.budget_bytes:
+            return False
+        self.used_bytes += nbytes
+        return True

@@ -10,9 +10,13 @@ uniform signals switching at every RK4 sub-step, each constant box corner, and t
 (:mod:`neural_ras.propagation.disturbances`). A pair that fails any re-run is dropped; a state keeps
 its next accepted draw that survives, and is removed with reason ``FALSIFIED`` when none does.
 
-The scenario bound then draws ``N`` independent pairs (a surviving state, uniformly with replacement,
-and a disturbance signal of ``scenario_policy``, each pair with its own random stream), re-runs them
-and counts the failures ``k``. With confidence ``1 - beta`` the probability that a random pair of that
+The scenario bound draws ``scenario_runs`` independent pairs (an accepted state, uniformly with
+replacement, and a disturbance signal of ``scenario_policy``, each pair with its own random stream),
+re-runs them in the same batch as the adversaries and counts the failures ``k`` among the ``N`` pairs
+whose state survives the gate (a pair drawn uniformly from the accepted set and kept when its state
+survives is a pair drawn uniformly from the survivors, and the adversaries' verdicts do not depend on
+the scenario's draws). Where a state survives with a later draw than its first, the pairs are drawn
+again from the gated set and run after the gate. With confidence ``1 - beta`` the probability that a random pair of that
 distribution fails is at most ``epsilon = BetaInv(1 - beta; k + 1, N - k)`` (the one-sided
 Clopper-Pearson bound; ``k = 0`` gives ``1 - beta^(1/N)``, about ``ln(1/beta) / N``). It is a statement
 about that signal distribution, which the report names; the adversaries cover the signals a random
@@ -31,6 +35,7 @@ import torch
 from scipy import stats
 from torch import Tensor
 
+from neural_ras.acs import HeldStepCache
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import json_ready
 from neural_ras.problem import Problem
@@ -46,15 +51,16 @@ class GateSettings:
 
     Attributes:
         adversaries: the suite's disturbance policies; None: :func:`adversary_suite` of the problem.
-        scenario_runs: ``N`` of the scenario bound (0: no bound); ``ln(1/beta) / epsilon`` runs give
-            ``epsilon`` with no failure (13816 for ``epsilon = 1e-3`` at ``beta = 1e-6``).
+        scenario_runs: the scenario pairs drawn (0: no bound); those on states the gate removes are
+            dropped, so the bound's ``N`` can be smaller; ``ln(1/beta) / epsilon`` runs give ``epsilon``
+            with no failure (13816 for ``epsilon = 1e-3`` at ``beta = 1e-6``).
         scenario_policy: the random signal of the scenario runs (a per-sub-step policy).
         beta: one minus the confidence of the bound.
         seed: seed of the scenario's state choice and signals.
     """
 
     adversaries: tuple[str, ...] | None = None
-    scenario_runs: int = 14000
+    scenario_runs: int = 16000
     scenario_policy: str = "bang_bang_substep"
     beta: float = 1e-6
     seed: int = 0
@@ -139,25 +145,52 @@ def _rerun(
                      disturbance_keys=disturbance_keys, disturbances=disturbances, **context)
 
 
+def _scenario_pairs(result: RASResult, gate: GateSettings) -> tuple[Tensor, Tensor] | None:
+    """``(pick, signal)``: ``gate.scenario_runs`` candidates drawn uniformly with replacement from
+    ``result``'s accepted set, and each pair's own disturbance key (None without runs or states)."""
+    accepted = result.accepted.nonzero().flatten().cpu()
+    if gate.scenario_runs == 0 or accepted.numel() == 0:
+        return None
+    gen = torch.Generator().manual_seed(gate.seed)
+    pick = accepted[torch.randint(accepted.numel(), (gate.scenario_runs,), generator=gen)]
+    return pick, draw_keys(torch.arange(gate.scenario_runs, dtype=torch.int64) + (gate.seed << 32), 1)
+
+
 def _survivors(
     problem: Problem,
     values: Mapping[str, ValueFunction],
     states: Tensor,
     keys: Tensor,
-    settings: PropagationSettings,
-    adversaries: Sequence[str],
-    context: dict[str, Any],
+    gate_run: tuple[PropagationSettings, Sequence[str], dict[str, Any]],
     report: GateReport,
-) -> Tensor:
-    """``(P,)`` bool: the pairs ``(states, keys)`` accepted under every adversary, all adversaries' re-runs
-    in one batch (each row's run is the one its adversary alone gives it)."""
+    scenario: tuple[Tensor, Tensor, Tensor, str] | None = None,
+) -> tuple[Tensor, Tensor | None]:
+    """``(alive, scenario_ok)``: ``(P,)`` bool, the pairs ``(states, keys)`` accepted under every adversary
+    of ``gate_run`` = (settings, adversaries, context), and, with ``scenario`` = (states, control keys,
+    signal keys, policy) of ``S`` scenario pairs, ``(S,)`` bool, those accepted under their signal (else
+    None); every re-run in one batch (each row's run is the one its policy alone gives it)."""
+    settings, adversaries, context = gate_run
     count = states.shape[0]
-    run = _rerun(problem, values, states.repeat(len(adversaries), 1), keys.repeat(len(adversaries)), settings,
-                 context, disturbances=[adversary for adversary in adversaries for _ in range(count)])
-    failed = ~run.accepted.cpu().reshape(len(adversaries), count)
+    rows_states, rows_keys = [states.repeat(len(adversaries), 1)], [keys.repeat(len(adversaries))]
+    rows_signals = [keys.repeat(len(adversaries))]
+    policies = [adversary for adversary in adversaries for _ in range(count)]
+    if scenario is not None:
+        rows_states.append(scenario[0])
+        rows_keys.append(scenario[1])
+        rows_signals.append(scenario[2])
+        policies += [scenario[3]] * scenario[0].shape[0]
+    run = _rerun(problem, values, torch.cat(rows_states), torch.cat(rows_keys), settings, context,
+                 disturbance_keys=torch.cat(rows_signals), disturbances=policies)
+    accepted = run.accepted.cpu()
+    failed = ~accepted[: len(adversaries) * count].reshape(len(adversaries), count)
     for adversary, row in zip(adversaries, failed):
         report.falsified_pairs[adversary] = report.falsified_pairs.get(adversary, 0) + int(row.sum())
-    return ~failed.any(0)
+    return ~failed.any(0), None if scenario is None else accepted[len(adversaries) * count:]
+
+
+def _bound(failures: int, runs: int, gate: GateSettings) -> ScenarioBound:
+    return ScenarioBound(runs, failures, clopper_pearson_upper(failures, runs, gate.beta), 1.0 - gate.beta,
+                         gate.scenario_policy)
 
 
 def _scenario(
@@ -168,19 +201,16 @@ def _scenario(
     gate: GateSettings,
     context: dict[str, Any],
 ) -> ScenarioBound | None:
-    """The scenario bound over the accepted states with their draws (None without runs or states)."""
-    accepted = result.accepted.nonzero().flatten().cpu()
-    if gate.scenario_runs == 0 or accepted.numel() == 0:
+    """The scenario bound over ``result``'s accepted states with their draws, in a run of its own (None
+    without runs or states)."""
+    pairs = _scenario_pairs(result, gate)
+    if pairs is None:
         return None
-    gen = torch.Generator().manual_seed(gate.seed)
-    pick = accepted[torch.randint(accepted.numel(), (gate.scenario_runs,), generator=gen)]
-    keys = result.certified_keys()[pick]
-    signal = draw_keys(torch.arange(gate.scenario_runs, dtype=torch.int64) + (gate.seed << 32), 1)
+    pick, signal = pairs
     scenario_settings = dataclasses.replace(settings, disturbance=gate.scenario_policy)
-    run = _rerun(problem, values, result.states[pick], keys, scenario_settings, context, disturbance_keys=signal)
-    failures = int((~run.accepted).sum())
-    epsilon = clopper_pearson_upper(failures, gate.scenario_runs, gate.beta)
-    return ScenarioBound(gate.scenario_runs, failures, epsilon, 1.0 - gate.beta, gate.scenario_policy)
+    run = _rerun(problem, values, result.states[pick], result.certified_keys()[pick], scenario_settings, context,
+                 disturbance_keys=signal)
+    return _bound(int((~run.accepted).sum()), gate.scenario_runs, gate)
 
 
 def falsification_gate(
@@ -192,11 +222,13 @@ def falsification_gate(
     checks: Sequence[StepCheck] = (),
     held_step_values: Mapping[str, GridValueFunction] | None = None,
     im_level: float | None = None,
+    held_step_cache: HeldStepCache | None = None,
 ) -> tuple[RASResult, GateReport]:
     """Re-run ``result``'s accepted (state, draw) pairs under the adversary suite (see the module
     docstring) with ``result.settings``, the same ``checks`` and ``I_M`` level (``im_level``, default
     ``result.im_level``: a certified run passes the level its loop ran with); returns the gated result
-    (FALSIFIED states removed, each accepted state's ``draw`` the one that survived) and the report."""
+    (FALSIFIED states removed, each accepted state's ``draw`` the one that survived) and the report.
+    The re-runs share ``held_step_cache`` (a new one if None; pass the run's own to reuse its frames)."""
     gate = gate or GateSettings()
     settings = result.settings
     start = time.perf_counter()
@@ -205,7 +237,12 @@ def falsification_gate(
     suite = list(gate.adversaries) if gate.adversaries is not None else adversary_suite(problem, names)
     report = GateReport(adversaries=suite)
     context = {"checks": checks, "im_level": result.im_level if im_level is None else im_level,
-               "held_step_values": held_step_values}
+               "held_step_values": held_step_values, "held_step_cache": held_step_cache or HeldStepCache()}
+    gate_run = (settings, suite, context)
+    pairs = _scenario_pairs(result, gate) if problem.dynamics.disturbance_dim > 0 else None
+    scenario = None if pairs is None else (
+        result.states[pairs[0]], result.certified_keys()[pairs[0]], pairs[1], gate.scenario_policy)
+    scenario_ok = None
     open_draws = result.draw_accepted.clone().cpu()
     survived = torch.full_like(result.draw.cpu(), -1)
     pending = open_draws.any(-1)
@@ -213,7 +250,9 @@ def falsification_gate(
         rows = pending.nonzero().flatten()
         draw = open_draws[rows].to(torch.int64).argmax(-1)
         keys = result.draw_keys[rows, draw].cpu()
-        alive = _survivors(problem, values, result.states[rows], keys, settings, suite, context, report)
+        alive, ok = _survivors(problem, values, result.states[rows], keys, gate_run, report,
+                               scenario if report.rounds == 0 else None)
+        scenario_ok = ok if report.rounds == 0 else scenario_ok
         report.rounds += 1
         report.pairs_checked += int(rows.numel())
         survived[rows[alive]] = draw[alive]
@@ -227,7 +266,11 @@ def falsification_gate(
     reasons = torch.where(falsified, torch.full_like(result.reasons, int(Reason.FALSIFIED)), result.reasons.cpu())
     report.falsified_states = int(falsified.sum())
     gated = dataclasses.replace(result, accepted=accepted, reasons=reasons, draw=survived)
-    if problem.dynamics.disturbance_dim > 0:
+    first_draws = bool((survived[accepted] == result.draw.cpu()[accepted]).all())
+    if scenario_ok is not None and first_draws:
+        kept = accepted[pairs[0]]
+        report.scenario = _bound(int((kept & ~scenario_ok).sum()), int(kept.sum()), gate)
+    elif problem.dynamics.disturbance_dim > 0:
         report.scenario = _scenario(problem, values, gated, settings, gate, context)
     report.seconds = time.perf_counter() - start
     return gated, report

@@ -10,7 +10,7 @@ from typing import Protocol
 import torch
 from torch import Tensor
 
-from neural_ras.acs import AdmissibleSet, HalfSpace
+from neural_ras.acs import AdmissibleSet, HalfSpace, HeldStepCache
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation.batch import Candidates, Tracks, initial_batch, per_candidate
@@ -108,6 +108,7 @@ def propagate(
     disturbance_keys: Tensor | None = None,
     disturbances: Sequence[str] | None = None,
     held_step_values: Mapping[str, GridValueFunction] | None = None,
+    held_step_cache: HeldStepCache | None = None,
 ) -> RASResult:
     """Run Algorithm 1 on every candidate at once (``settings.draws`` times each, each draw with its own
     random stream; a candidate is accepted when any draw is).
@@ -138,13 +139,15 @@ def propagate(
             have under its policy alone.
         held_step_values: grid values whose held-step margins serve the values that are not grid values
             (robust mode; see :class:`RASStepper`).
+        held_step_cache: held-step bounds shared by several runs on the same values (see
+            :class:`~neural_ras.acs.HeldStepCache`).
     """
     settings = settings or PropagationSettings()
     warn_if_unconverged(values, "Algorithm 1")
     threads = torch.get_num_threads()
     torch.set_num_threads(settings.threads(states.shape[0]))
     try:
-        stepper = RASStepper(problem, values, settings, im_level, held_step_values)
+        stepper = RASStepper(problem, values, settings, im_level, held_step_values, held_step_cache)
         batch = initial_batch(problem, stepper, states, track, keys, disturbance_keys, disturbances)
         n_cand = batch.states.shape[0]
         candidates = Candidates(problem.grid.wrap(batch.x), batch, stepper)

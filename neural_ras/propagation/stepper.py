@@ -24,6 +24,7 @@ from neural_ras.acs import (
     DynamicsTerms,
     HalfSpace,
     HeldStepBound,
+    HeldStepCache,
     dynamics_terms,
     intersect,
     sample,
@@ -64,6 +65,8 @@ class RASStepper:
             mode, or computed by :func:`compute_im_level`).
         held_step_values: grid values by name whose held-step margins bound the values that are not grid
             values themselves (robust mode: a certified neural run passes the grid values).
+        held_step_cache: held-step bounds shared with other runs on the same values (their pooled frames
+            kept), e.g. the falsification gate's re-runs; None: this stepper's own.
     """
 
     def __init__(
@@ -73,6 +76,7 @@ class RASStepper:
         settings: PropagationSettings,
         im_level: float | None = None,
         held_step_values: Mapping[str, GridValueFunction] | None = None,
+        held_step_cache: HeldStepCache | None = None,
     ):
         self.problem = problem
         self.settings = settings
@@ -97,6 +101,7 @@ class RASStepper:
             im_level = compute_im_level(problem, self.values["rclvf"], settings.im_refine, self.dtype)
         self.im_level = float(im_level)
         self.held_step_sources = dict(held_step_values or {})
+        self.held_step_cache = held_step_cache
         self._held: dict[str, HeldStepBound | None] = {}
 
     # ---- windows and phases ---------------------------------------------------------------------
@@ -177,7 +182,12 @@ class RASStepper:
         if name not in self._held:
             source = self.values[name] if isinstance(self.values[name], GridValueFunction) else None
             source = self.held_step_sources.get(name, source)
-            self._held[name] = None if source is None else HeldStepBound(source, self.dynamics, self.delta)
+            if source is None:
+                self._held[name] = None
+            elif self.held_step_cache is not None:
+                self._held[name] = self.held_step_cache.bound(source, self.dynamics, self.delta)
+            else:
+                self._held[name] = HeldStepBound(source, self.dynamics, self.delta)
         return self._held[name]
 
     def _banded(

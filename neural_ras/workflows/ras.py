@@ -44,6 +44,7 @@ import torch
 from omegaconf import DictConfig
 from torch import Tensor
 
+from neural_ras.acs import HeldStepCache
 from neural_ras.certification import (
     GateReport,
     GateSettings,
@@ -186,13 +187,15 @@ def _gated(
     run: CertifiedRun,
     values: Mapping[str, ValueFunction],
     grid_values: Mapping[str, GridValueFunction],
+    held_step_cache: HeldStepCache,
 ) -> dict[str, Any]:
-    """Run the falsification gate on ``run`` (its result replaced by the gated one); returns the gate's
-    report and ``certificate``, what an accepted state's guarantee rests on."""
+    """Run the falsification gate on ``run`` (its result replaced by the gated one, the run's held-step
+    bounds reused); returns the gate's report and ``certificate``, what an accepted state's guarantee
+    rests on."""
     gate: GateSettings = instantiate_settings(cfg.gate, "gate")
     run.result, report = falsification_gate(
         run.problem, values, run.result, gate=gate, checks=run.checks, held_step_values=grid_values,
-        im_level=run.im_level,
+        im_level=run.im_level, held_step_cache=held_step_cache,
     )
     return {"gate": report.to_json(), "gate_settings": gate.to_json(), "certificate": _certificate(run, report)}
 
@@ -251,13 +254,14 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
     log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode, states.shape[0])
     track = {ns.name: ns.state for ns in problem.named_states}
     values: dict[str, ValueFunction] = dict(grid_values) if neural is None else dict(neural)
+    held_step_cache = HeldStepCache()
     if neural is None:
-        result = propagate(problem, values, states, settings=settings, track=track)
+        result = propagate(problem, values, states, settings=settings, track=track, held_step_cache=held_step_cache)
         run = CertifiedRun(result, {}, problem, [], None)
     else:
         run = certified_from_config(cfg, problem, neural, grid_values, states, settings, track)
     gated = mode == "robust" or (neural is not None and problem.dynamics.disturbance_dim > 0)
-    extra = _gated(cfg, run, values, grid_values) if gated else {}
+    extra = _gated(cfg, run, values, grid_values, held_step_cache) if gated else {}
     report = {"mode": mode, **ras_report(problem, run.result, candidates), **run.extra, **extra}
     if int(cfg.robustness.seeds) > 0:
         report["robustness"] = _robustness(cfg, problem, values, grid_values, states, run.result)
