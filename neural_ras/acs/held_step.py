@@ -37,7 +37,7 @@ the held step's RK4 integration error is negligible (RK4 is exact for the double
 
 The bounds are node fields, max-pooled over a window of ``ceil(alpha^max_d delta / h_d) + 1`` cells per
 dimension (the extra cell covers the interpolation stencil of any point of the box), computed per
-frame on demand.
+frame on demand; a :class:`HeldStepCache` keeps them for the re-runs of the falsification gate.
 """
 
 from __future__ import annotations

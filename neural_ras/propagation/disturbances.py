@@ -147,7 +147,7 @@ def mixed_schedule(
     """The schedule of rows that each follow their own policy, ``policies[index[r]]`` for row ``r``
     (``index`` ``(N,)`` int64): each policy's :func:`schedule_for` on its own rows, so a row's disturbance
     is the one a run of that policy alone would give it."""
-    used = torch.unique(index).tolist()
+    used = [0] if len(policies) == 1 else torch.unique(index).tolist()
     if len(used) == 1:
         return schedule_for(stepper, policies[used[0]], halfspaces, keys, step, x)
     parts = []
