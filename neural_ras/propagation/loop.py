@@ -95,6 +95,20 @@ def _step(problem: Problem, stepper: RASStepper, candidates: Candidates, tracks:
     return True
 
 
+def _run(
+    problem: Problem, stepper: RASStepper, candidates: Candidates, tracks: Tracks, checks: Sequence[StepCheck]
+) -> int:
+    """Step until no row is left (each step's checks first); returns the number of steps taken."""
+    step = 0
+    while not candidates.empty:
+        for check in checks:
+            candidates.remove(check.removals(stepper, candidates.x, step), check.reason, step * stepper.delta)
+        if candidates.empty or not _step(problem, stepper, candidates, tracks, step):
+            break
+        step += 1
+    return step
+
+
 def propagate(
     problem: Problem,
     values: Mapping[str, ValueFunction],
@@ -153,13 +167,7 @@ def propagate(
         candidates = Candidates(problem.grid.wrap(batch.x), batch, stepper)
         tracks = Tracks(batch.names, batch.x, n_cand * settings.draws)
         start = time.perf_counter()
-        step = 0
-        while not candidates.empty:
-            for check in checks:
-                candidates.remove(check.removals(stepper, candidates.x, step), check.reason, step * stepper.delta)
-            if candidates.empty or not _step(problem, stepper, candidates, tracks, step):
-                break
-            step += 1
+        step = _run(problem, stepper, candidates, tracks, checks)
         wall = time.perf_counter() - start
     finally:
         torch.set_num_threads(threads)
