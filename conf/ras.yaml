@@ -81,12 +81,12 @@ ras:
 # Robust mode's falsification gate (neural_ras.certification.gate): every accepted state re-run under
 # the adversary suite (null: each windowed value's worst case, bang-bang / uniform signals per RK4
 # sub-step, the gradient adversary, every constant box corner), then a scenario bound over
-# scenario_runs random (state, signal) pairs, run in the same batch (those on removed states dropped):
-# failure probability <= epsilon with confidence 1 - beta (16000 pairs, 13816 kept: 1e-3 at 1e-6).
+# scenario_runs random (state, signal) pairs of the gated set, run in the same batch: failure probability
+# <= epsilon with confidence 1 - beta (14000 pairs, none failing: epsilon 9.9e-4 at beta 1e-6).
 gate:
   _target_: neural_ras.certification.gate.GateSettings
   adversaries: null
-  scenario_runs: 16000
+  scenario_runs: 14000
   scenario_policy: bang_bang_substep
   beta: 1.0e-06
   seed: 0

@@ -26,7 +26,7 @@ from scipy import stats
 
 from neural_ras.acs import HeldStepBound, HeldStepCache
 from neural_ras.certification import GateSettings, clopper_pearson_upper, falsification_gate
-from neural_ras.certification.gate import _scenario_pairs
+from neural_ras.certification.gate import SCENARIO_OVERDRAW, _scenario_pairs
 from neural_ras.configs import config_dir
 from neural_ras.controller import ACSController
 from neural_ras.grid.settings import SolverSettings
@@ -169,13 +169,15 @@ def test_a_held_step_cache_reuses_the_frames_and_changes_no_outcome(cart, monkey
 
 
 def test_the_scenario_pairs_ride_the_gate_batch_and_count_only_on_surviving_states(runs, cart):
-    """Paper mode's gate removes states: the bound keeps the pairs drawn on the survivors, and their
-    failures are those of re-running exactly those pairs alone."""
+    """Paper mode's gate removes states: the bound keeps the first 300 pairs drawn on the survivors, and
+    their failures are those of re-running exactly those pairs alone."""
     problem, values, _ = cart
     result, gated, report = runs["paper"]
-    pick, signal = _scenario_pairs(result, GateSettings(scenario_runs=300))
+    pick, signal = _scenario_pairs(result, GateSettings(), math.ceil(SCENARIO_OVERDRAW * 300))
     kept = gated.accepted[pick]
-    assert 0 < report.scenario.runs == int(kept.sum()) < 300
+    assert int(kept.sum()) < pick.numel()
+    kept &= kept.cumsum(0) <= 300
+    assert report.scenario.runs == int(kept.sum()) == 300
     alone = propagate(problem, values, result.states[pick[kept]], im_level=result.im_level,
                       settings=dataclasses.replace(result.settings, disturbance="bang_bang_substep"),
                       keys=result.certified_keys()[pick[kept]], disturbance_keys=signal[kept])

@@ -10,22 +10,24 @@ uniform signals switching at every RK4 sub-step, each constant box corner, and t
 (:mod:`neural_ras.propagation.disturbances`). A pair that fails any re-run is dropped; a state keeps
 its next accepted draw that survives, and is removed with reason ``FALSIFIED`` when none does.
 
-The scenario bound draws ``scenario_runs`` independent pairs (an accepted state, uniformly with
-replacement, and a disturbance signal of ``scenario_policy``, each pair with its own random stream),
-re-runs them in the same batch as the adversaries and counts the failures ``k`` among the ``N`` pairs
-whose state survives the gate (a pair drawn uniformly from the accepted set and kept when its state
-survives is a pair drawn uniformly from the survivors, and the adversaries' verdicts do not depend on
-the scenario's draws). Where a state survives with a later draw than its first, the pairs are drawn
-again from the gated set and run after the gate. With confidence ``1 - beta`` the probability that a random pair of that
-distribution fails is at most ``epsilon = BetaInv(1 - beta; k + 1, N - k)`` (the one-sided
-Clopper-Pearson bound; ``k = 0`` gives ``1 - beta^(1/N)``, about ``ln(1/beta) / N``). It is a statement
-about that signal distribution, which the report names; the adversaries cover the signals a random
-draw rarely produces.
+The scenario bound draws ``SCENARIO_OVERDRAW`` times ``scenario_runs`` independent pairs (an accepted
+state, uniformly with replacement, and a disturbance signal of ``scenario_policy``, each pair with its
+own random stream), re-runs them in the same batch as the adversaries and counts the failures ``k``
+among the first ``N = scenario_runs`` pairs whose state survives the gate (fewer where the gate removes
+over a fifth of the set). A pair drawn uniformly from the accepted set and kept when its state survives
+is a pair drawn uniformly from the survivors, and neither the adversaries' verdicts nor the pairs'
+order depend on the scenario's outcomes. Where a state survives with a later draw than its first, the
+pairs are drawn again from the gated set and run after the gate. With confidence ``1 - beta`` the
+probability that a random pair of that distribution fails is at most
+``epsilon = BetaInv(1 - beta; k + 1, N - k)`` (the one-sided Clopper-Pearson bound; ``k = 0`` gives
+``1 - beta^(1/N)``, about ``ln(1/beta) / N``). It is a statement about that signal distribution, which
+the report names; the adversaries cover the signals a random draw rarely produces.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -44,6 +46,9 @@ from neural_ras.propagation.streams import draw_keys
 from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
 
+SCENARIO_OVERDRAW = 1.25
+"""Scenario pairs drawn before the gate per pair of the bound (those on removed states are dropped)."""
+
 
 @dataclass(frozen=True)
 class GateSettings:
@@ -51,8 +56,8 @@ class GateSettings:
 
     Attributes:
         adversaries: the suite's disturbance policies; None: :func:`adversary_suite` of the problem.
-        scenario_runs: the scenario pairs drawn (0: no bound); those on states the gate removes are
-            dropped, so the bound's ``N`` can be smaller; ``ln(1/beta) / epsilon`` runs give ``epsilon``
+        scenario_runs: ``N`` of the scenario bound (0: no bound; smaller where the gate removes over a
+            fifth of the set, see the module docstring); ``ln(1/beta) / epsilon`` runs give ``epsilon``
             with no failure (13816 for ``epsilon = 1e-3`` at ``beta = 1e-6``).
         scenario_policy: the random signal of the scenario runs (a per-sub-step policy).
         beta: one minus the confidence of the bound.
@@ -60,7 +65,7 @@ class GateSettings:
     """
 
     adversaries: tuple[str, ...] | None = None
-    scenario_runs: int = 16000
+    scenario_runs: int = 14000
     scenario_policy: str = "bang_bang_substep"
     beta: float = 1e-6
     seed: int = 0
@@ -145,15 +150,15 @@ def _rerun(
                      disturbance_keys=disturbance_keys, disturbances=disturbances, **context)
 
 
-def _scenario_pairs(result: RASResult, gate: GateSettings) -> tuple[Tensor, Tensor] | None:
-    """``(pick, signal)``: ``gate.scenario_runs`` candidates drawn uniformly with replacement from
-    ``result``'s accepted set, and each pair's own disturbance key (None without runs or states)."""
+def _scenario_pairs(result: RASResult, gate: GateSettings, count: int) -> tuple[Tensor, Tensor] | None:
+    """``(pick, signal)``: ``count`` candidates drawn uniformly with replacement from ``result``'s
+    accepted set, and each pair's own disturbance key (None without runs or states)."""
     accepted = result.accepted.nonzero().flatten().cpu()
-    if gate.scenario_runs == 0 or accepted.numel() == 0:
+    if count == 0 or accepted.numel() == 0:
         return None
     gen = torch.Generator().manual_seed(gate.seed)
-    pick = accepted[torch.randint(accepted.numel(), (gate.scenario_runs,), generator=gen)]
-    return pick, draw_keys(torch.arange(gate.scenario_runs, dtype=torch.int64) + (gate.seed << 32), 1)
+    pick = accepted[torch.randint(accepted.numel(), (count,), generator=gen)]
+    return pick, draw_keys(torch.arange(count, dtype=torch.int64) + (gate.seed << 32), 1)
 
 
 def _survivors(
@@ -203,7 +208,7 @@ def _scenario(
 ) -> ScenarioBound | None:
     """The scenario bound over ``result``'s accepted states with their draws, in a run of its own (None
     without runs or states)."""
-    pairs = _scenario_pairs(result, gate)
+    pairs = _scenario_pairs(result, gate, gate.scenario_runs)
     if pairs is None:
         return None
     pick, signal = pairs
@@ -239,7 +244,8 @@ def falsification_gate(
     context = {"checks": checks, "im_level": result.im_level if im_level is None else im_level,
                "held_step_values": held_step_values, "held_step_cache": held_step_cache or HeldStepCache()}
     gate_run = (settings, suite, context)
-    pairs = _scenario_pairs(result, gate) if problem.dynamics.disturbance_dim > 0 else None
+    overdrawn = math.ceil(SCENARIO_OVERDRAW * gate.scenario_runs)
+    pairs = _scenario_pairs(result, gate, overdrawn) if problem.dynamics.disturbance_dim > 0 else None
     scenario = None if pairs is None else (
         result.states[pairs[0]], result.certified_keys()[pairs[0]], pairs[1], gate.scenario_policy)
     scenario_ok = None
@@ -269,6 +275,7 @@ def falsification_gate(
     first_draws = bool((survived[accepted] == result.draw.cpu()[accepted]).all())
     if scenario_ok is not None and first_draws:
         kept = accepted[pairs[0]]
+        kept &= kept.cumsum(0) <= gate.scenario_runs  # the first scenario_runs pairs on surviving states
         report.scenario = _bound(int((kept & ~scenario_ok).sum()), int(kept.sum()), gate)
     elif problem.dynamics.disturbance_dim > 0:
         report.scenario = _scenario(problem, values, gated, settings, gate, context)
