@@ -276,7 +276,8 @@ def falsification_gate(
     if scenario_ok is not None and first_draws:
         kept = accepted[pairs[0]]
         kept &= kept.cumsum(0) <= gate.scenario_runs  # the first scenario_runs pairs on surviving states
-        report.scenario = _bound(int((kept & ~scenario_ok).sum()), int(kept.sum()), gate)
+        if kept.any():
+            report.scenario = _bound(int((kept & ~scenario_ok).sum()), int(kept.sum()), gate)
     elif problem.dynamics.disturbance_dim > 0:
         report.scenario = _scenario(problem, values, gated, settings, gate, context)
     report.seconds = time.perf_counter() - start
