@@ -2,12 +2,13 @@
 # Double integrator problem 1, reach tube of target 1 (||x|| <= 0.5) over 1 s.
 # Targets: IoU >= 0.995, false-safe <= 0.1 %, max error <= 0.01 on |V| < 0.1 within 5 minutes on 2 CPU cores.
 # Half of every batch is chosen near the zero level (the closest of 4x as many uniform candidates under the
-# current network). Measured (BENCHMARKS.md): 18000 steps on 2 threads in 282 s, IoU 0.9966, false-safe 0.08 %,
-# band error 0.0092 (9000 steps on one thread: 0.9948 / 0.08 % / 0.014).
+# current network). Measured (BENCHMARKS.md): IoU 0.9966, false-safe 0.08 %, band error 0.0092 after 18000 steps
+# (9000 steps: 0.9948 / 0.08 % / 0.014). One thread: two are 1.2-1.5x faster on an idle 2-core machine but
+# 10x slower beside one other busy process (BENCHMARKS.md, "DI reach tube speed, re-measured").
 defaults:
   - override /problem: paper_di1
 value: reach_1
-threads: 2
+threads: 1
 model:
   width: 64
   depth: 3
