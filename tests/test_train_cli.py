@@ -19,7 +19,7 @@ from train_configs import compose_train
 from neural_ras.configs import config_dir
 from neural_ras.neural.callbacks import DivergenceGuard, TrainingDiverged
 from neural_ras.neural.module import ValueFunctionModule
-from neural_ras.workflows.train import train
+from neural_ras.workflows.train import check_config, train
 
 TINY = [
     "model.width=16",
@@ -127,6 +127,18 @@ def test_bad_configs_give_clear_errors(overrides, error, match, tmp_path):
     cfg = compose_train([*TINY, f"output_dir={tmp_path}", "logger={}", *overrides])
     with pytest.raises(error, match=match):
         train(cfg)
+
+
+def test_a_run_that_ends_before_its_curriculum_warns_with_the_share_left_untrained(tmp_path, caplog):
+    short = compose_train([*TINY, f"output_dir={tmp_path}", "trainer.max_steps=1000", "sampler.curriculum_steps=4000"])
+    with caplog.at_level("WARNING", logger="neural_ras.train"):
+        check_config(short)
+    assert "trainer.max_steps=1000 ends before the curriculum" in caplog.text and "last 75 %" in caplog.text
+    caplog.clear()
+    scaled = compose_train([*TINY, f"output_dir={tmp_path}", "trainer.max_steps=1000", "sampler.curriculum_steps=500"])
+    with caplog.at_level("WARNING", logger="neural_ras.train"):
+        check_config(scaled)
+    assert "curriculum" not in caplog.text
 
 
 def test_run_folder_and_exact_resume(tmp_path):

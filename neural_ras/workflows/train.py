@@ -82,9 +82,26 @@ def check_config(cfg: DictConfig) -> list[str]:
         raise ValueError(f"trainer.max_steps must be >= 1 (an integer), got {cfg.trainer.max_steps!r}")
     check_number("seed", cfg.seed, integer=True)
     check_number("threads", cfg.get("threads"), minimum=1, integer=True, allow_none=True)
+    _warn_short_curriculum(cfg)
     for name in selected:
         _module(cfg, name, _checked_settings(cfg, problem, name), None)
     return selected
+
+
+def _warn_short_curriculum(cfg: DictConfig) -> None:
+    """A warning where ``trainer.max_steps`` ends before the curriculum reaches the full horizon: the
+    network is then never trained on the tube's far end, and its IoU there is no measure of the method
+    (BENCHMARKS.md: 2000 steps on the 3000-step curriculum of ``paper_di1_reach_1`` reach IoU 0.45)."""
+    pretrain, curriculum = int(cfg.sampler.get("pretrain_steps", 0)), int(cfg.sampler.curriculum_steps)
+    steps = int(cfg.trainer.max_steps)
+    if steps < pretrain + curriculum:
+        reached = max(0, steps - pretrain) / max(1, curriculum)
+        log.warning(
+            "trainer.max_steps=%d ends before the curriculum reaches the full horizon (sampler.pretrain_steps + "
+            "sampler.curriculum_steps = %d): the last %.0f %% of the horizon is never trained; scale "
+            "sampler.curriculum_steps with trainer.max_steps for a short run", steps, pretrain + curriculum,
+            100.0 * (1.0 - reached),
+        )
 
 
 def _checked_settings(cfg: DictConfig, problem: Problem, name: str) -> dict[str, Any]:
