@@ -143,6 +143,7 @@ def _compose(config: str, tmp_path: Path, *overrides: str):
         ("ras", ["candidates.shape=[5.5,5]"], r"candidates\.shape must be a list of integers"),
         ("ras", ["ras.substeps=1000000"], r"PropagationSettings\.substeps must be an integer >= 1 and <= 1000"),
         ("ras", ["values=neural", "runs=x", "checkpoint=worst"], r"checkpoint must be one of \['best', 'last'\]"),
+        ("ras", ["ras.mode=robust", "ras.draws=4"], r"draws=4 with sampling 'value_optimal'"),
     ],
 )
 def test_bad_overrides_name_their_key_before_any_work(tmp_path: Path, config: str, overrides: list[str],

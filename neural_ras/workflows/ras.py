@@ -243,6 +243,7 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
     settings: PropagationSettings = instantiate_settings(cfg.ras, "ras")
     settings = _neural_mode(settings, source)
     mode = settings.resolved_mode(problem)
+    settings.resolved_sampling(problem)  # draws > 1 with a deterministic sampling fails here, before any loading
     solver = instantiate_settings(cfg.solver, "solver")
     candidates = candidate_grid(problem, grid_overrides(cfg.candidates, "candidates"))
     check_robustness_options(cfg.robustness)
