@@ -161,29 +161,40 @@ def _scenario_pairs(result: RASResult, gate: GateSettings, count: int) -> tuple[
     return pick, draw_keys(torch.arange(count, dtype=torch.int64) + (gate.seed << 32), 1)
 
 
+@dataclass
+class _ScenarioRows:
+    """The scenario pairs riding the gate's first batch: ``states`` ``(S, n)``, their control ``keys`` and
+    signal keys ``signals`` ``(S,)``, all under ``policy``."""
+
+    states: Tensor
+    keys: Tensor
+    signals: Tensor
+    policy: str
+
+
 def _survivors(
     problem: Problem,
     values: Mapping[str, ValueFunction],
     states: Tensor,
     keys: Tensor,
-    gate_run: tuple[PropagationSettings, Sequence[str], dict[str, Any]],
+    settings: PropagationSettings,
+    adversaries: Sequence[str],
+    context: dict[str, Any],
     report: GateReport,
-    scenario: tuple[Tensor, Tensor, Tensor, str] | None = None,
+    scenario: _ScenarioRows | None = None,
 ) -> tuple[Tensor, Tensor | None]:
-    """``(alive, scenario_ok)``: ``(P,)`` bool, the pairs ``(states, keys)`` accepted under every adversary
-    of ``gate_run`` = (settings, adversaries, context), and, with ``scenario`` = (states, control keys,
-    signal keys, policy) of ``S`` scenario pairs, ``(S,)`` bool, those accepted under their signal (else
-    None); every re-run in one batch (each row's run is the one its policy alone gives it)."""
-    settings, adversaries, context = gate_run
+    """``(alive, scenario_ok)``: ``(P,)`` bool, the pairs ``(states, keys)`` accepted under every adversary,
+    and ``(S,)`` bool, the ``scenario`` pairs accepted under their signals (None without them); every
+    re-run in one batch (each row's run is the one its policy alone gives it)."""
     count = states.shape[0]
     rows_states, rows_keys = [states.repeat(len(adversaries), 1)], [keys.repeat(len(adversaries))]
     rows_signals = [keys.repeat(len(adversaries))]
     policies = [adversary for adversary in adversaries for _ in range(count)]
     if scenario is not None:
-        rows_states.append(scenario[0])
-        rows_keys.append(scenario[1])
-        rows_signals.append(scenario[2])
-        policies += [scenario[3]] * scenario[0].shape[0]
+        rows_states.append(scenario.states)
+        rows_keys.append(scenario.keys)
+        rows_signals.append(scenario.signals)
+        policies += [scenario.policy] * scenario.states.shape[0]
     run = _rerun(problem, values, torch.cat(rows_states), torch.cat(rows_keys), settings, context,
                  disturbance_keys=torch.cat(rows_signals), disturbances=policies)
     accepted = run.accepted.cpu()
@@ -243,10 +254,9 @@ def falsification_gate(
     report = GateReport(adversaries=suite)
     context = {"checks": checks, "im_level": result.im_level if im_level is None else im_level,
                "held_step_values": held_step_values, "held_step_cache": held_step_cache or HeldStepCache()}
-    gate_run = (settings, suite, context)
     overdrawn = math.ceil(SCENARIO_OVERDRAW * gate.scenario_runs)
     pairs = _scenario_pairs(result, gate, overdrawn) if problem.dynamics.disturbance_dim > 0 else None
-    scenario = None if pairs is None else (
+    scenario = None if pairs is None else _ScenarioRows(
         result.states[pairs[0]], result.certified_keys()[pairs[0]], pairs[1], gate.scenario_policy)
     scenario_ok = None
     open_draws = result.draw_accepted.clone().cpu()
@@ -256,9 +266,9 @@ def falsification_gate(
         rows = pending.nonzero().flatten()
         draw = open_draws[rows].to(torch.int64).argmax(-1)
         keys = result.draw_keys[rows, draw].cpu()
-        alive, ok = _survivors(problem, values, result.states[rows], keys, gate_run, report,
-                               scenario if report.rounds == 0 else None)
-        scenario_ok = ok if report.rounds == 0 else scenario_ok
+        alive, ok = _survivors(problem, values, result.states[rows], keys, settings, suite, context, report, scenario)
+        if scenario is not None:  # the scenario pairs ride the first round only
+            scenario_ok, scenario = ok, None
         report.rounds += 1
         report.pairs_checked += int(rows.numel())
         survived[rows[alive]] = draw[alive]

@@ -66,7 +66,7 @@ class RASStepper:
         held_step_values: grid values by name whose held-step margins bound the values that are not grid
             values themselves (robust mode: a certified neural run passes the grid values).
         held_step_cache: held-step bounds shared with other runs on the same values (their pooled frames
-            kept), e.g. the falsification gate's re-runs; None: this stepper's own.
+            kept), e.g. the falsification gate's re-runs; None: this stepper's own, which keeps no frames.
     """
 
     def __init__(
@@ -101,7 +101,7 @@ class RASStepper:
             im_level = compute_im_level(problem, self.values["rclvf"], settings.im_refine, self.dtype)
         self.im_level = float(im_level)
         self.held_step_sources = dict(held_step_values or {})
-        self.held_step_cache = held_step_cache
+        self.held_step_cache = held_step_cache or HeldStepCache(budget_bytes=0)
         self._held: dict[str, HeldStepBound | None] = {}
 
     # ---- windows and phases ---------------------------------------------------------------------
@@ -182,12 +182,7 @@ class RASStepper:
         if name not in self._held:
             source = self.values[name] if isinstance(self.values[name], GridValueFunction) else None
             source = self.held_step_sources.get(name, source)
-            if source is None:
-                self._held[name] = None
-            elif self.held_step_cache is not None:
-                self._held[name] = self.held_step_cache.bound(source, self.dynamics, self.delta)
-            else:
-                self._held[name] = HeldStepBound(source, self.dynamics, self.delta)
+            self._held[name] = None if source is None else self.held_step_cache.bound(source, self.dynamics, self.delta)
         return self._held[name]
 
     def _banded(
