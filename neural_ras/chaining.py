@@ -11,9 +11,14 @@ next value is good:
   ``V_gamma(x) - l* + m(x) <= 0`` (``I_M`` with a margin) against the obstacle ``c``
   (:meth:`~neural_ras.problem.Problem.robust_obstacle_function`: the forever obstacle and a strip
   along the grid's edge, which a state must not leave);
-* ``chain_q`` (the last target): reach target ``q`` at its deadline inside ``{finish(., start) <= -m}``,
+* ``chain_q`` (the last target): be in target ``q`` at its deadline inside ``{finish(., start) <= -m}``,
   avoiding the forever obstacle until then: target function ``max(r_q, W + m)`` with ``W`` the finish
-  value at the start of its window;
+  value at the start of its window, held at the deadline only (``at_deadline`` of the solver: no
+  ``min`` with the target function after each step). A reach *tube* would say a state that passes
+  through the target early is done, while the task checks the target at the deadline: inside the
+  target the tube equals the target function, rises along every trajectory that must stay there, and
+  its half-space then empties (on the Dubins car, whose heading the target function ignores, it
+  steers straight out of the target); the deadline value knows the state must be kept in;
 * ``chain_i``: the same with ``W = chain_{i+1}`` at the start of window ``i + 1``.
 
 ``m(x) = chain_margin_cells * sum_d |dW/dx_d(x)| h_d + 1e-6`` (``SolverSettings.chain_margin_cells``):
@@ -134,7 +139,7 @@ def solve_chained(
         frame_dt = problem.frame_dt
     start, deadline = problem.value_window(parsed)
     common = {"horizon": deadline - start, "frame_dt": frame_dt, "settings": settings, "progress": progress,
-              "meta": meta}
+              "meta": meta, "at_deadline": parsed.family == "chain"}
     obstacle = problem.robust_obstacle_function(states)
     dynamics = with_control_reserve(problem.dynamics, settings.control_reserve)
     if obstacle is None:

@@ -61,9 +61,11 @@ def _obstacle_of_reach_avoid(problem: Problem) -> ValueName:
 
 def _value_inputs(problem: Problem, name: ValueName) -> dict[str, Any]:
     """The problem's data value ``name`` is solved from (sets by their repr, horizon, R-CLVF parameters;
-    for a chained value its window, its own target, the robust obstacle and the value it is chained to)."""
+    for a chained value its window, its own target held at the deadline, the robust obstacle and the value it
+    is chained to)."""
     if name.family in ("chain", "finish"):
-        own = {"target": repr(problem.targets[name.index - 1])} if name.family == "chain" else {}
+        chain = name.family == "chain"
+        own = {"target": repr(problem.targets[name.index - 1]), "target_at": "deadline"} if chain else {}
         return {**own, "window": problem.value_window(name), "forever_obstacle": repr(problem.forever_obstacle),
                 "edge_cells": EDGE_CELLS, "frame_dt": problem.finish_frame_step if name.family == "finish" else None}
     if name.family == "reach":

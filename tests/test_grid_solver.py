@@ -51,6 +51,31 @@ def test_cart_reach_tube_matches_the_closed_form_at_every_frame():
     assert v[0] < 0 < v[1]
 
 
+def _zero_interval(vf, t: float) -> tuple[float, float]:
+    inside = CART_GRID.axis(0)[vf.value(CART_GRID.states(torch.float64), t) <= 0]
+    return float(inside.min()), float(inside.max())
+
+
+def test_cart_reach_at_the_deadline_is_the_closed_form_and_drops_the_states_that_cannot_stay():
+    """Target ``[1.2, 1.4]``, beyond ``|x| = 1`` where the cart cannot stand still. From ``x`` the points
+    reachable at ``tau`` fill ``[(x - 1) e^tau + 1, (x + 1) e^tau - 1]``, so the state can be in the target at the
+    deadline iff ``2.2 e^-tau - 1 <= x <= 0.4 e^-tau + 1``; the tube also keeps the rest of the target, where
+    the state is now and must leave."""
+    tau, h = 0.5, CART_GRID.spacings[0]
+    r = (CART_GRID.axis(0) - 1.3).abs() - 0.1
+    tube = solve_reach_tube(CART, CART_GRID, r, horizon=tau, frame_dt=0.1, settings=EAGER)
+    deadline = solve_reach_tube(CART, CART_GRID, r, horizon=tau, frame_dt=0.1, settings=EAGER, at_deadline=True)
+    far = -5.0 * torch.ones_like(r)
+    deadline_ra = solve_reach_avoid(CART, CART_GRID, r, far, horizon=tau, frame_dt=0.1, settings=EAGER,
+                                    at_deadline=True)
+    assert torch.allclose(deadline.values, deadline_ra.values, atol=1e-12)
+    assert bool((deadline.values >= tube.values - 1e-5).all())  # up to the WENO scheme's non-monotone round-off
+    lo, hi = _zero_interval(deadline, -tau)
+    assert abs(lo - (2.2 * math.exp(-tau) - 1)) <= 2 * h and abs(hi - (0.4 * math.exp(-tau) + 1)) <= 2 * h
+    tube_lo, tube_hi = _zero_interval(tube, -tau)
+    assert abs(tube_lo - lo) <= 2 * h and tube_hi == pytest.approx(1.4)
+
+
 def test_cart_avoid_matches_the_closed_form():
     vf = solve_avoid(CART, CART_GRID, Z - 1.0, horizon=1.0, frame_dt=0.25, settings=EAGER)
     exact = torch.where(Z <= 1, Z - 1, (Z - 1) * math.e)

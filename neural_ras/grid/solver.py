@@ -6,9 +6,11 @@ controller minimises, the disturbance maximises), upwind derivatives, Lax-Friedr
 TVD Runge-Kutta steps limited by the CFL number. After every full step:
 
 * ``reach``: ``V <- min(V, r)`` from ``V = r`` (``V <= 0``: the target can be reached by the deadline);
+  with ``at_deadline`` no ``min``: ``V <= 0`` where the state can be *in* the target at the deadline;
 * ``avoid``: ``V <- max(V, c)`` from ``V = c`` (``V <= 0``: the obstacle can be avoided);
 * ``avoid_forever``: the avoid VI run until converged;
-* ``reach_avoid``: the paper's HJI-VI (eq. HJIPDE), ``V <- max(c, min(r, V))`` from ``max(r, c)``;
+* ``reach_avoid``: the paper's HJI-VI (eq. HJIPDE), ``V <- max(c, min(r, V))`` from ``max(r, c)``
+  (``V <- max(c, V)`` with ``at_deadline``);
 * ``rclvf``: :func:`neural_ras.grid.rclvf.solve_rclvf`.
 
 The solver takes node fields (``r``, ``c``, ``l``) on a :class:`~neural_ras.domain.Grid` and knows
@@ -49,6 +51,7 @@ def solve_reach_tube(
     settings: SolverSettings,
     progress: bool = False,
     meta: Mapping[str, Any] | None = None,
+    at_deadline: bool = False,
 ) -> GridValueFunction:
     """Reach tube ``V_r`` of ``{r <= 0}`` on ``[-horizon, 0]``: ``V(., 0) = r``, ``V <- min(V, r)``.
 
@@ -56,13 +59,16 @@ def solve_reach_tube(
         target_values: ``r`` on the grid ``(*shape)``, ``<= 0`` inside the target.
         horizon: ``T > 0``; frames every ``frame_dt`` (the first one shortened to land on ``-T``).
         meta: extra metadata merged into the result's ``meta`` (e.g. ``{"problem": name}``).
+        at_deadline: the target at the deadline instead of at some time before it (no ``min`` with
+            ``r``: the backward reachable set, whose value the optimal closed loop never raises, where
+            the tube's rises once a state has passed through the target and must stay in it).
     """
     check_times(horizon, frame_dt)
     check_inputs(grid, dynamics, {"target_values": target_values})
     r = as_field(target_values, settings)
     return run_finite(
-        dynamics, grid, r, lower=None, upper=r, horizon=horizon, frame_dt=frame_dt, settings=settings,
-        kind="reach", progress=progress, meta=meta or {},
+        dynamics, grid, r, lower=None, upper=None if at_deadline else r, horizon=horizon, frame_dt=frame_dt,
+        settings=settings, kind="reach", progress=progress, meta=meta or {},
     )
 
 
@@ -98,15 +104,17 @@ def solve_reach_avoid(
     settings: SolverSettings,
     progress: bool = False,
     meta: Mapping[str, Any] | None = None,
+    at_deadline: bool = False,
 ) -> GridValueFunction:
-    """The paper's reach-avoid HJI-VI: terminal ``max(r, c)``, ``V <- max(c, min(r, V))`` after each step."""
+    """The paper's reach-avoid HJI-VI: terminal ``max(r, c)``, ``V <- max(c, min(r, V))`` after each step
+    (``V <- max(c, V)`` with ``at_deadline``: in the target at the deadline, see :func:`solve_reach_tube`)."""
     check_times(horizon, frame_dt)
     check_inputs(grid, dynamics, {"target_values": target_values, "obstacle_values": obstacle_values})
     r = as_field(target_values, settings)
     c = as_field(obstacle_values, settings)
     return run_finite(
-        dynamics, grid, torch.maximum(r, c), lower=c, upper=r, horizon=horizon, frame_dt=frame_dt,
-        settings=settings, kind="reach_avoid", progress=progress, meta=meta or {},
+        dynamics, grid, torch.maximum(r, c), lower=c, upper=None if at_deadline else r, horizon=horizon,
+        frame_dt=frame_dt, settings=settings, kind="reach_avoid", progress=progress, meta=meta or {},
     )
 
 

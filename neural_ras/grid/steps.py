@@ -241,7 +241,7 @@ def integrator(
     stage = shared_stage(dynamics, grid, settings)
     like = lower if lower is not None else upper
     if like is None:
-        raise ValueError("a run needs a lower or an upper bound field")
+        like = torch.zeros(grid.shape, dtype=settings.torch_dtype, device=settings.device)
     lo = lower if lower is not None else torch.full_like(like, -torch.inf)
     hi = upper if upper is not None else torch.full_like(like, torch.inf)
     max_dt = settings.cfl * stage.unit_dt
