@@ -196,6 +196,18 @@ def test_sampling_auto_is_value_optimal_in_robust_mode_and_refuses_repeated_draw
         PropagationSettings(sampling="center", draws=2)
 
 
+@pytest.mark.parametrize(("name", "shape", "robust_delta"), [
+    ("paper_dubins_pi", None, 0.05),  # the heading turns pi * 0.1 / (2 pi / 51) = 2.55 cells in a frame
+    ("cart1d_disturbed", [101], 0.01),  # at most 3.3 * 0.01 / 0.04 = 0.8 cells
+    ("cart1d_disturbed", [401], 0.005),  # 3.3 cells: two held steps a frame
+])
+def test_robust_mode_holds_a_control_for_at_most_two_cells_of_motion(name, shape, robust_delta):
+    problem = load_problem(name, {"shape": shape} if shape else None)
+    assert PropagationSettings(mode="robust").resolved_delta(problem) == pytest.approx(robust_delta)
+    assert PropagationSettings(mode="paper").resolved_delta(problem) == problem.frame_dt
+    assert PropagationSettings(mode="robust", delta=0.02).resolved_delta(problem) == 0.02
+
+
 def test_disturbances_must_name_one_policy_per_candidate(cart):
     problem, values, states = cart
     with pytest.raises(ValueError, match="one policy per candidate"):

@@ -169,7 +169,7 @@ def neural_margin(
     """The :class:`NeuralMargin` of these networks against these grid values (at ``settings``' step)."""
     if not (math.isfinite(factor) and factor >= 0):
         raise ValueError(f"the neural margin factor must be a finite number >= 0, got {factor!r}")
-    delta = float(settings.delta if settings.delta is not None else problem.frame_dt)
+    delta = settings.resolved_delta(problem)
     ratio = neural_error_ratio(problem, neural_values, grid_values, delta, band=band)
     return NeuralMargin(float(factor), float(band), ratio, factor * max(ratio.values(), default=0.0))
 

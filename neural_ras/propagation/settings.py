@@ -3,9 +3,12 @@ stabilize budget, dtype and threads, and the admissible control sets' own settin
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
+
+import torch
 
 from neural_ras.acs import SAMPLING_POLICIES, ACSSettings
 from neural_ras.dtypes import torch_dtype
@@ -23,6 +26,9 @@ MAX_SUBSTEPS = 1000
 PARALLEL_STATES = 50_000
 """With ``num_threads`` None, fewer candidate states than this run on one intra-op thread (each step's
 tensors are too small to split), more on the free cores (:func:`neural_ras.threads.choose_threads`)."""
+HELD_STEP_CELLS = 2.0
+"""Robust mode's default sample-and-hold step moves a state at most this many grid cells along every
+dimension (:func:`held_step_divisions`)."""
 
 
 SAMPLING_CHOICES: tuple[str, ...] = ("auto", *SAMPLING_POLICIES)
@@ -46,13 +52,28 @@ def auto_sampling(mode: str) -> str:
     return "value_optimal" if mode == "robust" else "uniform"
 
 
+def held_step_divisions(problem: Problem, step: float) -> int:
+    """The smallest ``k >= 1`` with which a held step of ``step / k`` seconds moves a state at most
+    :data:`HELD_STEP_CELLS` grid cells along every dimension (the dynamics' speed bound over the grid's
+    nodes times the step, over the spacing). The held-step margin's second-order part grows with the
+    square of the distance a step covers, against a slack that grows only as ``1 / step``: on
+    ``paper_dubins_pi`` a 0.1 s step turns the heading 2.55 cells and 23 % of the robust set failed
+    the gate, at 0.05 s nearly none does (BENCHMARKS.md, "Robust mode")."""
+    grid = problem.grid
+    nodes = grid.states(dtype=torch.float64).reshape(-1, grid.ndim)
+    speed = problem.dynamics.max_speed(nodes).amax(0)
+    cells = max(float(speed[d]) * step / grid.spacings[d] for d in range(grid.ndim))
+    return max(1, math.ceil(cells / HELD_STEP_CELLS - 1e-9))
+
+
 @dataclass(frozen=True)
 class PropagationSettings:
     """Settings of Algorithm 1.
 
     Attributes:
-        delta: sample-and-hold step in seconds; None uses ``problem.frame_dt``. Every reach and
-            avoid time must be a multiple of it.
+        delta: sample-and-hold step in seconds; None uses ``problem.frame_dt`` in paper mode and
+            ``frame_dt / k`` in robust mode (:func:`held_step_divisions`; :meth:`resolved_delta`).
+            Every reach and avoid time must be a multiple of it.
         substeps: RK4 sub-steps per held step (the obstacles are checked at each).
         sampling: ACS sampling policy, see :func:`neural_ras.acs.sample` (``uniform`` is the paper's), or
             ``auto`` (:func:`auto_sampling`: ``uniform`` in paper mode, ``value_optimal`` in robust mode;
@@ -122,6 +143,16 @@ class PropagationSettings:
     def resolved_mode(self, problem: Problem) -> str:
         """``robust`` or ``paper``: ``mode``, with ``auto`` resolved for ``problem`` (:func:`auto_mode`)."""
         return auto_mode(problem) if self.mode == "auto" else self.mode
+
+    def resolved_delta(self, problem: Problem) -> float:
+        """The sample-and-hold step of a run on ``problem``: ``delta``, or when None ``problem.frame_dt``
+        (paper mode) and ``frame_dt / held_step_divisions(problem, frame_dt)`` (robust mode)."""
+        if self.delta is not None:
+            return float(self.delta)
+        frame = float(problem.frame_dt)
+        if self.resolved_mode(problem) != "robust":
+            return frame
+        return frame / held_step_divisions(problem, frame)
 
     def resolved_sampling(self, problem: Problem) -> str:
         """The sampling policy of a run on ``problem``: ``sampling``, with ``auto`` resolved for the run's

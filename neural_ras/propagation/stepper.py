@@ -86,7 +86,7 @@ class RASStepper:
         self.dynamics = problem.dynamics
         self.dtype = torch_dtype(settings.dtype)
         self.device = torch.device(settings.device)
-        self.delta = float(settings.delta if settings.delta is not None else problem.frame_dt)
+        self.delta = settings.resolved_delta(problem)
         self.values = _checked_values(problem, values, self.mode)
         self.reach_steps = _steps(problem.reach_times, self.delta, "reach_times")
         self.avoid_steps = _steps(problem.avoid_times, self.delta, "avoid_times")
