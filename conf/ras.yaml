@@ -56,7 +56,8 @@ ras:
   # robust for a problem with a disturbance input, paper otherwise (neural_ras.propagation.stepper).
   mode: auto
   draws: 1                  # control signals drawn per candidate (accepted when any succeeds)
-  delta: null               # sample-and-hold step [s]; null = problem.frame_dt
+  delta: null               # sample-and-hold step [s]; null = problem.frame_dt (robust mode: frame_dt / k,
+                            # the smallest k with at most 2 grid cells of motion per step)
   substeps: 2               # RK4 sub-steps per held step (obstacles are checked at each)
   sampling: auto            # auto (paper: uniform; robust: value_optimal) | uniform | center | value_optimal
   disturbance: worst_case   # worst_case (active value, the paper) | uniform | bang_bang | zero
