@@ -58,7 +58,7 @@ def held_step_divisions(problem: Problem, step: float) -> int:
     nodes times the step, over the spacing). The held-step margin's second-order part grows with the
     square of the distance a step covers, against a slack that grows only as ``1 / step``: on
     ``paper_dubins_pi`` a 0.1 s step turns the heading 2.55 cells and 23 % of the robust set failed
-    the gate, at 0.05 s nearly none does (BENCHMARKS.md, "Robust mode")."""
+    the gate, at 0.05 s 26 of 78122 states did (BENCHMARKS.md, "Robust mode")."""
     grid = problem.grid
     nodes = grid.states(dtype=torch.float64).reshape(-1, grid.ndim)
     speed = problem.dynamics.max_speed(nodes).amax(0)
