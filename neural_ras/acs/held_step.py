@@ -50,6 +50,7 @@ from functools import lru_cache
 import torch
 from torch import Tensor
 
+from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics
 from neural_ras.grid.value_function import GridValueFunction
 
@@ -88,6 +89,14 @@ def _window_max(field: Tensor, dim: int, width: int, periodic: bool) -> Tensor:
     if span == need:
         return windows.narrow(dim, 0, size)
     return torch.maximum(windows.narrow(dim, 0, size), windows.narrow(dim, need - span, size))
+
+
+def step_cells(grid: Grid, speed: Tensor, delta: float) -> list[float]:
+    """Per dimension, the most grid cells a held step of ``delta`` seconds can carry a state: the largest
+    speed bound ``speed`` ``(*shape, n)`` (the dynamics' ``max_speed`` at the grid's nodes) times ``delta``,
+    over the spacing."""
+    alpha = speed.reshape(-1, grid.ndim).amax(0)
+    return [float(alpha[d]) * delta / grid.spacings[d] for d in range(grid.ndim)]
 
 
 def _shift(values: Tensor, dim: int, step: int, periodic: bool) -> Tensor:
@@ -139,10 +148,7 @@ class HeldStepBound:
         grid = value.grid
         nodes = grid.states(dtype=value.dtype, device=value.device)
         speed = dynamics.max_speed(nodes)
-        alpha = speed.reshape(-1, grid.ndim).amax(0)
-        self.widths = tuple(
-            math.ceil(float(alpha[d]) * self.delta / grid.spacings[d] - 1e-9) + 1 for d in range(grid.ndim)
-        )
+        self.widths = tuple(math.ceil(cells - 1e-9) + 1 for cells in step_cells(grid, speed, self.delta))
         self._alpha = self._pool(speed.movedim(-1, 0))
         self._velocity = 0.5 * self._velocity_rate(dynamics, nodes)
         self._recent = lru_cache(maxsize=FRAME_CACHE)(self._computed)

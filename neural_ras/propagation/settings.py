@@ -11,6 +11,7 @@ from typing import Any
 import torch
 
 from neural_ras.acs import SAMPLING_POLICIES, ACSSettings
+from neural_ras.acs.held_step import step_cells
 from neural_ras.dtypes import torch_dtype
 from neural_ras.problem import Problem
 from neural_ras.propagation.policies import check_policy
@@ -59,11 +60,8 @@ def held_step_divisions(problem: Problem, step: float) -> int:
     square of the distance a step covers, against a slack that grows only as ``1 / step``: on
     ``paper_dubins_pi`` a 0.1 s step turns the heading 2.55 cells and 23 % of the robust set failed
     the gate, at 0.05 s 26 of 78122 states did (BENCHMARKS.md, "Robust mode")."""
-    grid = problem.grid
-    nodes = grid.states(dtype=torch.float64).reshape(-1, grid.ndim)
-    speed = problem.dynamics.max_speed(nodes).amax(0)
-    cells = max(float(speed[d]) * step / grid.spacings[d] for d in range(grid.ndim))
-    return max(1, math.ceil(cells / HELD_STEP_CELLS - 1e-9))
+    speed = problem.dynamics.max_speed(problem.grid.states(dtype=torch.float64))
+    return max(1, math.ceil(max(step_cells(problem.grid, speed, step)) / HELD_STEP_CELLS - 1e-9))
 
 
 @dataclass(frozen=True)
