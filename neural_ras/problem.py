@@ -20,7 +20,17 @@ from torch import Tensor
 
 from neural_ras.configs import config_dir, to_plain
 from neural_ras.domain import Grid
-from neural_ras.dynamics import ControlAffineDynamics, make_dynamics
+from neural_ras.dynamics import ControlAffineDynamics
+from neural_ras.problem_config import (
+    OPTIONAL_KEYS,
+    REQUIRED_KEYS,
+    NamedState,
+    config_mapping,
+    dynamics_from_config,
+    grid_from_config,
+    named_states_from_config,
+    sets_from_config,
+)
 from neural_ras.sets import ImplicitSet, make_set
 from neural_ras.validation import check_file_name, check_finite_tree, check_number, check_numbers
 from neural_ras.value import MODES, ValueName
@@ -44,15 +54,6 @@ def _time_series(values: Sequence[float], count: int, name: str, what: str) -> t
     if any(not math.isfinite(v) for v in series) or any(s <= 0 for s in steps):
         raise ValueError(f"{name} {list(series)} must be finite and strictly increasing")
     return series
-
-
-@dataclass(frozen=True)
-class NamedState:
-    """An initial state named in the problem, with the outcome the paper reports (if any)."""
-
-    name: str
-    state: tuple[float, ...]
-    expected: str | None = None
 
 
 @dataclass(frozen=True)
@@ -224,11 +225,14 @@ class Problem:
         names.append("rclvf")
         return names
 
+    def value_names_in(self, modes: Sequence[str]) -> list[str]:
+        """The values of every mode in ``modes`` (:meth:`value_names`), each once, in that order."""
+        return list(dict.fromkeys(name for mode in modes for name in self.value_names(mode)))
+
     def check_value_name(self, name: str | ValueName, allow_reach_avoid: bool = False) -> ValueName:
         """Parse ``name`` and check it is a value of this problem in some mode (:meth:`value_names`), or
         ``reach_avoid`` when allowed."""
-        names = list(dict.fromkeys(n for mode in MODES for n in self.value_names(mode)))
-        names += ["reach_avoid"] if allow_reach_avoid else []
+        names = self.value_names_in(MODES) + (["reach_avoid"] if allow_reach_avoid else [])
         parsed = ValueName.parse(name)
         if str(parsed) not in names:
             raise ValueError(f"unknown value {str(parsed)!r} for problem {self.name!r}; expected one of {names}")
@@ -288,30 +292,31 @@ class Problem:
         ``problem.dynamics.params.control_bound``), and errors name the config key they concern.
         """
         cfg = to_plain(cfg)
-        _mapping("problem", cfg)
-        missing = [k for k in _REQUIRED_KEYS if k not in cfg]
+        config_mapping("problem", cfg)
+        missing = [k for k in REQUIRED_KEYS if k not in cfg]
         if missing:
             raise ValueError(f"problem config lacks {missing}; it has {sorted(cfg)}")
-        unknown = sorted(set(cfg) - set(_REQUIRED_KEYS) - set(_OPTIONAL_KEYS))
+        unknown = sorted(set(cfg) - set(REQUIRED_KEYS) - set(OPTIONAL_KEYS))
         if unknown:
             raise ValueError(
-                f"problem config has unknown keys {unknown}; expected some of {sorted(_REQUIRED_KEYS + _OPTIONAL_KEYS)}"
+                f"problem config has unknown keys {unknown}; expected some of {sorted(REQUIRED_KEYS + OPTIONAL_KEYS)}"
             )
         check_finite_tree("problem", cfg)
         check_finite_tree("grid", dict(grid_overrides or {}))
-        system, dynamics = _dynamics_from_config(cfg["dynamics"])
-        grid_cfg = {**_mapping("problem.grid", cfg["grid"]), **(grid_overrides or {})}
-        grid = _grid_from_config(grid_cfg, dynamics, "grid")
+        system, dynamics = dynamics_from_config(cfg["dynamics"])
+        grid_cfg = {**config_mapping("problem.grid", cfg["grid"]), **(grid_overrides or {})}
+        grid = grid_from_config(grid_cfg, dynamics, "grid")
         candidates = cfg.get("candidates")
         if candidates is not None:
-            candidates = _grid_from_config(_mapping("problem.candidates", candidates), dynamics, "problem.candidates")
+            label = "problem.candidates"
+            candidates = grid_from_config(config_mapping(label, candidates), dynamics, label)
         forever = cfg.get("forever_obstacle")
         return cls(
             name=str(cfg["name"]),
             dynamics=dynamics,
-            targets=_sets("problem.targets", cfg["targets"]),
+            targets=sets_from_config("problem.targets", cfg["targets"]),
             reach_times=cfg["reach_times"],
-            obstacles=_sets("problem.obstacles", cfg.get("obstacles") or []),
+            obstacles=sets_from_config("problem.obstacles", cfg.get("obstacles") or []),
             avoid_times=cfg.get("avoid_times", [0.0]),
             forever_obstacle=make_set(forever) if forever else None,
             poi=cfg["poi"],
@@ -324,66 +329,9 @@ class Problem:
             finish_horizon=cfg.get("finish_horizon", 5.0),
             finish_frame_dt=cfg.get("finish_frame_dt"),
             candidates=candidates,
-            named_states=_named_states(cfg.get("named_states") or {}),
+            named_states=named_states_from_config(cfg.get("named_states") or {}),
             system=system,
         )
-
-
-_REQUIRED_KEYS = ("name", "dynamics", "targets", "reach_times", "poi", "gamma", "hat_gamma", "grid")
-_OPTIONAL_KEYS = ("obstacles", "avoid_times", "forever_obstacle", "norm_dims", "rclvf_offset", "frame_dt",
-                  "finish_horizon", "finish_frame_dt", "candidates", "named_states", "description")
-
-
-def _mapping(label: str, value: Any) -> Mapping[str, Any]:
-    """``value`` if it is a mapping, else a ValueError naming the config key ``label``."""
-    if not isinstance(value, Mapping):
-        raise ValueError(f"{label} must be a mapping, got {value!r}")
-    return value
-
-
-def _named_states(cfg: Any) -> tuple[NamedState, ...]:
-    """The ``problem.named_states`` mapping ``{name: {state: [...], expected: ...}}``."""
-    out = []
-    for name, spec in _mapping("problem.named_states", cfg).items():
-        label = f"problem.named_states.{name}"
-        state = check_numbers(f"{label}.state", _mapping(label, spec).get("state"))
-        out.append(NamedState(str(name), tuple(float(x) for x in state), spec.get("expected")))
-    return tuple(out)
-
-
-def _sets(label: str, specs: Any) -> tuple[ImplicitSet, ...]:
-    """The sets of a config list (``problem.targets``, ``problem.obstacles``); errors name the entry."""
-    if not isinstance(specs, Sequence) or isinstance(specs, str):
-        raise ValueError(f"{label} must be a list of set specs, got {specs!r}")
-    out = []
-    for i, spec in enumerate(specs):
-        try:
-            out.append(make_set(spec))
-        except ValueError as err:
-            raise ValueError(f"{label}.{i}: {err}") from err
-    return tuple(out)
-
-
-def _dynamics_from_config(cfg: Any) -> tuple[dict[str, Any], ControlAffineDynamics]:
-    """``({"system": name, "params": {...}}, dynamics)`` of a ``problem.dynamics`` node."""
-    dyn_cfg = dict(_mapping("problem.dynamics", cfg))
-    if "system" not in dyn_cfg:
-        raise ValueError(f"problem dynamics {dyn_cfg} lacks 'system'")
-    params = dyn_cfg.pop("params", {}) or {}
-    system = {"system": dyn_cfg.pop("system"), "params": dict(_mapping("problem.dynamics.params", params))}
-    if dyn_cfg:
-        raise ValueError(f"problem dynamics has unknown keys {sorted(dyn_cfg)}; expected system, params")
-    return system, make_dynamics(system["system"], **system["params"])
-
-
-def _grid_from_config(cfg: Mapping[str, Any], dynamics: ControlAffineDynamics, label: str) -> Grid:
-    """A grid node (``lo``, ``hi``, ``shape``, optional ``periodic_dims``: the dynamics' by default)."""
-    unknown = sorted(set(cfg) - {"lo", "hi", "shape", "periodic_dims"})
-    missing = sorted({"lo", "hi", "shape"} - set(cfg))
-    if unknown or missing:
-        raise ValueError(f"{label} needs lo, hi and shape (and optional periodic_dims); "
-                         f"missing {missing}, unknown {unknown}")
-    return Grid.from_config(**{"periodic_dims": list(dynamics.periodic_dims), **cfg}, label=label)
 
 
 def load_problem(name_or_path: str | Path, grid_overrides: Mapping[str, Any] | None = None) -> Problem:
