@@ -37,17 +37,34 @@ Solve order is backwards: ``rclvf`` -> ``finish`` -> ``chain_q`` -> ... -> ``cha
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from neural_ras.domain import Grid
 from neural_ras.dynamics import with_control_reserve
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_reach_avoid, solve_reach_tube
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation.im_level import compute_im_level
-from neural_ras.value import ValueName
+from neural_ras.value import ValueFunction, ValueName
+
+
+@dataclass(frozen=True)
+class ChainedTarget:
+    """A robust value's target from the value it is chained to (:func:`target_field`).
+
+    Attributes:
+        values: ``(*shape)`` node field on the problem grid (``<= 0``: where the rest of the task is
+            robustly reachable, with the margin).
+        im_level: ``l*`` of the finish target (None for ``chain_i``).
+    """
+
+    values: Tensor
+    im_level: float | None
+
 
 IM_REFINE = 2
 """The finish target's ``I_M`` level is computed on the problem grid refined this many times per dim
@@ -83,19 +100,47 @@ def solve_order(problem: Problem, names: Sequence[str]) -> list[str]:
     return order
 
 
-def margin_field(value: GridValueFunction, t: float, cells: float) -> tuple[Tensor, Tensor]:
-    """``(W, m)`` at the grid nodes ``(*shape)``: ``W = value`` at value time ``t`` and its margin
-    ``m = cells * sum_d |dW/dx_d| h_d + 1e-6`` (from the stored node gradients, interpolated in time)."""
-    packed = value.packed_frame(t)
-    spacing = torch.tensor(value.grid.spacings, dtype=packed.dtype, device=packed.device)
-    margin = cells * (packed[..., 1:].abs() * spacing).sum(-1) + ABS_MARGIN
-    return packed[..., 0], margin
+def margin_field(value: ValueFunction, grid: Grid, t: float, cells: float) -> tuple[Tensor, Tensor]:
+    """``(W, m)`` at the nodes ``(*shape)`` of ``grid``: ``W = value`` at value time ``t`` and its margin
+    ``m = cells * sum_d |dW/dx_d| h_d + 1e-6`` (``h`` the spacings of ``grid``). A grid value on ``grid``
+    gives its stored node gradients (interpolated in time); any other value (a network, a grid value on
+    another grid) is evaluated at the nodes."""
+    if isinstance(value, GridValueFunction) and value.grid == grid:
+        packed = value.packed_frame(t)
+        values, grads = packed[..., 0], packed[..., 1:]
+    else:
+        nodes = grid.states(dtype=torch.float64).reshape(-1, grid.ndim)
+        flat, flat_grads, _ = value.evaluate(nodes, t)
+        values, grads = flat.reshape(grid.shape), flat_grads.reshape(*grid.shape, grid.ndim)
+    spacing = torch.tensor(grid.spacings, dtype=grads.dtype, device=grads.device)
+    margin = cells * (grads.abs() * spacing).sum(-1) + ABS_MARGIN
+    return values, margin
 
 
-def finish_level(problem: Problem, rclvf: GridValueFunction) -> float:
+def target_field(problem: Problem, name: str | ValueName, source: ValueFunction, cells: float) -> ChainedTarget:
+    """The node field of robust value ``name``'s target on ``problem.grid`` from the value it is chained to
+    (``source``, :func:`dependency`): ``finish``: ``V_gamma - l* + m`` (``l*`` the R-CLVF's ``I_M`` level,
+    :func:`finish_level`); ``chain_i``: ``W + m`` with ``W`` at the start of its window (the own target
+    function ``r_i`` is not part of it: the target is ``max(r_i, field)``). ``cells``: the margin's
+    ``chain_margin_cells``. The grid solver and the trainer build their targets from this one field."""
+    parsed = problem.check_value_name(name)
+    needed = dependency(problem, parsed)
+    if needed is None:
+        raise ValueError(f"{str(parsed)!r} is not a chained value (expected chain_<i> or finish)")
+    if parsed.family == "finish":
+        level = finish_level(problem, source)
+        values, margin = margin_field(source, problem.grid, 0.0, cells)
+        return ChainedTarget(values - level + margin, level)
+    window = problem.value_window(needed)
+    values, margin = margin_field(source, problem.grid, window[0] - window[1], cells)
+    return ChainedTarget(values + margin, None)
+
+
+def finish_level(problem: Problem, rclvf: ValueFunction) -> float:
     """``l*``, the ``I_M`` level of the finish target (an :class:`~neural_ras.propagation.EmptyIMError`
     when the R-CLVF has none: then nothing can finish robustly)."""
-    return compute_im_level(problem, rclvf, IM_REFINE, rclvf.dtype)
+    dtype = rclvf.dtype if isinstance(rclvf, GridValueFunction) else torch.float64
+    return compute_im_level(problem, rclvf, IM_REFINE, dtype)
 
 
 def _check_grid(problem: Problem, name: str, value: GridValueFunction) -> None:
@@ -125,17 +170,14 @@ def solve_chained(
     states = problem.grid.states(dtype=settings.torch_dtype, device=settings.device)
     meta = {"problem": problem.name, "name": str(parsed), "chained_to": needed,
             "chain_margin_cells": settings.chain_margin_cells, "control_reserve": settings.control_reserve}
+    field = target_field(problem, parsed, source, settings.chain_margin_cells)
     if parsed.family == "finish":
-        level = finish_level(problem, source)
-        values, margin = margin_field(source, 0.0, settings.chain_margin_cells)
-        target = values.to(states) - level + margin.to(states)
-        meta["im_level"] = level
+        target = field.values.to(states)
+        meta["im_level"] = field.im_level
         frame_dt = problem.finish_frame_step
     else:
-        window = problem.value_window(needed)
-        values, margin = margin_field(source, window[0] - window[1], settings.chain_margin_cells)
         own = problem.targets[parsed.index - 1].target_function(states)
-        target = torch.maximum(own, values.to(states) + margin.to(states))
+        target = torch.maximum(own, field.values.to(states))
         frame_dt = problem.frame_dt
     start, deadline = problem.value_window(parsed)
     common = {"horizon": deadline - start, "frame_dt": frame_dt, "settings": settings, "progress": progress,

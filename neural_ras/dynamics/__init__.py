@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from neural_ras.dynamics.base import ControlAffineDynamics, with_control_reserve
+from neural_ras.dynamics.base import DEFAULT_CONTROL_RESERVE, ControlAffineDynamics, with_control_reserve
 from neural_ras.dynamics.systems import Cart1D, DoubleIntegrator, Dubins3D, SingleIntegrator
 
 SYSTEMS: dict[str, type[ControlAffineDynamics]] = {
@@ -33,6 +33,7 @@ def make_dynamics(system: str, **params: Any) -> ControlAffineDynamics:
 
 
 __all__ = [
+    "DEFAULT_CONTROL_RESERVE",
     "SYSTEMS",
     "Cart1D",
     "ControlAffineDynamics",

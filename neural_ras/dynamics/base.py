@@ -197,6 +197,10 @@ class ControlAffineDynamics(abc.ABC):
         )
 
 
+DEFAULT_CONTROL_RESERVE = 0.1
+"""The share of the control box robust mode's chained and finish values leave to the ACS (grid and networks)."""
+
+
 def with_control_reserve(dynamics: ControlAffineDynamics, reserve: float) -> ControlAffineDynamics:
     """A copy of ``dynamics`` whose control box is shrunk about its centre to ``1 - reserve`` of its width
     (``0 <= reserve < 1``); everything else is shared. A value solved for the copy leaves the real

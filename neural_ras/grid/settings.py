@@ -10,6 +10,7 @@ import torch
 
 from neural_ras.domain import Grid
 from neural_ras.dtypes import dtype_name, torch_dtype
+from neural_ras.dynamics import DEFAULT_CONTROL_RESERVE
 from neural_ras.grid.hamiltonian import DISSIPATIONS
 from neural_ras.grid.schemes import get_scheme
 from neural_ras.grid.time_integration import check_rk_order
@@ -76,7 +77,7 @@ class SolverSettings:
     divergence_cap: float = 100.0
     offset_margin: float | None = None
     chain_margin_cells: float = 1.0
-    control_reserve: float = 0.1
+    control_reserve: float = DEFAULT_CONTROL_RESERVE
     num_threads: int | None = None
 
     def __post_init__(self) -> None:

@@ -40,7 +40,7 @@ def mode_names(problem: Problem, mode: str) -> list[str]:
     if mode == "auto":
         mode = auto_mode(problem)
     modes = ("robust", "paper") if mode == "both" else (mode,)
-    return list(dict.fromkeys(name for m in modes for name in problem.value_names(m)))
+    return problem.value_names_in(modes)
 
 
 def run_grid(cfg: DictConfig) -> dict[str, Path]:
