@@ -1,6 +1,7 @@
 """The closed-form input derivatives of a value network (neural_ras.neural.derivatives) equal autograd's to
-round-off in float64, with random weights and inputs, for every residual kind, both boundaries, plain and
-periodic state dims; and so do the parameter gradients of the residual loss built on them."""
+round-off in float64, with random weights and inputs, for every residual kind (robust mode's chained values
+with a random target field), both boundaries, plain and periodic state dims; and so do the parameter
+gradients of the residual loss built on them."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import torch
 
 from neural_ras.neural.derivatives import terminal_with_gradient, value_with_input_derivatives
 from neural_ras.neural.module import ValueFunctionModule, build_network
-from neural_ras.neural.residuals import hji_residual, value_spec
+from neural_ras.neural.residuals import chained_terminal, hji_residual, value_spec
 from neural_ras.problem import Problem, load_problem
 
 # the double integrator with a timed obstacle (a finite-window avoid value) beside the paper's sets
@@ -34,6 +35,8 @@ CASES = [
     ("di_avoid", "avoid_1", {}),
     ("di_avoid", "avoid_forever", {"horizon": 3.0}),
     ("di_avoid", "rclvf", {"horizon": 20.0, "rclvf_offset": 0.25, "divergence_cap": 10.0}),
+    ("di_avoid", "chain_1", {"chained": 0}),
+    ("di_avoid", "finish", {"chained": 0}),
     ("paper_dubins_pi", "reach_2", {}),
     ("paper_dubins_pi", "rclvf", {"horizon": 20.0, "divergence_cap": 15.0}),
 ]
@@ -65,7 +68,14 @@ def _points(problem: Problem, horizon: float, count: int = 300) -> tuple[torch.T
 @pytest.mark.parametrize(("problem_name", "value", "settings"), CASES)
 def test_closed_form_derivatives_equal_autograd(problem_name, value, settings, boundary, one_sided, mode):
     problem = _problem(problem_name)
+    if "chained" in settings:  # a robust value: a random target field, interpolated on the problem grid
+        field = 0.5 * torch.randn(problem.grid.shape, dtype=torch.float64)
+        settings = {"chained": chained_terminal(problem, value, field, 0.3 if value == "finish" else None)}
     spec = value_spec(problem, value, **settings)
+    if one_sided and spec.at_deadline:
+        with pytest.raises(ValueError, match="at the deadline"):
+            _random_network(problem, spec, boundary, one_sided)
+        return
     net = _random_network(problem, spec, boundary, one_sided)
     states, tau = _points(problem, spec.horizon)
     reference = net.with_gradients(states, tau, create_graph=True)

@@ -28,11 +28,13 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, IterableDataset
 
+from neural_ras.dynamics import DEFAULT_CONTROL_RESERVE, with_control_reserve
 from neural_ras.metrics import GridReference, compare_on_reference
+from neural_ras.neural.chained_terminal import ChainedTerminal
 from neural_ras.neural.derivatives import terminal_with_gradient, value_with_input_derivatives
 from neural_ras.neural.losses import residual_penalty, upper_bound_hinge
 from neural_ras.neural.options import InitOptions, LossOptions, StepOptions, SupervisionOptions, checked, section
-from neural_ras.neural.residuals import ValueSpec, hji_residual, value_spec
+from neural_ras.neural.residuals import CHAINED_FAMILIES, ValueSpec, chained_terminal, hji_residual, value_spec
 from neural_ras.neural.rollouts import disturbance_drift_rate, reach_upper_bounds
 from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
@@ -42,7 +44,8 @@ from neural_ras.problem import Problem
 from neural_ras.value import ValueFunction
 
 MODEL_KEYS = ("width", "depth", "omega_0", "first_omega_0", "output_scale")
-VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary", "one_sided")
+VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary", "one_sided", "chained_to",
+              "chain_margin_cells", "control_reserve")
 SAMPLER_KEYS = (
     "batch_size", "curriculum_steps", "pretrain_steps", "terminal_fraction", "seed",
     "focus_lo", "focus_hi", "focus_fraction", "band_fraction", "band_pool", "band_level", "band_tau",
@@ -73,7 +76,10 @@ def build_network(
         omega_0=float(model.get("omega_0", 30.0)),
         first_omega_0=None if model.get("first_omega_0") is None else float(model["first_omega_0"]),
     )
-    side = (-1 if spec.kind == "reach" else 1) if one_sided else 0
+    if one_sided and spec.at_deadline:
+        raise ValueError(f"value_settings.one_sided: {spec.name} holds its target at the deadline, which bounds "
+                         "it neither above nor below by its terminal function")
+    side = (-1 if spec.kind in ("reach", "reach_avoid") else 1) if one_sided else 0
     return ValueNetwork(encoding, siren, spec.terminal, float(model.get("output_scale", 1.0)), boundary, side)
 
 
@@ -86,7 +92,10 @@ class ValueFunctionModule(L.LightningModule):
         model: ``width``, ``depth``, ``omega_0``, ``first_omega_0``, ``output_scale``.
         value_settings: ``horizon`` (stationary kinds), ``rclvf_offset``, ``divergence_cap``,
             ``boundary`` (``exact`` | ``soft``), ``one_sided`` (the VI's bound ``V <= r`` / ``V >= l`` by
-            construction, :class:`~neural_ras.neural.siren.ValueNetwork`).
+            construction, :class:`~neural_ras.neural.siren.ValueNetwork`); robust mode's ``chain_i`` and
+            ``finish``: ``chained_to`` (the grid file or run folder their target came from, a record),
+            ``chain_margin_cells`` (the target's margin, a record) and ``control_reserve`` (trained for
+            ``1 - control_reserve`` of the control box, as the grid solver's chained values are).
         sampler: :class:`CollocationSampler` settings (``batch_size``, ``curriculum_steps``,
             ``pretrain_steps``, ``terminal_fraction``, ``seed``, ``focus_lo``, ``focus_hi``,
             ``focus_fraction``, ``band_fraction``, ``band_pool``, ``band_level``, ``band_tau``,
@@ -102,6 +111,9 @@ class ValueFunctionModule(L.LightningModule):
         reference: grid reference for validation metrics (not saved in the checkpoint).
         warm_start: the coarse grid value of ``init=coarse_grid`` (data, not saved: the training
             workflow solves it again on resume).
+        target_field: a robust value's target field on the problem grid and ``l*`` (``finish``), from
+            :func:`neural_ras.chaining.target_field` (saved in the checkpoint's weights; None when a
+            checkpoint is about to be loaded).
     """
 
     def __init__(
@@ -118,9 +130,10 @@ class ValueFunctionModule(L.LightningModule):
         init: Mapping[str, Any] | None = None,
         reference: GridReference | None = None,
         warm_start: ValueFunction | None = None,
+        target_field: tuple[Tensor, float | None] | None = None,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters(ignore=["reference", "warm_start"])
+        self.save_hyperparameters(ignore=["reference", "warm_start", "target_field"])
         settings = checked("value_settings", value_settings, VALUE_KEYS)
         self.optim_cfg = checked("optim", optim, OPTIM_KEYS)
         self.problem = Problem.from_config(problem)
@@ -130,7 +143,13 @@ class ValueFunctionModule(L.LightningModule):
             horizon=settings.get("horizon"),
             rclvf_offset=settings.get("rclvf_offset"),
             divergence_cap=settings.get("divergence_cap"),
+            chained=self._chained_terminal(value, target_field),
         )
+        self.dynamics = self.problem.dynamics
+        if self.spec.chained is not None:
+            reserve = settings.get("control_reserve")
+            reserve = DEFAULT_CONTROL_RESERVE if reserve is None else float(reserve)
+            self.dynamics = with_control_reserve(self.dynamics, reserve)
         boundary = settings.get("boundary", "exact")
         self.net = build_network(self.problem, self.spec, model or {}, boundary, bool(settings.get("one_sided", False)))
         self.sampler = CollocationSampler(
@@ -144,6 +163,9 @@ class ValueFunctionModule(L.LightningModule):
         self.step_options = section(StepOptions, "train_step", train_step)
         self.supervision = section(SupervisionOptions, "supervision", supervision)
         self.init_options = section(InitOptions, "init", init)
+        if self.init_options.kind != "none" and self.spec.chained is not None:
+            raise ValueError(f"init={self.init_options.kind} solves a coarse grid value, which {value} (a chained "
+                             "value, its target another value function) has none of; use init=none")
         self.drift_rate = self._check_supervision()
         self.reference = reference
         self.warm_start = warm_start
@@ -151,17 +173,26 @@ class ValueFunctionModule(L.LightningModule):
         self.last_terms: dict[str, Tensor] = {}
         self._residual_fn = None
 
+    def _chained_terminal(self, value: str, target_field: tuple[Tensor, float | None] | None) -> ChainedTerminal | None:
+        """A robust value's terminal (None for the paper's values, which take no target field)."""
+        if self.problem.check_value_name(value).family not in CHAINED_FAMILIES:
+            if target_field is not None:
+                raise ValueError(f"{value} is not a chained value: it takes no target_field")
+            return None
+        field, level = (None, None) if target_field is None else target_field
+        return chained_terminal(self.problem, value, field, level)
+
     def _check_supervision(self) -> float:
         """The disturbance drift rate of rollout bounds (0 without supervision); ValueError where they do not apply."""
         if self.supervision.kind == "none":
             return 0.0
-        if self.spec.kind != "reach":
+        if self.spec.kind != "reach" or self.spec.chained is not None:
             raise ValueError(
                 f"supervision=rollouts bounds reach tubes only; {self.spec.name} is a {self.spec.kind} value"
             )
         lo = torch.tensor(self.problem.grid.lo, dtype=torch.float64)
         hi = torch.tensor(self.problem.grid.hi, dtype=torch.float64)
-        return disturbance_drift_rate(self.problem.dynamics, lo, hi)
+        return disturbance_drift_rate(self.dynamics, lo, hi)
 
     def value_function(self) -> NeuralValueFunction:
         """The network as a :class:`NeuralValueFunction` (shares the parameters)."""
@@ -180,7 +211,7 @@ class ValueFunctionModule(L.LightningModule):
         terminal = terminal_with_gradient(self.spec.terminal, states)
         with torch.no_grad():
             derivatives = value_with_input_derivatives(self.net, states, tau, *terminal, "reverse")
-            res = hji_residual(self.spec, self.problem.dynamics, states, *derivatives)
+            res = hji_residual(self.spec, self.dynamics, states, *derivatives)
         slab_rms = res.reshape(self.sampler.pace_levels, -1).square().mean(-1).sqrt()
         return self.sampler.paced_tau_max(step, slab_rms)
 
@@ -202,14 +233,14 @@ class ValueFunctionModule(L.LightningModule):
     def _closed_form_residual(self, states: Tensor, tau: Tensor, terminal: Tensor, terminal_grad: Tensor) -> Tensor:
         mode = self.step_options.derivatives
         derivatives = value_with_input_derivatives(self.net, states, tau, terminal, terminal_grad, mode)
-        return hji_residual(self.spec, self.problem.dynamics, states, *derivatives)
+        return hji_residual(self.spec, self.dynamics, states, *derivatives)
 
     def residuals(self, states: Tensor, tau: Tensor) -> Tensor:
         """The HJI-VI residual ``(N,)`` at ``states (N, n)``, ``tau (N,)``, differentiable in the parameters
         (its closed form compiled on first use with ``train_step.compile``)."""
         if self.step_options.derivatives == "autograd":
             derivatives = self.net.with_gradients(states, tau, create_graph=True)
-            return hji_residual(self.spec, self.problem.dynamics, states, *derivatives)
+            return hji_residual(self.spec, self.dynamics, states, *derivatives)
         if self._residual_fn is None:
             fn = self._closed_form_residual
             self._residual_fn = torch.compile(fn, dynamic=False) if self.step_options.compile else fn
@@ -233,7 +264,7 @@ class ValueFunctionModule(L.LightningModule):
             return None
         starts = self.sampler.states(step, rank, self.supervision.count, device=self.device, dtype=self.dtype)
         states, tau, bounds = reach_upper_bounds(
-            self.net, self.problem.dynamics, self.spec.terminal, starts, self.last_tau_max,
+            self.net, self.dynamics, self.spec.terminal, starts, self.last_tau_max,
             dt=self.supervision.dt, drift_rate=self.drift_rate,
         )
         inside = self.problem.grid.contains(states)

@@ -9,6 +9,11 @@ rewritten with ``dV/dtau``; a residual is 0 exactly where the VI holds:
   ``max(V_tau - H, V - r)``;
 * avoid, finite or forever (``V_a = inf_u max_s c``, ``V_a >= c``): ``0 = max{c - V, H - V_tau}``,
   residual ``min(V_tau - H, V - c)``;
+* reach-avoid (robust mode's ``finish``, ``V = inf_u min_s max(r(x(s)), max_{s' <= s} c(x(s')))``):
+  ``0 = max{c - V, min{r - V, H - V_tau}}``, residual ``min(V - c, max(V_tau - H, V - r))``;
+* in the target *at the deadline* (robust mode's ``chain_i``, no ``min`` with ``r`` along the way):
+  ``0 = max{c - V, H - V_tau}``, residual ``min(V_tau - H, V - c)`` (``V_tau - H`` without an obstacle),
+  with ``V(x, 0) = max(r, c)``;
 * R-CLVF (``V = inf_u max_s e^{gamma s} h``, ``V >= h``, ``h = ||x - p|| - a``):
   ``0 = max{h - V, H + gamma V - V_tau}``, residual ``min(V_tau - H - gamma V, V - h)``.
 
@@ -37,10 +42,12 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from neural_ras.neural.chained_terminal import ChainedTerminal
 from neural_ras.problem import Problem
 from neural_ras.value import STATIONARY_KINDS
 
-NEURAL_KINDS: tuple[str, ...] = ("reach", "avoid", "avoid_forever", "rclvf")
+NEURAL_KINDS: tuple[str, ...] = ("reach", "avoid", "avoid_forever", "rclvf", "reach_avoid")
+CHAINED_FAMILIES: tuple[str, ...] = ("chain", "finish")
 
 
 def reach_residual(values: Tensor, dvdtau: Tensor, ham: Tensor, target: Tensor) -> Tensor:
@@ -51,6 +58,11 @@ def reach_residual(values: Tensor, dvdtau: Tensor, ham: Tensor, target: Tensor) 
 def avoid_residual(values: Tensor, dvdtau: Tensor, ham: Tensor, obstacle: Tensor) -> Tensor:
     """Avoid tube (max with ``c``), finite horizon or forever: ``min(V_tau - H, V - c)``."""
     return torch.minimum(dvdtau - ham, values - obstacle)
+
+
+def reach_avoid_residual(values: Tensor, dvdtau: Tensor, ham: Tensor, target: Tensor, obstacle: Tensor) -> Tensor:
+    """Reach-avoid tube (``max`` with ``c`` of the ``min`` with ``r``): ``min(V - c, max(V_tau - H, V - r))``."""
+    return torch.minimum(values - obstacle, reach_residual(values, dvdtau, ham, target))
 
 
 def rclvf_residual(
@@ -71,8 +83,10 @@ class ValueSpec:
     """Which VI a network solves.
 
     Attributes:
-        name: the problem's value name (``reach_1``, ``avoid_1``, ``avoid_forever``, ``rclvf``).
-        kind: one of :data:`NEURAL_KINDS`.
+        name: the problem's value name (``reach_1``, ``avoid_1``, ``avoid_forever``, ``rclvf``; robust
+            mode's ``chain_i`` and ``finish``).
+        kind: one of :data:`NEURAL_KINDS` (a robust value's is :meth:`~neural_ras.problem.Problem.value_kind`'s:
+            ``reach_avoid``, or ``reach`` on a problem with neither a forever obstacle nor a grid edge).
         horizon: ``T``; the network lives on ``tau in [0, T]``. For the stationary kinds
             (avoid_forever, rclvf) ``T`` is a training horizon past convergence and the value is
             read at ``tau = T``.
@@ -80,6 +94,9 @@ class ValueSpec:
         gamma: R-CLVF decay rate (0 for the other kinds).
         offset: R-CLVF ``a`` in ``h = ||x - p|| - a`` (0 for the other kinds).
         cap: R-CLVF divergence cap (None: uncapped).
+        chained: the :class:`~neural_ras.neural.chained_terminal.ChainedTerminal` of a robust value
+            (its ``terminal``; None for the paper's values).
+        at_deadline: the value asks for the target at the deadline only (``chain_i``), not a tube.
     """
 
     name: str
@@ -89,6 +106,8 @@ class ValueSpec:
     gamma: float = 0.0
     offset: float = 0.0
     cap: float | None = None
+    chained: ChainedTerminal | None = None
+    at_deadline: bool = False
 
     @property
     def stationary(self) -> bool:
@@ -103,6 +122,7 @@ def value_spec(
     horizon: float | None = None,
     rclvf_offset: float | None = None,
     divergence_cap: float | None = None,
+    chained: ChainedTerminal | None = None,
 ) -> ValueSpec:
     """The :class:`ValueSpec` of value ``name`` of ``problem``.
 
@@ -111,16 +131,23 @@ def value_spec(
             the window's length.
         rclvf_offset: ``a``; default the problem's ``rclvf_offset`` (required for rclvf when that is None).
         divergence_cap: R-CLVF cap, ``> max h`` over the problem's domain; None for none.
+        chained: a robust value's terminal (:func:`chained_terminal`); required for ``chain_i`` and
+            ``finish``, refused for the others.
     """
     parsed = problem.check_value_name(name)
     if horizon is not None and not horizon > 0:
         raise ValueError(f"horizon must be > 0, got {horizon}")
     kind = parsed.family
-    if kind in ("chain", "finish"):
-        raise ValueError(
-            f"{name} is a chained value of robust mode, which neural-ras-train does not train (its target is "
-            f"another value function); train the paper-mode values {problem.value_names('paper')}"
-        )
+    if (kind in CHAINED_FAMILIES) != (chained is not None):
+        raise ValueError(f"{name}: a chained terminal is {'required' if chained is None else 'refused'} "
+                         f"(it belongs to robust mode's {list(CHAINED_FAMILIES)} values)")
+    if chained is not None:
+        start, deadline = problem.value_window(parsed)
+        if horizon is not None and abs(horizon - (deadline - start)) > 1e-12:
+            raise ValueError(f"{name} has the problem's horizon {deadline - start}; got value_settings.horizon="
+                             f"{horizon} (leave it null)")
+        return ValueSpec(name, problem.value_kind(parsed), deadline - start, chained, chained=chained,
+                         at_deadline=kind == "chain")
     if kind in ("reach", "avoid"):
         window = problem.reach_horizon(parsed.index) if kind == "reach" else problem.avoid_horizon(parsed.index)
         if horizon is not None and abs(horizon - window) > 1e-12:
@@ -156,9 +183,35 @@ def value_spec(
 def hji_residual(spec: ValueSpec, dynamics, states: Tensor, values: Tensor, dvdx: Tensor, dvdtau: Tensor) -> Tensor:
     """The residual of ``spec``'s VI at ``states (N, n)`` given ``V``, ``dV/dx (N, n)``, ``dV/dtau (N,)``."""
     ham = dynamics.hamiltonian(states, dvdx)
+    if spec.chained is not None:
+        return _chained_residual(spec, spec.chained, states, values, dvdtau, ham)
     terminal = spec.terminal(states)
     if spec.kind == "reach":
         return reach_residual(values, dvdtau, ham, terminal)
     if spec.kind in ("avoid", "avoid_forever"):
         return avoid_residual(values, dvdtau, ham, terminal)
     return rclvf_residual(values, dvdtau, ham, terminal, spec.gamma, spec.cap)
+
+
+def _chained_residual(
+    spec: ValueSpec, chained: ChainedTerminal, states: Tensor, values: Tensor, dvdtau: Tensor, ham: Tensor
+) -> Tensor:
+    """The residual of a robust value: a reach(-avoid) tube (``finish``) or the target at the deadline (``chain_i``)."""
+    obstacle = chained.obstacle(states)
+    if spec.at_deadline:
+        return dvdtau - ham if obstacle is None else avoid_residual(values, dvdtau, ham, obstacle)
+    target = chained.target(states)
+    if obstacle is None:
+        return reach_residual(values, dvdtau, ham, target)
+    return reach_avoid_residual(values, dvdtau, ham, target, obstacle)
+
+
+def chained_terminal(problem: Problem, name: str, field: Tensor | None, im_level: float | None) -> ChainedTerminal:
+    """The :class:`ChainedTerminal` of robust value ``name`` (``chain_i``: own target ``r_i``; ``finish``:
+    none) from its target field on ``problem.grid`` (:func:`neural_ras.chaining.target_field`; None: a
+    placeholder a checkpoint fills)."""
+    parsed = problem.check_value_name(name)
+    if parsed.family not in CHAINED_FAMILIES:
+        raise ValueError(f"{name} is not a chained value (expected chain_<i> or finish)")
+    own = problem.targets[parsed.index - 1].target_function if parsed.family == "chain" else None
+    return ChainedTerminal(problem.grid, field, own, problem.robust_obstacle_function, im_level)

@@ -100,10 +100,9 @@ def load_run_config(run_dir: str | Path) -> DictConfig:
         problem = Problem.from_config(cfg.problem)
     except (ValueError, TypeError, KeyError) as err:
         raise RunInputError(f"{path}: its problem section is invalid: {err}") from err
-    if cfg.value not in problem.value_names():
-        raise RunInputError(
-            f"{path}: value {cfg.value!r} is not one of problem {problem.name!r}'s {problem.value_names()}"
-        )
+    names = problem.value_names_in(("paper", "robust"))
+    if cfg.value not in names:
+        raise RunInputError(f"{path}: value {cfg.value!r} is not one of problem {problem.name!r}'s {names}")
     return cfg
 
 
@@ -136,7 +135,8 @@ def load_neural_values(
         found = sorted(p.name for p in runs_dir.iterdir() if p.is_dir())
         raise RunInputError(
             f"{runs_dir} lacks runs {missing} (found {found}); train them with "
-            f"neural-ras-train problem={problem.name} value=all output_dir={runs_dir}"
+            f"neural-ras-train problem={problem.name} value={'all' if mode == 'paper' else 'robust'} "
+            f"output_dir={runs_dir}"
         )
     out: dict[str, NeuralValueFunction] = {}
     for name in names:

@@ -46,6 +46,8 @@ class NeuralValueFunction:
         self.meta: dict[str, Any] = {"name": spec.name, "training_horizon": spec.horizon}
         if spec.kind == "rclvf":
             self.meta.update(gamma=spec.gamma, a=spec.offset, divergence_cap=spec.cap)
+        if spec.chained is not None and spec.chained.finish_level() is not None:
+            self.meta["im_level"] = spec.chained.finish_level()
 
     @property
     def device(self) -> torch.device:
