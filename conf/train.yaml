@@ -2,6 +2,7 @@
 #   neural-ras-train problem=paper_di1 value=reach_1
 #   neural-ras-train experiment=paper_di1_reach_1 trainer=gpu
 #   neural-ras-train problem=paper_di1 value=all          # every value Algorithm 1 needs
+#   neural-ras-train problem=paper_di3 value=robust value_settings.chained_to=<grid_dir>   # robust mode's values
 #   neural-ras-train ... ckpt_path=<run>/checkpoints/last.ckpt   # resume exactly
 defaults:
   - problem: paper_di1
@@ -17,7 +18,7 @@ defaults:
   - experiment: null
 
 task_name: train
-value: reach_1               # a name from problem.value_names(), or `all`
+value: reach_1               # a value name of the problem, `all` (the paper's values) or `robust` (chain_i, finish, ...)
 seed: 0
 # torch intra-op CPU threads (null: torch's default). On small CPU machines 1 is often fastest.
 threads: null
@@ -31,6 +32,12 @@ value_settings:
   divergence_cap: null       # R-CLVF cap (> max h): values learnt as min(V, cap)
   boundary: exact            # exact: V = l + (tau/T) NN;  soft: terminal loss (+ optional pretraining)
   one_sided: false           # true: NN through a softplus, so V <= r (reach) / V >= c, h (avoid, R-CLVF) always
+  # Robust mode's chain_i and finish: their target comes from the value they are chained to, read from this folder
+  # (<dependency>.npz of neural-ras-grid, or a <dependency>/ training run; null with value=robust: the runs
+  # trained before them in the same output folder)
+  chained_to: null
+  chain_margin_cells: null   # the chained target's margin in cells of the value's variation (null: the grid solver's)
+  control_reserve: null      # trained for 1 - control_reserve of the control box (null: the grid solver's 0.1)
 # Per-value overrides for value=all, e.g. {rclvf: {horizon: 20, divergence_cap: 4}}.
 per_value: {}
 
@@ -73,7 +80,7 @@ train_step:
 
 validation:
   reference: solve           # none | solve (grid solve_value on `grid_shape`) | file (a GridValueFunction npz)
-  path: null                 # npz for reference=file
+  path: null                 # reference=file: an npz, or a folder holding <value>.npz (value=all / robust)
   grid_shape: null           # validation grid (null: the problem's grid)
   accuracy: medium           # grid solver preset for reference=solve
   slices: 5                  # value-time slices for time-dependent values

@@ -20,9 +20,11 @@ Robust mode (``ras.mode``: ``auto`` is robust for a problem with a disturbance i
 values (:mod:`neural_ras.chaining`; missing ones are solved) and runs every accepted state through the
 falsification gate (:mod:`neural_ras.certification.gate`, settings ``gate``).
 
-``values=neural`` runs in paper mode (``neural-ras-train`` does not train the chained values yet):
-``ras.mode=auto`` resolves to paper for it, ``ras.mode=robust`` is refused before any work, and on a
-problem with a disturbance input the certified set still passes the falsification gate.
+``values=neural`` runs the same robust pipeline with trained chained values (``neural-ras-train
+value=robust``: ``chain_i`` and ``finish`` chained to a grid file or to a trained run): the networks'
+ACSs drive Algorithm 1, the grid's chained values check every step, and the gate re-runs the result.
+``ras.mode=auto`` resolves to robust for it where the runs folder holds those runs, else to paper (with
+a warning); on a problem with a disturbance input the certified set passes the gate in either mode.
 
 ``values=neural runs=<dir>``: the networks of ``<dir>/<name>/`` (one ``neural-ras-train`` run per
 value name, as ``neural-ras-train value=all`` writes) drive Algorithm 1, every state is
@@ -64,6 +66,7 @@ from neural_ras.neural.runs import load_neural_values
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
 from neural_ras.propagation.policies import check_policy
+from neural_ras.propagation.settings import auto_mode
 from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
@@ -206,8 +209,12 @@ def _certificate(run: CertifiedRun, report: GateReport) -> dict[str, Any]:
     robust = settings.resolved_mode(run.problem) == "robust"
     passed = ["Algorithm 1 with the chained and finish values (neural_ras.chaining)" if robust
               else "Algorithm 1 as in the paper (one trajectory under the worst case of the value in charge)"]
+    if run.extra.get("values") == "neural":
+        passed.append("the networks' ACSs checked at every step against the grid values of the same names "
+                      "(GRID_REACH, GRID_AVOID), finished only in the grid's I_M")
     if robust and settings.acs.held_step:
-        passed.append("held-step margins on every grid half-space")
+        passed.append("held-step margins on every grid half-space" if run.extra.get("values") != "neural"
+                      else "held-step margins from the grid values on every half-space")
     passed.append(f"no failure under any of the {len(report.adversaries)} adversaries {report.adversaries}")
     scenario = report.scenario
     return {
@@ -220,17 +227,18 @@ def _certificate(run: CertifiedRun, report: GateReport) -> dict[str, Any]:
     }
 
 
-def _neural_mode(settings: PropagationSettings, source: str) -> PropagationSettings:
-    """``settings`` for the value source: ``values=neural`` runs paper mode (``auto`` resolved so, with a
-    warning on a disturbed problem; ``robust`` refused: no trained chained values exist)."""
-    if source != "neural" or settings.mode == "paper":
+def _neural_mode(settings: PropagationSettings, source: str, problem: Problem, runs: Any) -> PropagationSettings:
+    """``settings`` for the value source: with ``values=neural``, ``ras.mode=auto`` on a disturbed problem is
+    robust where the runs folder holds robust mode's trained values (``neural-ras-train value=robust``),
+    else paper, with a warning that says what robust mode needs."""
+    if source != "neural" or settings.mode != "auto" or auto_mode(problem) == "paper":
         return settings
-    if settings.mode == "robust":
-        raise ValueError(
-            "ras.mode=robust needs the chained values chain_<i> and finish, which neural-ras-train does not "
-            "train; with values=neural use ras.mode=paper (or auto; the falsification gate still runs on a "
-            "disturbed problem), or values=grid for robust sets"
-        )
+    names = problem.value_names("robust")
+    if runs is not None and all((Path(str(runs)) / name).is_dir() for name in names):
+        return replace(settings, mode="robust")
+    log.warning("values=neural: %s holds no trained robust values %s, so ras.mode=auto runs paper mode, which "
+                "promises less under other disturbance signals (the gate still runs); train them with "
+                "neural-ras-train problem=%s value=robust output_dir=<runs>", runs, names, problem.name)
     return replace(settings, mode="paper")
 
 
@@ -241,7 +249,7 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
         raise ValueError(f"values={source!r} is not available; expected one of {list(VALUE_SOURCES)}")
     problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid, "grid"))
     settings: PropagationSettings = instantiate_settings(cfg.ras, "ras")
-    settings = _neural_mode(settings, source)
+    settings = _neural_mode(settings, source, problem, cfg.runs)
     mode = settings.resolved_mode(problem)
     settings.resolved_sampling(problem)  # draws > 1 with a deterministic sampling fails here, before any loading
     solver = instantiate_settings(cfg.solver, "solver")

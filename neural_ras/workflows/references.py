@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -25,7 +26,7 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import solve_value
 from neural_ras.metrics import GridReference, reference_from_value_function, slice_times
 from neural_ras.neural.options import InitOptions, section
-from neural_ras.neural.residuals import value_spec
+from neural_ras.neural.residuals import CHAINED_FAMILIES, chained_terminal, value_spec
 from neural_ras.problem import Problem
 from neural_ras.propagation import compute_im_level
 
@@ -66,10 +67,12 @@ def warm_start_value(cfg: DictConfig, name: str, settings: Mapping[str, Any]) ->
 def _reference_value_function(
     cfg: DictConfig, problem_cfg: Mapping[str, Any], name: str, offset: float | None
 ) -> GridValueFunction:
-    """The grid reference of value ``name``; for the R-CLVF with a given ``offset`` (``a``) it is solved
-    with that offset, and a reference file must have been solved with it."""
+    """The grid reference of value ``name`` (``validation.path``: a file, or a folder holding ``<name>.npz``);
+    for the R-CLVF with a given ``offset`` (``a``) it is solved with that offset, and a reference file must
+    have been solved with it."""
     if cfg.validation.reference == "file":
-        ref_vf = GridValueFunction.load(cfg.validation.path)
+        path = Path(cfg.validation.path)
+        ref_vf = GridValueFunction.load(path / f"{name}.npz" if path.is_dir() else path)
         ref_offset = ref_vf.meta.get("a")
         if name == "rclvf" and offset is not None and ref_offset is not None and abs(ref_offset - offset) > 1e-9:
             raise ValueError(
@@ -77,6 +80,11 @@ def _reference_value_function(
                 f"is trained with value_settings.rclvf_offset = {offset}; they must be the same function"
             )
         return ref_vf
+    problem = Problem.from_config(problem_cfg)
+    if problem.check_value_name(name).family in CHAINED_FAMILIES:
+        raise ValueError(f"validation.reference=solve: {name} is chained to another value, which a solve here would "
+                         f"need first; solve the chain with neural-ras-grid problem={problem.name} mode=robust and "
+                         f"give validation.reference=file validation.path=<grid_dir>/{name}.npz (or reference=none)")
     return _solved(problem_cfg, name, offset, cfg.validation.grid_shape, cfg.validation.accuracy)
 
 
@@ -94,9 +102,11 @@ def build_reference(
     settings = dict(settings)
     if name == "rclvf" and settings.get("rclvf_offset") is None and problem.rclvf_offset is None:
         settings["rclvf_offset"] = float(ref_vf.meta["a"])
+    chained = problem.check_value_name(name).family in CHAINED_FAMILIES
     spec = value_spec(
         problem, name, horizon=settings.get("horizon"), rclvf_offset=settings.get("rclvf_offset"),
         divergence_cap=settings.get("divergence_cap"),
+        chained=chained_terminal(problem, name, None, None) if chained else None,
     )
     times = slice_times(math.inf if spec.stationary else spec.horizon, int(cfg.validation.slices))
     frames = reference_from_value_function(ref_vf, grid, times, name=name)

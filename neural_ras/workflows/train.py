@@ -29,6 +29,7 @@ import lightning as L
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from neural_ras.chaining import solve_order
 from neural_ras.configs import config_dir, to_plain
 from neural_ras.io import atomic_path, check_writable, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
@@ -37,10 +38,14 @@ from neural_ras.neural.csv_history import segment_version
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number
+from neural_ras.workflows.chained_targets import chained_target, is_chained
 from neural_ras.workflows.references import build_reference, value_settings_for, warm_start_value
 
 log = logging.getLogger("neural_ras.train")
 REFERENCE_SOURCES = ("none", "solve", "file")
+VALUE_SETS = ("all", "robust")
+"""``value=all``: the paper's values; ``value=robust``: robust mode's (``chain_i``, ``finish``, ``avoid_j``,
+``rclvf``), one run folder each, in solve order."""
 
 
 @dataclass(frozen=True)
@@ -59,17 +64,18 @@ class TrainResult:
 def check_config(cfg: DictConfig) -> list[str]:
     """Validate the top-level choices and every selected value's settings (its module is built once, so a
     bad model, sampler, optimiser, loss or value setting fails here) before any long work; return the
-    value names to train."""
+    value names to train (``value=robust``: robust mode's values, each after the value it is chained to)."""
     problem = Problem.from_config(cfg.problem)
-    names = problem.value_names()
-    if cfg.value == "all":
+    names = problem.value_names_in(("paper", "robust"))
+    if cfg.value in VALUE_SETS:
         if cfg.get("ckpt_path"):
-            raise ValueError("ckpt_path resumes one value: set value=<name>, not value=all")
-        selected = names
+            raise ValueError(f"ckpt_path resumes one value: set value=<name>, not value={cfg.value}")
+        selected = problem.value_names() if cfg.value == "all" else solve_order(problem, problem.value_names("robust"))
     elif cfg.value in names:
         selected = [str(cfg.value)]
     else:
-        raise ValueError(f"unknown value {cfg.value!r} for problem {problem.name!r}; expected one of {names} or 'all'")
+        raise ValueError(f"unknown value {cfg.value!r} for problem {problem.name!r}; expected one of {names} or one "
+                         f"of {list(VALUE_SETS)}")
     if cfg.validation.reference not in REFERENCE_SOURCES:
         raise ValueError(
             f"validation.reference must be one of {list(REFERENCE_SOURCES)}, got {cfg.validation.reference!r}"
@@ -84,8 +90,15 @@ def check_config(cfg: DictConfig) -> list[str]:
     check_number("threads", cfg.get("threads"), minimum=1, integer=True, allow_none=True)
     _warn_short_curriculum(cfg)
     for name in selected:
-        _module(cfg, name, _checked_settings(cfg, problem, name), None)
+        settings = _checked_settings(cfg, problem, name)
+        _module(cfg, name, settings, None, chained_later=_chained_later(cfg, problem, name))
     return selected
+
+
+def _chained_later(cfg: DictConfig, problem: Problem, name: str) -> bool:
+    """Whether chained value ``name`` of a ``value=robust`` run is chained to a value this run trains first
+    (``chained_to`` left null), so its target exists only once that value is trained."""
+    return cfg.value == "robust" and is_chained(problem, name) and not value_settings_for(cfg, name).get("chained_to")
 
 
 def _warn_short_curriculum(cfg: DictConfig) -> None:
@@ -125,10 +138,15 @@ def _module(
     settings: dict[str, Any],
     reference: GridReference | None,
     warm_start: Any = None,
+    chained_later: bool = False,
 ) -> ValueFunctionModule:
     """The Lightning module of value ``name`` with ``settings`` as its value settings (``warm_start``: the
-    grid value of ``init=coarse_grid``, :func:`~neural_ras.workflows.references.warm_start_value`)."""
+    grid value of ``init=coarse_grid``, :func:`~neural_ras.workflows.references.warm_start_value`; a robust
+    value's target from ``settings['chained_to']``, :func:`~neural_ras.workflows.chained_targets.chained_target`,
+    unless ``chained_later``: then a placeholder, for checking the other settings)."""
     try:
+        problem = Problem.from_config(cfg.problem)
+        target = None if chained_later else chained_target(problem, name, settings)
         return ValueFunctionModule(
             problem=to_plain(cfg.problem),
             value=name,
@@ -142,6 +160,7 @@ def _module(
             init=to_plain(cfg.init),
             reference=reference,
             warm_start=warm_start,
+            target_field=target,
         )
     except ValueError as err:
         raise ValueError(f"value {name}: {err}") from err
@@ -259,15 +278,23 @@ def run_dir_of(cfg: DictConfig) -> Path:
 
 
 def train(cfg: DictConfig) -> list[TrainResult]:
-    """Train ``cfg.value`` (or every value for ``value=all``, one subfolder each)."""
+    """Train ``cfg.value`` (or every value of ``value=all`` / ``value=robust``, one subfolder each; a
+    ``value=robust`` run with ``value_settings.chained_to`` null chains each value to the run of its
+    dependency trained before it in the same folder)."""
     names = check_config(cfg)
     if cfg.get("threads") is not None:
         torch.set_num_threads(int(cfg.threads))
     root = run_dir_of(cfg)
-    run_dirs = {name: root / name if cfg.value == "all" else root for name in names}
+    problem = Problem.from_config(cfg.problem)
+    run_dirs = {name: root / name if cfg.value in VALUE_SETS else root for name in names}
+    later = {name: _chained_later(cfg, problem, name) for name in names}
+    if any(later.values()):
+        cfg = cfg.copy()
+        with open_dict(cfg):
+            cfg.value_settings.chained_to = str(root)
     prepared = {name: _prepared(cfg, name, run_dirs[name]) for name in names}  # every reference before training
     for name, (run_cfg, _) in prepared.items():  # the settings the references completed (the R-CLVF cap vs a)
-        _module(run_cfg, name, to_plain(run_cfg.value_settings), None)
+        _module(run_cfg, name, to_plain(run_cfg.value_settings), None, chained_later=later[name])
     for run_dir in run_dirs.values():
         check_writable(run_dir, "output_dir")
     return [train_value(prepared[name][0], name, run_dirs[name], prepared[name][1]) for name in names]

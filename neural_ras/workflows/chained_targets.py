@@ -1,0 +1,78 @@
+"""The target of a robust value a network is trained on (``chain_i``, ``finish``), from the value it is
+chained to: a grid file or a trained run (:func:`chained_target`).
+
+``value_settings.chained_to`` names a folder holding the dependency
+(:func:`neural_ras.chaining.dependency`): ``<folder>/<dependency>.npz`` written by ``neural-ras-grid``
+(its values solved on any grid; read at the problem grid's nodes) or ``<folder>/<dependency>/``, a
+``neural-ras-train`` run. The target field is :func:`neural_ras.chaining.target_field`'s, the one the
+grid solver chains with, so a chained network and the chained grid value solve the same problem.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from torch import Tensor
+
+from neural_ras.chaining import dependency, target_field
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.neural.residuals import CHAINED_FAMILIES
+from neural_ras.neural.runs import load_run
+from neural_ras.problem import Problem
+from neural_ras.validation import check_number
+from neural_ras.value import ValueFunction
+
+
+def is_chained(problem: Problem, name: str) -> bool:
+    """Whether ``name`` is one of robust mode's chained values (``chain_i``, ``finish``)."""
+    return problem.check_value_name(name).family in CHAINED_FAMILIES
+
+
+def chain_margin_cells(settings: Mapping[str, Any]) -> float:
+    """``value_settings.chain_margin_cells`` (null: the grid solver's default), checked."""
+    cells = check_number("value_settings.chain_margin_cells", settings.get("chain_margin_cells"), minimum=0,
+                         allow_none=True)
+    return SolverSettings().chain_margin_cells if cells is None else float(cells)
+
+
+def dependency_value(problem: Problem, name: str, folder: str | Path) -> ValueFunction:
+    """The value ``name`` is chained to, from ``folder`` (``<dependency>.npz`` or ``<dependency>/``); a
+    ValueError names what was looked for, and a file of another value or problem is refused."""
+    needed = dependency(problem, name)
+    folder = Path(folder)
+    grid_file, run_dir = folder / f"{needed}.npz", folder / str(needed)
+    if grid_file.is_file():
+        value = GridValueFunction.load(grid_file)
+        found = (value.meta.get("name", needed), value.meta.get("problem", problem.name))
+        if found != (needed, problem.name):
+            raise ValueError(f"{grid_file} holds value {found[0]!r} of problem {found[1]!r}; {name} is chained to "
+                             f"{needed!r} of {problem.name!r}")
+        return value
+    if (run_dir / "config.yaml").is_file():
+        cfg, value = load_run(run_dir)
+        if (str(cfg.value), str(cfg.problem.name)) != (needed, problem.name):
+            raise ValueError(f"{run_dir} is a run of {cfg.value!r} of problem {cfg.problem.name!r}; {name} is chained "
+                             f"to {needed!r} of {problem.name!r}")
+        return value
+    raise ValueError(f"{name} is chained to {needed!r}: value_settings.chained_to={str(folder)!r} holds neither "
+                     f"{grid_file.name} (neural-ras-grid problem={problem.name} values=[{needed}]) nor a run "
+                     f"{run_dir.name}/ (neural-ras-train value={needed})")
+
+
+def chained_target(
+    problem: Problem, name: str, settings: Mapping[str, Any]
+) -> tuple[Tensor, float | None] | None:
+    """``(field (*problem.grid.shape), l* or None)`` of robust value ``name`` from
+    ``settings['chained_to']`` (:class:`~neural_ras.neural.module.ValueFunctionModule`'s
+    ``target_field``); None for the paper's values. A ValueError when ``chained_to`` is missing."""
+    if not is_chained(problem, name):
+        return None
+    folder = settings.get("chained_to")
+    if not folder:
+        raise ValueError(f"{name} is a chained value: set value_settings.chained_to=<folder> holding the value it is "
+                         f"chained to, {dependency(problem, name)!r} (a neural-ras-grid output_dir or a runs folder)")
+    target = target_field(problem, name, dependency_value(problem, name, folder), chain_margin_cells(settings))
+    return target.values, target.im_level
