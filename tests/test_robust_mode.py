@@ -21,6 +21,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from closed_loop import rollout_fails
 from hydra import compose, initialize_config_dir
 from scipy import stats
 
@@ -273,23 +274,6 @@ def test_without_a_disturbance_the_gate_removes_nothing_and_auto_is_paper():
     assert int(result.accepted.sum()) > 0
     assert report.adversaries == [] and report.scenario is None and report.falsified_states == 0
     assert torch.equal(gated.accepted, result.accepted) and torch.equal(gated.reasons, result.reasons)
-
-
-def rollout_fails(controller: ACSController, states, keys, policy: str) -> torch.Tensor:
-    """``(N,)`` bool: the controller's closed loop under ``policy`` misses a deadline, meets an empty ACS
-    before entering I_M after the last deadline, or never enters it within 3 s after it."""
-    problem = controller.problem
-    rollout = controller.rollout(states, 4.5, disturbance=policy, keys=keys)
-    step = round(1 / controller.delta)
-    missed = (problem.targets[0].target_function(rollout.states[step // 2]) > 0)
-    missed |= problem.targets[1].target_function(rollout.states[3 * step // 2]) > 0
-    after = rollout.in_im[3 * step // 2:]
-    entered = after.any(0)
-    first = torch.where(entered, after.to(torch.int64).argmax(0), torch.full_like(missed, after.shape[0] - 1,
-                                                                                 dtype=torch.int64))
-    steps = torch.arange(rollout.empty_acs.shape[0]).unsqueeze(-1)
-    empty_before = (rollout.empty_acs & (steps < 3 * step // 2 + first.unsqueeze(0))).any(0)
-    return missed | empty_before | ~entered
 
 
 def test_the_states_the_gate_falsifies_fail_in_the_controllers_own_closed_loop(runs, cart):

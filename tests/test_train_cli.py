@@ -14,11 +14,12 @@ import pytest
 import torch
 from lightning.pytorch.callbacks import Callback
 from omegaconf import OmegaConf, open_dict
-from train_configs import compose_train
+from train_configs import compose_train, stand_in_dependencies
 
 from neural_ras.configs import config_dir
 from neural_ras.neural.callbacks import DivergenceGuard, TrainingDiverged
 from neural_ras.neural.module import ValueFunctionModule
+from neural_ras.problem import Problem
 from neural_ras.workflows.train import check_config, train
 
 TINY = [
@@ -66,9 +67,13 @@ def test_experiment_configs_compose_and_instantiate(name, tmp_path):
 
 @pytest.mark.parametrize("name", EXPERIMENTS)
 def test_experiment_configs_train_one_step(name, tmp_path):
-    """Each shipped experiment, as shipped (network, batch, sampler, options), trains (fast_dev_run: one step)."""
+    """Each shipped experiment, as shipped (network, batch, sampler, options), trains (fast_dev_run: one step);
+    a chained value on stand-in dependencies (:func:`train_configs.stand_in_dependencies`)."""
     cfg = compose_train([f"experiment={name}", f"output_dir={tmp_path}", "+trainer.fast_dev_run=true",
                          "validation.reference=none", "plot=false", "trainer.enable_progress_bar=false"])
+    if Problem.from_config(cfg.problem).check_value_name(cfg.value).family in ("chain", "finish"):
+        with open_dict(cfg):  # a chained value's target comes from another value function
+            cfg.value_settings.chained_to = str(stand_in_dependencies(tmp_path, Problem.from_config(cfg.problem)))
     if cfg.value == "rclvf" and cfg.value_settings.rclvf_offset is None and cfg.problem.rclvf_offset is None:
         with open_dict(cfg):
             cfg.value_settings.rclvf_offset = 0.1  # normally read from the grid reference

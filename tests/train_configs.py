@@ -1,15 +1,21 @@
 """Composing the shipped training config in tests, as `neural-ras-train` would, the small cart
-problem the training tests train on, and a callback that stops a run as a kill would."""
+problem the training tests train on, a callback that stops a run as a kill would, and stand-in values
+for the chained experiments to be chained to."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
+import torch
 from hydra import compose, initialize_config_dir
 from lightning.pytorch.callbacks import Callback
 from omegaconf import DictConfig
 
 from neural_ras.configs import config_dir
+from neural_ras.domain import Grid
+from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.problem import Problem
 
 
 def compose_train(overrides: list[str]) -> DictConfig:
@@ -44,3 +50,20 @@ class StopAt(Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         if trainer.global_step >= self.step:
             trainer.should_stop = True
+
+
+def stand_in_dependencies(folder: Path, problem: Problem) -> Path:
+    """Stand-ins for the values robust mode's chained values are chained to (a chained run's target is
+    another value function), written to ``folder``: ``||x||`` as the R-CLVF (``a = 0``) and ``||x|| - 0.5``
+    as ``finish`` and every ``chain_i``, on a 21-node-per-dim grid of the problem's domain."""
+    base = problem.grid
+    grid = Grid(base.lo, base.hi, tuple(21 for _ in base.shape), base.periodic_dims)
+    radius = torch.linalg.vector_norm(grid.states(torch.float64), dim=-1)
+    meta = {"problem": problem.name}
+    rclvf_meta = {**meta, "name": "rclvf", "a": 0.0, "gamma": problem.gamma, "divergence_cap": 10.0}
+    GridValueFunction(grid, radius.unsqueeze(0), torch.zeros(1), "rclvf", rclvf_meta).save(folder / "rclvf.npz")
+    times = torch.tensor([-10.0, 0.0])
+    frames = (radius - 0.5).expand(2, *grid.shape)
+    for name in ["finish", *(f"chain_{i}" for i in range(2, problem.num_targets + 1))]:
+        GridValueFunction(grid, frames, times, "reach_avoid", {**meta, "name": name}).save(folder / f"{name}.npz")
+    return folder
