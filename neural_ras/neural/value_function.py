@@ -5,6 +5,8 @@ A finite-horizon value (reach, avoid) of horizon ``T`` is defined for ``t in [-T
 value (avoid_forever, rclvf) was trained on ``tau in [0, T]`` past convergence and is read at
 ``tau = T`` for every ``t <= 0``, with ``dV/dt = 0``; its ``horizon`` is ``inf``. A value time ``t > 0``
 or NaN (and below ``-T`` for a finite horizon), beyond round-off, is a ValueError.
+Robust mode's chained values (``chain_i``, ``finish``) have kind ``reach_avoid`` (or ``reach``) like their
+grid counterparts, and ``finish`` carries ``meta['im_level']``, the ``l*`` its target was built at.
 Signs: ``V <= 0`` is good for every kind. Shapes: states ``(N, n)`` -> values ``(N,)``,
 ``dV/dx`` ``(N, n)``, ``dV/dt`` ``(N,)``. Queries run in chunks of ``chunk_size`` states so memory
 stays bounded; tensors come back on the caller's device and dtype, NumPy input gives NumPy output.
