@@ -186,6 +186,32 @@ def test_the_scenario_pairs_ride_the_gate_batch_and_count_only_on_surviving_stat
     assert report.scenario.epsilon == clopper_pearson_upper(report.scenario.failures, report.scenario.runs, 1e-6)
 
 
+def test_a_gate_that_removes_more_than_the_overdraw_tops_the_scenario_pairs_up(runs, cart, monkeypatch):
+    """Without an overdraw, paper mode's removals leave fewer than 300 pairs on surviving states; the bound
+    still rests on 300 runs: the batch's survivors and as many more pairs drawn on the gated set (an
+    independent stream), whose failures are those of running them alone."""
+    problem, values, _ = cart
+    result, gated, _ = runs["paper"]
+    gate = GateSettings(scenario_runs=300)
+    monkeypatch.setattr("neural_ras.certification.gate.SCENARIO_OVERDRAW", 1.0)
+    again, report = falsification_gate(problem, values, result, gate=gate)
+    assert torch.equal(again.accepted, gated.accepted)
+    pick, signal = _scenario_pairs(result, gate, 300)
+    kept = gated.accepted[pick]
+    assert 0 < int(kept.sum()) < 300
+    assert report.scenario.runs == 300
+    scenario = dataclasses.replace(result.settings, disturbance="bang_bang_substep")
+
+    def failures(states_index, signals) -> int:
+        alone = propagate(problem, values, result.states[states_index], im_level=result.im_level, settings=scenario,
+                          keys=result.certified_keys()[states_index], disturbance_keys=signals)
+        return int((~alone.accepted).sum())
+
+    top_pick, top_signal = _scenario_pairs(gated, gate, 300 - int(kept.sum()), stream=1)
+    assert not bool(torch.isin(top_signal, signal).any())
+    assert report.scenario.failures == failures(pick[kept], signal[kept]) + failures(top_pick, top_signal)
+
+
 def test_sampling_auto_is_value_optimal_in_robust_mode_and_refuses_repeated_draws(cart):
     problem = cart[0]
     assert PropagationSettings(mode="robust").resolved_sampling(problem) == "value_optimal"

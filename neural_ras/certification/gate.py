@@ -47,7 +47,10 @@ from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
 
 SCENARIO_OVERDRAW = 1.25
-"""Scenario pairs drawn before the gate per pair of the bound (those on removed states are dropped)."""
+"""Scenario pairs drawn before the gate per pair of the bound (those on removed states are dropped; when
+fewer than ``scenario_runs`` are left, the rest are drawn on the gated set and run after it)."""
+SCENARIO_STREAM_SEED = 1_000_003
+"""Offset of a top-up's pick generator seed from the gate's (stream 1 against the batch's stream 0)."""
 
 
 @dataclass(frozen=True)
@@ -150,15 +153,18 @@ def _rerun(
                      disturbance_keys=disturbance_keys, disturbances=disturbances, **context)
 
 
-def _scenario_pairs(result: RASResult, gate: GateSettings, count: int) -> tuple[Tensor, Tensor] | None:
+def _scenario_pairs(
+    result: RASResult, gate: GateSettings, count: int, stream: int = 0
+) -> tuple[Tensor, Tensor] | None:
     """``(pick, signal)``: ``count`` candidates drawn uniformly with replacement from ``result``'s
-    accepted set, and each pair's own disturbance key (None without runs or states)."""
+    accepted set, and each pair's own disturbance key (None without runs or states). ``stream`` 0 gives
+    the pairs that ride the gate's batch, 1 a top-up independent of them (its own picks and signals)."""
     accepted = result.accepted.nonzero().flatten().cpu()
     if count == 0 or accepted.numel() == 0:
         return None
-    gen = torch.Generator().manual_seed(gate.seed)
+    gen = torch.Generator().manual_seed(gate.seed + stream * SCENARIO_STREAM_SEED)
     pick = accepted[torch.randint(accepted.numel(), (count,), generator=gen)]
-    return pick, draw_keys(torch.arange(count, dtype=torch.int64) + (gate.seed << 32), 1)
+    return pick, draw_keys(torch.arange(count, dtype=torch.int64) + (gate.seed << 32) + (stream << 31), 1)
 
 
 @dataclass
@@ -209,24 +215,26 @@ def _bound(failures: int, runs: int, gate: GateSettings) -> ScenarioBound:
                          gate.scenario_policy)
 
 
-def _scenario(
+def _scenario_failures(
     problem: Problem,
     values: Mapping[str, ValueFunction],
     result: RASResult,
     settings: PropagationSettings,
     gate: GateSettings,
     context: dict[str, Any],
-) -> ScenarioBound | None:
-    """The scenario bound over ``result``'s accepted states with their draws, in a run of its own (None
-    without runs or states)."""
-    pairs = _scenario_pairs(result, gate, gate.scenario_runs)
+    count: int,
+    stream: int,
+) -> tuple[int, int]:
+    """``(failures, runs)`` of ``count`` scenario pairs on ``result``'s accepted states with their draws
+    (:func:`_scenario_pairs` stream ``stream``), in a run of their own; ``(0, 0)`` without states."""
+    pairs = _scenario_pairs(result, gate, count, stream)
     if pairs is None:
-        return None
+        return 0, 0
     pick, signal = pairs
     scenario_settings = dataclasses.replace(settings, disturbance=gate.scenario_policy)
     run = _rerun(problem, values, result.states[pick], result.certified_keys()[pick], scenario_settings, context,
                  disturbance_keys=signal)
-    return _bound(int((~run.accepted).sum()), gate.scenario_runs, gate)
+    return int((~run.accepted).sum()), count
 
 
 def falsification_gate(
@@ -283,13 +291,18 @@ def falsification_gate(
     report.falsified_states = int(falsified.sum())
     gated = dataclasses.replace(result, accepted=accepted, reasons=reasons, draw=survived)
     first_draws = bool((survived[accepted] == result.draw.cpu()[accepted]).all())
+    failures, runs = 0, 0
     if scenario_ok is not None and first_draws:
         kept = accepted[pairs[0]]
         kept &= kept.cumsum(0) <= gate.scenario_runs  # the first scenario_runs pairs on surviving states
-        if kept.any():
-            report.scenario = _bound(int((kept & ~scenario_ok).sum()), int(kept.sum()), gate)
-    elif problem.dynamics.disturbance_dim > 0:
-        report.scenario = _scenario(problem, values, gated, settings, gate, context)
+        failures, runs = int((kept & ~scenario_ok).sum()), int(kept.sum())
+    if problem.dynamics.disturbance_dim > 0 and runs < gate.scenario_runs:
+        # the gate changed draws, or removed more states than the overdraw covers: the rest on the gated set
+        more = _scenario_failures(problem, values, gated, settings, gate, context, gate.scenario_runs - runs,
+                                  stream=1 if runs else 0)
+        failures, runs = failures + more[0], runs + more[1]
+    if runs:
+        report.scenario = _bound(failures, runs, gate)
     report.seconds = time.perf_counter() - start
     return gated, report
 
