@@ -37,7 +37,7 @@ value_settings:
   # trained before them in the same output folder)
   chained_to: null
   chain_margin_cells: null   # the chained target's margin in cells of the value's variation (null: the grid solver's)
-  control_reserve: null      # trained for 1 - control_reserve of the control box (null: the grid solver's 0.1)
+  control_reserve: null      # trained for 1 - control_reserve of the control box (null: the grid solver's default)
 # Per-value overrides for value=all, e.g. {rclvf: {horizon: 20, divergence_cap: 4}}.
 per_value: {}
 

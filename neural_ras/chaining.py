@@ -45,7 +45,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.domain import Grid
-from neural_ras.dynamics import with_control_reserve
+from neural_ras.dynamics import resolved_control_reserve, with_control_reserve
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_reach_avoid, solve_reach_tube
 from neural_ras.grid.value_function import GridValueFunction
@@ -170,8 +170,9 @@ def solve_chained(
     source = dependencies[needed]
     _check_grid(problem, str(parsed), source)
     states = problem.grid.states(dtype=settings.torch_dtype, device=settings.device)
+    reserve = resolved_control_reserve(problem.dynamics, settings.control_reserve)
     meta = {"problem": problem.name, "name": str(parsed), "chained_to": needed,
-            "chain_margin_cells": settings.chain_margin_cells, "control_reserve": settings.control_reserve}
+            "chain_margin_cells": settings.chain_margin_cells, "control_reserve": reserve}
     field = target_field(problem, parsed, source, settings.chain_margin_cells)
     if parsed.family == "finish":
         target = field.values.to(states)
@@ -185,7 +186,7 @@ def solve_chained(
     common = {"horizon": deadline - start, "frame_dt": frame_dt, "settings": settings, "progress": progress,
               "meta": meta, "at_deadline": parsed.family == "chain"}
     obstacle = problem.robust_obstacle_function(states)
-    dynamics = with_control_reserve(problem.dynamics, settings.control_reserve)
+    dynamics = with_control_reserve(problem.dynamics, reserve)
     if obstacle is None:
         return solve_reach_tube(dynamics, problem.grid, target, **common)
     return solve_reach_avoid(dynamics, problem.grid, target, obstacle, **common)

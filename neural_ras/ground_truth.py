@@ -25,6 +25,7 @@ from typing import Any
 from torch import Tensor
 
 from neural_ras.chaining import dependency, solve_chained, solve_order
+from neural_ras.dynamics import resolved_control_reserve
 from neural_ras.grid.boundary import warn_if_touches_edge
 from neural_ras.grid.rclvf import solve_rclvf
 from neural_ras.grid.settings import SolverSettings
@@ -90,7 +91,8 @@ def _solver_inputs(problem: Problem, name: ValueName, settings: SolverSettings) 
     if name.family in STATIONARY_KINDS:
         out.update(convergence_tol=settings.convergence_tol, max_horizon=settings.max_horizon)
     if name.family in ("chain", "finish"):
-        out.update(chain_margin_cells=settings.chain_margin_cells, control_reserve=settings.control_reserve)
+        reserve = resolved_control_reserve(problem.dynamics, settings.control_reserve)
+        out.update(chain_margin_cells=settings.chain_margin_cells, control_reserve=reserve)
     if name.family == "rclvf":
         out["divergence_cap"] = settings.divergence_cap
         if problem.rclvf_offset is None:

@@ -88,6 +88,25 @@ def test_chain_1_cuts_the_hand_over_off_the_paper_reach_tube(cart):
     assert paper_hi - chained_hi >= (REACH_1[1] - CHAIN_1[1]) - H
 
 
+@pytest.mark.parametrize(("reserve", "c"), [(None, 1.0), (0.1, 0.9)])
+def test_without_a_disturbance_the_chained_values_keep_the_whole_control_box(reserve, c):
+    """On the undisturbed cart (``x' = x + u``, target ``|x| <= 0.5`` by 1 s) ``chain_1`` chained to a finish
+    value good everywhere is target 1's deadline set, ``tube(-0.5, 0.5, 1, c)``: with the default reserve
+    (None) the whole box, ``c = 1`` (no other signal can break the one simulated trajectory), and with an
+    explicit 0.1, ``c = 0.9``."""
+    problem = load_problem("cart1d", {"shape": [201]})
+    h = 4.0 / 200
+    good_everywhere = torch.full((2, 201), -10.0, dtype=torch.float64)
+    finish = GridValueFunction(problem.grid, good_everywhere, torch.tensor([-5.0, 0.0]), "reach_avoid",
+                               {"problem": problem.name, "name": "finish"})
+    chain_1 = solve_value(problem, "chain_1", SolverSettings(control_reserve=reserve), dependencies={"finish": finish})
+    assert chain_1.meta["control_reserve"] == pytest.approx(1.0 - c)
+    lo, hi = good_interval(chain_1, 1.0, problem)
+    closed = tube(-0.5, 0.5, 1.0, c)
+    assert closed[0] - 1e-9 <= lo <= closed[0] + 2 * h
+    assert closed[1] - 2 * h <= hi <= closed[1] + 1e-9
+
+
 @pytest.fixture(scope="module")
 def runs(cart):
     problem, values, states = cart

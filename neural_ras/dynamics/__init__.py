@@ -4,7 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from neural_ras.dynamics.base import DEFAULT_CONTROL_RESERVE, ControlAffineDynamics, with_control_reserve
+from neural_ras.dynamics.base import (
+    DEFAULT_CONTROL_RESERVE,
+    ControlAffineDynamics,
+    resolved_control_reserve,
+    with_control_reserve,
+)
 from neural_ras.dynamics.systems import Cart1D, DoubleIntegrator, Dubins3D, SingleIntegrator
 
 SYSTEMS: dict[str, type[ControlAffineDynamics]] = {
@@ -42,5 +47,6 @@ __all__ = [
     "SingleIntegrator",
     "make_dynamics",
     "register_system",
+    "resolved_control_reserve",
     "with_control_reserve",
 ]

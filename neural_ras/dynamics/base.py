@@ -198,7 +198,20 @@ class ControlAffineDynamics(abc.ABC):
 
 
 DEFAULT_CONTROL_RESERVE = 0.1
-"""The share of the control box robust mode's chained and finish values leave to the ACS (grid and networks)."""
+"""The share of the control box robust mode's chained and finish values leave to the ACS (grid and networks)
+on a problem with a disturbance input (:func:`resolved_control_reserve`)."""
+
+
+def resolved_control_reserve(dynamics: ControlAffineDynamics, reserve: float | None) -> float:
+    """``reserve``, or when None :data:`DEFAULT_CONTROL_RESERVE` with a disturbance input and 0 without one.
+
+    The reserve buys slack against other disturbance signals and the values' numerical error. Without a
+    disturbance the one trajectory Algorithm 1 simulates is the closed loop a user runs, so the run's own
+    checks certify it and a reserve only shrinks the set (DI problem 1: 91.4 % of the classic
+    reach-avoid set with 0.1, 99.7 % with 0)."""
+    if reserve is not None:
+        return float(reserve)
+    return DEFAULT_CONTROL_RESERVE if dynamics.disturbance_dim > 0 else 0.0
 
 
 def with_control_reserve(dynamics: ControlAffineDynamics, reserve: float) -> ControlAffineDynamics:

@@ -10,7 +10,6 @@ import torch
 
 from neural_ras.domain import Grid
 from neural_ras.dtypes import dtype_name, torch_dtype
-from neural_ras.dynamics import DEFAULT_CONTROL_RESERVE
 from neural_ras.grid.hamiltonian import DISSIPATIONS
 from neural_ras.grid.schemes import get_scheme
 from neural_ras.grid.time_integration import check_rk_order
@@ -61,7 +60,9 @@ class SolverSettings:
             ``1 - control_reserve`` of its control box (shrunk about its centre,
             :func:`neural_ras.dynamics.with_control_reserve`); the ACS then has the rest in reserve, so on
             a value's zero level the best real control still lowers it at ``control_reserve * |a| u_max``
-            instead of exactly 0, slack that absorbs the held step's and the grid's errors.
+            instead of exactly 0, slack that absorbs the held step's and the grid's errors. None: 0.1 on a
+            problem with a disturbance input, 0 without one
+            (:func:`neural_ras.dynamics.resolved_control_reserve`).
     """
 
     accuracy: str = "very_high"
@@ -77,7 +78,7 @@ class SolverSettings:
     divergence_cap: float = 100.0
     offset_margin: float | None = None
     chain_margin_cells: float = 1.0
-    control_reserve: float = DEFAULT_CONTROL_RESERVE
+    control_reserve: float | None = None
     num_threads: int | None = None
 
     def __post_init__(self) -> None:
@@ -107,8 +108,10 @@ class SolverSettings:
             raise ValueError(f"offset_margin must be a finite number >= 0 or None, got {margin!r}")
         if not (_finite_number(self.chain_margin_cells) and self.chain_margin_cells >= 0):
             raise ValueError(f"chain_margin_cells must be a finite number >= 0, got {self.chain_margin_cells!r}")
-        if not (_finite_number(self.control_reserve) and 0 <= self.control_reserve < 1):
-            raise ValueError(f"control_reserve must be a number in [0, 1), got {self.control_reserve!r}")
+        reserve = self.control_reserve
+        if reserve is not None and not (_finite_number(reserve) and 0 <= reserve < 1):
+            raise ValueError(f"control_reserve must be a number in [0, 1) or None (set by the disturbance), "
+                             f"got {reserve!r}")
 
     @property
     def resolved_scheme(self) -> str:

@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, IterableDataset
 
-from neural_ras.dynamics import DEFAULT_CONTROL_RESERVE, with_control_reserve
+from neural_ras.dynamics import resolved_control_reserve, with_control_reserve
 from neural_ras.metrics import GridReference, compare_on_reference
 from neural_ras.neural.chained_terminal import ChainedTerminal
 from neural_ras.neural.derivatives import terminal_with_gradient, value_with_input_derivatives
@@ -95,7 +95,8 @@ class ValueFunctionModule(L.LightningModule):
             construction, :class:`~neural_ras.neural.siren.ValueNetwork`); robust mode's ``chain_i`` and
             ``finish``: ``chained_to`` (the grid file or run folder their target came from, a record),
             ``chain_margin_cells`` (the target's margin, a record) and ``control_reserve`` (trained for
-            ``1 - control_reserve`` of the control box, as the grid solver's chained values are).
+            ``1 - control_reserve`` of the control box, as the grid solver's chained values are; None:
+            :func:`~neural_ras.dynamics.resolved_control_reserve`).
         sampler: :class:`CollocationSampler` settings (``batch_size``, ``curriculum_steps``,
             ``pretrain_steps``, ``terminal_fraction``, ``seed``, ``focus_lo``, ``focus_hi``,
             ``focus_fraction``, ``band_fraction``, ``band_pool``, ``band_level``, ``band_tau``,
@@ -147,8 +148,7 @@ class ValueFunctionModule(L.LightningModule):
         )
         self.dynamics = self.problem.dynamics
         if self.spec.chained is not None:
-            reserve = settings.get("control_reserve")
-            reserve = DEFAULT_CONTROL_RESERVE if reserve is None else float(reserve)
+            reserve = resolved_control_reserve(self.dynamics, settings.get("control_reserve"))
             self.dynamics = with_control_reserve(self.dynamics, reserve)
         boundary = settings.get("boundary", "exact")
         self.net = build_network(self.problem, self.spec, model or {}, boundary, bool(settings.get("one_sided", False)))
