@@ -128,3 +128,28 @@ def test_values_with_an_unknown_name_fails_before_solving(tmp_path: Path, name: 
     with pytest.raises(ValueError, match=f"unknown value.*{name}"):
         run_grid(_compose_grid(tmp_path / "out", f"values=[reach_1,{name}]"))
     assert not (tmp_path / "out").exists()
+
+
+def test_a_chained_value_reads_its_dependencies_from_valid_files_and_solves_stale_ones(tmp_path: Path) -> None:
+    """``values=[chain_1]`` solves chain_1 and what it is chained to; asked again, it solves chain_1 alone and
+    reads rclvf, finish and chain_2 from their files; with another chain margin (in the chained values'
+    fingerprints, not the R-CLVF's) it reads rclvf and solves the chained ones again."""
+    from hydra import compose, initialize_config_dir
+
+    from neural_ras.configs import config_dir
+    from neural_ras.workflows.grid import run_grid
+
+    def run(cells: float) -> dict[str, bool]:
+        overrides = ["problem=cart1d_disturbed", "grid.shape=[81]", f"solver.chain_margin_cells={cells}",
+                     f"output_dir={tmp_path}", "plot=false", "progress=false", "values=[chain_1]"]
+        with initialize_config_dir(version_base="1.3", config_dir=str(config_dir())):
+            cfg = compose("grid", overrides=overrides)
+        run_grid(cfg)
+        return {row["name"]: row["reused"] for row in json.loads((tmp_path / "summary.json").read_text())["values"]}
+
+    assert run(1.0) == {"rclvf": False, "finish": False, "chain_2": False, "chain_1": False}
+    written = {name: (tmp_path / f"{name}.npz").stat().st_mtime_ns for name in ("rclvf", "finish", "chain_2")}
+    assert run(1.0) == {"rclvf": True, "finish": True, "chain_2": True, "chain_1": False}
+    assert {name: (tmp_path / f"{name}.npz").stat().st_mtime_ns for name in written} == written
+    assert run(2.0) == {"rclvf": True, "finish": False, "chain_2": False, "chain_1": False}
+    assert GridValueFunction.load(tmp_path / "finish.npz").meta["chain_margin_cells"] == 2.0

@@ -6,7 +6,9 @@ the paper's ``reach_1 .. reach_q1``, ``avoid_1 .. avoid_q2``, ``avoid_forever``,
 ``chain_1 .. chain_q1``, ``finish``, ``avoid_j``, ``rclvf``; a chained value brings the values it is
 chained to; ``reach_avoid=true`` adds the classic reach-avoid value), a figure ``<name>.png`` of each
 zero level set over the targets and obstacles, and ``summary.json`` (one row per value:
-:data:`SUMMARY_KEYS`, compile and step seconds apart, and their totals).
+:data:`SUMMARY_KEYS`, compile and step seconds apart, and their totals). A value brought in only as
+a dependency is read from ``<output_dir>/<name>.npz`` when that file was solved with the same problem
+and settings (``reused`` in its row), else solved and written.
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from neural_ras.configs import to_plain
+from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.ground_truth import selected_names, solve_value
+from neural_ras.ground_truth import check_grid_value, selected_names, solve_value
 from neural_ras.io import check_writable, write_json_atomic
 from neural_ras.problem import Problem
 from neural_ras.propagation.settings import auto_mode
@@ -43,6 +46,21 @@ def mode_names(problem: Problem, mode: str) -> list[str]:
     return problem.value_names_in(modes)
 
 
+def reusable(problem: Problem, name: str, path: Path, settings: SolverSettings) -> GridValueFunction | None:
+    """The value file ``path`` when it holds ``name`` of ``problem`` solved with ``settings`` (its fingerprint,
+    :func:`~neural_ras.ground_truth.check_grid_value`), else None: a value that was not asked for but that
+    an asked one is chained to is read from a valid file rather than solved again."""
+    if not path.is_file():
+        return None
+    try:
+        vf = GridValueFunction.load(path)
+        check_grid_value(problem, name, vf, settings)
+    except ValueError:
+        return None
+    log.info("%s: %s holds it (solved with these settings), not solved again", name, path)
+    return vf
+
+
 def run_grid(cfg: DictConfig) -> dict[str, Path]:
     """Solve and save the values of ``cfg.problem`` named by ``cfg.values`` (null: all); returns
     name -> npz path.
@@ -58,18 +76,23 @@ def run_grid(cfg: DictConfig) -> dict[str, Path]:
     if requested is None:
         requested = mode_names(problem, str(cfg.get("mode", "auto")))
     names = selected_names(problem, requested, bool(cfg.reach_avoid))
+    asked = set(requested) | ({"reach_avoid"} if cfg.reach_avoid else set())
     out = check_writable(cfg.output_dir, "output_dir")
     log.info("problem %s on grid %s: solving %s", problem.name, list(problem.grid.shape), names)
     paths: dict[str, Path] = {}
     solved: dict[str, GridValueFunction] = {}
     summary = []
     for name in names:
-        vf = solve_value(problem, name, settings, progress=bool(cfg.progress), dependencies=solved)
-        solved[name] = vf
         path = out / f"{name}.npz"
-        vf.save(path)
+        reused = None if name in asked else reusable(problem, name, path, settings)
+        vf = reused if reused is not None else solve_value(problem, name, settings, progress=bool(cfg.progress),
+                                                           dependencies=solved)
+        if reused is None:
+            vf.save(path)
+        solved[name] = vf
         paths[name] = path
-        row = {"name": name, "file": path.name, **{k: vf.meta.get(k) for k in SUMMARY_KEYS}}
+        row = {"name": name, "file": path.name, "reused": reused is not None,
+               **{k: vf.meta.get(k) for k in SUMMARY_KEYS}}
         summary.append(row)
         log.info("%s: %s", name, json.dumps(row))
         if cfg.plot:
@@ -78,6 +101,7 @@ def run_grid(cfg: DictConfig) -> dict[str, Path]:
 
             frame = vf.frame(vf.times[0].item())
             save_figure(value_figure(frame, vf.grid, problem, vf.kind, f"{problem.name}: {name}"), out / f"{name}.png")
-    totals = {k: sum(row[k] or 0.0 for row in summary) for k in ("compile_seconds", "step_seconds")}
+    fresh = [row for row in summary if not row["reused"]]
+    totals = {k: sum(row[k] or 0.0 for row in fresh) for k in ("compile_seconds", "step_seconds")}
     write_json_atomic(out / "summary.json", {"problem": problem.name, **totals, "values": summary})
     return paths
