@@ -37,6 +37,16 @@ import torch
 from torch import Tensor
 
 
+def curriculum_share(step: int, pretrain_steps: int, curriculum_steps: int) -> float:
+    """The share of the horizon the linear curriculum samples at ``step``: 0 while pretraining, then growing
+    to 1 over ``curriculum_steps`` steps (1 at once for 0)."""
+    if step < pretrain_steps:
+        return 0.0
+    if curriculum_steps == 0:
+        return 1.0
+    return min(1.0, (step - pretrain_steps + 1) / curriculum_steps)
+
+
 @dataclass(frozen=True)
 class CollocationSampler:
     """Uniform samples of ``(x, tau)``.
@@ -160,11 +170,7 @@ class CollocationSampler:
 
     def tau_max(self, step: int) -> float:
         """Largest time-to-go sampled at ``step``."""
-        if self.pretraining(step):
-            return 0.0
-        if self.curriculum_steps == 0:
-            return self.horizon
-        return self.horizon * min(1.0, (step - self.pretrain_steps + 1) / self.curriculum_steps)
+        return self.horizon * curriculum_share(step, self.pretrain_steps, self.curriculum_steps)
 
     def generator(self, step: int, rank: int = 0, stream: int = 0) -> torch.Generator:
         """The CPU generator of ``(seed, rank, step)`` (independent streams for every triple; ``stream`` 1

@@ -36,6 +36,7 @@ from neural_ras.metrics import GridReference, VerificationReport, compare_on_ref
 from neural_ras.neural.checkpoints import check_resume
 from neural_ras.neural.csv_history import segment_version
 from neural_ras.neural.module import ValueFunctionModule
+from neural_ras.neural.sampling import curriculum_share
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number
 from neural_ras.workflows.chained_targets import chained_target, is_chained
@@ -107,8 +108,8 @@ def _warn_short_curriculum(cfg: DictConfig) -> None:
     (BENCHMARKS.md: 2000 steps on the 3000-step curriculum of ``paper_di1_reach_1`` reach IoU 0.45)."""
     pretrain, curriculum = int(cfg.sampler.get("pretrain_steps", 0)), int(cfg.sampler.curriculum_steps)
     steps = int(cfg.trainer.max_steps)
-    if steps < pretrain + curriculum:
-        reached = max(0, steps - pretrain) / max(1, curriculum)
+    reached = curriculum_share(steps - 1, pretrain, curriculum)  # at the last step
+    if reached < 1.0:
         log.warning(
             "trainer.max_steps=%d ends before the curriculum reaches the full horizon (sampler.pretrain_steps + "
             "sampler.curriculum_steps = %d): the last %.0f %% of the horizon is never trained; scale "
