@@ -64,7 +64,7 @@ def _value_inputs(problem: Problem, name: ValueName) -> dict[str, Any]:
     """The problem's data value ``name`` is solved from (sets by their repr, horizon, R-CLVF parameters;
     for a chained value its window, its own target held at the deadline, the robust obstacle and the value it
     is chained to)."""
-    if name.family in ("chain", "finish"):
+    if name.chained:
         chain = name.family == "chain"
         own = {"target": repr(problem.targets[name.index - 1]), "target_at": "deadline"} if chain else {}
         return {**own, "window": problem.value_window(name), "forever_obstacle": repr(problem.forever_obstacle),
@@ -90,7 +90,7 @@ def _solver_inputs(problem: Problem, name: ValueName, settings: SolverSettings) 
                            "dissipation": settings.dissipation, "cfl": settings.cfl, "dtype": settings.dtype}
     if name.family in STATIONARY_KINDS:
         out.update(convergence_tol=settings.convergence_tol, max_horizon=settings.max_horizon)
-    if name.family in ("chain", "finish"):
+    if name.chained:
         reserve = resolved_control_reserve(problem.dynamics, settings.control_reserve)
         out.update(chain_margin_cells=settings.chain_margin_cells, control_reserve=reserve)
     if name.family == "rclvf":
@@ -120,7 +120,7 @@ def value_fingerprint(
     }
     if settings is not None:
         record["solver"] = _solver_inputs(problem, parsed, settings)
-    needed = dependency(problem, parsed) if parsed.family in ("chain", "finish") else None
+    needed = dependency(problem, parsed) if parsed.chained else None
     if needed is not None:
         record["chained_to"] = value_fingerprint(problem, needed, settings)
     return json_ready(record)
@@ -153,7 +153,7 @@ def solve_value(
     the value each is chained to) or ``reach_avoid`` (target 1 against the forever obstacle, else
     obstacle 1, over target 1's horizon)."""
     parsed = problem.check_value_name(name, allow_reach_avoid=True)
-    if parsed.family in ("chain", "finish"):
+    if parsed.chained:
         vf = solve_chained(problem, parsed, settings, dependencies or {}, progress)
         vf.meta["fingerprint"] = value_fingerprint(problem, parsed, settings)
         return vf

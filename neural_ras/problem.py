@@ -257,7 +257,7 @@ class Problem:
         and finish values ``reach_avoid`` (against :meth:`robust_obstacle_function`), or ``reach`` when the
         problem has no forever obstacle and a fully periodic grid."""
         parsed = self.check_value_name(name, allow_reach_avoid=True)
-        if parsed.family in ("chain", "finish"):
+        if parsed.chained:
             robust_avoids = self.forever_obstacle is not None or len(self.grid.periodic_dims) < self.grid.ndim
             return "reach_avoid" if robust_avoids else "reach"
         return parsed.family

@@ -52,6 +52,8 @@ FAMILIES: tuple[str, ...] = ("reach", "avoid", "chain", "avoid_forever", "rclvf"
 INDEXED_FAMILIES: tuple[str, ...] = ("reach", "avoid", "chain")
 """Families with one value per target (``reach_<i>``, ``chain_<i>``) or windowed obstacle (``avoid_<j>``)."""
 _UNINDEXED = ("avoid_forever", "rclvf", "reach_avoid", "finish")
+CHAINED_FAMILIES: tuple[str, ...] = ("chain", "finish")
+"""Robust mode's values whose target is another value function (:mod:`neural_ras.chaining`)."""
 MODES: tuple[str, ...] = ("robust", "paper")
 """Which values Algorithm 1 reads: ``paper`` the paper's reach, avoid, avoid-forever values and R-CLVF;
 ``robust`` the chained values, the finish value, the windowed avoid values and the R-CLVF."""
@@ -99,6 +101,11 @@ class ValueName:
     def stationary(self) -> bool:
         """Whether the value is converged (read at one frame, ``dV/dt = 0``)."""
         return self.family in STATIONARY_KINDS
+
+    @property
+    def chained(self) -> bool:
+        """Whether the value is one of robust mode's chained values (:data:`CHAINED_FAMILIES`)."""
+        return self.family in CHAINED_FAMILIES
 
     def __str__(self) -> str:
         return self.family if self.index is None else f"{self.family}_{self.index}"

@@ -71,7 +71,7 @@ def test_experiment_configs_train_one_step(name, tmp_path):
     a chained value on stand-in dependencies (:func:`train_configs.stand_in_dependencies`)."""
     cfg = compose_train([f"experiment={name}", f"output_dir={tmp_path}", "+trainer.fast_dev_run=true",
                          "validation.reference=none", "plot=false", "trainer.enable_progress_bar=false"])
-    if Problem.from_config(cfg.problem).check_value_name(cfg.value).family in ("chain", "finish"):
+    if Problem.from_config(cfg.problem).check_value_name(cfg.value).chained:
         with open_dict(cfg):  # a chained value's target comes from another value function
             cfg.value_settings.chained_to = str(stand_in_dependencies(tmp_path, Problem.from_config(cfg.problem)))
     if cfg.value == "rclvf" and cfg.value_settings.rclvf_offset is None and cfg.problem.rclvf_offset is None:

@@ -34,7 +34,7 @@ from neural_ras.neural.chained_terminal import ChainedTerminal
 from neural_ras.neural.derivatives import terminal_with_gradient, value_with_input_derivatives
 from neural_ras.neural.losses import residual_penalty, upper_bound_hinge
 from neural_ras.neural.options import InitOptions, LossOptions, StepOptions, SupervisionOptions, checked, section
-from neural_ras.neural.residuals import CHAINED_FAMILIES, ValueSpec, chained_terminal, hji_residual, value_spec
+from neural_ras.neural.residuals import ValueSpec, chained_terminal, hji_residual, value_spec
 from neural_ras.neural.rollouts import disturbance_drift_rate, reach_upper_bounds
 from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
@@ -175,7 +175,7 @@ class ValueFunctionModule(L.LightningModule):
 
     def _chained_terminal(self, value: str, target_field: tuple[Tensor, float | None] | None) -> ChainedTerminal | None:
         """A robust value's terminal (None for the paper's values, which take no target field)."""
-        if self.problem.check_value_name(value).family not in CHAINED_FAMILIES:
+        if not self.problem.check_value_name(value).chained:
             if target_field is not None:
                 raise ValueError(f"{value} is not a chained value: it takes no target_field")
             return None

@@ -44,10 +44,9 @@ from torch import Tensor
 
 from neural_ras.neural.chained_terminal import ChainedTerminal
 from neural_ras.problem import Problem
-from neural_ras.value import STATIONARY_KINDS
+from neural_ras.value import CHAINED_FAMILIES, STATIONARY_KINDS
 
 NEURAL_KINDS: tuple[str, ...] = ("reach", "avoid", "avoid_forever", "rclvf", "reach_avoid")
-CHAINED_FAMILIES: tuple[str, ...] = ("chain", "finish")
 
 
 def reach_residual(values: Tensor, dvdtau: Tensor, ham: Tensor, target: Tensor) -> Tensor:
@@ -138,7 +137,7 @@ def value_spec(
     if horizon is not None and not horizon > 0:
         raise ValueError(f"horizon must be > 0, got {horizon}")
     kind = parsed.family
-    if (kind in CHAINED_FAMILIES) != (chained is not None):
+    if parsed.chained != (chained is not None):
         raise ValueError(f"{name}: a chained terminal is {'required' if chained is None else 'refused'} "
                          f"(it belongs to robust mode's {list(CHAINED_FAMILIES)} values)")
     if chained is not None:
@@ -211,7 +210,7 @@ def chained_terminal(problem: Problem, name: str, field: Tensor | None, im_level
     none) from its target field on ``problem.grid`` (:func:`neural_ras.chaining.target_field`; None: a
     placeholder a checkpoint fills)."""
     parsed = problem.check_value_name(name)
-    if parsed.family not in CHAINED_FAMILIES:
+    if not parsed.chained:
         raise ValueError(f"{name} is not a chained value (expected chain_<i> or finish)")
     own = problem.targets[parsed.index - 1].target_function if parsed.family == "chain" else None
     return ChainedTerminal(problem.grid, field, own, problem.robust_obstacle_function, im_level)

@@ -19,16 +19,10 @@ from torch import Tensor
 from neural_ras.chaining import dependency, target_field
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.neural.residuals import CHAINED_FAMILIES
 from neural_ras.neural.runs import load_run
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
-
-
-def is_chained(problem: Problem, name: str) -> bool:
-    """Whether ``name`` is one of robust mode's chained values (``chain_i``, ``finish``)."""
-    return problem.check_value_name(name).family in CHAINED_FAMILIES
 
 
 def chain_margin_cells(settings: Mapping[str, Any]) -> float:
@@ -68,7 +62,7 @@ def chained_target(
     """``(field (*problem.grid.shape), l* or None)`` of robust value ``name`` from
     ``settings['chained_to']`` (:class:`~neural_ras.neural.module.ValueFunctionModule`'s
     ``target_field``); None for the paper's values. A ValueError when ``chained_to`` is missing."""
-    if not is_chained(problem, name):
+    if not problem.check_value_name(name).chained:
         return None
     folder = settings.get("chained_to")
     if not folder:

@@ -26,7 +26,7 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import solve_value
 from neural_ras.metrics import GridReference, reference_from_value_function, slice_times
 from neural_ras.neural.options import InitOptions, section
-from neural_ras.neural.residuals import CHAINED_FAMILIES, chained_terminal, value_spec
+from neural_ras.neural.residuals import chained_terminal, value_spec
 from neural_ras.problem import Problem
 from neural_ras.propagation import compute_im_level
 
@@ -81,7 +81,7 @@ def _reference_value_function(
             )
         return ref_vf
     problem = Problem.from_config(problem_cfg)
-    if problem.check_value_name(name).family in CHAINED_FAMILIES:
+    if problem.check_value_name(name).chained:
         raise ValueError(f"validation.reference=solve: {name} is chained to another value, which a solve here would "
                          f"need first; solve the chain with neural-ras-grid problem={problem.name} mode=robust and "
                          f"give validation.reference=file validation.path=<grid_dir>/{name}.npz (or reference=none)")
@@ -102,7 +102,7 @@ def build_reference(
     settings = dict(settings)
     if name == "rclvf" and settings.get("rclvf_offset") is None and problem.rclvf_offset is None:
         settings["rclvf_offset"] = float(ref_vf.meta["a"])
-    chained = problem.check_value_name(name).family in CHAINED_FAMILIES
+    chained = problem.check_value_name(name).chained
     spec = value_spec(
         problem, name, horizon=settings.get("horizon"), rclvf_offset=settings.get("rclvf_offset"),
         divergence_cap=settings.get("divergence_cap"),

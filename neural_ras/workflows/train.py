@@ -39,7 +39,7 @@ from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.neural.sampling import curriculum_share
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number
-from neural_ras.workflows.chained_targets import chained_target, is_chained
+from neural_ras.workflows.chained_targets import chained_target
 from neural_ras.workflows.references import build_reference, value_settings_for, warm_start_value
 
 log = logging.getLogger("neural_ras.train")
@@ -99,7 +99,8 @@ def check_config(cfg: DictConfig) -> list[str]:
 def _chained_later(cfg: DictConfig, problem: Problem, name: str) -> bool:
     """Whether chained value ``name`` of a ``value=robust`` run is chained to a value this run trains first
     (``chained_to`` left null), so its target exists only once that value is trained."""
-    return cfg.value == "robust" and is_chained(problem, name) and not value_settings_for(cfg, name).get("chained_to")
+    chained = problem.check_value_name(name).chained
+    return cfg.value == "robust" and chained and not value_settings_for(cfg, name).get("chained_to")
 
 
 def _warn_short_curriculum(cfg: DictConfig) -> None:
