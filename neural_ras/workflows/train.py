@@ -28,6 +28,7 @@ import hydra
 import lightning as L
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
+from torch import Tensor
 
 from neural_ras.chaining import solve_order
 from neural_ras.configs import config_dir, to_plain
@@ -64,8 +65,19 @@ class TrainResult:
 
 def check_config(cfg: DictConfig) -> list[str]:
     """Validate the top-level choices and every selected value's settings (its module is built once, so a
-    bad model, sampler, optimiser, loss or value setting fails here) before any long work; return the
-    value names to train (``value=robust``: robust mode's values, each after the value it is chained to)."""
+    bad model, sampler, optimiser, loss or value setting fails here, and a chained value's target is
+    built) before any long work; return the value names to train (``value=robust``: robust mode's values,
+    each after the value it is chained to)."""
+    return _checked_config(cfg)[0]
+
+
+Target = tuple[Tensor, float | None] | None
+"""A chained value's target field and ``l*`` (:func:`~neural_ras.workflows.chained_targets.chained_target`);
+None for the paper's values and for a chained value whose target is built later."""
+
+
+def _checked_config(cfg: DictConfig) -> tuple[list[str], dict[str, Target]]:
+    """:func:`check_config`'s names and each one's target, built once (None where :func:`_chained_later`)."""
     problem = Problem.from_config(cfg.problem)
     names = problem.value_names_in(("paper", "robust"))
     if cfg.value in VALUE_SETS:
@@ -90,10 +102,20 @@ def check_config(cfg: DictConfig) -> list[str]:
     check_number("seed", cfg.seed, integer=True)
     check_number("threads", cfg.get("threads"), minimum=1, integer=True, allow_none=True)
     _warn_short_curriculum(cfg)
+    targets: dict[str, Target] = {}
     for name in selected:
         settings = _checked_settings(cfg, problem, name)
-        _module(cfg, name, settings, None, chained_later=_chained_later(cfg, problem, name))
-    return selected
+        targets[name] = None if _chained_later(cfg, problem, name) else _target(problem, name, settings)
+        _module(cfg, name, settings, None, targets[name])
+    return selected, targets
+
+
+def _target(problem: Problem, name: str, settings: dict[str, Any]) -> Target:
+    """Value ``name``'s target from ``settings['chained_to']`` (errors name the value)."""
+    try:
+        return chained_target(problem, name, settings)
+    except ValueError as err:
+        raise ValueError(f"value {name}: {err}") from err
 
 
 def _chained_later(cfg: DictConfig, problem: Problem, name: str) -> bool:
@@ -139,16 +161,13 @@ def _module(
     name: str,
     settings: dict[str, Any],
     reference: GridReference | None,
+    target: Target,
     warm_start: Any = None,
-    chained_later: bool = False,
 ) -> ValueFunctionModule:
-    """The Lightning module of value ``name`` with ``settings`` as its value settings (``warm_start``: the
-    grid value of ``init=coarse_grid``, :func:`~neural_ras.workflows.references.warm_start_value`; a robust
-    value's target from ``settings['chained_to']``, :func:`~neural_ras.workflows.chained_targets.chained_target`,
-    unless ``chained_later``: then a placeholder, for checking the other settings)."""
+    """The Lightning module of value ``name`` with ``settings`` as its value settings and ``target`` as a
+    chained value's target (None: a placeholder, for checking the other settings; ``warm_start``: the grid
+    value of ``init=coarse_grid``, :func:`~neural_ras.workflows.references.warm_start_value`)."""
     try:
-        problem = Problem.from_config(cfg.problem)
-        target = None if chained_later else chained_target(problem, name, settings)
         return ValueFunctionModule(
             problem=to_plain(cfg.problem),
             value=name,
@@ -238,11 +257,14 @@ def write_metrics(run_dir: Path, report: VerificationReport | None, extra: dict[
     write_json_atomic(run_dir / "metrics.json", {**extra, "verification": None if report is None else report.to_json()})
 
 
-def train_value(cfg: DictConfig, name: str, run_dir: Path, reference: GridReference | None) -> TrainResult:
+def train_value(
+    cfg: DictConfig, name: str, run_dir: Path, reference: GridReference | None, target: Target = None
+) -> TrainResult:
     """Train value ``name`` into ``run_dir`` (resolved config, checkpoints, logs, metrics, figure) from its
-    prepared config (:func:`_prepared`) and reference; a resume is checked before anything is written."""
+    prepared config (:func:`_prepared`), reference and (a chained value) target; a resume is checked before
+    anything is written."""
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
-    module = _module(cfg, name, to_plain(cfg.value_settings), reference,
+    module = _module(cfg, name, to_plain(cfg.value_settings), reference, target,
                      warm_start=warm_start_value(cfg, name, to_plain(cfg.value_settings)))
     resume_step = check_resume(cfg.ckpt_path, dict(module.hparams), module, run_dir) if cfg.ckpt_path else None
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -283,7 +305,7 @@ def train(cfg: DictConfig) -> list[TrainResult]:
     """Train ``cfg.value`` (or every value of ``value=all`` / ``value=robust``, one subfolder each; a
     ``value=robust`` run with ``value_settings.chained_to`` null chains each value to the run of its
     dependency trained before it in the same folder)."""
-    names = check_config(cfg)
+    names, targets = _checked_config(cfg)
     if cfg.get("threads") is not None:
         torch.set_num_threads(int(cfg.threads))
     root = run_dir_of(cfg)
@@ -296,10 +318,15 @@ def train(cfg: DictConfig) -> list[TrainResult]:
             cfg.value_settings.chained_to = str(root)
     prepared = {name: _prepared(cfg, name, run_dirs[name]) for name in names}  # every reference before training
     for name, (run_cfg, _) in prepared.items():  # the settings the references completed (the R-CLVF cap vs a)
-        _module(run_cfg, name, to_plain(run_cfg.value_settings), None, chained_later=later[name])
+        _module(run_cfg, name, to_plain(run_cfg.value_settings), None, targets[name])
     for run_dir in run_dirs.values():
         check_writable(run_dir, "output_dir")
-    return [train_value(prepared[name][0], name, run_dirs[name], prepared[name][1]) for name in names]
+    results = []
+    for name in names:  # a target built later comes from the run of its dependency, trained just before
+        run_cfg, reference = prepared[name]
+        target = _target(problem, name, to_plain(run_cfg.value_settings)) if later[name] else targets[name]
+        results.append(train_value(run_cfg, name, run_dirs[name], reference, target))
+    return results
 
 
 def experiment_name(problem_name: str, value: str) -> str | None:
