@@ -118,6 +118,18 @@ def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> t
     return cfg, vf
 
 
+def load_value_run(
+    run_dir: str | Path, problem: Problem, name: str, which: str = "best", device: str = "cpu"
+) -> NeuralValueFunction:
+    """The network of ``run_dir`` (:func:`load_run`), checked to be value ``name`` of ``problem``
+    (:class:`RunInputError` naming the folder, its value and problem otherwise)."""
+    cfg, vf = load_run(run_dir, which, device)
+    if str(cfg.value) != name or str(cfg.problem.name) != problem.name:
+        raise RunInputError(f"{run_dir} holds value {cfg.value!r} of problem {cfg.problem.name!r}, "
+                            f"expected {name!r} of {problem.name!r}")
+    return vf
+
+
 def load_neural_values(
     problem: Problem, runs_dir: str | Path | None, which: str = "best", device: str = "cpu", mode: str = "paper"
 ) -> dict[str, NeuralValueFunction]:
@@ -140,12 +152,7 @@ def load_neural_values(
         )
     out: dict[str, NeuralValueFunction] = {}
     for name in names:
-        cfg, vf = load_run(runs_dir / name, which, device)
-        if str(cfg.value) != name or str(cfg.problem.name) != problem.name:
-            raise RunInputError(
-                f"{runs_dir / name} holds value {cfg.value!r} of problem {cfg.problem.name!r}, "
-                f"expected {name!r} of {problem.name!r}"
-            )
+        vf = load_value_run(runs_dir / name, problem, name, which, device)
         cap = vf.meta.get("divergence_cap", math.inf)
         if vf.kind == "rclvf" and cap is None:
             raise RunInputError(

@@ -19,7 +19,7 @@ from torch import Tensor
 from neural_ras.chaining import dependency, target_field
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.neural.runs import load_run
+from neural_ras.neural.runs import load_value_run
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
@@ -46,11 +46,7 @@ def dependency_value(problem: Problem, name: str, folder: str | Path) -> ValueFu
                              f"{needed!r} of {problem.name!r}")
         return value
     if (run_dir / "config.yaml").is_file():
-        cfg, value = load_run(run_dir)
-        if (str(cfg.value), str(cfg.problem.name)) != (needed, problem.name):
-            raise ValueError(f"{run_dir} is a run of {cfg.value!r} of problem {cfg.problem.name!r}; {name} is chained "
-                             f"to {needed!r} of {problem.name!r}")
-        return value
+        return load_value_run(run_dir, problem, str(needed))
     raise ValueError(f"{name} is chained to {needed!r}: value_settings.chained_to={str(folder)!r} holds neither "
                      f"{grid_file.name} (neural-ras-grid problem={problem.name} values=[{needed}]) nor a run "
                      f"{run_dir.name}/ (neural-ras-train value={needed})")
