@@ -209,12 +209,13 @@ def _certificate(run: CertifiedRun, report: GateReport) -> dict[str, Any]:
     robust = settings.resolved_mode(run.problem) == "robust"
     passed = ["Algorithm 1 with the chained and finish values (neural_ras.chaining)" if robust
               else "Algorithm 1 as in the paper (one trajectory under the worst case of the value in charge)"]
-    if run.extra.get("values") == "neural":
+    neural = run.extra.get("values") == "neural"
+    if neural:
         passed.append("the networks' ACSs checked at every step against the grid values of the same names "
                       "(GRID_REACH, GRID_AVOID), finished only in the grid's I_M")
     if robust and settings.acs.held_step:
-        passed.append("held-step margins on every grid half-space" if run.extra.get("values") != "neural"
-                      else "held-step margins from the grid values on every half-space")
+        passed.append("held-step margins from the grid values on every half-space" if neural
+                      else "held-step margins on every grid half-space")
     passed.append(f"no failure under any of the {len(report.adversaries)} adversaries {report.adversaries}")
     scenario = report.scenario
     return {
