@@ -12,6 +12,10 @@ converged ones) the metrics over the nodes are:
 * ``false_safe``: share of *all* nodes where ``V <= level`` but ``V_grid > level`` (the network
   claims reachable / avoidable / inside, the grid says no); ``false_unsafe`` the converse.
 
+An R-CLVF with a forever obstacle may also be compared at its *own* ``I_M`` level (:class:`OwnIM`): the
+network's set ``{V <= own level}`` against the grid's ``{V_grid <= level}``, so the network's set is the one
+it would hand to Algorithm 1 on its own, without the grid's level.
+
 Signs: ``V <= level`` is the good set for every kind (``level = 0`` for reach and avoid sets; the
 I_M level for R-CLVF sublevel sets). Non-finite grid values (outside ``D_gamma``) count as above
 every level. Nodes are uniform, so node shares are volume shares of the domain.
@@ -47,13 +51,33 @@ class SliceMetrics:
 
 
 @dataclass(frozen=True)
+class OwnIM:
+    """An R-CLVF's own ``I_M``: its level from the value function itself and the set metrics there.
+
+    Attributes:
+        level: the value function's own ``I_M`` level (None: it has no ``I_M``).
+        metrics: ``{V <= level}`` against the reference's ``{V_grid <= reference level}`` (None without a level).
+        reason: why there is no ``I_M`` (None when there is one).
+    """
+
+    level: float | None
+    metrics: SliceMetrics | None = None
+    reason: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return json_ready({"level": self.level, "reason": self.reason,
+                           **({} if self.metrics is None else asdict(self.metrics))})
+
+
+@dataclass(frozen=True)
 class VerificationReport:
-    """Per-slice metrics of one value function, with the level and band used."""
+    """Per-slice metrics of one value function, with the level and band used (and an R-CLVF's own ``I_M``)."""
 
     name: str
     level: float
     band: float
     slices: list[SliceMetrics] = field(default_factory=list)
+    own_im: OwnIM | None = None
 
     def summary(self) -> dict[str, float]:
         """Worst case over slices: mean ``mse``, max of the errors and false shares, min of ``iou`` and
@@ -75,16 +99,24 @@ class VerificationReport:
 
     def to_json(self) -> dict[str, Any]:
         """The report as a JSON-ready dict (non-finite metrics as None)."""
+        own = {} if self.own_im is None else {"own_im": self.own_im.to_json()}
         return json_ready({"name": self.name, "level": self.level, "band": self.band, "summary": self.summary(),
-                           "slices": [asdict(s) for s in self.slices]})
+                           "slices": [asdict(s) for s in self.slices], **own})
 
 
 def compare_values(
-    values: Tensor, reference: Tensor, t: float = 0.0, level: float = 0.0, band: float = 0.1, mask: Tensor | None = None
+    values: Tensor,
+    reference: Tensor,
+    t: float = 0.0,
+    level: float = 0.0,
+    band: float = 0.1,
+    mask: Tensor | None = None,
+    value_level: float | None = None,
 ) -> SliceMetrics:
     """Metrics of ``values`` against ``reference`` at the same nodes (any equal shapes).
 
-    ``mask`` (same shape, bool) restricts the error metrics; the set metrics use every node.
+    ``mask`` (same shape, bool) restricts the error metrics; the set metrics use every node. The sets are
+    ``{values <= value_level}`` (default ``level``) and ``{reference <= level}``.
     """
     if values.shape != reference.shape:
         raise ValueError(f"values {tuple(values.shape)} and reference {tuple(reference.shape)} differ in shape")
@@ -95,7 +127,7 @@ def compare_values(
         valid &= mask.flatten().to(valid.device)
     err = (v - r).abs()[valid]
     near = valid & ((r - level).abs() < band)
-    inside_v = torch.nan_to_num(v, nan=math.inf) <= level
+    inside_v = torch.nan_to_num(v, nan=math.inf) <= (level if value_level is None else value_level)
     inside_r = torch.nan_to_num(r, nan=math.inf) <= level
     union = int((inside_v | inside_r).sum())
     total = v.numel()

@@ -127,6 +127,9 @@ def run_one(name: str, out: Path, refs: Path, extra: list[str]) -> dict:
         metrics.update(result.metrics or {})
         report = json.loads((result.run_dir / "metrics.json").read_text())["verification"]
         metrics["level"] = report["level"]
+        if "own_im" in report:  # an R-CLVF's own I_M: its level and its set against the grid's I_M
+            own = report["own_im"]
+            metrics.update(own_level=own["level"], own_iou=own.get("iou"))
     targets = GROUND_TRUTH[name][2]
     return {
         "experiment": name,
@@ -152,6 +155,9 @@ def table(rows: list[dict]) -> str:
     for r in rows:
         m = r["metrics"]
         other = f"closed-form max err {m['closed_form_max_error']:.2e}" if "closed_form_max_error" in m else ""
+        if "own_level" in m:
+            own = f"own I_M level {_fmt(m, 'own_level', '.3f')}, IoU {_fmt(m, 'own_iou')}"
+            other = own if m["own_level"] is not None else "no own I_M"
         met = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["met"].items())
         load = r["load_average_5min"]
         lines.append(

@@ -63,8 +63,10 @@ def _verify(run_dir: str, overrides: Sequence[str]) -> int:
         output_dir=out,
     )
     paths = write_outputs(result, out, plot=cfg.plot)
-    summary = result.to_json()["summary"]
-    print(f"{result.problem.name} {result.name}: " + json.dumps(summary))
+    report = result.to_json()
+    print(f"{result.problem.name} {result.name}: " + json.dumps(report["summary"]))
+    if "own_im" in report:
+        print("own I_M: " + json.dumps(report["own_im"]))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     for failure in result.failures:
         print(f"gate failed: {failure}", file=sys.stderr)

@@ -1,7 +1,8 @@
 """The grid reference a network is validated against (training) and verified against
 (``neural-ras-verify``): the grid value of the same name, solved or read from a file, sampled at
 value-time slices, with the compared level and mask (:func:`build_reference`); and the coarse grid
-value a network is warm-started from with ``init=coarse_grid`` (:func:`warm_start_value`).
+value a network is warm-started from with ``init=coarse_grid`` (:func:`warm_start_value`); and an
+R-CLVF network's own ``I_M`` compared with the grid's (:func:`with_own_im`).
 
 Levels: 0 for reach and avoid sets; for the R-CLVF (``level='auto'``) the grid's ``I_M`` level (the
 largest level clear of the forever obstacle; the median of the compared values without one). The
@@ -24,11 +25,19 @@ from neural_ras.domain import Grid
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import solve_value
-from neural_ras.metrics import GridReference, reference_from_value_function, slice_times
+from neural_ras.metrics import (
+    GridReference,
+    OwnIM,
+    VerificationReport,
+    compare_values,
+    reference_from_value_function,
+    slice_times,
+)
 from neural_ras.neural.options import InitOptions, section
 from neural_ras.neural.residuals import chained_terminal, value_spec
 from neural_ras.problem import Problem
-from neural_ras.propagation import compute_im_level
+from neural_ras.propagation import EmptyIMError, compute_im_level
+from neural_ras.value import ValueFunction
 
 
 def value_settings_for(cfg: DictConfig, name: str) -> dict[str, Any]:
@@ -149,3 +158,27 @@ def _rclvf_level(
             f"the I_M level of the grid reference of {name} ({_source(cfg)}) is undefined, so the comparison would be "
             f"empty: {err}; use a finer grid or a higher accuracy for the reference, or give level=<number>"
         ) from err
+
+
+def with_own_im(
+    problem: Problem, value_function: ValueFunction, reference: GridReference, report: VerificationReport
+) -> VerificationReport:
+    """``report`` with the R-CLVF's own ``I_M`` (:class:`~neural_ras.metrics.OwnIM`) when ``value_function``
+    is an R-CLVF and ``problem`` has a forever obstacle (else ``report`` unchanged).
+
+    The own level is :func:`compute_im_level` of ``value_function`` on the reference's grid (as the
+    reference's own level is), and its set ``{V <= own level}`` is compared with ``{V_grid <= reference.level}``
+    at the converged slice, so the metrics say how well the network's ``I_M`` stands in for the grid's.
+    """
+    if value_function.kind != "rclvf" or problem.forever_obstacle is None:
+        return report
+    try:
+        level = float(compute_im_level(dataclasses.replace(problem, grid=reference.grid), value_function))
+    except EmptyIMError as err:
+        return dataclasses.replace(report, own_im=OwnIM(None, reason=str(err)))
+    grid = reference.grid
+    states = grid.states(torch.float64).reshape(-1, grid.ndim)
+    t = float(reference.times[-1])
+    values = torch.as_tensor(value_function.value(states, t)).reshape(grid.shape)
+    metrics = compare_values(values, reference.values[-1], t, reference.level, reference.band, reference.mask, level)
+    return dataclasses.replace(report, own_im=OwnIM(level, metrics))

@@ -41,7 +41,7 @@ from neural_ras.neural.sampling import curriculum_share
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number
 from neural_ras.workflows.chained_targets import chained_target
-from neural_ras.workflows.references import build_reference, value_settings_for, warm_start_value
+from neural_ras.workflows.references import build_reference, value_settings_for, warm_start_value, with_own_im
 
 log = logging.getLogger("neural_ras.train")
 REFERENCE_SOURCES = ("none", "solve", "file")
@@ -277,7 +277,10 @@ def train_value(
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     trainer.save_checkpoint(run_dir / "checkpoints" / "last.ckpt", weights_only=False)  # all a resume needs
     final_loss = float(trainer.callback_metrics.get("train/loss", torch.tensor(math.nan)))
-    report = compare_on_reference(module.value_function(), reference) if reference is not None else None
+    report = None
+    if reference is not None:
+        value_function = module.value_function()
+        report = with_own_im(module.problem, value_function, reference, compare_on_reference(value_function, reference))
     if _is_rank_zero():
         extra = {"value": name, "problem": module.problem.name, "wall_time_s": wall, "cpu_time_s": cpu,
                  "steps": trainer.global_step, "final_loss": final_loss}
@@ -289,6 +292,8 @@ def train_value(
     metrics = None if report is None else report.summary()
     if metrics is not None:
         log.info("%s: %s", name, ", ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
+        if report.own_im is not None:
+            log.info("%s own I_M: %s", name, report.own_im.to_json())
     return TrainResult(name, run_dir, wall, cpu, trainer.global_step, final_loss, metrics)
 
 

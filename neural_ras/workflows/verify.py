@@ -34,7 +34,7 @@ from neural_ras.metrics import GridReference, VerificationReport, compare_on_ref
 from neural_ras.neural.runs import RunInputError, load_run
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number, check_numbers
-from neural_ras.workflows.references import build_reference, value_settings_for
+from neural_ras.workflows.references import build_reference, value_settings_for, with_own_im
 
 GATES: dict[str, tuple[str, str]] = {
     "max_false_safe": ("false_safe", "max"),
@@ -121,6 +121,7 @@ class RunVerification:
             "band": self.reference.band,
             "summary": report["summary"],
             "slices": report["slices"],
+            **({"own_im": report["own_im"]} if "own_im" in report else {}),
             "gates": self.gates,
             "failures": self.failures,
             "passed": not self.failures,
@@ -208,14 +209,15 @@ def verify_run(
             "level": level,
         }
     reference, _ = build_reference(cfg, name, value_settings_for(cfg, name))
-    report = compare_on_reference(neural, reference)
+    problem = Problem.from_config(cfg.problem)
+    report = with_own_im(problem, neural, reference, compare_on_reference(neural, reference))
     grid = reference.grid
     states = grid.states(torch.float64).reshape(-1, grid.ndim)
     frames = torch.stack([torch.as_tensor(neural.value(states, float(t))).reshape(grid.shape) for t in reference.times])
     used, failures = check_gates(report.summary(), gates)
     meta = {"source": "neural", "run_dir": str(Path(run_dir)), "checkpoint": which, **neural.meta}
     return RunVerification(
-        Path(run_dir), name, Problem.from_config(cfg.problem), report, reference, frames, source, neural.kind, meta,
+        Path(run_dir), name, problem, report, reference, frames, source, neural.kind, meta,
         used, failures,
     )
 
