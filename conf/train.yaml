@@ -53,7 +53,8 @@ sampler:
   focus_fraction: 0.0        # ... holding this share of every batch
   band_fraction: 0.0         # share of every batch chosen near V = band_level ...
   band_pool: 4               # ... as the closest of band_pool x as many uniform candidates
-  band_level: 0.0
+  band_level: auto           # auto: 0, or an R-CLVF's smallest h over the forever obstacle (its I_M level where
+                             #   V = h there); or a number
   band_tau: uniform          # band candidates' tau: uniform in [0, tau_max], or leading: in the curriculum's
   band_tau_width: 0.1        #   leading slab [tau_max - band_tau_width * T, tau_max]
   # linear: tau_max grows with the step over curriculum_steps; residual: paced by the network's RMS residual on

@@ -109,3 +109,27 @@ def test_lr_factor_warms_up_then_decays_to_the_final_rate():
     assert lr_factor(0, **kw) == pytest.approx(1.0) and lr_factor(5000, **kw) == pytest.approx(0.01)
     assert lr_factor(250, **kw) == pytest.approx((1e-5 + 0.5 * (1e-3 - 1e-5) * (1 + math.cos(math.pi / 4))) / 1e-3)
     assert lr_factor(7, lr=1e-3, lr_final=1e-5, total=0) == 1.0
+
+
+def test_band_level_must_be_a_number():
+    with pytest.raises(ValueError, match="band_level must be a finite number"):
+        CollocationSampler(**BASE, band_level="im")
+
+
+@pytest.mark.parametrize(("problem_name", "offset", "expected"), [
+    ("paper_di3", 0.2686, 0.5 - 0.2686),  # the disc of radius 0.5 about (0, 1): nearest the POI at (0, 0.5)
+    ("paper_dubins_pi", 1.2, math.hypot(0.5, 1.5) - 1.2),  # the box corner (3, 2), 1.58 from the POI
+])
+def test_rclvf_band_level_auto_is_the_smallest_h_over_the_forever_obstacle(problem_name, offset, expected):
+    from omegaconf import OmegaConf
+
+    from neural_ras.configs import config_dir
+
+    problem = OmegaConf.to_container(OmegaConf.load(config_dir() / "problem" / f"{problem_name}.yaml"))
+    module = ValueFunctionModule(problem=problem, value="rclvf", model={"width": 8, "depth": 1},
+                                 value_settings={"horizon": 5.0, "rclvf_offset": offset},
+                                 sampler={"batch_size": 64, "band_fraction": 0.25})
+    assert module.sampler.band_level == pytest.approx(expected, abs=1e-9)
+    reach = ValueFunctionModule(problem=problem, value="reach_1", model={"width": 8, "depth": 1},
+                                sampler={"batch_size": 64, "band_fraction": 0.25})
+    assert reach.sampler.band_level == 0.0

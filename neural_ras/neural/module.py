@@ -34,7 +34,7 @@ from neural_ras.neural.chained_terminal import ChainedTerminal
 from neural_ras.neural.derivatives import terminal_with_gradient, value_with_input_derivatives
 from neural_ras.neural.losses import residual_penalty, upper_bound_hinge
 from neural_ras.neural.options import InitOptions, LossOptions, StepOptions, SupervisionOptions, checked, section
-from neural_ras.neural.residuals import ValueSpec, chained_terminal, hji_residual, value_spec
+from neural_ras.neural.residuals import ValueSpec, chained_terminal, hji_residual, level_of_interest, value_spec
 from neural_ras.neural.rollouts import disturbance_drift_rate, reach_upper_bounds
 from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
@@ -99,7 +99,8 @@ class ValueFunctionModule(L.LightningModule):
             :func:`~neural_ras.dynamics.resolved_control_reserve`).
         sampler: :class:`CollocationSampler` settings (``batch_size``, ``curriculum_steps``,
             ``pretrain_steps``, ``terminal_fraction``, ``seed``, ``focus_lo``, ``focus_hi``,
-            ``focus_fraction``, ``band_fraction``, ``band_pool``, ``band_level``, ``band_tau``,
+            ``focus_fraction``, ``band_fraction``, ``band_pool``, ``band_level`` (``auto``, the default:
+            :func:`~neural_ras.neural.residuals.level_of_interest`), ``band_tau``,
             ``band_tau_width``, ``curriculum``, ``pace_levels``, ``pace_points``, ``pace_tolerance``).
         optim: Adam ``lr``, an optional linear warm-up over ``warmup_steps``, then cosine decay to
             ``lr_final`` at ``trainer.max_steps`` (:func:`lr_factor`), ``weight_decay``.
@@ -152,8 +153,11 @@ class ValueFunctionModule(L.LightningModule):
             self.dynamics = with_control_reserve(self.dynamics, reserve)
         boundary = settings.get("boundary", "exact")
         self.net = build_network(self.problem, self.spec, model or {}, boundary, bool(settings.get("one_sided", False)))
+        sampler_settings = checked("sampler", sampler, SAMPLER_KEYS)
+        if sampler_settings.get("band_level", "auto") == "auto":
+            sampler_settings["band_level"] = level_of_interest(self.problem, self.spec)
         self.sampler = CollocationSampler(
-            self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, **checked("sampler", sampler, SAMPLER_KEYS)
+            self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, **sampler_settings
         )
         if boundary == "exact" and self.sampler.pretrain_steps > 0:
             raise ValueError(

@@ -179,6 +179,24 @@ def value_spec(
     return ValueSpec(name, kind, float(horizon), h, gamma=problem.gamma, offset=float(offset), cap=divergence_cap)
 
 
+def level_of_interest(problem: Problem, spec: ValueSpec) -> float:
+    """The level whose sublevel set the value decides, known before any value is: 0 (the zero level of reach,
+    avoid and chained values; an R-CLVF's SRCIS boundary when there is no forever obstacle) or, for an R-CLVF
+    with a forever obstacle, the smallest ``h = ||x - p|| - a`` over the obstacle's nodes of the problem grid.
+
+    The latter bounds the ``I_M`` level from below (``V >= h``, and ``I_M`` is the smallest value over the
+    obstacle) and equals it where ``V = h`` at the obstacle's node nearest the POI (``paper_di3``:
+    ``0.5 - a``; ``paper_dubins_pi``: the box corner, ``1.58 - a``); it moves with the offset ``a``.
+    """
+    if spec.kind != "rclvf" or problem.forever_obstacle is None:
+        return 0.0
+    nodes = problem.grid.states(torch.float64).reshape(-1, problem.grid.ndim)
+    inside = problem.forever_obstacle.obstacle_function(nodes) >= 0
+    if not bool(inside.any()):
+        return 0.0
+    return float(spec.terminal(nodes[inside]).min())
+
+
 def hji_residual(spec: ValueSpec, dynamics, states: Tensor, values: Tensor, dvdx: Tensor, dvdtau: Tensor) -> Tensor:
     """The residual of ``spec``'s VI at ``states (N, n)`` given ``V``, ``dV/dx (N, n)``, ``dV/dtau (N,)``."""
     ham = dynamics.hamiltonian(states, dvdx)

@@ -29,12 +29,15 @@ schedule, which stays the deadline. Both keep every batch a function of the step
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor
+
+from neural_ras.validation import is_number
 
 
 def curriculum_share(step: int, pretrain_steps: int, curriculum_steps: int) -> float:
@@ -113,6 +116,9 @@ class CollocationSampler:
         self._check_focus()
         if not 0.0 <= self.band_fraction < 1.0:
             raise ValueError(f"band_fraction must be in [0, 1), got {self.band_fraction}")
+        if not is_number(self.band_level) or not math.isfinite(self.band_level):
+            raise ValueError(f"band_level must be a finite number (or 'auto' in the training config), got "
+                             f"{self.band_level!r}")
         if not isinstance(self.band_pool, int) or isinstance(self.band_pool, bool) or self.band_pool < 1:
             raise ValueError(f"band_pool must be an integer >= 1, got {self.band_pool!r}")
         self._check_time_options()
