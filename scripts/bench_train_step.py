@@ -13,6 +13,13 @@ validation, logging or checkpoints. Reported per run: the first ``--warmup`` ste
 ``train_step.compile`` the compile time), then over ``--steps`` steps the wall and CPU milliseconds per
 step, samples per second (the batch over the wall time of a step, and over its CPU time) and the
 1-minute load average at the start and the end. Writes ``<out>/train_step.json``.
+
+The ceiling: one step is run again under :class:`torch.utils.flop_counter.FlopCounterMode`, which counts
+the matrix products' floating-point operations (forward, derivatives and backward; the sines and other
+elementwise work are not counted), and the same process times a ``batch x width x width`` float32 matrix
+product, the step's largest kernel. "matmul GFLOP/s" is the step's counted work over its wall time, "peak
+GFLOP/s" that product's rate: their ratio bounds what any rewrite of the step on this core can gain while
+it still does the same products.
 """
 
 from __future__ import annotations
@@ -81,10 +88,29 @@ def child(experiment: str, overrides: list[str], threads: int, warmup: int, step
     run(warmup, steps)
     wall, cpu = (time.perf_counter() - wall0) / steps, (time.process_time() - cpu0) / steps
     batch = int(cfg.sampler.batch_size)
-    return {"experiment": experiment, "overrides": overrides, "threads": threads, "batch_size": batch,
+    with torch.utils.flop_counter.FlopCounterMode(display=False) as counter:
+        run(warmup + steps, 1)
+    step_flops = counter.get_total_flops()
+    return {**ceiling(batch, int(cfg.model.width), step_flops, wall),
+            "experiment": experiment, "overrides": overrides, "threads": threads, "batch_size": batch,
             "warmup_steps": warmup, "warmup_s": warm_s, "steps": steps, "wall_ms_per_step": 1e3 * wall,
             "cpu_ms_per_step": 1e3 * cpu, "samples_per_s_wall": batch / wall, "samples_per_s_cpu": batch / cpu,
             "load_1min": {"start": load_start, "end": os.getloadavg()[0]}}
+
+
+def ceiling(batch: int, width: int, step_flops: int, wall_s: float, repeats: int = 50) -> dict:
+    """The step's counted matrix-product work and rate against a ``batch x width x width`` float32 product's."""
+    import torch
+
+    a, b = torch.randn(batch, width), torch.randn(width, width)
+    for _ in range(5):
+        a @ b
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    peak = 2 * batch * width * width * repeats / (time.perf_counter() - start)
+    return {"matmul_gflop_per_step": step_flops / 1e9, "matmul_gflops": step_flops / wall_s / 1e9,
+            "peak_gflops": peak / 1e9}
 
 
 def measure(experiment: str, name: str, overrides: list[str], args: argparse.Namespace) -> dict:
@@ -117,8 +143,8 @@ def main() -> None:
     variants = [parse_variant(v) for v in args.variants]
     rows = []
     print("| experiment | variant | round | warm-up s | wall ms/step | CPU ms/step | samples/s (wall) | "
-          "samples/s (CPU) | load 1 min |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "samples/s (CPU) | matmul GFLOP/s | peak GFLOP/s | load 1 min |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for experiment in args.experiments:
         for k in range(args.rounds):
             for name, overrides in variants:
@@ -128,7 +154,8 @@ def main() -> None:
                 load = r["load_1min"]
                 print(f"| {experiment} | {name} | {k} | {r['warmup_s']:.1f} | {r['wall_ms_per_step']:.1f} | "
                       f"{r['cpu_ms_per_step']:.1f} | {r['samples_per_s_wall']:.0f} | {r['samples_per_s_cpu']:.0f} | "
-                      f"{load['start']:.1f}-{load['end']:.1f} |", flush=True)
+                      f"{r['matmul_gflops']:.1f} | {r['peak_gflops']:.1f} | {load['start']:.1f}-{load['end']:.1f} |",
+                      flush=True)
     payload = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, {args.threads} thread(s)",
                "command": " ".join(["python", "scripts/bench_train_step.py", *sys.argv[1:]]), "results": rows}
