@@ -14,9 +14,9 @@ validation, logging or checkpoints. Reported per run: the first ``--warmup`` ste
 step, samples per second (the batch over the wall time of a step, and over its CPU time) and the
 1-minute load average at the start and the end. Writes ``<out>/train_step.json``.
 
-The ceiling: one step is run again under :class:`torch.utils.flop_counter.FlopCounterMode`, which counts
-the matrix products' floating-point operations (forward, derivatives and backward; the sines and other
-elementwise work are not counted), and the same process times a ``batch x width x width`` float32 matrix
+The ceiling: one step is run again under :mod:`torch.profiler` with ``with_flops``, which counts the matrix
+products' floating-point operations (forward, derivatives and backward; the sines and other elementwise
+work are not counted), and the same process times a ``batch x width x width`` float32 matrix
 product, the step's largest kernel. "matmul GFLOP/s" is the step's counted work over its wall time, "peak
 GFLOP/s" that product's rate: their ratio bounds what any rewrite of the step on this core can gain while
 it still does the same products.
@@ -88,9 +88,9 @@ def child(experiment: str, overrides: list[str], threads: int, warmup: int, step
     run(warmup, steps)
     wall, cpu = (time.perf_counter() - wall0) / steps, (time.process_time() - cpu0) / steps
     batch = int(cfg.sampler.batch_size)
-    with torch.utils.flop_counter.FlopCounterMode(display=False) as counter:
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU], with_flops=True) as prof:
         run(warmup + steps, 1)
-    step_flops = counter.get_total_flops()
+    step_flops = sum(event.flops for event in prof.key_averages() if event.flops)
     return {**ceiling(batch, int(cfg.model.width), step_flops, wall),
             "experiment": experiment, "overrides": overrides, "threads": threads, "batch_size": batch,
             "warmup_steps": warmup, "warmup_s": warm_s, "steps": steps, "wall_ms_per_step": 1e3 * wall,
