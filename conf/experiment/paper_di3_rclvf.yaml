@@ -2,6 +2,10 @@
 # Double integrator problem 3 (|d| <= 0.2, so a > 0 and a SRCIS), R-CLVF (gamma 0.2) trained time-dependent on
 # tau in [0, 20] and read at tau = 20. Target: IoU >= 0.97 of {V <= I_M level} (the largest level whose sublevel
 # set misses the forever obstacle). The offset a comes from the grid reference (rclvf_offset null).
+# A quarter of every batch is drawn in [-0.7, 0.7]^2 around the POI (I_M lies in |x1| <= 0.42, |x2| <= 0.5) and
+# half is chosen near the I_M level (band_level auto: 0.5 - a, where the set touches the obstacle): IoU 0.939 /
+# 0.943 (seeds 0 / 1) against the 201^2 grid and 0.946 (seed 0) against 401^2, where uniform batches give 0.914
+# and 0.920 (BENCHMARKS.md, "R-CLVF networks: sampling and own I_M").
 defaults:
   - override /problem: paper_di3
 value: rclvf
@@ -17,6 +21,10 @@ model:
 sampler:
   batch_size: 4096
   curriculum_steps: 4000
+  focus_lo: [-0.7, -0.7]
+  focus_hi: [0.7, 0.7]
+  focus_fraction: 0.25
+  band_fraction: 0.5
 optim:
   lr: 3.0e-4
   lr_final: 1.0e-6
