@@ -5,8 +5,12 @@
 # The validation reference is the problem's 113 x 113 x 51 grid: on coarser grids the scheme's dissipation
 # erodes the SRCIS and no I_M exists. Solving it takes about 12 CPU minutes;
 # validation.reference=file validation.path=<neural-ras-grid output>/rclvf.npz reuses a solved one.
-# Half of every batch is drawn in the box [0.5, 6.5]^2 around the POI, where the stabilize phase runs: IoU of
-# {V <= I_M level} 0.645 in 16000 steps against 0.551 for uniform sampling in 12000 (BENCHMARKS.md).
+# One-sided (V = h + (tau/T) softplus(NN) >= h, as the VI demands), so the network has an I_M of its own: its
+# values on the obstacle box are at least h there (>= 0.38). A quarter of every batch is drawn in the box
+# [0.5, 6.5]^2 around the POI, where the stabilize phase runs, and half near the I_M level (band_level auto:
+# h at the box corner). Own I_M level 0.698, IoU 0.800 with the grid's I_M; at the grid's level 0.568. The
+# two-sided network of the same budget had no I_M (its SRCIS reached into the box) and IoU 0.645 at the grid's
+# level (BENCHMARKS.md, "R-CLVF networks: sampling and own I_M").
 defaults:
   - override /problem: paper_dubins_pi
 value: rclvf
@@ -14,6 +18,7 @@ threads: 1
 value_settings:
   horizon: 20.0
   divergence_cap: 15.0
+  one_sided: true
 model:
   width: 128
   depth: 3
@@ -24,7 +29,8 @@ sampler:
   curriculum_steps: 8000
   focus_lo: [0.5, 0.5, -3.141592653589793]
   focus_hi: [6.5, 6.5, 3.141592653589793]
-  focus_fraction: 0.5
+  focus_fraction: 0.25
+  band_fraction: 0.5
 optim:
   lr: 3.0e-4
   lr_final: 1.0e-6
