@@ -184,9 +184,11 @@ def level_of_interest(problem: Problem, spec: ValueSpec) -> float:
     avoid and chained values; an R-CLVF's SRCIS boundary when there is no forever obstacle) or, for an R-CLVF
     with a forever obstacle, the smallest ``h = ||x - p|| - a`` over the obstacle's nodes of the problem grid.
 
-    The latter bounds the ``I_M`` level from below (``V >= h``, and ``I_M`` is the smallest value over the
-    obstacle) and equals it where ``V = h`` at the obstacle's node nearest the POI (``paper_di3``:
-    ``0.5 - a``; ``paper_dubins_pi``: the box corner, ``1.58 - a``); it moves with the offset ``a``.
+    Where the obstacle, not the domain edge, binds ``I_M`` (its level is then the smallest value over the
+    obstacle), the latter bounds the ``I_M`` level from below (``V >= h``) and equals it where ``V = h`` at
+    the obstacle's node nearest the POI (``paper_di3``: ``0.5 - a``; ``paper_dubins_pi``: the box corner,
+    ``1.58 - a``); it moves with the offset ``a``. The domain edge is left out: it is not where the set is
+    decided.
     """
     if spec.kind != "rclvf" or problem.forever_obstacle is None:
         return 0.0
