@@ -2,10 +2,11 @@
 # Double integrator problem 3 (|d| <= 0.2, so a > 0 and a SRCIS), R-CLVF (gamma 0.2) trained time-dependent on
 # tau in [0, 20] and read at tau = 20. Target: IoU >= 0.97 of {V <= I_M level} (the largest level whose sublevel
 # set misses the forever obstacle). The offset a comes from the grid reference (rclvf_offset null).
-# A quarter of every batch is drawn in [-0.7, 0.7]^2 around the POI (I_M lies in |x1| <= 0.42, |x2| <= 0.5) and
-# half is chosen near the I_M level (band_level auto: 0.5 - a, where the set touches the obstacle): IoU 0.939 /
-# 0.943 (seeds 0 / 1) against the 201^2 grid and 0.946 (seed 0) against 401^2, where uniform batches give 0.914
-# and 0.920 (BENCHMARKS.md, "R-CLVF networks: sampling and own I_M").
+# One-sided (V = h + (tau/T) softplus(NN) >= h, as the VI demands). A quarter of every batch is drawn in
+# [-0.7, 0.7]^2 around the POI (I_M lies in |x1| <= 0.42, |x2| <= 0.5) and half is chosen near the I_M level
+# (band_level auto: 0.5 - a, where the set touches the obstacle). IoU 0.980 (seed 0) against the 401^2 grid;
+# the two-sided network of the same sampling gives 0.946, uniform batches 0.920 (BENCHMARKS.md, "R-CLVF
+# networks: sampling and own I_M").
 defaults:
   - override /problem: paper_di3
 value: rclvf
@@ -13,6 +14,7 @@ threads: 1
 value_settings:
   horizon: 20.0
   divergence_cap: 10.0
+  one_sided: true
 model:
   width: 64
   depth: 3
