@@ -17,8 +17,8 @@ step, samples per second (the batch over the wall time of a step, and over its C
 The ceiling: one step is run again under :mod:`torch.profiler` with ``with_flops``, which counts the matrix
 products' floating-point operations (forward, derivatives and backward; the sines and other elementwise
 work are not counted), and the same process times a ``batch x width x width`` float32 matrix
-product, the step's largest kernel. "matmul GFLOP/s" is the step's counted work over its wall time, "peak
-GFLOP/s" that product's rate: their ratio bounds what any rewrite of the step on this core can gain while
+product, the step's largest kernel. "matmul GFLOP/s" is the step's counted work over its wall time,
+"product's GFLOP/s" that product's rate: their ratio bounds what any rewrite of the step on this core can gain while
 it still does the same products.
 """
 
@@ -108,9 +108,9 @@ def ceiling(batch: int, width: int, step_flops: int, wall_s: float, repeats: int
     start = time.perf_counter()
     for _ in range(repeats):
         a @ b
-    peak = 2 * batch * width * width * repeats / (time.perf_counter() - start)
+    product_rate = 2 * batch * width * width * repeats / (time.perf_counter() - start)
     return {"matmul_gflop_per_step": step_flops / 1e9, "matmul_gflops": step_flops / wall_s / 1e9,
-            "peak_gflops": peak / 1e9}
+            "product_gflops": product_rate / 1e9}
 
 
 def measure(experiment: str, name: str, overrides: list[str], args: argparse.Namespace) -> dict:
@@ -143,7 +143,7 @@ def main() -> None:
     variants = [parse_variant(v) for v in args.variants]
     rows = []
     print("| experiment | variant | round | warm-up s | wall ms/step | CPU ms/step | samples/s (wall) | "
-          "samples/s (CPU) | matmul GFLOP/s | peak GFLOP/s | load 1 min |")
+          "samples/s (CPU) | matmul GFLOP/s | product's GFLOP/s | load 1 min |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for experiment in args.experiments:
         for k in range(args.rounds):
@@ -154,7 +154,7 @@ def main() -> None:
                 load = r["load_1min"]
                 print(f"| {experiment} | {name} | {k} | {r['warmup_s']:.1f} | {r['wall_ms_per_step']:.1f} | "
                       f"{r['cpu_ms_per_step']:.1f} | {r['samples_per_s_wall']:.0f} | {r['samples_per_s_cpu']:.0f} | "
-                      f"{r['matmul_gflops']:.1f} | {r['peak_gflops']:.1f} | {load['start']:.1f}-{load['end']:.1f} |",
+                      f"{r['matmul_gflops']:.1f} | {r['product_gflops']:.1f} | {load['start']:.1f}-{load['end']:.1f} |",
                       flush=True)
     payload = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, {args.threads} thread(s)",
