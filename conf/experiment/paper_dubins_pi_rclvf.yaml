@@ -8,9 +8,10 @@
 # One-sided (V = h + (tau/T) softplus(NN) >= h, as the VI demands), so the network has an I_M of its own: its
 # values on the obstacle box are at least h there (>= 0.38). A quarter of every batch is drawn in the box
 # [0.5, 6.5]^2 around the POI, where the stabilize phase runs, and half near the I_M level (band_level auto:
-# h at the box corner). Own I_M level 0.698, IoU 0.800 with the grid's I_M; at the grid's level 0.568. The
-# two-sided network of the same budget had no I_M (its SRCIS reached into the box) and IoU 0.645 at the grid's
-# level (BENCHMARKS.md, "R-CLVF networks: sampling and own I_M").
+# h at the box corner). Learning rate 1e-3 (3e-4 left the values in the I_M band 0.36 too high after 16000
+# steps): own I_M level 0.416, IoU 0.846 with the grid's I_M; at the grid's level 0.838 (3e-4: 0.800 and
+# 0.568). The two-sided network of the same budget had no I_M (its SRCIS reached into the box) and IoU 0.645
+# at the grid's level (BENCHMARKS.md, "R-CLVF networks: sampling and own I_M").
 defaults:
   - override /problem: paper_dubins_pi
 value: rclvf
@@ -32,7 +33,7 @@ sampler:
   focus_fraction: 0.25
   band_fraction: 0.5
 optim:
-  lr: 3.0e-4
+  lr: 1.0e-3
   lr_final: 1.0e-6
 trainer:
   max_steps: 16000
