@@ -18,8 +18,8 @@ The ceiling: one step is run again under :mod:`torch.profiler` with ``with_flops
 products' floating-point operations (forward, derivatives and backward; the sines and other elementwise
 work are not counted), and the same process times a ``batch x width x width`` float32 matrix
 product, the step's largest kernel. "matmul GFLOP/s" is the step's counted work over its wall time,
-"product's GFLOP/s" that product's rate: their ratio bounds what any rewrite of the step on this core can gain while
-it still does the same products.
+"product's GFLOP/s" that product's rate: their ratio bounds what any rewrite of the step on this core can
+gain while it still does the same products.
 """
 
 from __future__ import annotations
