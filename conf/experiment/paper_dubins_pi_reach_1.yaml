@@ -2,7 +2,7 @@
 # Dubins car with |u| <= pi, reach tube of target 1 (planar disc at (0, 3)) over its 5 s window; heading encoded
 # (sin, cos). One of the four networks of the neural RAS run of paper_dubins_pi (scripts/bench_neural_ras.py).
 # Half of every batch is drawn near the network's zero level (sampler.band_fraction): the front keeps up with the
-# grid's far better, at about 1.25x the CPU of a uniform step (worst slice IoU 0.801 / 0.817 with seeds 0 / 1
+# grid's far better, at about 1.26x the CPU of a uniform step (worst slice IoU 0.801 / 0.817 with seeds 0 / 1
 # against 0.726 with uniform batches, false-safe 0; BENCHMARKS.md, "Dubins reach tube: options alone").
 defaults:
   - override /problem: paper_dubins_pi
