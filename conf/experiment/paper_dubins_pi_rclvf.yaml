@@ -13,20 +13,15 @@
 # 0.568). The two-sided network of the same budget had no I_M (its SRCIS reached into the box) and IoU 0.645
 # at the grid's level (BENCHMARKS.md, "R-CLVF networks: sampling and own I_M").
 defaults:
-  - override /problem: paper_dubins_pi
+  - base/paper_dubins_pi
 value: rclvf
-threads: 1
 value_settings:
   horizon: 20.0
   divergence_cap: 15.0
   one_sided: true
 model:
-  width: 128
-  depth: 3
-  first_omega_0: 10.0
   output_scale: 5.0
 sampler:
-  batch_size: 8192
   curriculum_steps: 8000
   focus_lo: [0.5, 0.5, -3.141592653589793]
   focus_hi: [6.5, 6.5, 3.141592653589793]
@@ -34,7 +29,6 @@ sampler:
   band_fraction: 0.5
 optim:
   lr: 1.0e-3
-  lr_final: 1.0e-6
 trainer:
   max_steps: 16000
   val_check_interval: 8000

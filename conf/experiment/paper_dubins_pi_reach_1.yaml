@@ -5,25 +5,13 @@
 # grid's far better, at about 1.26x the CPU of a uniform step (worst slice IoU 0.801 / 0.817 with seeds 0 / 1
 # against 0.726 with uniform batches, false-safe 0; BENCHMARKS.md, "Dubins reach tube: options alone").
 defaults:
-  - override /problem: paper_dubins_pi
+  - base/paper_dubins_pi
 value: reach_1
-threads: 1
-model:
-  width: 128
-  depth: 3
-  first_omega_0: 10.0
-  output_scale: 4.0
 sampler:
-  batch_size: 8192
   band_fraction: 0.5
   curriculum_steps: 6000
-optim:
-  lr: 3.0e-4
-  lr_final: 1.0e-6
 trainer:
   max_steps: 10000
   val_check_interval: 5000
 validation:
-  grid_shape: [57, 57, 26]
-  accuracy: high
   slices: 3

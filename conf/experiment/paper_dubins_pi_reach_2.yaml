@@ -6,25 +6,13 @@
 # against 0.695 with uniform batches; false-safe 2.9 % / 0 at t = -8; BENCHMARKS.md, "Dubins reach tube:
 # options alone").
 defaults:
-  - override /problem: paper_dubins_pi
+  - base/paper_dubins_pi
 value: reach_2
-threads: 1
-model:
-  width: 128
-  depth: 3
-  first_omega_0: 10.0
-  output_scale: 4.0
 sampler:
-  batch_size: 8192
   band_fraction: 0.5
   curriculum_steps: 8000
-optim:
-  lr: 3.0e-4
-  lr_final: 1.0e-6
 trainer:
   max_steps: 12000
   val_check_interval: 6000
 validation:
-  grid_shape: [57, 57, 26]
-  accuracy: high
   slices: 3
