@@ -5,9 +5,8 @@
 # current network). Batches of 1024: a step costs 21 ms of CPU against 47 ms for 4096, and per CPU second the small
 # batches learn faster: IoU 0.9957, false-safe 0.09 %, band error 0.0115 after 18000 steps in 376 s beside
 # another run (234 s on a quiet machine), where 4096 reached 0.9966 / 0.08 % / 0.0092 in about 15 minutes
-# (BENCHMARKS.md, "DI reach tube: batch size"). One
-# thread: two are 1.2-1.5x faster on an idle 2-core machine but 10x slower beside one other busy process
-# (BENCHMARKS.md, "DI reach tube speed, re-measured").
+# (BENCHMARKS.md, "DI reach tube: batch size"). One thread: two are 1.2-1.5x faster on an idle 2-core machine
+# but 10x slower beside one other busy process (BENCHMARKS.md, "DI reach tube speed, re-measured").
 defaults:
   - override /problem: paper_di1
 value: reach_1
