@@ -5,12 +5,13 @@
     python scripts/check_digests.py --check before.json   # exit 1 when any digest differs
 
 Runs the console tools in fresh processes (``python -m neural_ras.cli.<tool>``, one torch thread,
-no compilation) on small grids: ``neural-ras-grid`` for ``cart1d`` (41 nodes) and ``paper_di1``
-(41 x 41), ``neural-ras-ras`` on those values, a tiny ``neural-ras-train`` run (the cart's
-``reach_1``, 16 x 2 SIREN, 40 steps) and ``neural-ras-verify`` of it. Each digest is a SHA-256 of
-the raw bytes of the result arrays (grid values and times; the RAS set's acceptance, reasons and
-removal times) or of the verification metrics, so two code versions agree exactly or not at all.
-Timings and paths are left out.
+no compilation) on small grids: ``neural-ras-grid`` and ``neural-ras-ras`` for ``cart1d`` (41 nodes)
+and ``paper_di1`` (41 x 41) in paper mode, and in robust mode (chained values, held-step margins, the
+falsification gate) for ``cart1d_disturbed`` (201 nodes) and ``paper_di3`` (61 x 61); a tiny
+``neural-ras-train`` run (the cart's ``reach_1``, 16 x 2 SIREN, 40 steps) and ``neural-ras-verify`` of
+it. Each digest is a SHA-256 of the raw bytes of the result arrays (grid values and times; the RAS
+set's acceptance, reasons and removal times) or of the verification metrics, so two code versions
+agree exactly or not at all. Timings and paths are left out.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-GRID_CASES = {"cart1d": "[41]", "paper_di1": "[41,41]"}
+GRID_CASES = {"cart1d": "[41]", "paper_di1": "[41,41]", "cart1d_disturbed": "[201]", "paper_di3": "[61,61]"}
 COMMON = ["plot=false"]
 
 
