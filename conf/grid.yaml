@@ -13,10 +13,10 @@ task_name: grid
 # Deterministic folder so that neural-ras-ras finds the values: <output_root>/grid/<problem>.
 output_dir: ${paths.output_root}/grid/${file_name:${problem.name},problem.name}
 # The values to solve, e.g. values=[reach_2] (a chained value brings the values it is chained to);
-# null: those of `mode`: auto (what neural-ras-ras reads by default: robust mode's values for a problem
-# with a disturbance input, the paper's otherwise) | robust | paper | both.
+# null: those of `value_set`: auto (what neural-ras-ras reads by default: robust mode's values for a
+# problem with a disturbance input, the paper's otherwise) | robust | paper | both.
 values: null
-mode: auto
+value_set: auto
 reach_avoid: false         # also compute the classic reach-avoid value (target 1, forever obstacle)
 plot: true
 progress: true

@@ -73,7 +73,7 @@ class ACSController:
 
     Args:
         problem: the RAS problem.
-        values: value functions by name (``problem.value_names(mode)``).
+        values: value functions by name (the mode's ``value_names()``).
         settings: propagation settings (mode, step, band, sampling, disturbance, seed).
         im_level: the ``I_M`` level (default: as :class:`~neural_ras.propagation.RASStepper` finds it).
         held_step_values: grid values lending their held-step margins to non-grid values (robust mode).
@@ -181,12 +181,13 @@ class ACSController:
         return decision, [_mixed(a, b, inside) for a, b in zip(finish, stabilize, strict=True)]
 
     def _stabilizing(self, x: Tensor, step: int) -> Tensor:
-        """``(N,)`` bool: the states whose control comes from the stabilize ACS: in robust mode those
-        inside ``I_M`` in the stabilize block, and every state once the finish window is over (paper
-        mode's stabilize block always uses it, through the stepper's own constraints)."""
+        """``(N,)`` bool: the states whose control comes from the stabilize ACS where the mode's finish value
+        leads the stabilize block (robust mode): those inside ``I_M`` in the block, and every state once the
+        finish window is over. Without a finish value (paper mode) the stabilize block always uses it,
+        through the stepper's own constraints."""
         st = self.stepper
         none = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
-        if not st.robust or step < st.stabilize_start:
+        if st.mode.finish_value is None or step < st.stabilize_start:
             return none
         if step - st.stabilize_start >= st.budget_steps:
             return ~none

@@ -28,6 +28,7 @@ from neural_ras.io import json_ready, write_json_atomic
 from neural_ras.neural.runs import load_neural_values
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings
+from neural_ras.propagation.modes import resolve_mode
 from neural_ras.value import ValueFunction
 
 SPEC_FILE = "controller.json"
@@ -98,11 +99,12 @@ class ControllerSpec:
         problem = Problem.from_config(self.problem, self.grid)
         if self.hat_gamma is not None:
             problem = dataclasses.replace(problem, hat_gamma=float(self.hat_gamma))
-        grid_values = load_grid_values(problem, self.grid_dir, None, mode=self.mode)
+        names = resolve_mode(self.mode, problem).value_names()
+        grid_values = load_grid_values(problem, self.grid_dir, names)
         settings = PropagationSettings.from_json({**self.settings, "mode": self.mode})
         if self.source == "grid":
             return problem, dict(grid_values), settings, grid_values
-        neural = load_neural_values(problem, self.runs, self.checkpoint, mode=self.mode)
+        neural = load_neural_values(problem, self.runs, self.checkpoint, names=names)
         return problem, dict(neural), settings, grid_values
 
 

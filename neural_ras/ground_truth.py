@@ -33,6 +33,7 @@ from neural_ras.grid.solver import solve_avoid, solve_avoid_forever, solve_reach
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import check_writable, json_ready
 from neural_ras.problem import EDGE_CELLS, Problem
+from neural_ras.propagation.modes import PaperMode
 from neural_ras.value import STATIONARY_KINDS, ValueName
 
 log = logging.getLogger(__name__)
@@ -179,14 +180,11 @@ def solve_value(
     return solve_reach_avoid(dyn, grid, r, c, horizon=problem.reach_horizon(1), **common)
 
 
-def selected_names(
-    problem: Problem, names: Sequence[str] | None = None, reach_avoid: bool = False, mode: str = "paper"
-) -> list[str]:
-    """``names`` checked against the problem (every one of ``problem.value_names(mode)`` when None), with
-    ``reach_avoid`` appended when asked, in solve order (a chained value after the values it is chained
-    to, which are added: :func:`neural_ras.chaining.solve_order`); a ValueError names an unknown one before
-    anything is solved."""
-    chosen = list(problem.value_names(mode) if names is None else names)
+def selected_names(problem: Problem, names: Sequence[str], reach_avoid: bool = False) -> list[str]:
+    """``names`` checked against the problem, with ``reach_avoid`` appended when asked, in solve order (a
+    chained value after the values it is chained to, which are added: :func:`neural_ras.chaining.solve_order`);
+    a ValueError names an unknown one before anything is solved."""
+    chosen = list(names)
     for name in chosen:
         problem.check_value_name(name, allow_reach_avoid=True)
     if reach_avoid and "reach_avoid" not in chosen:
@@ -199,14 +197,15 @@ def compute_problem_values(
     settings: SolverSettings,
     *,
     names: Sequence[str] | None = None,
-    mode: str = "paper",
     reach_avoid: bool = False,
     progress: bool = False,
 ) -> dict[str, GridValueFunction]:
-    """The values ``names`` (default: every value Algorithm 1 needs in ``mode``) and the values they are
-    chained to, in solve order (:func:`selected_names`; ``reach_avoid`` last if asked)."""
+    """The values ``names`` (default: every value paper mode's Algorithm 1 reads; a mode's ``value_names()``
+    for another) and the values they are chained to, in solve order (:func:`selected_names`; ``reach_avoid``
+    last if asked)."""
     out: dict[str, GridValueFunction] = {}
-    for name in selected_names(problem, names, reach_avoid, mode):
+    chosen = PaperMode(problem).value_names() if names is None else names
+    for name in selected_names(problem, chosen, reach_avoid):
         out[name] = solve_value(problem, name, settings, progress, dependencies=out)
     return out
 
@@ -232,14 +231,15 @@ def check_grid_value(problem: Problem, name: str, vf: GridValueFunction, solver:
 
 
 def load_grid_values(
-    problem: Problem, grid_dir: str | Path, solver: SolverSettings | None = None, mode: str = "paper"
+    problem: Problem, grid_dir: str | Path, names: Sequence[str], solver: SolverSettings | None = None
 ) -> dict[str, GridValueFunction]:
-    """Load ``<grid_dir>/<name>.npz`` for every ``problem.value_names(mode)``, each checked by its
-    fingerprint (:func:`check_grid_value`); missing ones are solved with ``solver`` (chained ones from the
-    values they are chained to, loaded or solved first) and saved there (a ValueError if ``solver`` is
-    None). Every file is checked, and ``grid_dir`` checked writable, before the first solve."""
+    """Load ``<grid_dir>/<name>.npz`` for every value of ``names`` (e.g. a mode's ``value_names()``), each
+    checked by its fingerprint (:func:`check_grid_value`); missing ones are solved with ``solver`` (chained
+    ones from the values they are chained to, loaded or solved first) and saved there (a ValueError if
+    ``solver`` is None). Every file is checked, and ``grid_dir`` checked writable, before the first solve."""
     grid_dir = Path(grid_dir)
-    names = solve_order(problem, problem.value_names(mode))
+    wanted = list(names)
+    names = solve_order(problem, wanted)
     out: dict[str, GridValueFunction] = {}
     missing = []
     for name in names:
@@ -260,4 +260,4 @@ def load_grid_values(
         vf = solve_value(problem, name, solver, dependencies=out)
         vf.save(grid_dir / f"{name}.npz")
         out[name] = vf
-    return {name: out[name] for name in problem.value_names(mode)}
+    return {name: out[name] for name in wanted}

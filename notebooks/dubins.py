@@ -51,6 +51,7 @@ from neural_ras.plotting.values import draw_problem_sets
 from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
 from neural_ras.problem import load_problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, compute_im_level
+from neural_ras.propagation.modes import PaperMode
 from neural_ras.workflows.ras_neural import neural_options_from_config
 from neural_ras.workflows.train import train_runs
 
@@ -75,7 +76,7 @@ if grid_dir is not None:
 problem = load_problem(PROBLEM, {"shape": GRID_SHAPE} if GRID_SHAPE else None)
 if grid_dir is None:
     grid_values = compute_problem_values(problem, SolverSettings(accuracy=ACCURACY))
-grid_values = {name: grid_values[name] for name in problem.value_names()}
+grid_values = {name: grid_values[name] for name in PaperMode(problem).value_names()}
 for name, vf in grid_values.items():
     print(f"{name}: {vf.kind}, frames {vf.values.shape[0]}, {vf.meta.get('seconds', 0):.1f} s")
 
@@ -97,9 +98,9 @@ if runs is None:
     per_value = None
     if grid_dir is not None and not QUICK:
         per_value = {n: ["validation.reference=file", f"validation.path={grid_dir / f'{n}.npz'}"]
-                     for n in problem.value_names()}
-    train_runs(PROBLEM, runs, problem.value_names(), common, per_value=per_value)
-neural_values = load_neural_values(problem, runs)
+                     for n in PaperMode(problem).value_names()}
+    train_runs(PROBLEM, runs, PaperMode(problem).value_names(), common, per_value=per_value)
+neural_values = load_neural_values(problem, runs, names=PaperMode(problem).value_names())
 # reused networks keep the R-CLVF offset a of their training reference: the grid R-CLVF is solved again
 # at that a when it differs, so that the comparison below is of one function
 grid_values = rclvf_at_network_offset(problem, grid_values, neural_values, SolverSettings(accuracy=ACCURACY))

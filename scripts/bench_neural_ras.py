@@ -82,6 +82,7 @@ from neural_ras.io import write_json_atomic
 from neural_ras.neural.runs import RunInputError, load_neural_values
 from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, propagate
+from neural_ras.propagation.modes import PaperMode
 from neural_ras.workflows.train import experiment_name, train_runs
 
 # Candidate grids by state dimension: the issue's 401 x 401 (double integrators) and 71 x 71 x 51 (Dubins).
@@ -95,15 +96,17 @@ PER_VALUE = {
 
 def grid_values_for(problem: Problem, grid_dir: Path | None, accuracy: str) -> dict[str, GridValueFunction]:
     """Load ``<grid_dir>/<name>.npz`` when all exist, else solve on the problem grid."""
-    if grid_dir is not None and all((grid_dir / f"{n}.npz").is_file() for n in problem.value_names()):
-        return {n: GridValueFunction.load(grid_dir / f"{n}.npz") for n in problem.value_names()}
+    names = PaperMode(problem).value_names()
+    if grid_dir is not None and all((grid_dir / f"{n}.npz").is_file() for n in names):
+        return {n: GridValueFunction.load(grid_dir / f"{n}.npz") for n in names}
     return compute_problem_values(problem, SolverSettings(accuracy=accuracy))
 
 
 def neural_values_for(problem: Problem, runs: Path, train: bool, train_overrides: list[str]):
     """The trained networks, training the missing values first when ``train``; None when absent."""
     folder = runs / problem.name
-    missing = [n for n in problem.value_names() if not (folder / n / "checkpoints").is_dir()]
+    names = PaperMode(problem).value_names()
+    missing = [n for n in names if not (folder / n / "checkpoints").is_dir()]
     if missing and not train:
         return None, f"no trained runs for {missing} in {folder} (pass --train)"
     if missing:
@@ -115,7 +118,7 @@ def neural_values_for(problem: Problem, runs: Path, train: bool, train_overrides
         train_runs(problem.name, folder, missing, ["trainer.enable_progress_bar=false", *train_overrides], per_value)
         print(f"{problem.name}: trained {missing} in {time.perf_counter() - start:.0f} s")
     try:
-        return load_neural_values(problem, folder), None
+        return load_neural_values(problem, folder, names=names), None
     except RunInputError as err:
         return None, str(err)
 

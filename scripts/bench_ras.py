@@ -47,10 +47,11 @@ def run_one(problem_name: str, values_root: Path, threads: int, sampling: str, d
     from neural_ras.grid.value_function import GridValueFunction
     from neural_ras.problem import load_problem
     from neural_ras.propagation import PropagationSettings, propagate
+    from neural_ras.propagation.modes import PaperMode
 
     folder = values_root / problem_name
     probe = load_problem(problem_name)
-    names = probe.value_names()
+    names = PaperMode(probe).value_names()
     missing = [n for n in names if not (folder / f"{n}.npz").is_file()]
     if missing:
         raise SystemExit(f"{folder} lacks {missing}; run: neural-ras-grid problem={problem_name} output_dir={folder}")

@@ -38,16 +38,16 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import write_json_atomic
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, propagate
-from neural_ras.value import MODES
+from neural_ras.propagation.modes import MODES, value_names_of
 
 
 def load_values(problem_name: str, folder: Path):
     """The problem on the files' grid and every value of both modes from ``folder``."""
     probe = load_problem(problem_name)
-    names = list(dict.fromkeys(n for mode in MODES for n in probe.value_names(mode)))
+    names = value_names_of(probe, list(MODES))
     missing = [n for n in names if not (folder / f"{n}.npz").is_file()]
     if missing:
-        raise SystemExit(f"{folder} lacks {missing}; run: neural-ras-grid problem={problem_name} mode=both "
+        raise SystemExit(f"{folder} lacks {missing}; run: neural-ras-grid problem={problem_name} value_set=both "
                          f"output_dir={folder}")
     values = {n: GridValueFunction.load(folder / f"{n}.npz") for n in names}
     grid = values[names[0]].grid

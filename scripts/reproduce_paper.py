@@ -57,6 +57,7 @@ from neural_ras.plotting.figures import save_figure
 from neural_ras.plotting.ras import ras_figure
 from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, Reason, compute_im_level, propagate
+from neural_ras.propagation.modes import resolve_mode
 
 PAPER = {
     "paper_di1": {"iterations": 144, "seconds": 39.13, "candidates": "401x401"},
@@ -132,7 +133,7 @@ def load_or_solve(
     """The values of ``mode`` on ``problem.grid`` from the first root holding them all, else solved (in
     solve order, chained ones from the values they are chained to) into ``roots[-1]``."""
     classic = mode == "paper" and problem.num_targets == 1 and problem.forever_obstacle is not None
-    names = selected_names(problem, None, classic, mode)
+    names = selected_names(problem, resolve_mode(mode, problem).value_names(), classic)
     for root in roots:
         folder = root / problem.name
         if all((folder / f"{n}.npz").is_file() for n in names):

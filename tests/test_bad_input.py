@@ -24,6 +24,7 @@ from neural_ras.ground_truth import load_grid_values, solve_value
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, propagate
+from neural_ras.propagation.modes import PaperMode
 
 LOW = SolverSettings(accuracy="low")
 
@@ -166,13 +167,14 @@ def test_value_times_outside_the_values_domain_are_errors() -> None:
 def cart_values(tmp_path: Path) -> tuple[Problem, Path]:
     problem = Problem.from_config(_cart_cfg())
     grid_dir = tmp_path / "grid"
-    load_grid_values(problem, grid_dir, LOW)  # solves and saves every value
+    load_grid_values(problem, grid_dir, PaperMode(problem).value_names(), LOW)  # solves and saves every value
     return problem, grid_dir
 
 
 def test_values_solved_from_other_inputs_are_refused(cart_values, tmp_path: Path) -> None:
     problem, grid_dir = cart_values
-    assert sorted(load_grid_values(problem, grid_dir, LOW)) == ["rclvf", "reach_1"]
+    names = PaperMode(problem).value_names()
+    assert sorted(load_grid_values(problem, grid_dir, names, LOW)) == ["rclvf", "reach_1"]
     cases = [
         (dataclasses.replace(problem, gamma=0.7), LOW, r"rclvf\.npz .*gamma: file 0\.5, expected 0\.7"),
         (Problem.from_config(_cart_cfg(**{"targets.0.radius": 0.4})), LOW, r"reach_1\.npz .*target: file 'Ball"),
@@ -183,13 +185,13 @@ def test_values_solved_from_other_inputs_are_refused(cart_values, tmp_path: Path
     ]
     for other, solver, message in cases:
         with pytest.raises(ValueError, match=message) as err:
-            load_grid_values(other, grid_dir, solver)
+            load_grid_values(other, grid_dir, PaperMode(other).value_names(), solver)
         assert f"neural-ras-grid problem={other.name} values=[" in str(err.value)
     # a value copied over another one of the same kind (reach_2 of another problem as reach_1) is refused
     other = Problem.from_config(_cart_cfg(name="cart1d_b", **{"reach_times": [0.0, 2.0]}))
     solve_value(other, "reach_1", LOW).save(grid_dir / "reach_1.npz")
     with pytest.raises(ValueError, match=r"reach_1\.npz .*problem: file 'cart1d_b'.*horizon: file 2\.0, expected 1\.0"):
-        load_grid_values(problem, grid_dir, LOW)
+        load_grid_values(problem, grid_dir, PaperMode(problem).value_names(), LOW)
 
 
 def test_value_files_without_a_fingerprint_are_refused(cart_values) -> None:
@@ -199,7 +201,7 @@ def test_value_files_without_a_fingerprint_are_refused(cart_values) -> None:
     GridValueFunction(old.grid, old.values, old.times, old.kind, meta).save(grid_dir / "reach_1.npz")
     with pytest.raises(ValueError, match=r"reach_1\.npz has no fingerprint .*neural-ras-grid problem=cart1d values="
                                          r"\[reach_1\]"):
-        load_grid_values(problem, grid_dir, LOW)
+        load_grid_values(problem, grid_dir, PaperMode(problem).value_names(), LOW)
 
 
 def test_fingerprint_is_json_ready_and_extensible() -> None:
@@ -223,14 +225,15 @@ def test_missing_values_are_not_solved_into_an_unwritable_folder(tmp_path: Path,
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     with pytest.raises(OSError, match=r"grid_dir .*a_file/grid is not a writable folder"):
-        load_grid_values(Problem.from_config(_cart_cfg()), blocker / "grid", LOW)
+        cart = Problem.from_config(_cart_cfg())
+        load_grid_values(cart, blocker / "grid", PaperMode(cart).value_names(), LOW)
 
 
 def test_non_converged_stationary_values_warn_once_where_they_are_used(cart_values) -> None:
     from neural_ras.value import UnconvergedValueWarning
 
     problem, grid_dir = cart_values
-    values = load_grid_values(problem, grid_dir, LOW)
+    values = load_grid_values(problem, grid_dir, PaperMode(problem).value_names(), LOW)
     values["rclvf"].meta["converged"] = False  # as a run that stopped at max_horizon records it
     states = problem.grid.states().reshape(-1, 1)[::4]
     settings = PropagationSettings(stabilize_budget=1.0)

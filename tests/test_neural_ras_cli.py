@@ -20,6 +20,7 @@ from neural_ras.ground_truth import load_grid_values
 from neural_ras.neural.runs import RunInputError, load_neural_values
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, propagate
+from neural_ras.propagation.modes import PaperMode
 from neural_ras.workflows.train import train_runs
 
 QUICK_TRAIN = [
@@ -75,9 +76,10 @@ def test_neural_ras_cli_report_matches_independent_runs(runs: Path, tmp_path: Pa
 
     problem = load_problem("cart1d", {"shape": [101]})
     settings = PropagationSettings(stabilize_budget=5.0)
-    grid_values = load_grid_values(problem, grid_dir)
+    names = PaperMode(problem).value_names()
+    grid_values = load_grid_values(problem, grid_dir, names)
     grid_only = propagate(problem, grid_values, states, settings=settings)
-    neural = load_neural_values(problem, runs)
+    neural = load_neural_values(problem, runs, names=names)
     margin = neural_margin(problem, neural, grid_values, settings)
     assert report["neural_margin"]["error_ratio"] == pytest.approx(margin.error_ratio)
     assert report["neural_margin"]["margin"] == pytest.approx(margin.margin)
@@ -109,17 +111,18 @@ def test_neural_ras_cli_bad_runs_folder(runs: Path, tmp_path: Path) -> None:
 
 def test_load_neural_values_checks_the_layout(runs: Path, tmp_path: Path) -> None:
     problem = load_problem("cart1d")
-    values = load_neural_values(problem, runs)
-    assert sorted(values) == sorted(problem.value_names())
+    names = PaperMode(problem).value_names()
+    values = load_neural_values(problem, runs, names=names)
+    assert sorted(values) == sorted(names)
     assert values["rclvf"].meta["divergence_cap"] == 10
     with pytest.raises(RunInputError, match="needs runs="):
-        load_neural_values(problem, None)
+        load_neural_values(problem, None, names=names)
     partial = tmp_path / "partial"
     shutil.copytree(runs / "reach_1", partial / "reach_1")
     with pytest.raises(RunInputError, match=r"lacks runs \['rclvf'\]"):
-        load_neural_values(problem, partial)
+        load_neural_values(problem, partial, names=names)
     swapped = tmp_path / "swapped"
     shutil.copytree(runs / "reach_1", swapped / "rclvf")
     shutil.copytree(runs / "reach_1", swapped / "reach_1")
     with pytest.raises(RunInputError, match="expected 'rclvf'"):
-        load_neural_values(problem, swapped)
+        load_neural_values(problem, swapped, names=names)

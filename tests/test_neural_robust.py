@@ -27,10 +27,11 @@ from neural_ras.controller import ACSController
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import solve_value
 from neural_ras.neural.module import ValueFunctionModule
-from neural_ras.neural.residuals import chained_terminal
+from neural_ras.neural.residuals import make_chained_terminal
 from neural_ras.neural.runs import load_value_function
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings
+from neural_ras.propagation.modes import PaperMode, RobustMode
 from neural_ras.workflows.ras import _neural_mode, run_ras
 from neural_ras.workflows.train import train
 
@@ -87,7 +88,7 @@ def test_the_chained_terminal_interpolates_its_field_and_is_differentiable(cart)
     autograd gradient is the field's slope (what the residual's ``dl/dx`` uses)."""
     problem, values, _ = cart
     field = target_field(problem, "chain_1", values["chain_2"], 1.0).values
-    terminal = chained_terminal(problem, "chain_1", field, None)
+    terminal = make_chained_terminal(problem, "chain_1", field, None)
     nodes = problem.grid.states(torch.float64).reshape(-1, 1)
     expected = torch.maximum(torch.maximum(problem.targets[0].target_function(nodes), field),
                              problem.robust_obstacle_function(nodes))
@@ -187,12 +188,12 @@ def test_values_neural_runs_the_robust_pipeline_and_hands_out_a_controller_that_
 
 def test_auto_mode_with_networks_is_robust_only_where_the_robust_runs_exist(cart, tmp_path, caplog):
     problem, _, _ = cart
-    for name in problem.value_names("paper"):
+    for name in PaperMode(problem).value_names():
         (tmp_path / name).mkdir()
     with caplog.at_level(logging.WARNING, logger="neural_ras.ras"):
         assert _neural_mode(PropagationSettings(), "neural", problem, tmp_path).mode == "paper"
     assert "value=robust" in caplog.text
-    for name in problem.value_names("robust"):
+    for name in RobustMode(problem).value_names():
         (tmp_path / name).mkdir(exist_ok=True)
     assert _neural_mode(PropagationSettings(), "neural", problem, tmp_path).mode == "robust"
     assert _neural_mode(PropagationSettings(mode="paper"), "neural", problem, tmp_path).mode == "paper"

@@ -35,6 +35,7 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import compute_problem_values, solve_value
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, Reason, propagate
+from neural_ras.propagation.modes import PaperMode, RobustMode, resolve_mode
 from neural_ras.workflows.ras import run_ras
 
 SHAPE = 101
@@ -231,13 +232,20 @@ def test_a_gate_that_removes_more_than_the_overdraw_tops_the_scenario_pairs_up(r
     assert report.scenario.failures == failures(pick[kept], signal[kept]) + failures(top_pick, top_signal)
 
 
+def _sampling(settings: PropagationSettings, problem) -> str:
+    """The run's sampling policy, as the stepper resolves it."""
+    return settings.checked_sampling(resolve_mode(settings.mode, problem).sampling(settings.sampling))
+
+
 def test_sampling_auto_is_value_optimal_in_robust_mode_and_refuses_repeated_draws(cart):
-    problem = cart[0]
-    assert PropagationSettings(mode="robust").resolved_sampling(problem) == "value_optimal"
-    assert PropagationSettings(mode="paper").resolved_sampling(problem) == "uniform"
-    assert PropagationSettings(mode="robust", sampling="uniform", draws=4).resolved_sampling(problem) == "uniform"
+    problem, values, states = cart
+    assert _sampling(PropagationSettings(mode="robust"), problem) == "value_optimal"
+    assert _sampling(PropagationSettings(mode="paper"), problem) == "uniform"
+    assert _sampling(PropagationSettings(mode="robust", sampling="uniform", draws=4), problem) == "uniform"
     with pytest.raises(ValueError, match="draws=4 with sampling 'value_optimal'"):
-        PropagationSettings(mode="robust", draws=4).resolved_sampling(problem)
+        _sampling(PropagationSettings(mode="robust", draws=4), problem)
+    with pytest.raises(ValueError, match="draws=4 with sampling 'value_optimal'"):
+        propagate(problem, values, states, settings=PropagationSettings(mode="robust", draws=4))
     with pytest.raises(ValueError, match="draws=2 with sampling 'center'"):
         PropagationSettings(sampling="center", draws=2)
 
@@ -249,9 +257,9 @@ def test_sampling_auto_is_value_optimal_in_robust_mode_and_refuses_repeated_draw
 ])
 def test_robust_mode_holds_a_control_for_at_most_two_cells_of_motion(name, shape, robust_delta):
     problem = load_problem(name, {"shape": shape} if shape else None)
-    assert PropagationSettings(mode="robust").resolved_delta(problem) == pytest.approx(robust_delta)
-    assert PropagationSettings(mode="paper").resolved_delta(problem) == problem.frame_dt
-    assert PropagationSettings(mode="robust", delta=0.02).resolved_delta(problem) == 0.02
+    assert RobustMode(problem).delta(None) == pytest.approx(robust_delta)
+    assert PaperMode(problem).delta(None) == problem.frame_dt
+    assert RobustMode(problem).delta(0.02) == 0.02
 
 
 def test_disturbances_must_name_one_policy_per_candidate(cart):
@@ -313,8 +321,9 @@ def test_without_a_disturbance_the_gate_removes_nothing_and_auto_is_paper():
     values = compute_problem_values(problem, SolverSettings(accuracy="medium"))
     states = torch.linspace(-1.0, 1.0, 41, dtype=torch.float64).unsqueeze(-1)
     settings = PropagationSettings()
-    assert settings.resolved_mode(problem) == "paper"
+    assert resolve_mode(settings.mode, problem).name == "paper"
     result = propagate(problem, values, states, settings=settings)
+    assert result.mode.name == "paper"
     gated, report = falsification_gate(problem, values, result)
     assert int(result.accepted.sum()) > 0
     assert report.adversaries == [] and report.scenario is None and report.falsified_states == 0

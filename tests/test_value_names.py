@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from neural_ras.problem import load_problem
+from neural_ras.propagation.modes import PaperMode, RobustMode, resolve_mode
 from neural_ras.value import ValueName
 
 
@@ -50,7 +51,10 @@ def test_robust_mode_names_the_chained_and_finish_values():
     """Robust mode reads target i's chained value in target i's window and the finish value in the
     ``finish_horizon`` seconds after the last deadline; with a forever obstacle both are reach-avoid values."""
     problem = load_problem("paper_di2", {"shape": [21, 21]})
-    assert problem.value_names("robust") == ["chain_1", "chain_2", "finish", "rclvf"]
+    assert RobustMode(problem).value_names() == ["chain_1", "chain_2", "finish", "rclvf"]
+    assert PaperMode(problem).value_names() == ["reach_1", "reach_2", "avoid_forever", "rclvf"]
+    assert RobustMode(problem).target_value(2) == "chain_2" and RobustMode(problem).finish_value == "finish"
+    assert PaperMode(problem).target_value(2) == "reach_2" and PaperMode(problem).finish_value is None
     assert problem.value_window("chain_2") == problem.value_window("reach_2") == (1.0, 2.0)
     assert problem.value_window("finish") == (2.0, 2.0 + problem.finish_horizon)
     assert problem.value_time("finish", 3.0) == pytest.approx(1.0 - problem.finish_horizon)
@@ -60,4 +64,6 @@ def test_robust_mode_names_the_chained_and_finish_values():
     assert cart.forever_obstacle is None
     assert cart.value_kind("chain_1") == "reach_avoid", "the grid's edge strip is the obstacle"
     with pytest.raises(ValueError, match="unknown mode 'fast'"):
-        problem.value_names("fast")
+        resolve_mode("fast", problem)
+    assert resolve_mode("auto", problem).name == "paper"  # no disturbance input
+    assert resolve_mode("auto", load_problem("paper_di3", {"shape": [21, 21]})).name == "robust"

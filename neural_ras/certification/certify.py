@@ -17,6 +17,7 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import json_ready
 from neural_ras.problem import Problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, RASResult, propagate
+from neural_ras.propagation.modes import resolve_mode
 from neural_ras.value import ValueFunction, warn_if_unconverged
 
 
@@ -227,7 +228,7 @@ def certify(
     certification = certification or CertificationSettings()
     settings = settings or PropagationSettings()
     warn_if_unconverged(grid_values, "the certification")
-    checks = grid_checks(problem, grid_values, certification, mode=settings.resolved_mode(problem))
+    checks = grid_checks(problem, grid_values, certification, mode=resolve_mode(settings.mode, problem))
     raw = propagate(
         problem, neural_values, states, settings=settings, track=track, checks=checks,
         im_level=certification.run_im_level, held_step_values=grid_values,

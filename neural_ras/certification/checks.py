@@ -5,7 +5,7 @@ the start of every step (see :mod:`neural_ras.certification` for what each confi
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from torch import Tensor
@@ -15,6 +15,7 @@ from neural_ras.certification.settings import CertificationSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import RASStepper, Reason, StepCheck, compute_im_level
+from neural_ras.propagation.modes import Mode, PaperMode
 from neural_ras.value import ValueName
 
 GRID_REASONS: tuple[Reason, ...] = (Reason.GRID_REACH, Reason.GRID_AVOID, Reason.GRID_STABILIZE)
@@ -40,7 +41,7 @@ def confirmed(
 
 def _unconfirmed_in_windows(
     values: Mapping[str, GridValueFunction],
-    family: str,
+    name_of: Callable[[int], str],
     window_steps: Sequence[int],
     stepper: RASStepper,
     states: Tensor,
@@ -48,20 +49,20 @@ def _unconfirmed_in_windows(
     settings: CertificationSettings,
 ) -> Tensor:
     """``(N,)`` bool: states where some window ``i`` holding ``step`` (its deadline included, steps
-    ``window_steps``) has the grid's ``<family>_i`` value, read at its value time, not confirmed ``<= 0``."""
+    ``window_steps``) has the grid's value ``name_of(i)``, read at its value time, not confirmed ``<= 0``."""
     bad = torch.zeros(states.shape[0], dtype=torch.bool, device=states.device)
     s = step * stepper.delta
     for i in range(1, len(window_steps)):
         if window_steps[i - 1] <= step <= window_steps[i]:
-            name = str(ValueName(family, i))
+            name = name_of(i)
             bad |= ~confirmed(values[name], states, stepper.problem.value_time(name, s), 0.0, settings)
     return bad
 
 
 class GridReachCheck:
     """``V_{r,i}(x(s), s - t_{r,i}) <= tol`` for every target ``i`` whose window (deadline included) holds
-    ``s``: the reach values in paper mode; in robust mode the chained values, and the finish value over
-    its window after the last deadline."""
+    ``s``, ``V`` the value the run's mode leads the window with (reach values in paper mode, chained values
+    in robust mode), and the mode's finish value (if any) over its window after the last deadline."""
 
     reason = Reason.GRID_REACH
 
@@ -71,17 +72,20 @@ class GridReachCheck:
 
     def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
         """``(N,)`` bool: the states the grid does not confirm at step ``step``."""
-        family = "chain" if stepper.robust else "reach"
-        bad = _unconfirmed_in_windows(self.values, family, stepper.reach_steps, stepper, states, step, self.settings)
-        if stepper.robust and stepper.stabilize_start <= step <= stepper.stabilize_start + stepper.budget_steps:
-            t = stepper.problem.value_time("finish", step * stepper.delta)
-            bad |= ~confirmed(self.values["finish"], states, t, 0.0, self.settings)
+        mode = stepper.mode
+        bad = _unconfirmed_in_windows(self.values, mode.target_value, stepper.reach_steps, stepper, states, step,
+                                      self.settings)
+        finish = mode.finish_value
+        if finish is not None and stepper.stabilize_start <= step <= stepper.stabilize_start + stepper.budget_steps:
+            t = stepper.problem.value_time(finish, step * stepper.delta)
+            bad |= ~confirmed(self.values[finish], states, t, 0.0, self.settings)
         return bad
 
 
 class GridAvoidCheck:
     """``V_{a,j}(x(s), s - t_{a,j}) <= tol`` while window ``j`` holds ``s``; ``V_a^inf(x(s)) <= tol`` always
-    in paper mode (robust mode's chained and finish values carry the forever obstacle themselves)."""
+    where the mode reads the avoid-forever value (robust mode's chained and finish values carry the forever
+    obstacle themselves)."""
 
     reason = Reason.GRID_AVOID
 
@@ -91,8 +95,9 @@ class GridAvoidCheck:
 
     def removals(self, stepper: RASStepper, states: Tensor, step: int) -> Tensor:
         """``(N,)`` bool: the states the grid does not confirm at step ``step``."""
-        bad = _unconfirmed_in_windows(self.values, "avoid", stepper.avoid_steps, stepper, states, step, self.settings)
-        if stepper.problem.forever_obstacle is not None and not stepper.robust:
+        bad = _unconfirmed_in_windows(self.values, lambda j: str(ValueName("avoid", j)), stepper.avoid_steps, stepper,
+                                      states, step, self.settings)
+        if stepper.problem.forever_obstacle is not None and stepper.mode.reads_forever_avoid:
             bad |= ~confirmed(self.values["avoid_forever"], states, 0.0, 0.0, self.settings)
         return bad
 
@@ -167,21 +172,23 @@ def grid_checks(
     grid_values: Mapping[str, GridValueFunction],
     settings: CertificationSettings | None = None,
     dtype: torch.dtype = torch.float64,
-    mode: str = "paper",
+    mode: Mode | None = None,
 ) -> list[StepCheck]:
     """The three checks for ``propagate(..., checks=..., im_level=settings.run_im_level)``, from the grid
-    values of every ``problem.value_names(mode)``: reach, avoid, and the finish rule's
-    (:class:`GridFinishCheck` or :class:`GridStabilizeCheck`), in that order. ``l*_grid`` is the grid
-    finish value's own level in robust mode (the level its target was built at), else computed here."""
+    values of every value ``mode`` reads (default: paper mode's): reach, avoid, and the finish rule's
+    (:class:`GridFinishCheck` or :class:`GridStabilizeCheck`), in that order. ``l*_grid`` is the level the
+    values carry (``mode.known_im_level``: robust mode's finish value's, the level its target was built
+    at), else computed here."""
     settings = settings or CertificationSettings()
-    names = problem.value_names(mode)
+    mode = mode or PaperMode(problem)
+    names = mode.value_names()
     missing = [name for name in names if name not in grid_values]
     if missing:
         raise ValueError(f"grid values {missing} are missing; got {sorted(grid_values)}, need {names}")
     for name in names:
         if not isinstance(grid_values[name], GridValueFunction):
             raise ValueError(f"grid value {name!r} must be a GridValueFunction, got {type(grid_values[name]).__name__}")
-    im_level = grid_values["finish"].meta.get("im_level") if mode == "robust" else None
+    im_level = mode.known_im_level(dict(grid_values))
     if im_level is None:
         im_level = compute_im_level(problem, grid_values["rclvf"], settings.im_refine, dtype)
     finish = GridFinishCheck if settings.finish == "grid" else GridStabilizeCheck

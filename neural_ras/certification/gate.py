@@ -256,8 +256,7 @@ def falsification_gate(
     gate = gate or GateSettings()
     settings = result.settings
     start = time.perf_counter()
-    mode = settings.resolved_mode(problem)
-    names = problem.value_names(mode)
+    names = result.mode.value_names()
     suite = list(gate.adversaries) if gate.adversaries is not None else adversary_suite(problem, names)
     report = GateReport(adversaries=suite)
     context = {"checks": checks, "im_level": result.im_level if im_level is None else im_level,

@@ -48,6 +48,7 @@ from neural_ras.io import json_ready
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, propagate
+from neural_ras.propagation.modes import PaperMode, resolve_mode
 from neural_ras.value import ValueFunction
 
 
@@ -100,13 +101,13 @@ def neural_error_ratio(
     band: float = 0.1,
     slices: int = 11,
     max_nodes: int = 40000,
-    mode: str = "paper",
+    names: Sequence[str] | None = None,
 ) -> dict[str, float]:
     """``max |V_net - V_grid| / w_net`` over the grid nodes in ``|V_grid| < band`` (every
     ``stride``-th node per dim so at most about ``max_nodes``), per banded value of the problem,
     at ``slices`` value times of its window; ``w_net = delta * (|dV/dx| . alpha + |dV/dt|)`` from
-    the network (what its ACS uses). 0 for a value with no node in the band. ``mode``: whose values
-    (:meth:`~neural_ras.problem.Problem.value_names`)."""
+    the network (what its ACS uses). 0 for a value with no node in the band. ``names``: the values
+    compared (default: paper mode's)."""
     if not (band > 0 and slices >= 2 and max_nodes >= 1 and delta > 0):
         raise ValueError(f"need band > 0, slices >= 2, max_nodes >= 1, delta > 0; got {band}, {slices}, "
                          f"{max_nodes}, {delta}")
@@ -115,7 +116,7 @@ def neural_error_ratio(
     nodes = grid.states(torch.float64)[tuple(slice(None, None, stride) for _ in grid.shape)]
     nodes = nodes.reshape(-1, grid.ndim)
     out: dict[str, float] = {}
-    for name in problem.value_names(mode):
+    for name in names if names is not None else PaperMode(problem).value_names():
         if neural_values[name].kind not in BANDED_KINDS:
             continue
         worst = 0.0
@@ -171,9 +172,9 @@ def neural_margin(
     """The :class:`NeuralMargin` of these networks against these grid values (at ``settings``' step)."""
     if not (math.isfinite(factor) and factor >= 0):
         raise ValueError(f"the neural margin factor must be a finite number >= 0, got {factor!r}")
-    delta = settings.resolved_delta(problem)
-    ratio = neural_error_ratio(problem, neural_values, grid_values, delta, band=band,
-                               mode=settings.resolved_mode(problem))
+    mode = resolve_mode(settings.mode, problem)
+    ratio = neural_error_ratio(problem, neural_values, grid_values, mode.delta(settings.delta), band=band,
+                               names=mode.value_names())
     return NeuralMargin(float(factor), float(band), ratio, factor * max(ratio.values(), default=0.0))
 
 

@@ -25,6 +25,7 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import json_ready
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASStepper, Reason, StepCheck, propagate
+from neural_ras.propagation.modes import resolve_mode
 from neural_ras.value import ValueFunction
 
 
@@ -123,7 +124,7 @@ def certified_robustness(
     and seed (``disturbance_seed``; every other setting, the control seed included, stays ``settings``').
     A state fails when a re-run does not accept it."""
     certification = certification or CertificationSettings()
-    mode = (settings or PropagationSettings()).resolved_mode(problem)
+    mode = resolve_mode((settings or PropagationSettings()).mode, problem)
     checks = grid_checks(problem, grid_values, certification, mode=mode)
     return check_robustness(
         problem, neural_values, states, settings=settings, seeds=seeds, policies=policies,

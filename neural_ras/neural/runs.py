@@ -9,6 +9,7 @@ alone, and every bad file raises :class:`RunInputError` (a ValueError) naming it
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -131,12 +132,11 @@ def load_value_run(
 
 
 def load_neural_values(
-    problem: Problem, runs_dir: str | Path | None, which: str = "best", device: str = "cpu", mode: str = "paper"
+    problem: Problem, runs_dir: str | Path | None, which: str = "best", *, names: Sequence[str], device: str = "cpu"
 ) -> dict[str, NeuralValueFunction]:
-    """``<runs_dir>/<name>`` for every ``problem.value_names(mode)``, each checked to be that value of
-    that problem (:class:`RunInputError` naming the folder otherwise)."""
+    """``<runs_dir>/<name>`` for every value of ``names`` (e.g. a mode's ``value_names()``), each checked to be
+    that value of that problem (:class:`RunInputError` naming the folder otherwise)."""
     check_checkpoint_name(which)
-    names = problem.value_names(mode)
     if runs_dir is None:
         raise RunInputError("values=neural needs runs=<folder> holding one neural-ras-train run per value name")
     runs_dir = Path(runs_dir)
@@ -145,9 +145,10 @@ def load_neural_values(
     missing = [name for name in names if not (runs_dir / name).is_dir()]
     if missing:
         found = sorted(p.name for p in runs_dir.iterdir() if p.is_dir())
+        chained = any(problem.check_value_name(name).chained for name in names)
         raise RunInputError(
             f"{runs_dir} lacks runs {missing} (found {found}); train them with "
-            f"neural-ras-train problem={problem.name} value={'all' if mode == 'paper' else 'robust'} "
+            f"neural-ras-train problem={problem.name} value={'robust' if chained else 'paper'} "
             f"output_dir={runs_dir}"
         )
     out: dict[str, NeuralValueFunction] = {}

@@ -180,6 +180,7 @@ def propagate(
         iterations=step,
         wall_time=wall,
         settings=settings,
+        mode=stepper.mode,
         im_level=stepper.im_level,
         delta=stepper.delta,
         trajectories=tracks.trajectories(stepper, candidates),

@@ -11,6 +11,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.io import json_ready
+from neural_ras.propagation.modes import Mode
 from neural_ras.propagation.settings import PropagationSettings
 
 
@@ -75,6 +76,7 @@ class RASResult:
         iterations: number of sample-and-hold steps run (the paper's "total iteration").
         wall_time: seconds spent in the loop (I_M level excluded).
         settings: what was used.
+        mode: the mode it ran in (``settings.mode`` resolved for the problem).
         im_level: ``l*`` of ``I_M = {V_gamma < l*}``.
         delta: the step used.
         trajectories: tracked states by name.
@@ -91,6 +93,7 @@ class RASResult:
     iterations: int
     wall_time: float
     settings: PropagationSettings
+    mode: Mode
     im_level: float
     delta: float
     trajectories: dict[str, Trajectory] = field(default_factory=dict)
@@ -110,8 +113,10 @@ class RASResult:
         return {r.name: int(counts[r]) for r in Reason}
 
     def to_json(self) -> dict[str, Any]:
-        """Counts, iterations, time, reasons, ``I_M`` level, settings and tracked outcomes as a JSON-ready dict."""
+        """Mode, counts, iterations, time, reasons, ``I_M`` level, settings and tracked outcomes as a JSON-ready
+        dict."""
         return json_ready({
+            "mode": self.mode.name,
             "candidates": int(self.accepted.numel()),
             "accepted": int(self.accepted.sum()),
             "iterations": self.iterations,

@@ -3,21 +3,16 @@ stabilize budget, dtype and threads, and the admissible control sets' own settin
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import torch
-
 from neural_ras.acs import SAMPLING_POLICIES, ACSSettings
-from neural_ras.acs.held_step import step_cells
 from neural_ras.dtypes import torch_dtype
-from neural_ras.problem import Problem
+from neural_ras.propagation.modes import AUTO, MODE_NAMES
 from neural_ras.propagation.policies import check_policy
 from neural_ras.threads import choose_threads
 from neural_ras.validation import check_device, check_number
-from neural_ras.value import MODES
 
 MAX_DRAWS = 256
 """Control signals per candidate above this are refused (the batch holds candidates x draws rows)."""
@@ -27,41 +22,11 @@ MAX_SUBSTEPS = 1000
 PARALLEL_STATES = 50_000
 """With ``num_threads`` None, fewer candidate states than this run on one intra-op thread (each step's
 tensors are too small to split), more on the free cores (:func:`neural_ras.threads.choose_threads`)."""
-HELD_STEP_CELLS = 2.0
-"""Robust mode's default sample-and-hold step moves a state at most this many grid cells along every
-dimension (:func:`held_step_divisions`)."""
 
 
-SAMPLING_CHOICES: tuple[str, ...] = ("auto", *SAMPLING_POLICIES)
+SAMPLING_CHOICES: tuple[str, ...] = (AUTO, *SAMPLING_POLICIES)
 DETERMINISTIC_SAMPLING: tuple[str, ...] = ("center", "value_optimal")
 """Sampling policies that pick the same control whatever the random stream: every draw repeats draw 0."""
-
-
-def auto_mode(problem: Problem) -> str:
-    """What ``mode=auto`` means for ``problem``: ``robust`` with a disturbance input, ``paper`` without one
-    (then the one trajectory Algorithm 1 checks is the only one)."""
-    return "robust" if problem.dynamics.disturbance_dim > 0 else "paper"
-
-
-def auto_sampling(mode: str) -> str:
-    """What ``sampling=auto`` means in ``mode`` (``robust`` or ``paper``): ``uniform`` (the paper's random
-    control) in paper mode; ``value_optimal`` in robust mode, where the primary (chained) value's best
-    control within the ACS keeps each state as deep inside its tube as the other constraints allow,
-    instead of letting it ride the tube's zero level where the values' numerical error decides (on DI
-    problem 3 it certifies more states than four uniform draws, and the set no longer depends on a
-    seed: BENCHMARKS.md, "Robust mode")."""
-    return "value_optimal" if mode == "robust" else "uniform"
-
-
-def held_step_divisions(problem: Problem, step: float) -> int:
-    """The smallest ``k >= 1`` with which a held step of ``step / k`` seconds moves a state at most
-    :data:`HELD_STEP_CELLS` grid cells along every dimension (the dynamics' speed bound over the grid's
-    nodes times the step, over the spacing). The held-step margin's second-order part grows with the
-    square of the distance a step covers, against a slack that grows only as ``1 / step``: on
-    ``paper_dubins_pi`` a 0.1 s step turns the heading 2.55 cells and 23 % of the robust set failed
-    the gate, at 0.05 s 26 of 78122 states did (BENCHMARKS.md, "Robust mode")."""
-    speed = problem.dynamics.max_speed(problem.grid.states(dtype=torch.float64))
-    return max(1, math.ceil(max(step_cells(problem.grid, speed, step)) / HELD_STEP_CELLS - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -69,18 +34,14 @@ class PropagationSettings:
     """Settings of Algorithm 1.
 
     Attributes:
-        delta: sample-and-hold step in seconds; None uses ``problem.frame_dt`` in paper mode and
-            ``frame_dt / k`` in robust mode (:func:`held_step_divisions`; :meth:`resolved_delta`).
-            Every reach and avoid time must be a multiple of it.
+        delta: sample-and-hold step in seconds; None: the mode's default (:meth:`Mode.delta
+            <neural_ras.propagation.modes.Mode.delta>`: ``problem.frame_dt`` in paper mode, ``frame_dt / k``
+            in robust mode). Every reach and avoid time must be a multiple of it.
         substeps: RK4 sub-steps per held step (the obstacles are checked at each).
         sampling: ACS sampling policy, see :func:`neural_ras.acs.sample` (``uniform`` is the paper's), or
-            ``auto`` (:func:`auto_sampling`: ``uniform`` in paper mode, ``value_optimal`` in robust mode;
-            :meth:`resolved_sampling`).
-        mode: ``robust`` (the chained and finish values, held-step margins: see
-            :mod:`neural_ras.propagation.stepper`), ``paper`` (the paper's Algorithm 1 as written) or
-            ``auto`` (robust for a problem with a disturbance input, paper otherwise: without a
-            disturbance the one trajectory Algorithm 1 checks is the only one, so paper mode already
-            certifies it; :meth:`resolved_mode`).
+            ``auto``: the mode's default (``uniform`` in paper mode, ``value_optimal`` in robust mode).
+        mode: ``robust``, ``paper`` or ``auto`` (robust for a problem with a disturbance input, paper
+            otherwise), resolved by :func:`neural_ras.propagation.modes.resolve_mode`.
         draws: control signals drawn per candidate, each with its own random stream (draw 0 is the
             paper's); a candidate is accepted when any draw succeeds. A deterministic sampling policy
             (:data:`DETERMINISTIC_SAMPLING`) draws one signal only, so it takes ``draws=1``.
@@ -89,7 +50,8 @@ class PropagationSettings:
             windowed avoid, forever avoid, else the primary), ``uniform`` (random in the box),
             ``bang_bang`` (a random box corner each step), ``zero``, and the adversaries
             ``uniform_substep``, ``bang_bang_substep``, ``corner_<c>``, ``worst_of_<value>``, ``gradient``.
-        stabilize_budget: seconds allowed in the stabilize-avoid block before BUDGET_EXHAUSTED.
+        stabilize_budget: seconds allowed in the stabilize-avoid block before BUDGET_EXHAUSTED (paper mode;
+            robust mode's finish value has the problem's ``finish_horizon``).
         seed: seed of the control sampling.
         disturbance_seed: seed of random disturbances (None: ``seed``).
         im_refine: ``I_M``'s level is computed on the problem grid refined by this factor per dim.
@@ -100,11 +62,11 @@ class PropagationSettings:
         acs: the band and tolerances of the ACS.
     """
 
-    mode: str = "auto"
+    mode: str = AUTO
     draws: int = 1
     delta: float | None = None
     substeps: int = 2
-    sampling: str = "auto"
+    sampling: str = AUTO
     disturbance: str = "worst_case"
     stabilize_budget: float = 30.0
     seed: int = 0
@@ -120,8 +82,8 @@ class PropagationSettings:
         check_number("PropagationSettings.substeps", self.substeps, minimum=1, maximum=MAX_SUBSTEPS, integer=True)
         if self.sampling not in SAMPLING_CHOICES:
             raise ValueError(f"unknown sampling {self.sampling!r}; expected one of {SAMPLING_CHOICES}")
-        if self.mode not in ("auto", *MODES):
-            raise ValueError(f"unknown mode {self.mode!r}; expected one of {['auto', *MODES]}")
+        if self.mode not in MODE_NAMES:
+            raise ValueError(f"unknown mode {self.mode!r}; expected one of {list(MODE_NAMES)}")
         check_number("PropagationSettings.draws", self.draws, minimum=1, maximum=MAX_DRAWS, integer=True)
         if self.sampling in DETERMINISTIC_SAMPLING:
             self._check_draws(self.sampling)
@@ -138,25 +100,9 @@ class PropagationSettings:
         if not isinstance(self.acs, ACSSettings):
             raise ValueError(f"PropagationSettings.acs must be an ACSSettings, got {type(self.acs).__name__}")
 
-    def resolved_mode(self, problem: Problem) -> str:
-        """``robust`` or ``paper``: ``mode``, with ``auto`` resolved for ``problem`` (:func:`auto_mode`)."""
-        return auto_mode(problem) if self.mode == "auto" else self.mode
-
-    def resolved_delta(self, problem: Problem) -> float:
-        """The sample-and-hold step of a run on ``problem``: ``delta``, or when None ``problem.frame_dt``
-        (paper mode) and ``frame_dt / held_step_divisions(problem, frame_dt)`` (robust mode)."""
-        if self.delta is not None:
-            return float(self.delta)
-        frame = float(problem.frame_dt)
-        if self.resolved_mode(problem) != "robust":
-            return frame
-        return frame / held_step_divisions(problem, frame)
-
-    def resolved_sampling(self, problem: Problem) -> str:
-        """The sampling policy of a run on ``problem``: ``sampling``, with ``auto`` resolved for the run's
-        mode (:func:`auto_sampling`); a ValueError when ``draws > 1`` asks a deterministic policy for
-        several signals."""
-        policy = auto_sampling(self.resolved_mode(problem)) if self.sampling == "auto" else self.sampling
+    def checked_sampling(self, policy: str) -> str:
+        """``policy`` (the run's sampling, ``auto`` resolved by its mode), with a ValueError when ``draws > 1``
+        asks a deterministic policy for several signals."""
         if policy in DETERMINISTIC_SAMPLING:
             self._check_draws(policy)
         return policy

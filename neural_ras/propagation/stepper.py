@@ -1,14 +1,10 @@
 """The step machinery of Algorithm 1 (:class:`RASStepper`): windows and phases, half-spaces, controls,
 the held RK4 step and the real obstacle checks, shared by :func:`propagate` and the ACS controller.
 
-Phases (``mode`` of :class:`~neural_ras.propagation.settings.PropagationSettings`): in ``paper`` mode the
-reach-avoid block reads target ``i``'s reach value, the windowed avoid value and the avoid-forever
-value, and the stabilize-avoid block the R-CLVF's stabilize half-space, for at most
-``stabilize_budget`` seconds. In ``robust`` mode each target's window reads its chained value
-(:mod:`neural_ras.chaining`) and the ``finish_horizon`` seconds after the last deadline the finish
-value, both reach-avoid values against the forever obstacle, with the windowed avoid values beside
-them; every grid value's half-space is tightened by its held-step margin
-(:mod:`neural_ras.acs.held_step`). Both accept a state once it enters ``I_M`` after every task.
+Which values lead each phase, the stabilize block's budget, the default step and sampling and whether
+held-step margins apply are the run's mode's (:mod:`neural_ras.propagation.modes`): the stepper asks
+its :class:`~neural_ras.propagation.modes.Mode` and never tests a mode's name. Every mode accepts a
+state once it enters ``I_M`` after every task.
 """
 
 from __future__ import annotations
@@ -36,6 +32,7 @@ from neural_ras.dtypes import torch_dtype
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation.im_level import compute_im_level
+from neural_ras.propagation.modes import Mode, resolve_mode
 from neural_ras.propagation.settings import PropagationSettings
 from neural_ras.propagation.streams import hash_uniform
 from neural_ras.sets import ImplicitSet
@@ -58,11 +55,11 @@ class RASStepper:
 
     Args:
         problem: the RAS problem.
-        values: value functions by name, at least ``problem.value_names(mode)`` (``settings.resolved_mode``), each
-            implementing :class:`ValueFunction`.
-        settings: propagation settings.
-        im_level: ``I_M``'s level if already known (else the finish value's ``meta['im_level']`` in robust
-            mode, or computed by :func:`compute_im_level`).
+        values: value functions by name, at least the mode's ``value_names()``, each implementing
+            :class:`ValueFunction`.
+        settings: propagation settings (``settings.mode`` names the mode, :func:`resolve_mode`).
+        im_level: ``I_M``'s level if already known (else the mode's ``known_im_level``, e.g. the finish
+            value's ``meta['im_level']`` in robust mode, or computed by :func:`compute_im_level`).
         held_step_values: grid values by name whose held-step margins bound the values that are not grid
             values themselves (robust mode: a certified neural run passes the grid values).
         held_step_cache: held-step bounds shared with other runs on the same values (their pooled frames
@@ -80,23 +77,21 @@ class RASStepper:
     ):
         self.problem = problem
         self.settings = settings
-        self.mode = settings.resolved_mode(problem)
-        self.robust = self.mode == "robust"
-        self.policy = settings.resolved_sampling(problem)
+        self.mode: Mode = resolve_mode(settings.mode, problem)
+        self.policy = settings.checked_sampling(self.mode.sampling(settings.sampling))
         self.dynamics = problem.dynamics
         self.dtype = torch_dtype(settings.dtype)
         self.device = torch.device(settings.device)
-        self.delta = settings.resolved_delta(problem)
+        self.delta = self.mode.delta(settings.delta)
         self.values = _checked_values(problem, values, self.mode)
         self.reach_steps = _steps(problem.reach_times, self.delta, "reach_times")
         self.avoid_steps = _steps(problem.avoid_times, self.delta, "avoid_times")
-        budget = problem.finish_horizon if self.robust else settings.stabilize_budget
-        self.budget_steps = math.ceil(budget / self.delta - 1e-9)
+        self.budget_steps = math.ceil(self.mode.stabilize_budget(settings.stabilize_budget) / self.delta - 1e-9)
         like = torch.zeros(1, dtype=self.dtype, device=self.device)
         self.u_lo, self.u_hi = self.dynamics.box("control", like)
         self.d_lo, self.d_hi = self.dynamics.box("disturbance", like)
-        if im_level is None and self.robust:
-            im_level = self.values["finish"].meta.get("im_level")
+        if im_level is None:
+            im_level = self.mode.known_im_level(self.values)
         if im_level is None:
             im_level = compute_im_level(problem, self.values["rclvf"], settings.im_refine, self.dtype)
         self.im_level = float(im_level)
@@ -119,19 +114,22 @@ class RASStepper:
         """First step of the stabilize-avoid block (``t_{r,q1} / delta``)."""
         return self.reach_steps[-1]
 
+    def in_finish_window(self, step: int) -> bool:
+        """Whether step ``step`` lies in the stabilize block's budget and the mode has a finish value to lead it."""
+        finish = self.mode.finish_value is not None
+        return finish and self.stabilize_start <= step < self.stabilize_start + self.budget_steps
+
     def phase_values(self, step: int) -> tuple[str, str | None]:
         """``(primary, following)``: the value whose half-space leads step ``step`` and the value of the
-        next phase (None in the last): reach_i / reach_{i+1} and rclvf (paper), chain_i / chain_{i+1} or
-        finish, and finish (robust; after the finish window, where only a closed loop that keeps going
-        comes, the R-CLVF's stabilize half-space)."""
+        next phase (None in the last): the mode's target value of the step's window and of the next one
+        (the finish value after the last target, if the mode has one); in the stabilize block the finish
+        value within its budget, else ``rclvf`` (its stabilize half-space)."""
         i = self.reach_window(step)
         if i is None:
-            finishing = self.robust and step < self.stabilize_start + self.budget_steps
-            return ("finish" if finishing else "rclvf"), None
-        family = "chain" if self.robust else "reach"
+            return (self.mode.finish_value if self.in_finish_window(step) else "rclvf"), None
         if i < self.problem.num_targets:
-            return f"{family}_{i}", f"{family}_{i + 1}"
-        return f"{family}_{i}", "finish" if self.robust else None
+            return self.mode.target_value(i), self.mode.target_value(i + 1)
+        return self.mode.target_value(i), self.mode.finish_value
 
     def active_obstacles(self, step: int) -> list[ImplicitSet]:
         """The obstacles the step must avoid: the windowed one whose window holds it, the forever one."""
@@ -150,10 +148,10 @@ class RASStepper:
 
     def finishing(self, states: Tensor, step: int) -> tuple[Tensor, HalfSpace | None]:
         """At a step of the stabilize-avoid block: which states are inside ``I_M`` with every avoid window
-        over (``(N,)`` bool), and the stabilize half-space the step's ACS uses (paper mode; None in robust
-        mode, whose finish value leads instead)."""
+        over (``(N,)`` bool), and the stabilize half-space the step's ACS uses (None where the mode's
+        finish value leads the block instead)."""
         closed = self.avoid_window(step) is None
-        if self.robust:
+        if self.mode.finish_value is not None:
             return (self.values["rclvf"].value(states, 0.0) < self.im_level) & closed, None
         stabilize = self.stabilize_constraint(states)
         return (stabilize.values < self.im_level) & closed, stabilize
@@ -170,14 +168,14 @@ class RASStepper:
         j = self.avoid_window(step)
         if j is not None:
             out.append(self._banded(f"avoid_{j}", states, self.problem.value_time(f"avoid_{j}", s), terms))
-        if self.problem.forever_obstacle is not None and not self.robust:
+        if self.problem.forever_obstacle is not None and self.mode.reads_forever_avoid:
             out.append(self._banded("avoid_forever", states, 0.0, terms))
         return out
 
     def held_step(self, name: str) -> HeldStepBound | None:
-        """The held-step margin of value ``name`` in robust mode (None in paper mode, with
-        ``acs.held_step`` off, or without a grid value to take it from)."""
-        if not (self.robust and self.settings.acs.held_step):
+        """The held-step margin of value ``name`` (None where the mode applies none, with ``acs.held_step``
+        off, or without a grid value to take it from)."""
+        if not self.mode.held_step_margins(self.settings.acs):
             return None
         if name not in self._held:
             source = self.values[name] if isinstance(self.values[name], GridValueFunction) else None
@@ -201,13 +199,9 @@ class RASStepper:
         return intersect(halfspaces, self.u_lo, self.u_hi, self.settings.acs)
 
     def sampling(self, step: int) -> str:
-        """The sampling policy of step ``step``: the settings' (:meth:`PropagationSettings.resolved_sampling`),
-        except in robust mode's finish window, where it is ``value_optimal``: the finish value's best control
-        within the ACS heads for the depth of ``I_M`` at once, where a random control lets the state ride
-        the value's zero level to the end of the window and arrive, if at all, on the target's edge."""
-        if self.robust and step >= self.stabilize_start:
-            return "value_optimal"
-        return self.policy
+        """The sampling policy of step ``step``: the run's (the settings', ``auto`` resolved by the mode), or
+        what the mode uses instead in the stabilize block (:meth:`Mode.step_sampling`)."""
+        return self.mode.step_sampling(self.policy, step >= self.stabilize_start)
 
     def choose_control(
         self, aset: AdmissibleSet, halfspaces: Sequence[HalfSpace], keys: Tensor, step: int, policy: str | None = None
@@ -264,14 +258,13 @@ class RASStepper:
         return next((i for i in range(1, len(self.reach_steps)) if step + 1 == self.reach_steps[i]), None)
 
 
-def _checked_values(problem: Problem, values: Mapping[str, ValueFunction], mode: str) -> dict[str, ValueFunction]:
+def _checked_values(problem: Problem, values: Mapping[str, ValueFunction], mode: Mode) -> dict[str, ValueFunction]:
     """Check names, kinds and horizons of the value functions against the problem and mode."""
-    names = problem.value_names(mode)
+    names = mode.value_names()
     missing = [name for name in names if name not in values]
     if missing:
-        hint = (" (robust mode reads the chained values: neural-ras-grid solves them, or pass "
-                "PropagationSettings(mode='paper') for the paper's values)") if mode == "robust" else ""
-        raise ValueError(f"value functions {missing} are missing; got {sorted(values)}, need {names}{hint}")
+        raise ValueError(f"value functions {missing} are missing; got {sorted(values)}, need {names} ({mode.name} "
+                         "mode's values: neural-ras-grid solves them; PropagationSettings(mode=...) picks the mode)")
     out: dict[str, ValueFunction] = {}
     for name in names:
         vf = values[name]

@@ -1,7 +1,7 @@
 """``neural-ras-grid``'s recipe: solve a problem's grid value functions and write them with a figure
 each and a summary (:func:`run_grid`).
 
-Writes ``<output_dir>/<name>.npz`` for each value asked (``values``; default the values of ``mode``:
+Writes ``<output_dir>/<name>.npz`` for each value asked (``values``; default the values of ``value_set``:
 the paper's ``reach_1 .. reach_q1``, ``avoid_1 .. avoid_q2``, ``avoid_forever``, ``rclvf``, robust mode's
 ``chain_1 .. chain_q1``, ``finish``, ``avoid_j``, ``rclvf``; a chained value brings the values it is
 chained to; ``reach_avoid=true`` adds the classic reach-avoid value), a figure ``<name>.png`` of each
@@ -25,25 +25,24 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import check_grid_value, selected_names, solve_value
 from neural_ras.io import check_writable, write_json_atomic
 from neural_ras.problem import Problem
-from neural_ras.propagation.settings import auto_mode
+from neural_ras.propagation.modes import value_names_of
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
 
 log = logging.getLogger("neural_ras.grid")
 SUMMARY_KEYS = ("kind", "seconds", "compile_seconds", "step_seconds", "pack_seconds", "compiled", "threads",
                 "converged")
 """The ``meta`` entries of each value that ``summary.json`` repeats (``seconds``: compile, steps and packing)."""
-GRID_MODES = ("auto", "robust", "paper", "both")
+VALUE_SETS: dict[str, tuple[str, ...]] = {"auto": ("auto",), "robust": ("robust",), "paper": ("paper",),
+                                           "both": ("robust", "paper")}
+"""``value_set`` -> the modes whose values it holds: ``auto`` those ``neural-ras-ras`` reads by default
+(robust mode's for a problem with a disturbance input, the paper's otherwise), ``both`` every one."""
 
 
-def mode_names(problem: Problem, mode: str) -> list[str]:
-    """The values of a mode (:data:`GRID_MODES`): ``auto`` those ``neural-ras-ras`` reads by default (robust
-    mode's for a problem with a disturbance input, the paper's otherwise), ``both`` every one."""
-    if mode not in GRID_MODES:
-        raise ValueError(f"mode={mode!r} is not a grid mode; expected one of {list(GRID_MODES)}")
-    if mode == "auto":
-        mode = auto_mode(problem)
-    modes = ("robust", "paper") if mode == "both" else (mode,)
-    return problem.value_names_in(modes)
+def value_set_names(problem: Problem, value_set: str) -> list[str]:
+    """The values of a value set (:data:`VALUE_SETS`)."""
+    if value_set not in VALUE_SETS:
+        raise ValueError(f"value_set={value_set!r} is not a value set; expected one of {list(VALUE_SETS)}")
+    return value_names_of(problem, VALUE_SETS[value_set])
 
 
 def reusable(problem: Problem, name: str, path: Path, settings: SolverSettings) -> GridValueFunction | None:
@@ -74,7 +73,7 @@ def run_grid(cfg: DictConfig) -> dict[str, Path]:
     if requested is not None and not (isinstance(requested, list) and all(isinstance(n, str) for n in requested)):
         raise ValueError(f"values must be a list of value names such as [reach_1] or null, got {requested!r}")
     if requested is None:
-        requested = mode_names(problem, str(cfg.get("mode", "auto")))
+        requested = value_set_names(problem, str(cfg.value_set))
     names = selected_names(problem, requested, bool(cfg.reach_avoid))
     asked = set(requested) | ({"reach_avoid"} if cfg.reach_avoid else set())
     out = check_writable(cfg.output_dir, "output_dir")

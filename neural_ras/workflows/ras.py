@@ -65,8 +65,8 @@ from neural_ras.neural.checkpoints import check_checkpoint_name
 from neural_ras.neural.runs import load_neural_values
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
+from neural_ras.propagation.modes import AUTO, Mode, PaperMode, RobustMode, resolve_mode
 from neural_ras.propagation.policies import check_policy
-from neural_ras.propagation.settings import auto_mode
 from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
@@ -168,13 +168,13 @@ def _write(
         save_figure(ras_figure(problem, result, candidates, values), out / "ras.png")
 
 
-def _spec(cfg: DictConfig, problem: Problem, run: CertifiedRun, mode: str) -> ControllerSpec:
+def _spec(cfg: DictConfig, problem: Problem, run: CertifiedRun, mode: Mode) -> ControllerSpec:
     """The controller spec of a finished run (see :mod:`neural_ras.controller_spec`)."""
     neural = cfg["values"] == "neural"
     return ControllerSpec(
         problem=to_plain(cfg.problem),
         grid={"lo": list(problem.grid.lo), "hi": list(problem.grid.hi), "shape": list(problem.grid.shape)},
-        mode=mode,
+        mode=mode.name,
         source=str(cfg["values"]),
         grid_dir=str(Path(cfg.grid_dir).resolve()),
         settings=run.result.settings.to_json(),
@@ -205,15 +205,13 @@ def _gated(
 
 def _certificate(run: CertifiedRun, report: GateReport) -> dict[str, Any]:
     """The checks every accepted state of a gated run passed, and the scenario bound."""
-    settings = run.result.settings
-    robust = settings.resolved_mode(run.problem) == "robust"
-    passed = ["Algorithm 1 with the chained and finish values (neural_ras.chaining)" if robust
-              else "Algorithm 1 as in the paper (one trajectory under the worst case of the value in charge)"]
+    settings, mode = run.result.settings, run.result.mode
+    passed = [mode.guarantee]
     neural = run.extra.get("values") == "neural"
     if neural:
         passed.append("the networks' ACSs checked at every step against the grid values of the same names "
                       "(GRID_REACH, GRID_AVOID), finished only in the grid's I_M")
-    if robust and settings.acs.held_step:
+    if mode.held_step_margins(settings.acs):
         passed.append("held-step margins from the grid values on every half-space" if neural
                       else "held-step margins on every grid half-space")
     passed.append(f"no failure under any of the {len(report.adversaries)} adversaries {report.adversaries}")
@@ -232,15 +230,16 @@ def _neural_mode(settings: PropagationSettings, source: str, problem: Problem, r
     """``settings`` for the value source: with ``values=neural``, ``ras.mode=auto`` on a disturbed problem is
     robust where the runs folder holds robust mode's trained values (``neural-ras-train value=robust``),
     else paper, with a warning that says what robust mode needs."""
-    if source != "neural" or settings.mode != "auto" or auto_mode(problem) == "paper":
+    if source != "neural" or settings.mode != AUTO or problem.dynamics.disturbance_dim == 0:
         return settings
-    names = problem.value_names("robust")
+    robust = RobustMode(problem)
+    names = robust.value_names()
     if runs is not None and all((Path(str(runs)) / name).is_dir() for name in names):
-        return replace(settings, mode="robust")
+        return replace(settings, mode=robust.name)
     log.warning("values=neural: %s holds no trained robust values %s, so ras.mode=auto runs paper mode, which "
                 "promises less under other disturbance signals (the gate still runs); train them with "
                 "neural-ras-train problem=%s value=robust output_dir=<runs>", runs, names, problem.name)
-    return replace(settings, mode="paper")
+    return replace(settings, mode=PaperMode.name)
 
 
 def run_ras(cfg: DictConfig) -> dict[str, Any]:
@@ -251,17 +250,19 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
     problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid, "grid"))
     settings: PropagationSettings = instantiate_settings(cfg.ras, "ras")
     settings = _neural_mode(settings, source, problem, cfg.runs)
-    mode = settings.resolved_mode(problem)
-    settings.resolved_sampling(problem)  # draws > 1 with a deterministic sampling fails here, before any loading
+    mode = resolve_mode(settings.mode, problem)
+    settings = replace(settings, mode=mode.name)
+    settings.checked_sampling(mode.sampling(settings.sampling))  # draws > 1 with a deterministic one fails here
     solver = instantiate_settings(cfg.solver, "solver")
     candidates = candidate_grid(problem, grid_overrides(cfg.candidates, "candidates"))
     check_robustness_options(cfg.robustness)
     check_checkpoint_name(cfg.checkpoint)
-    neural = load_neural_values(problem, cfg.runs, cfg.checkpoint, mode=mode) if source == "neural" else None
+    names = mode.value_names()
+    neural = load_neural_values(problem, cfg.runs, cfg.checkpoint, names=names) if source == "neural" else None
     out = check_writable(cfg.output_dir, "output_dir")
-    grid_values = load_grid_values(problem, Path(cfg.grid_dir), solver, mode=mode)
+    grid_values = load_grid_values(problem, Path(cfg.grid_dir), names, solver)
     states = candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
-    log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode, states.shape[0])
+    log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode.name, states.shape[0])
     track = {ns.name: ns.state for ns in problem.named_states}
     values: dict[str, ValueFunction] = dict(grid_values) if neural is None else dict(neural)
     held_step_cache = HeldStepCache()
@@ -270,9 +271,9 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
         run = CertifiedRun(result, {}, problem, [], None)
     else:
         run = certified_from_config(cfg, problem, neural, grid_values, states, settings, track)
-    gated = mode == "robust" or (neural is not None and problem.dynamics.disturbance_dim > 0)
+    gated = mode.gated or (neural is not None and problem.dynamics.disturbance_dim > 0)
     extra = _gated(cfg, run, values, grid_values, held_step_cache) if gated else {}
-    report = {"mode": mode, **ras_report(problem, run.result, candidates), **run.extra, **extra}
+    report = {**ras_report(problem, run.result, candidates), **run.extra, **extra}
     if int(cfg.robustness.seeds) > 0:
         report["robustness"] = _robustness(cfg, problem, values, grid_values, states, run.result)
     _write(cfg, out, problem, run.result, candidates, values, report)

@@ -88,6 +88,5 @@ def certified_from_config(
     )
     extra = {"values": "neural", "runs": str(cfg.runs), "certification": out.report.to_json(),
              "neural_margin": margin.to_json() if margin is not None else None, "neural_stabilize_rate": rate}
-    mode = out.result.settings.resolved_mode(problem)
-    checks = grid_checks(problem, grid_values, certification, mode=mode)
+    checks = grid_checks(problem, grid_values, certification, mode=out.result.mode)
     return CertifiedRun(out.result, extra, neural_problem(problem, rate), checks, certification.run_im_level)
