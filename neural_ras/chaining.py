@@ -32,7 +32,7 @@ empty). Windowed obstacles keep their own avoid values and half-spaces.
 
 Solve order is backwards: ``rclvf`` -> ``finish`` -> ``chain_q`` -> ... -> ``chain_1``
 (:func:`dependency`, :func:`solve_order`). The grid solver (:func:`solve_chained`) and the trainer
-(``neural-ras-train``, :mod:`neural_ras.neural.chained_terminal`) build a chained value's target from
+(``neural-ras-train``, :mod:`neural_ras.neural.terminals`) build a chained value's target from
 one node field, :func:`target_field`, of any value function it is chained to: a grid value or a network.
 """
 

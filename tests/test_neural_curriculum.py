@@ -9,9 +9,9 @@ import pytest
 import torch
 from train_configs import cart_config
 
+from neural_ras.neural.collocation import CollocationSampler
 from neural_ras.neural.losses import residual_penalty, upper_bound_hinge
 from neural_ras.neural.module import ValueFunctionModule, lr_factor
-from neural_ras.neural.sampling import CollocationSampler
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

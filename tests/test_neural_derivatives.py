@@ -12,7 +12,7 @@ import torch
 
 from neural_ras.neural.derivatives import terminal_with_gradient, value_with_input_derivatives
 from neural_ras.neural.module import ValueFunctionModule, build_network
-from neural_ras.neural.residuals import chained_terminal, hji_residual, value_spec
+from neural_ras.neural.residuals import hji_residual, make_chained_terminal, value_spec
 from neural_ras.problem import Problem, load_problem
 
 # the double integrator with a timed obstacle (a finite-window avoid value) beside the paper's sets
@@ -70,7 +70,7 @@ def test_closed_form_derivatives_equal_autograd(problem_name, value, settings, b
     problem = _problem(problem_name)
     if "chained" in settings:  # a robust value: a random target field, interpolated on the problem grid
         field = 0.5 * torch.randn(problem.grid.shape, dtype=torch.float64)
-        settings = {"chained": chained_terminal(problem, value, field, 0.3 if value == "finish" else None)}
+        settings = {"chained": make_chained_terminal(problem, value, field, 0.3 if value == "finish" else None)}
     spec = value_spec(problem, value, **settings)
     if one_sided and spec.at_deadline:
         with pytest.raises(ValueError, match="at the deadline"):

@@ -18,8 +18,8 @@ from neural_ras.configs import config_dir
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import solve_value
 from neural_ras.metrics import GridReference, compare_on_reference, reference_from_value_function
+from neural_ras.neural.collocation import CollocationSampler, select_band
 from neural_ras.neural.module import ValueFunctionModule
-from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.problem import Problem, load_problem
 
 CART_CFG = cart_config("cart_short", 201)

@@ -10,9 +10,9 @@ from train_configs import cart_config
 
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import solve_value
+from neural_ras.neural.collocation import CollocationSampler
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.neural.residuals import value_spec
-from neural_ras.neural.sampling import CollocationSampler
 from neural_ras.neural.warm_start import warm_start_batch
 from neural_ras.problem import Problem
 

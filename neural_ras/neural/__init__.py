@@ -4,6 +4,7 @@
 The training module (:mod:`~neural_ras.neural.module`), its callbacks and the run-folder loaders
 (:mod:`~neural_ras.neural.runs`) import Lightning and are imported from their modules."""
 
+from neural_ras.neural.collocation import CollocationSampler
 from neural_ras.neural.residuals import (
     NEURAL_KINDS,
     ValueSpec,
@@ -13,7 +14,6 @@ from neural_ras.neural.residuals import (
     reach_residual,
     value_spec,
 )
-from neural_ras.neural.sampling import CollocationSampler
 from neural_ras.neural.siren import InputEncoding, SineLayer, Siren, ValueNetwork
 from neural_ras.neural.value_function import NeuralValueFunction
 

@@ -7,7 +7,7 @@ validation and the coarse grid value of a warm start are *not* saved (they are d
 construction by the training workflow).
 
 Each training step draws its collocation points from
-:class:`neural_ras.neural.sampling.CollocationSampler` keyed on ``(seed, global_rank, global_step)``:
+:class:`neural_ras.neural.collocation.CollocationSampler` keyed on ``(seed, global_rank, global_step)``:
 the data loader only yields step tokens and holds no state, so resuming is exact and DDP ranks
 draw different points. The optional band share of a batch (``sampler.band_fraction``) is chosen
 from the sampler's candidates by the current network (:meth:`ValueFunctionModule.collocation_points`),
@@ -30,14 +30,14 @@ from torch.utils.data import DataLoader, IterableDataset
 
 from neural_ras.dynamics import resolved_control_reserve, with_control_reserve
 from neural_ras.metrics import GridReference, compare_on_reference
-from neural_ras.neural.chained_terminal import ChainedTerminal
+from neural_ras.neural.collocation import CollocationSampler, select_band
 from neural_ras.neural.derivatives import terminal_with_gradient, value_with_input_derivatives
 from neural_ras.neural.losses import residual_penalty, upper_bound_hinge
 from neural_ras.neural.options import InitOptions, LossOptions, StepOptions, SupervisionOptions, checked, section
-from neural_ras.neural.residuals import ValueSpec, chained_terminal, hji_residual, level_of_interest, value_spec
+from neural_ras.neural.residuals import ValueSpec, hji_residual, level_of_interest, make_chained_terminal, value_spec
 from neural_ras.neural.rollouts import disturbance_drift_rate, reach_upper_bounds
-from neural_ras.neural.sampling import CollocationSampler, select_band
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
+from neural_ras.neural.terminals import ChainedTerminal
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.neural.warm_start import warm_start_batch
 from neural_ras.problem import Problem
@@ -145,7 +145,7 @@ class ValueFunctionModule(L.LightningModule):
             horizon=settings.get("horizon"),
             rclvf_offset=settings.get("rclvf_offset"),
             divergence_cap=settings.get("divergence_cap"),
-            chained=self._chained_terminal(value, target_field),
+            chained=self._terminal_for(value, target_field),
         )
         self.dynamics = self.problem.dynamics
         if self.spec.chained is not None:
@@ -177,14 +177,14 @@ class ValueFunctionModule(L.LightningModule):
         self.last_terms: dict[str, Tensor] = {}
         self._residual_fn = None
 
-    def _chained_terminal(self, value: str, target_field: tuple[Tensor, float | None] | None) -> ChainedTerminal | None:
+    def _terminal_for(self, value: str, target_field: tuple[Tensor, float | None] | None) -> ChainedTerminal | None:
         """A robust value's terminal (None for the paper's values, which take no target field)."""
         if not self.problem.check_value_name(value).chained:
             if target_field is not None:
                 raise ValueError(f"{value} is not a chained value: it takes no target_field")
             return None
         field, level = (None, None) if target_field is None else target_field
-        return chained_terminal(self.problem, value, field, level)
+        return make_chained_terminal(self.problem, value, field, level)
 
     def _check_supervision(self) -> float:
         """The disturbance drift rate of rollout bounds (0 without supervision); ValueError where they do not apply."""

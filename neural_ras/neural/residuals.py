@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from neural_ras.neural.chained_terminal import ChainedTerminal
+from neural_ras.neural.terminals import ChainedTerminal
 from neural_ras.problem import Problem
 from neural_ras.value import CHAINED_FAMILIES, STATIONARY_KINDS
 
@@ -93,7 +93,7 @@ class ValueSpec:
         gamma: R-CLVF decay rate (0 for the other kinds).
         offset: R-CLVF ``a`` in ``h = ||x - p|| - a`` (0 for the other kinds).
         cap: R-CLVF divergence cap (None: uncapped).
-        chained: the :class:`~neural_ras.neural.chained_terminal.ChainedTerminal` of a robust value
+        chained: the :class:`~neural_ras.neural.terminals.ChainedTerminal` of a robust value
             (its ``terminal``; None for the paper's values).
         at_deadline: the value asks for the target at the deadline only (``chain_i``), not a tube.
     """
@@ -130,7 +130,7 @@ def value_spec(
             the window's length.
         rclvf_offset: ``a``; default the problem's ``rclvf_offset`` (required for rclvf when that is None).
         divergence_cap: R-CLVF cap, ``> max h`` over the problem's domain; None for none.
-        chained: a robust value's terminal (:func:`chained_terminal`); required for ``chain_i`` and
+        chained: a robust value's terminal (:func:`make_chained_terminal`); required for ``chain_i`` and
             ``finish``, refused for the others.
     """
     parsed = problem.check_value_name(name)
@@ -225,7 +225,7 @@ def _chained_residual(
     return reach_avoid_residual(values, dvdtau, ham, target, obstacle)
 
 
-def chained_terminal(problem: Problem, name: str, field: Tensor | None, im_level: float | None) -> ChainedTerminal:
+def make_chained_terminal(problem: Problem, name: str, field: Tensor | None, im_level: float | None) -> ChainedTerminal:
     """The :class:`ChainedTerminal` of robust value ``name`` (``chain_i``: own target ``r_i``; ``finish``:
     none) from its target field on ``problem.grid`` (:func:`neural_ras.chaining.target_field`; None: a
     placeholder a checkpoint fills)."""

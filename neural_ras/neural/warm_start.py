@@ -16,8 +16,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from neural_ras.neural.collocation import CollocationSampler
 from neural_ras.neural.residuals import ValueSpec
-from neural_ras.neural.sampling import CollocationSampler
 from neural_ras.value import ValueFunction
 
 

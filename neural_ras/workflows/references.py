@@ -34,7 +34,7 @@ from neural_ras.metrics import (
     slice_times,
 )
 from neural_ras.neural.options import InitOptions, section
-from neural_ras.neural.residuals import chained_terminal, value_spec
+from neural_ras.neural.residuals import make_chained_terminal, value_spec
 from neural_ras.problem import Problem
 from neural_ras.propagation import EmptyIMError, compute_im_level
 from neural_ras.value import ValueFunction
@@ -115,7 +115,7 @@ def build_reference(
     spec = value_spec(
         problem, name, horizon=settings.get("horizon"), rclvf_offset=settings.get("rclvf_offset"),
         divergence_cap=settings.get("divergence_cap"),
-        chained=chained_terminal(problem, name, None, None) if chained else None,
+        chained=make_chained_terminal(problem, name, None, None) if chained else None,
     )
     times = slice_times(math.inf if spec.stationary else spec.horizon, int(cfg.validation.slices))
     frames = reference_from_value_function(ref_vf, grid, times, name=name)

@@ -35,9 +35,9 @@ from neural_ras.configs import config_dir, to_plain
 from neural_ras.io import atomic_path, check_writable, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.checkpoints import check_resume
+from neural_ras.neural.collocation import curriculum_share
 from neural_ras.neural.csv_history import segment_version
 from neural_ras.neural.module import ValueFunctionModule
-from neural_ras.neural.sampling import curriculum_share
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number
 from neural_ras.workflows.chained_targets import chained_target
