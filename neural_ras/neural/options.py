@@ -1,25 +1,33 @@
-"""The training module's option sections (``loss``, ``train_step``, ``supervision``, ``init``), checked once.
+"""The training config's sections as frozen settings, each default written once, here.
 
-Each section of the training config is a mapping; :func:`section` rejects unknown keys and builds the
-frozen dataclass below, whose ``__post_init__`` checks the values. Defaults are the shipped ones: the
-residual loss alone, closed-form reverse derivatives, no supervision, no warm start.
+``model``, ``value_settings``, ``optim``, ``loss``, ``train_step``, ``supervision`` and ``init`` are the
+dataclasses below (``sampler`` is :class:`~neural_ras.neural.sampler_options.SamplerOptions`,
+``validation`` :class:`~neural_ras.neural.reference_options.ValidationSettings`). Each ``__post_init__``
+checks its values with a message naming the key (``model.width must be an integer >= 1, got 0``).
+``neural-ras-train``'s config schemas are made from these classes
+(:func:`neural_ras.configs.structured`), so the shipped YAML holds only what differs from them;
+:func:`section` builds one from a plain mapping (a checkpoint's hyperparameters, a test's dict).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Any, TypeVar
 
+from neural_ras.configs import to_plain
+from neural_ras.grid.settings import ACCURACY_PRESETS
 from neural_ras.neural.derivatives import DERIVATIVE_MODES
 from neural_ras.neural.losses import NORMS
+from neural_ras.validation import check_number, check_numbers
 
 T = TypeVar("T")
 
 
 def checked(name: str, cfg: Mapping[str, Any] | None, keys: Sequence[str]) -> dict[str, Any]:
-    """``cfg`` as a dict, with a ValueError naming any key not in ``keys``."""
-    cfg = dict(cfg or {})
+    """``cfg`` as a plain dict, with a ValueError naming any key not in ``keys``."""
+    cfg = dict(to_plain(cfg) or {})
     unknown = sorted(set(cfg) - set(keys))
     if unknown:
         raise ValueError(f"{name} has unknown keys {unknown}; expected some of {list(keys)}")
@@ -27,13 +35,101 @@ def checked(name: str, cfg: Mapping[str, Any] | None, keys: Sequence[str]) -> di
 
 
 def section(cls: type[T], name: str, cfg: Mapping[str, Any] | None) -> T:
-    """The options ``cls`` of config section ``name`` (None: the defaults)."""
+    """The settings ``cls`` of config section ``name`` from a mapping or config node (None: the defaults)."""
     return cls(**checked(name, cfg, [f.name for f in fields(cls)]))
 
 
+def check_choice(label: str, value: Any, choices: Sequence[Any]) -> Any:
+    """``value`` if it is one of ``choices``, else a ValueError naming ``label`` and the choices."""
+    if isinstance(value, bool) or value not in choices:
+        raise ValueError(f"{label} must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+def check_flag(label: str, value: Any) -> bool:
+    """``value`` if it is a bool, else a ValueError naming ``label``."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{label} must be true or false, got {value!r}")
+    return value
+
+
 def _positive_int(name: str, value: Any, minimum: int = 1) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    check_number(name, value, minimum=minimum, integer=True)
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """The SIREN (:class:`~neural_ras.neural.siren.Siren`): ``depth`` sine layers of ``width`` units at
+    frequency ``omega_0`` (the first at ``first_omega_0``; null: ``omega_0``), the output scaled by
+    ``output_scale``: ``V = l + (tau / T) output_scale NN`` with the exact boundary."""
+
+    width: int = 64
+    depth: int = 3
+    omega_0: float = 30.0
+    first_omega_0: float | None = 30.0
+    output_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        _positive_int("model.width", self.width)
+        _positive_int("model.depth", self.depth)
+        check_number("model.omega_0", self.omega_0, minimum=0, strict_minimum=True)
+        check_number("model.first_omega_0", self.first_omega_0, minimum=0, strict_minimum=True, allow_none=True)
+        check_number("model.output_scale", self.output_scale, minimum=0, strict_minimum=True)
+
+
+BOUNDARIES = ("exact", "soft")
+
+
+@dataclass(frozen=True)
+class ValueSettings:
+    """How one value is trained (``value_settings``, with ``per_value.<name>`` on top of it).
+
+    ``horizon``: the training horizon of a converged value (``avoid_forever``, ``rclvf``; null for reach and
+    avoid tubes, whose horizon is the problem's); ``rclvf_offset``: ``a`` of ``h = ||x - p|| - a`` (null: the
+    problem's, else the grid reference's); ``divergence_cap``: the R-CLVF's cap (``> max h``; values learnt
+    as ``min(V, cap)``); ``boundary``: ``exact`` (``V = l + (tau/T) NN``) or ``soft`` (a terminal loss);
+    ``one_sided``: the VI's bound ``V <= r`` / ``V >= l`` by construction. Robust mode's ``chain_i`` and
+    ``finish``: ``chained_to``, the folder holding the value each is chained to; ``chain_margin_cells``, the
+    chained target's margin (null: the grid solver's); ``control_reserve``, the share of the control box
+    held back (null: :func:`~neural_ras.dynamics.resolved_control_reserve`)."""
+
+    horizon: float | None = None
+    rclvf_offset: float | None = None
+    divergence_cap: float | None = None
+    boundary: str = "exact"
+    one_sided: bool = False
+    chained_to: str | None = None
+    chain_margin_cells: float | None = None
+    control_reserve: float | None = None
+
+    def __post_init__(self) -> None:
+        check_number("value_settings.horizon", self.horizon, minimum=0, strict_minimum=True, allow_none=True)
+        for key in ("rclvf_offset", "divergence_cap", "chain_margin_cells"):
+            check_number(f"value_settings.{key}", getattr(self, key), minimum=0, allow_none=True)
+        check_choice("value_settings.boundary", self.boundary, BOUNDARIES)
+        check_flag("value_settings.one_sided", self.one_sided)
+        if self.chained_to is not None and not isinstance(self.chained_to, str):
+            raise ValueError(f"value_settings.chained_to must be a folder (a string) or null, got {self.chained_to!r}")
+        reserve = check_number("value_settings.control_reserve", self.control_reserve, minimum=0, allow_none=True)
+        if reserve is not None and not reserve < 1:
+            raise ValueError(f"value_settings.control_reserve must be in [0, 1), got {reserve!r}")
+
+
+@dataclass(frozen=True)
+class OptimOptions:
+    """Adam at ``lr`` with ``weight_decay``: an optional linear warm-up over ``warmup_steps``, then a cosine
+    decay to ``lr_final`` at ``trainer.max_steps`` (:func:`~neural_ras.neural.module.lr_factor`)."""
+
+    lr: float = 1.0e-4
+    lr_final: float = 1.0e-5
+    weight_decay: float = 0.0
+    warmup_steps: int = 0
+
+    def __post_init__(self) -> None:
+        check_number("optim.lr", self.lr, minimum=0, strict_minimum=True)
+        check_number("optim.lr_final", self.lr_final, minimum=0)
+        check_number("optim.weight_decay", self.weight_decay, minimum=0)
+        _positive_int("optim.warmup_steps", self.warmup_steps, minimum=0)
 
 
 @dataclass(frozen=True)
@@ -48,8 +144,8 @@ class LossOptions:
     def __post_init__(self) -> None:
         if self.norm not in NORMS:
             raise ValueError(f"loss.norm must be 'l1' or 'l2', got {self.norm!r}")
-        if not self.residual_power >= 0:
-            raise ValueError(f"loss.residual_power must be >= 0, got {self.residual_power}")
+        check_number("loss.terminal_weight", self.terminal_weight, minimum=0)
+        check_number("loss.residual_power", self.residual_power, minimum=0)
 
 
 @dataclass(frozen=True)
@@ -66,6 +162,7 @@ class StepOptions:
             raise ValueError(
                 f"train_step.derivatives must be one of {list(DERIVATIVE_MODES)}, got {self.derivatives!r}"
             )
+        check_flag("train_step.compile", self.compile)
         if self.compile and self.derivatives == "autograd":
             raise ValueError("train_step.compile needs closed-form derivatives (reverse or forward), not autograd")
 
@@ -85,7 +182,7 @@ class SupervisionOptions:
     def __post_init__(self) -> None:
         if self.kind not in ("none", "rollouts"):
             raise ValueError(f"supervision.kind must be 'none' or 'rollouts', got {self.kind!r}")
-        if not self.weight >= 0 or not self.dt > 0:
+        if not self.weight >= 0 or not self.dt > 0 or not math.isfinite(self.weight + self.dt):
             raise ValueError(f"supervision needs weight >= 0 and dt > 0, got {self.weight}, {self.dt}")
         _positive_int("supervision.count", self.count)
         _positive_int("supervision.every", self.every)
@@ -108,6 +205,9 @@ class InitOptions:
             raise ValueError(f"init.kind must be 'none' or 'coarse_grid', got {self.kind!r}")
         _positive_int("init.steps", self.steps, minimum=0)
         _positive_int("init.levels", self.levels)
+        if self.grid_shape is not None:
+            check_numbers("init.grid_shape", self.grid_shape, minimum=2, integer=True)
+        check_choice("init.accuracy", self.accuracy, list(ACCURACY_PRESETS))
         if self.kind == "coarse_grid" and self.steps == 0:
             raise ValueError("init.kind=coarse_grid needs init.steps > 0 warm-start steps")
 
