@@ -4,7 +4,40 @@
 #   neural-ras-train problem=paper_di1 value=all          # every value Algorithm 1 needs
 #   neural-ras-train problem=paper_di3 value=robust value_settings.chained_to=<grid_dir>   # robust mode's values
 #   neural-ras-train ... ckpt_path=<run>/checkpoints/last.ckpt   # resume exactly
+#   neural-ras-train ... --cfg job                        # print the composed config, defaults included
+#
+# The sections model, value_settings, sampler, optim, loss, train_step, supervision, init and validation are
+# settings dataclasses whose defaults live in Python, each written once (neural_ras/neural/options.py,
+# sampler_options.py, reference_options.py; the schemas: neural_ras/workflows/config_store.py). This file and
+# the experiments set only what differs; an unknown key or a value of the wrong type is refused.
+#   model           width, depth, omega_0, first_omega_0, output_scale (conf/model/siren.yaml)
+#   value_settings  horizon (converged values: avoid_forever, rclvf; null for reach/avoid), rclvf_offset (a of
+#                   h = ||x - p|| - a; null: the problem's, else the grid reference's), divergence_cap (the
+#                   R-CLVF's cap, > max h), boundary (exact: V = l + (tau/T) NN; soft: a terminal loss),
+#                   one_sided (V <= r for reach, V >= c, h otherwise, by construction); robust mode's chain_i
+#                   and finish: chained_to (the folder holding the value each is chained to: <dependency>.npz
+#                   of neural-ras-grid or a <dependency>/ run; null with value=robust: the runs trained before
+#                   them in the same output folder), chain_margin_cells, control_reserve (null: the grid
+#                   solver's)
+#   sampler         batch_size, curriculum_steps, pretrain_steps, terminal_fraction, seed; importance sampling
+#                   (every batch a function of (seed, rank, step) and the network): a focus box [focus_lo,
+#                   focus_hi] holding focus_fraction of every batch; band_fraction chosen near V = band_level
+#                   (auto: 0, or an R-CLVF's smallest h over the forever obstacle) as the closest of band_pool x
+#                   as many candidates, their tau uniform or (band_tau=leading) in the curriculum's leading slab
+#                   of width band_tau_width T; curriculum linear, or residual: paced by the network's RMS
+#                   residual on pace_levels slabs (pace_points probes each, learnt below pace_tolerance)
+#   optim           lr, lr_final, weight_decay, warmup_steps (linear warm-up, then cosine decay to lr_final)
+#   loss            norm (l2 | l1), terminal_weight (soft boundary), residual_power (> 0 weights each residual
+#                   by (|r| / mean |r|)^power)
+#   train_step      derivatives: reverse (closed-form vector-Jacobian chain through the sine layers), forward
+#                   (tangents carried up; n + 1 streams) or autograd (double backward, the reference); compile
+#                   (torch.compile the residual; pays back only in long runs)
+#   validation      the grid reference: reference (none | solve: solved on grid_shape at accuracy | file: the
+#                   npz at path, or a folder holding <value>.npz), slices, band (max error where
+#                   |V_grid - level| < band), level (auto: 0, the I_M level for rclvf; or a number); the best
+#                   checkpoint's monitor (val/iou; train/loss without a reference) and monitor_mode
 defaults:
+  - train_schema
   - problem: paper_di1
   - paths: default
   - hydra: default
@@ -24,70 +57,12 @@ seed: 0
 threads: null
 # One folder per run: resolved config.yaml, checkpoints/, logs, figures/ (value=all: one subfolder per value).
 output_dir: ${paths.output_root}/train/${file_name:${problem.name},problem.name}/${file_name:${value},value}/${now:%Y-%m-%d_%H-%M-%S}
-ckpt_path: null              # resume from this checkpoint (value must not be `all`)
-
-value_settings:
-  horizon: null              # training horizon of converged values (avoid_forever, rclvf); null for reach/avoid
-  rclvf_offset: null         # a of h = ||x - p|| - a; null: the problem's, else the grid reference's
-  divergence_cap: null       # R-CLVF cap (> max h): values learnt as min(V, cap)
-  boundary: exact            # exact: V = l + (tau/T) NN;  soft: terminal loss (+ optional pretraining)
-  one_sided: false           # true: NN through a softplus, so V <= r (reach) / V >= c, h (avoid, R-CLVF) always
-  # Robust mode's chain_i and finish: their target comes from the value they are chained to, read from this folder
-  # (<dependency>.npz of neural-ras-grid, or a <dependency>/ training run; null with value=robust: the runs
-  # trained before them in the same output folder)
-  chained_to: null
-  chain_margin_cells: null   # the chained target's margin in cells of the value's variation (null: the grid solver's)
-  control_reserve: null      # trained for 1 - control_reserve of the control box (null: the grid solver's default)
-# Per-value overrides for value=all, e.g. {rclvf: {horizon: 20, divergence_cap: 4}}.
+ckpt_path: null              # resume from this checkpoint (value must name one value)
+# Per-value overrides of value_settings for value=all / robust, e.g. {rclvf: {horizon: 20, divergence_cap: 4}}
+# or +per_value.rclvf.horizon=20 (each key a value of the problem, each inner key a value_settings key).
 per_value: {}
 
 sampler:
-  batch_size: 4096
-  curriculum_steps: 1000
-  pretrain_steps: 0
-  terminal_fraction: 0.0
   seed: ${seed}
-  # Importance sampling (stateless: every batch is a function of (seed, rank, step) and the network):
-  focus_lo: null             # a sub-box of the domain [focus_lo, focus_hi] ...
-  focus_hi: null
-  focus_fraction: 0.0        # ... holding this share of every batch
-  band_fraction: 0.0         # share of every batch chosen near V = band_level ...
-  band_pool: 4               # ... as the closest of band_pool x as many uniform candidates
-  band_level: auto           # auto: 0, or an R-CLVF's smallest h over the forever obstacle (its I_M level where
-                             #   V = h there); or a number
-  band_tau: uniform          # band candidates' tau: uniform in [0, tau_max], or leading: in the curriculum's
-  band_tau_width: 0.1        #   leading slab [tau_max - band_tau_width * T, tau_max]
-  # linear: tau_max grows with the step over curriculum_steps; residual: paced by the network's RMS residual on
-  # pace_levels slabs of [0, T] (pace_points probes each, a slab is learnt below pace_tolerance), the linear
-  # schedule as its floor
-  curriculum: linear
-  pace_levels: 8
-  pace_points: 64
-  pace_tolerance: 0.05
-optim:
-  lr: 1.0e-4
-  lr_final: 1.0e-5
-  weight_decay: 0.0
-  warmup_steps: 0            # linear warm-up to lr, then cosine decay to lr_final at trainer.max_steps
-loss:
-  norm: l2
-  terminal_weight: 1.0
-  residual_power: 0.0        # > 0 weights each residual by (|r| / mean |r|)^power (toward the large ones)
-train_step:
-  # dV/dx and dV/dtau for the residual: reverse (closed-form vector-Jacobian chain through the sine layers),
-  # forward (tangents carried up; costs n + 1 streams) or autograd (double backward, the reference)
-  derivatives: reverse
-  compile: false             # torch.compile the residual and its derivatives (pays back only in long runs)
-
-validation:
-  reference: solve           # none | solve (grid solve_value on `grid_shape`) | file (a GridValueFunction npz)
-  path: null                 # reference=file: an npz, or a folder holding <value>.npz (value=all / robust)
-  grid_shape: null           # validation grid (null: the problem's grid)
-  accuracy: medium           # grid solver preset for reference=solve
-  slices: 5                  # value-time slices for time-dependent values
-  band: 0.1                  # |V_grid - level| < band for max_error_band
-  level: auto                # auto: 0 (reach/avoid), I_M level for rclvf; or a number
-  monitor: val/iou           # best checkpoint by this (train/loss without a reference)
-  monitor_mode: max
 
 plot: true

@@ -32,6 +32,7 @@ from neural_ras.ground_truth import solve_value
 from neural_ras.io import atomic_path, write_json_atomic
 from neural_ras.neural.runs import load_value_function
 from neural_ras.problem import load_problem
+from neural_ras.workflows.config_store import register
 from neural_ras.workflows.train import train
 
 # experiment -> (ground-truth grid shape, solver accuracy, targets {metric: (op, bound)}); the DI time budgets are
@@ -92,12 +93,13 @@ def check(metrics: dict[str, float], targets: dict[str, tuple[str, float]]) -> d
 
 
 def run_one(name: str, out: Path, refs: Path, extra: list[str]) -> dict:
+    register()
     with initialize_config_dir(str(config_dir()), version_base="1.3"):
         cfg = compose("train", overrides=[f"experiment={name}", *extra])
     if name == "cart1d_rclvf":
         overrides = ["validation.reference=none"]
     else:
-        offset = cfg.value_settings.get("rclvf_offset") if cfg.value == "rclvf" else None
+        offset = cfg.value_settings.rclvf_offset if cfg.value == "rclvf" else None
         path = reference_file(name, cfg.problem.name, cfg.value, refs, offset)
         overrides = ["validation.reference=file", f"validation.path={path}"]
     with initialize_config_dir(str(config_dir()), version_base="1.3"):

@@ -57,12 +57,14 @@ def child(experiment: str, overrides: list[str], threads: int, warmup: int, step
 
     from neural_ras.configs import config_dir, to_plain
     from neural_ras.neural.module import ValueFunctionModule
+    from neural_ras.workflows.config_store import register
 
     torch.set_num_threads(threads)
+    register()
     with initialize_config_dir(str(config_dir()), version_base="1.3"):
         cfg = compose("train", overrides=[f"experiment={experiment}", *overrides])
     settings = to_plain(cfg.value_settings)
-    if cfg.value == "rclvf" and settings.get("rclvf_offset") is None and cfg.problem.get("rclvf_offset") is None:
+    if cfg.value == "rclvf" and settings["rclvf_offset"] is None and cfg.problem.get("rclvf_offset") is None:
         settings["rclvf_offset"] = 0.25  # a placeholder: the offset does not change the cost of a step
     torch.manual_seed(int(cfg.seed))
     module = ValueFunctionModule(
@@ -71,7 +73,7 @@ def child(experiment: str, overrides: list[str], threads: int, warmup: int, step
         train_step=to_plain(cfg.train_step),
     )
     opt = torch.optim.Adam(module.parameters(), lr=float(cfg.optim.lr), fused=True)
-    step_at = int(cfg.sampler.get("curriculum_steps") or 0)  # a step at the full horizon
+    step_at = int(cfg.sampler.curriculum_steps)  # a step at the full horizon
 
     def run(first: int, count: int) -> None:
         for step in range(first, first + count):

@@ -1,10 +1,14 @@
-"""Shared test settings: double precision by default, few threads, a headless matplotlib."""
+"""Shared test settings: double precision by default, few threads, a headless matplotlib, and the config
+schemas registered with Hydra's ConfigStore (as the tools do before composing)."""
 
 import matplotlib
 import pytest
 import torch
 
+from neural_ras.workflows.config_store import register
+
 matplotlib.use("Agg")
+register()
 
 
 @pytest.fixture(autouse=True)

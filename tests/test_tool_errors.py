@@ -171,13 +171,19 @@ def test_verify_bad_options_and_files_exit_2(reach_run: Path, tmp_path: Path, ca
 
     assert _verify([str(reach_run), "checkpoint=worst"]) == 2  # used to fall back to last.ckpt silently
     assert "checkpoint must be one of ['best', 'last'], got 'worst'" in capsys.readouterr().err
-    assert _verify([str(reach_run), "grid_shape=41"]) == 2
-    assert "grid_shape must be a list of integers >= 2, got 41" in capsys.readouterr().err
+    assert _verify([str(reach_run), "grid_shape=41"]) == 2  # the schema's types, checked by OmegaConf
+    assert ("Error merging override grid_shape=41 (Invalid value assigned: int is not a ListConfig, list or tuple; "
+            "full_key: grid_shape") in capsys.readouterr().err
+    assert _verify([str(reach_run), "grid_shape=[1]"]) == 2  # the values, checked by the settings
+    assert "grid_shape must be a list of integers >= 2, got [1]" in capsys.readouterr().err
     assert _verify([str(reach_run), "slices=abc"]) == 2
-    assert "slices must be an integer >= 2, got 'abc'" in capsys.readouterr().err
+    assert ("Error merging override slices=abc (Value 'abc' of type 'str' could not be converted to Integer; "
+            "full_key: slices") in capsys.readouterr().err
+    assert _verify([str(reach_run), "slices=1"]) == 2
+    assert "slices must be an integer >= 2, got 1" in capsys.readouterr().err
     random = tmp_path / "random.npz"
     random.write_bytes(os.urandom(2048))
-    assert _verify([str(reach_run), f"grid_values={random}", "plot=false"]) == 2  # was 1, "a gate failed"
+    assert _verify([str(reach_run), "reference=file", f"path={random}", "plot=false"]) == 2  # was 1, a gate failed
     assert f"{random} is not a readable value file" in capsys.readouterr().err
 
     def never(*args, **kwargs):
@@ -200,10 +206,11 @@ def test_verify_refuses_a_reference_of_another_function(reach_run: Path, tmp_pat
 
     problem = load_problem("cart1d", {"shape": [41]})
     same = solve_value(problem, "reach_1", SolverSettings(accuracy="low")).save(tmp_path / "same" / "reach_1.npz")
-    assert _verify([str(reach_run), f"grid_values={same}", "plot=false", f"output_dir={tmp_path / 'v'}"]) == 0
+    out = f"output_dir={tmp_path / 'v'}"
+    assert _verify([str(reach_run), "reference=file", f"path={same}", "plot=false", out]) == 0
     other = dataclasses.replace(problem, targets=(Ball([0.0], 0.4),))  # same problem name and value name
     path = solve_value(other, "reach_1", SolverSettings(accuracy="low")).save(tmp_path / "other" / "reach_1.npz")
-    assert _verify([str(reach_run), f"grid_values={path}", "plot=false", f"output_dir={tmp_path / 'v'}"]) == 2
+    assert _verify([str(reach_run), "reference=file", f"path={path}", "plot=false", out]) == 2
     assert "target: file 'Ball(center=[0.0], radius=0.4" in capsys.readouterr().err
 
 

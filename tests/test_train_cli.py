@@ -112,7 +112,7 @@ def test_training_options_resume_exactly(options, tmp_path):
     [
         (["value=reach_7"], ValueError, "unknown value 'reach_7'"),
         (["problem=cart1d", "value=rclvf", "value_settings.horizon=-1"], ValueError,
-         "horizon for rclvf must be a finite number > 0"),
+         r"value rclvf: value_settings\.horizon must be a finite number > 0"),
         (["model.width=0", "trainer.max_steps=1"], ValueError, "width must be an integer >= 1"),
         (["model.depth=0", "trainer.max_steps=1"], ValueError, "depth must be an integer >= 1"),
         (["value=all", "ckpt_path=x.ckpt"], ValueError, "value=all"),

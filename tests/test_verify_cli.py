@@ -107,15 +107,15 @@ def test_gates_set_the_exit_code(run_dir: Path, tmp_path: Path) -> None:
     assert report["passed"] is False and report["failures"][0].startswith("max_mse")
 
 
-def test_grid_values_file_is_used_and_checked(run_dir: Path, tmp_path: Path) -> None:
+def test_reference_file_is_used_and_checked(run_dir: Path, tmp_path: Path) -> None:
     problem = load_problem("cart1d", {"shape": [41]})
     reach = solve_value(problem, "reach_1", SolverSettings(accuracy="low"))
     good = reach.save(tmp_path / "reach_1.npz")
-    assert verify([str(run_dir), f"grid_values={good}", "plot=false", f"output_dir={tmp_path / 'v'}"]) == 0
+    assert verify([str(run_dir), "reference=file", f"path={good}", "plot=false", f"output_dir={tmp_path / 'v'}"]) == 0
     report = json.loads((tmp_path / "v" / "verification.json").read_text())
     assert report["reference"] == {"file": str(good)} and report["grid"]["shape"] == [41]
     wrong = solve_value(problem, "rclvf", SolverSettings(accuracy="low")).save(tmp_path / "rclvf.npz")
-    assert verify([str(run_dir), f"grid_values={wrong}", "plot=false"]) == 2
+    assert verify([str(run_dir), "reference=file", f"path={wrong}", "plot=false"]) == 2
 
 
 def test_bad_inputs_exit_2_naming_the_file(run_dir: Path, tmp_path: Path, capsys) -> None:
@@ -164,3 +164,34 @@ def test_console_module_exit_code(run_dir: Path, tmp_path: Path) -> None:
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert res.returncode == 1, res.stderr[-2000:]
     assert "gate failed: min_iou" in res.stderr
+
+
+def test_without_arguments_run_dir_is_required(capsys) -> None:
+    assert verify([]) == 2
+    err = capsys.readouterr().err
+    assert "the following arguments are required: RUN_DIR\n" in err and "key=value" not in err.splitlines()[-1]
+
+
+def test_options_are_composed_by_hydra_and_a_renamed_key_is_refused(run_dir: Path, tmp_path: Path, capsys) -> None:
+    from neural_ras.cli.verify import build_settings
+    from neural_ras.workflows.verify import GateBounds, VerifySettings
+
+    settings = build_settings(["reference=file", f"path={tmp_path}", "slices=3", "gates.min_iou=0.5"])
+    assert settings == VerifySettings(reference="file", path=str(tmp_path), slices=3, gates=GateBounds(min_iou=0.5))
+    assert settings.accuracy == "high" and settings.output_folder(run_dir) == run_dir / "verify"
+    assert verify([str(run_dir), f"grid_values={tmp_path / 'reach_1.npz'}"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "neural-ras-verify: error: grid_values was renamed: use reference=file path=<npz>"]
+    assert verify([str(run_dir), f"path={tmp_path}"]) == 2  # a path without reference=file is not silently solved
+    assert "path is given but reference is solve: set reference=file" in capsys.readouterr().err
+    assert verify([str(run_dir), "reference=none"]) == 2
+    assert "reference=none compares nothing" in capsys.readouterr().err
+
+
+def test_a_reference_folder_holds_the_value_file(run_dir: Path, tmp_path: Path) -> None:
+    problem = load_problem("cart1d", {"shape": [41]})
+    solve_value(problem, "reach_1", SolverSettings(accuracy="low")).save(tmp_path / "grid" / "reach_1.npz")
+    out = tmp_path / "v"
+    assert verify([str(run_dir), "reference=file", f"path={tmp_path / 'grid'}", "plot=false", f"output_dir={out}"]) == 0
+    report = json.loads((out / "verification.json").read_text())
+    assert report["reference"] == {"file": str(tmp_path / "grid" / "reach_1.npz")}

@@ -16,10 +16,13 @@ from neural_ras.configs import config_dir
 from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
+from neural_ras.workflows.config_store import register
 
 
 def compose_train(overrides: list[str]) -> DictConfig:
-    """``conf/train.yaml`` with command-line style overrides."""
+    """``conf/train.yaml`` with command-line style overrides (its schemas registered first, as
+    ``neural-ras-train`` does)."""
+    register()
     with initialize_config_dir(str(config_dir()), version_base="1.3"):
         return compose("train", overrides=overrides)
 

@@ -14,8 +14,6 @@ value_settings:
   rclvf_offset: 0.0          # p = 0 is stabilizable: a = 0
   divergence_cap: 2.2        # > max h = 2 on [-2, 2]
 model:
-  width: 64
-  depth: 3
   first_omega_0: 10.0
 sampler:
   batch_size: 1024

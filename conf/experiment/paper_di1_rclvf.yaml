@@ -13,12 +13,9 @@ value_settings:
   divergence_cap: 10.0
   one_sided: true
 model:
-  width: 64
-  depth: 3
   first_omega_0: 10.0
   output_scale: 5.0
 sampler:
-  batch_size: 4096
   curriculum_steps: 4000
 optim:
   lr: 3.0e-4

@@ -12,14 +12,11 @@ defaults:
 value: reach_1
 threads: 1
 model:
-  width: 64
-  depth: 3
   first_omega_0: 10.0
 sampler:
   batch_size: 1024
   curriculum_steps: 3000
   band_fraction: 0.5
-  band_pool: 4
   band_level: 0.0
 optim:
   lr: 3.0e-4
@@ -30,4 +27,3 @@ trainer:
 validation:
   grid_shape: [101, 101]
   accuracy: very_high
-  slices: 5

@@ -8,11 +8,8 @@ threads: 1
 value_settings:
   horizon: 3.0
 model:
-  width: 64
-  depth: 3
   first_omega_0: 10.0
 sampler:
-  batch_size: 4096
   curriculum_steps: 2000
 optim:
   lr: 3.0e-4

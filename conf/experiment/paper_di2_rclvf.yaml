@@ -10,12 +10,9 @@ value_settings:
   divergence_cap: 10.0
   rclvf_offset: 0.01          # the 401^2 grid R-CLVF's a, which certifies the network's RAS runs (a 101^2 reference gives 0.12)
 model:
-  width: 64
-  depth: 3
   first_omega_0: 10.0
   output_scale: 5.0
 sampler:
-  batch_size: 4096
   curriculum_steps: 4000
 optim:
   lr: 3.0e-4

@@ -9,11 +9,8 @@ defaults:
 value: finish
 threads: 1
 model:
-  width: 64
-  depth: 3
   first_omega_0: 10.0
 sampler:
-  batch_size: 4096
   curriculum_steps: 2000
 optim:
   lr: 3.0e-4
@@ -23,4 +20,3 @@ trainer:
   val_check_interval: 2000
 validation:
   reference: file
-  slices: 5

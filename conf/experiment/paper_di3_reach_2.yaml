@@ -6,11 +6,8 @@ defaults:
 value: reach_2
 threads: 1
 model:
-  width: 64
-  depth: 3
   first_omega_0: 10.0
 sampler:
-  batch_size: 4096
   curriculum_steps: 2000
 optim:
   lr: 3.0e-4
@@ -21,4 +18,3 @@ trainer:
 validation:
   grid_shape: [101, 101]
   accuracy: very_high
-  slices: 5

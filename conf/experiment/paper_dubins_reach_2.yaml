@@ -9,7 +9,6 @@ value: reach_2
 threads: 1
 model:
   width: 128
-  depth: 3
   first_omega_0: 10.0
   output_scale: 4.0
 sampler:

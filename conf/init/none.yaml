@@ -1,3 +1,4 @@
-# Training starts from the SIREN initialisation.
-kind: none
-steps: 0
+# Training starts from the SIREN initialisation: neural_ras.neural.options.InitOptions' defaults.
+defaults:
+  - base_init
+  - _self_

@@ -1,2 +1,4 @@
-# Residual-only training (the headline setting).
-kind: none
+# Residual-only training (the headline setting): neural_ras.neural.options.SupervisionOptions' defaults.
+defaults:
+  - base_supervision
+  - _self_

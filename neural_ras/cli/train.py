@@ -6,11 +6,17 @@
     neural-ras-train ... ckpt_path=<run>/checkpoints/last.ckpt  # resume exactly where it stopped
     neural-ras-train ... trainer=ddp trainer.devices=4          # each rank samples its own points
 
-See :mod:`neural_ras.workflows.train` for the run folder it writes. Exit codes: 0 trained, 1 training
-diverged, 2 bad input (one line on stderr naming the key or file), 3 an internal error.
+    neural-ras-train ... --cfg job                              # the composed config, every default included
+
+The config's schemas (:mod:`neural_ras.workflows.config_store`) are registered before Hydra composes it, and
+a renamed key is refused first. See :mod:`neural_ras.workflows.train` for the run
+folder it writes. Exit codes: 0 trained, 1 training diverged, 2 bad input (one line on stderr naming the key
+or file), 3 an internal error.
 """
 
 from __future__ import annotations
+
+import sys
 
 import hydra
 import matplotlib
@@ -32,8 +38,14 @@ def main() -> None:
     """Console entry point: exit code 0 on success, 1 when training diverged, 2 on bad input (one line on
     stderr), 3 on an internal error (:mod:`neural_ras.cli.errors`)."""
     from neural_ras.neural.callbacks import TrainingDiverged
+    from neural_ras.workflows.config_store import check_renamed, register
 
-    run_tool("neural-ras-train", _task, failures=(TrainingDiverged,))
+    def body() -> None:
+        check_renamed("train", sys.argv[1:])
+        register()
+        _task()
+
+    run_tool("neural-ras-train", body, failures=(TrainingDiverged,))
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ residual-paced curriculum (:meth:`ValueFunctionModule.curriculum_tau_max`), the 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Iterator, Mapping
@@ -33,25 +34,25 @@ from neural_ras.metrics import GridReference, compare_on_reference
 from neural_ras.neural.collocation import CollocationSampler, select_band
 from neural_ras.neural.derivatives import terminal_with_gradient, value_with_input_derivatives
 from neural_ras.neural.losses import residual_penalty, upper_bound_hinge
-from neural_ras.neural.options import InitOptions, LossOptions, StepOptions, SupervisionOptions, checked, section
+from neural_ras.neural.options import (
+    InitOptions,
+    LossOptions,
+    ModelOptions,
+    OptimOptions,
+    StepOptions,
+    SupervisionOptions,
+    ValueSettings,
+    section,
+)
 from neural_ras.neural.residuals import ValueSpec, hji_residual, level_of_interest, make_chained_terminal, value_spec
 from neural_ras.neural.rollouts import disturbance_drift_rate, reach_upper_bounds
+from neural_ras.neural.sampler_options import SamplerOptions
 from neural_ras.neural.siren import InputEncoding, Siren, ValueNetwork
 from neural_ras.neural.terminals import ChainedTerminal
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.neural.warm_start import warm_start_batch
 from neural_ras.problem import Problem
 from neural_ras.value import ValueFunction
-
-MODEL_KEYS = ("width", "depth", "omega_0", "first_omega_0", "output_scale")
-VALUE_KEYS = ("horizon", "rclvf_offset", "divergence_cap", "boundary", "one_sided", "chained_to",
-              "chain_margin_cells", "control_reserve")
-SAMPLER_KEYS = (
-    "batch_size", "curriculum_steps", "pretrain_steps", "terminal_fraction", "seed",
-    "focus_lo", "focus_hi", "focus_fraction", "band_fraction", "band_pool", "band_level", "band_tau",
-    "band_tau_width", "curriculum", "pace_levels", "pace_points", "pace_tolerance",
-)
-OPTIM_KEYS = ("lr", "lr_final", "weight_decay", "warmup_steps")
 
 
 class _StepTokens(IterableDataset):
@@ -63,47 +64,45 @@ class _StepTokens(IterableDataset):
 
 
 def build_network(
-    problem: Problem, spec: ValueSpec, model: Mapping[str, Any], boundary: str, one_sided: bool = False
+    problem: Problem,
+    spec: ValueSpec,
+    model: ModelOptions | Mapping[str, Any] | None,
+    boundary: str,
+    one_sided: bool = False,
 ) -> ValueNetwork:
-    """The :class:`ValueNetwork` of ``spec`` on ``problem``'s domain from a model config; ``one_sided``
-    bounds it by its terminal function by construction (``V <= r`` for a reach tube, ``V >= l`` otherwise)."""
-    model = checked("model", model, MODEL_KEYS)
+    """The :class:`ValueNetwork` of ``spec`` on ``problem``'s domain from its :class:`ModelOptions` (or a
+    ``model`` mapping); ``one_sided`` bounds it by its terminal function by construction (``V <= r`` for a
+    reach tube, ``V >= l`` otherwise)."""
+    if not isinstance(model, ModelOptions):
+        model = section(ModelOptions, "model", model)
     encoding = InputEncoding(problem.grid.lo, problem.grid.hi, problem.grid.periodic_dims, spec.horizon)
-    siren = Siren(
-        encoding.num_features,
-        width=model.get("width", 64),
-        depth=model.get("depth", 3),
-        omega_0=float(model.get("omega_0", 30.0)),
-        first_omega_0=None if model.get("first_omega_0") is None else float(model["first_omega_0"]),
-    )
+    first = None if model.first_omega_0 is None else float(model.first_omega_0)
+    siren = Siren(encoding.num_features, width=model.width, depth=model.depth, omega_0=float(model.omega_0),
+                  first_omega_0=first)
     if one_sided and spec.at_deadline:
         raise ValueError(f"value_settings.one_sided: {spec.name} holds its target at the deadline, which bounds "
                          "it neither above nor below by its terminal function")
     side = (-1 if spec.kind in ("reach", "reach_avoid") else 1) if one_sided else 0
-    return ValueNetwork(encoding, siren, spec.terminal, float(model.get("output_scale", 1.0)), boundary, side)
+    return ValueNetwork(encoding, siren, spec.terminal, float(model.output_scale), boundary, side)
 
 
 class ValueFunctionModule(L.LightningModule):
     """Trains ``V(x, tau)`` for value ``value`` of the problem described by ``problem``.
 
+    Every section is a plain mapping (so the checkpoint's hyperparameters load with ``weights_only=True``),
+    built into its settings object here, whose defaults fill what it leaves out.
+
     Args:
         problem: a problem config mapping (``conf/problem/*.yaml`` shape).
         value: one of the problem's ``value_names()``.
-        model: ``width``, ``depth``, ``omega_0``, ``first_omega_0``, ``output_scale``.
-        value_settings: ``horizon`` (stationary kinds), ``rclvf_offset``, ``divergence_cap``,
-            ``boundary`` (``exact`` | ``soft``), ``one_sided`` (the VI's bound ``V <= r`` / ``V >= l`` by
-            construction, :class:`~neural_ras.neural.siren.ValueNetwork`); robust mode's ``chain_i`` and
-            ``finish``: ``chained_to`` (the grid file or run folder their target came from, a record),
-            ``chain_margin_cells`` (the target's margin, a record) and ``control_reserve`` (trained for
-            ``1 - control_reserve`` of the control box, as the grid solver's chained values are; None:
-            :func:`~neural_ras.dynamics.resolved_control_reserve`).
-        sampler: :class:`CollocationSampler` settings (``batch_size``, ``curriculum_steps``,
-            ``pretrain_steps``, ``terminal_fraction``, ``seed``, ``focus_lo``, ``focus_hi``,
-            ``focus_fraction``, ``band_fraction``, ``band_pool``, ``band_level`` (``auto``, the default:
-            :func:`~neural_ras.neural.residuals.level_of_interest`), ``band_tau``,
-            ``band_tau_width``, ``curriculum``, ``pace_levels``, ``pace_points``, ``pace_tolerance``).
-        optim: Adam ``lr``, an optional linear warm-up over ``warmup_steps``, then cosine decay to
-            ``lr_final`` at ``trainer.max_steps`` (:func:`lr_factor`), ``weight_decay``.
+        model: :class:`~neural_ras.neural.options.ModelOptions` (the SIREN).
+        value_settings: :class:`~neural_ras.neural.options.ValueSettings` (horizon, R-CLVF offset and cap,
+            boundary, one-sidedness; robust mode's ``chained_to``, ``chain_margin_cells`` (records) and
+            ``control_reserve``: trained for ``1 - control_reserve`` of the control box, as the grid
+            solver's chained values are).
+        sampler: :class:`~neural_ras.neural.sampler_options.SamplerOptions` (the :class:`CollocationSampler`'s
+            settings; ``band_level=auto``: :func:`~neural_ras.neural.residuals.level_of_interest`).
+        optim: :class:`~neural_ras.neural.options.OptimOptions` (Adam, warm-up, cosine decay: :func:`lr_factor`).
         loss: :class:`~neural_ras.neural.options.LossOptions` (``norm``, ``terminal_weight``,
             ``residual_power``).
         train_step: :class:`~neural_ras.neural.options.StepOptions` (``derivatives``, ``compile``).
@@ -136,30 +135,25 @@ class ValueFunctionModule(L.LightningModule):
     ) -> None:
         super().__init__()
         self.save_hyperparameters(ignore=["reference", "warm_start", "target_field"])
-        settings = checked("value_settings", value_settings, VALUE_KEYS)
-        self.optim_cfg = checked("optim", optim, OPTIM_KEYS)
+        settings = section(ValueSettings, "value_settings", value_settings)
+        self.model_options = section(ModelOptions, "model", model)
+        self.optim_options = section(OptimOptions, "optim", optim)
         self.problem = Problem.from_config(problem)
         self.spec = value_spec(
             self.problem,
             value,
-            horizon=settings.get("horizon"),
-            rclvf_offset=settings.get("rclvf_offset"),
-            divergence_cap=settings.get("divergence_cap"),
+            horizon=settings.horizon,
+            rclvf_offset=settings.rclvf_offset,
+            divergence_cap=settings.divergence_cap,
             chained=self._terminal_for(value, target_field),
         )
         self.dynamics = self.problem.dynamics
         if self.spec.chained is not None:
-            reserve = resolved_control_reserve(self.dynamics, settings.get("control_reserve"))
+            reserve = resolved_control_reserve(self.dynamics, settings.control_reserve)
             self.dynamics = with_control_reserve(self.dynamics, reserve)
-        boundary = settings.get("boundary", "exact")
-        self.net = build_network(self.problem, self.spec, model or {}, boundary, bool(settings.get("one_sided", False)))
-        sampler_settings = checked("sampler", sampler, SAMPLER_KEYS)
-        if sampler_settings.get("band_level", "auto") == "auto":
-            sampler_settings["band_level"] = level_of_interest(self.problem, self.spec)
-        self.sampler = CollocationSampler(
-            self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, **sampler_settings
-        )
-        if boundary == "exact" and self.sampler.pretrain_steps > 0:
+        self.net = build_network(self.problem, self.spec, self.model_options, settings.boundary, settings.one_sided)
+        self.sampler = self._sampler(section(SamplerOptions, "sampler", sampler))
+        if settings.boundary == "exact" and self.sampler.pretrain_steps > 0:
             raise ValueError(
                 "sampler.pretrain_steps > 0 fits the terminal condition: it needs value_settings.boundary=soft"
             )
@@ -176,6 +170,14 @@ class ValueFunctionModule(L.LightningModule):
         self.last_tau_max = 0.0
         self.last_terms: dict[str, Tensor] = {}
         self._residual_fn = None
+
+    def _sampler(self, options: SamplerOptions) -> CollocationSampler:
+        """The collocation sampler of ``options`` on the problem's domain and the value's horizon
+        (``band_level=auto``: :func:`~neural_ras.neural.residuals.level_of_interest`)."""
+        settings = dataclasses.asdict(options)
+        if options.band_level == "auto":
+            settings["band_level"] = level_of_interest(self.problem, self.spec)
+        return CollocationSampler(self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, **settings)
 
     def _terminal_for(self, value: str, target_field: tuple[Tensor, float | None] | None) -> ChainedTerminal | None:
         """A robust value's terminal (None for the paper's values, which take no target field)."""
@@ -328,15 +330,12 @@ class ValueFunctionModule(L.LightningModule):
         return DataLoader([0], batch_size=None)
 
     def configure_optimizers(self) -> dict[str, Any]:
-        lr = float(self.optim_cfg.get("lr", 1e-4))
-        opt = torch.optim.Adam(
-            self.parameters(), lr=lr, weight_decay=float(self.optim_cfg.get("weight_decay", 0.0)), fused=True
-        )
+        optim = self.optim_options
+        lr = float(optim.lr)
+        opt = torch.optim.Adam(self.parameters(), lr=lr, weight_decay=float(optim.weight_decay), fused=True)
         total = int(self.trainer.max_steps) if self.trainer is not None and self.trainer.max_steps > 0 else 0
-        schedule = functools.partial(
-            lr_factor, lr=lr, lr_final=float(self.optim_cfg.get("lr_final", lr)), total=total,
-            warmup=int(self.optim_cfg.get("warmup_steps", 0)),
-        )
+        schedule = functools.partial(lr_factor, lr=lr, lr_final=float(optim.lr_final), total=total,
+                                     warmup=int(optim.warmup_steps))
         sched = torch.optim.lr_scheduler.LambdaLR(opt, schedule)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 

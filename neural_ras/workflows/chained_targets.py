@@ -10,25 +10,22 @@ grid solver chains with, so a chained network and the chained grid value solve t
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 from torch import Tensor
 
 from neural_ras.chaining import dependency, target_field
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.neural.options import ValueSettings
 from neural_ras.neural.runs import load_value_run
 from neural_ras.problem import Problem
-from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
 
 
-def chain_margin_cells(settings: Mapping[str, Any]) -> float:
-    """``value_settings.chain_margin_cells`` (null: the grid solver's default), checked."""
-    cells = check_number("value_settings.chain_margin_cells", settings.get("chain_margin_cells"), minimum=0,
-                         allow_none=True)
+def chain_margin_cells(settings: ValueSettings) -> float:
+    """``value_settings.chain_margin_cells`` (null: the grid solver's default)."""
+    cells = settings.chain_margin_cells
     return SolverSettings().chain_margin_cells if cells is None else float(cells)
 
 
@@ -53,14 +50,14 @@ def dependency_value(problem: Problem, name: str, folder: str | Path) -> ValueFu
 
 
 def chained_target(
-    problem: Problem, name: str, settings: Mapping[str, Any]
+    problem: Problem, name: str, settings: ValueSettings
 ) -> tuple[Tensor, float | None] | None:
     """``(field (*problem.grid.shape), l* or None)`` of robust value ``name`` from
-    ``settings['chained_to']`` (:class:`~neural_ras.neural.module.ValueFunctionModule`'s
+    ``settings.chained_to`` (:class:`~neural_ras.neural.module.ValueFunctionModule`'s
     ``target_field``); None for the paper's values. A ValueError when ``chained_to`` is missing."""
     if not problem.check_value_name(name).chained:
         return None
-    folder = settings.get("chained_to")
+    folder = settings.chained_to
     if not folder:
         raise ValueError(f"{name} is a chained value: set value_settings.chained_to=<folder> holding the value it is "
                          f"chained to, {dependency(problem, name)!r} (a neural-ras-grid output_dir or a runs folder)")

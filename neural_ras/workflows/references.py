@@ -33,22 +33,53 @@ from neural_ras.metrics import (
     reference_from_value_function,
     slice_times,
 )
-from neural_ras.neural.options import InitOptions, section
+from neural_ras.neural.options import InitOptions, ValueSettings, section
+from neural_ras.neural.reference_options import ReferenceSettings, ValidationSettings
 from neural_ras.neural.residuals import make_chained_terminal, value_spec
 from neural_ras.problem import Problem
 from neural_ras.propagation import EmptyIMError, compute_im_level
 from neural_ras.value import ValueFunction
 
+VALUE_SETTINGS_KEYS = tuple(f.name for f in dataclasses.fields(ValueSettings))
 
-def value_settings_for(cfg: DictConfig, name: str) -> dict[str, Any]:
-    """``value_settings`` merged with ``per_value[name]``."""
-    settings = dict(to_plain(cfg.value_settings) or {})
-    override = to_plain(cfg.get("per_value") or {}).get(name) or {}
-    unknown = sorted(set(override) - set(settings))
-    if unknown:
-        raise ValueError(f"per_value.{name} has unknown keys {unknown}; expected some of {sorted(settings)}")
-    settings.update(override)
-    return settings
+
+def check_per_value(problem: Problem, per_value: Mapping[str, Any] | None) -> None:
+    """Every key of ``per_value`` names a value of ``problem`` and every inner key a :class:`ValueSettings`
+    field; a ValueError names both otherwise (``per_value.reach_9``, ``per_value.rclvf.colour``)."""
+    names = problem.value_names_in(("paper", "robust"))
+    for value, overrides in (to_plain(per_value) or {}).items():
+        if value not in names:
+            raise ValueError(f"per_value.{value}: {value!r} is not a value of problem {problem.name!r}; expected "
+                             f"one of {names}")
+        _checked_overrides(value, overrides)
+
+
+def _checked_overrides(value: str, overrides: Any) -> dict[str, Any]:
+    """``per_value[value]`` as a dict of value settings (a ValueError names a key that is none)."""
+    if not isinstance(overrides, Mapping):
+        raise ValueError(f"per_value.{value} must map value_settings keys to values, got {overrides!r}")
+    for key in overrides:
+        if key not in VALUE_SETTINGS_KEYS:
+            raise ValueError(f"per_value.{value}.{key}: {key!r} is not a value setting of {value}; expected some "
+                             f"of {list(VALUE_SETTINGS_KEYS)}")
+    return dict(overrides)
+
+
+def value_settings_for(cfg: DictConfig, name: str) -> ValueSettings:
+    """The :class:`ValueSettings` of value ``name``: ``value_settings`` with ``per_value[name]`` on top (a
+    ValueError names the value)."""
+    per_value = to_plain(cfg.per_value) if "per_value" in cfg else {}
+    overrides = _checked_overrides(name, (per_value or {})[name]) if name in (per_value or {}) else {}
+    try:
+        return section(ValueSettings, "value_settings", {**to_plain(cfg.value_settings), **overrides})
+    except ValueError as err:
+        raise ValueError(f"value {name}: {err}") from err
+
+
+def reference_file(path: str | Path, name: str) -> Path:
+    """The grid file of value ``name`` at ``path``: the file itself, or ``<path>/<name>.npz`` for a folder."""
+    path = Path(path)
+    return path / f"{name}.npz" if path.is_dir() else path
 
 
 def _solved(
@@ -62,90 +93,84 @@ def _solved(
     return solve_value(problem, name, SolverSettings(accuracy=str(accuracy)))
 
 
-def warm_start_value(cfg: DictConfig, name: str, settings: Mapping[str, Any]) -> GridValueFunction | None:
+def warm_start_value(cfg: DictConfig, name: str, settings: ValueSettings) -> GridValueFunction | None:
     """The coarse grid value of ``init=coarse_grid`` (None otherwise): value ``name`` solved on
     ``init.grid_shape`` (default ``validation.grid_shape``) with ``init.accuracy``, with the run's R-CLVF
     offset."""
-    init = section(InitOptions, "init", to_plain(cfg.get("init")))
+    init = section(InitOptions, "init", cfg.init)
     if init.warm_steps == 0:
         return None
-    shape = init.grid_shape or cfg.validation.grid_shape
-    return _solved(to_plain(cfg.problem), name, settings.get("rclvf_offset"), shape, init.accuracy)
+    shape = init.grid_shape or section(ValidationSettings, "validation", cfg.validation).grid_shape
+    return _solved(to_plain(cfg.problem), name, settings.rclvf_offset, shape, init.accuracy)
 
 
 def _reference_value_function(
-    cfg: DictConfig, problem_cfg: Mapping[str, Any], name: str, offset: float | None
+    reference: ReferenceSettings, problem_cfg: Mapping[str, Any], name: str, offset: float | None
 ) -> GridValueFunction:
-    """The grid reference of value ``name`` (``validation.path``: a file, or a folder holding ``<name>.npz``);
-    for the R-CLVF with a given ``offset`` (``a``) it is solved with that offset, and a reference file must
-    have been solved with it."""
-    if cfg.validation.reference == "file":
-        path = Path(cfg.validation.path)
-        ref_vf = GridValueFunction.load(path / f"{name}.npz" if path.is_dir() else path)
+    """The grid reference of value ``name`` (``reference=file``: ``path``, a file or a folder holding
+    ``<name>.npz``); for the R-CLVF with a given ``offset`` (``a``) it is solved with that offset, and a
+    reference file must have been solved with it."""
+    if reference.reference == "file":
+        ref_vf = GridValueFunction.load(reference_file(reference.path, name))
         ref_offset = ref_vf.meta.get("a")
         if name == "rclvf" and offset is not None and ref_offset is not None and abs(ref_offset - offset) > 1e-9:
             raise ValueError(
-                f"validation.path {cfg.validation.path} is an R-CLVF with offset a = {ref_offset}, but the network "
+                f"{reference.key('path')} {reference.path} is an R-CLVF with offset a = {ref_offset}, but the network "
                 f"is trained with value_settings.rclvf_offset = {offset}; they must be the same function"
             )
         return ref_vf
     problem = Problem.from_config(problem_cfg)
     if problem.check_value_name(name).chained:
-        raise ValueError(f"validation.reference=solve: {name} is chained to another value, which a solve here would "
-                         f"need first; solve the chain with neural-ras-grid problem={problem.name} mode=robust and "
-                         f"give validation.reference=file validation.path=<grid_dir>/{name}.npz (or reference=none)")
-    return _solved(problem_cfg, name, offset, cfg.validation.grid_shape, cfg.validation.accuracy)
+        source, path = reference.key("reference"), reference.key("path")
+        raise ValueError(f"{source}=solve: {name} is chained to another value, which a solve here would need "
+                         f"first; solve the chain with neural-ras-grid problem={problem.name} mode=robust and give "
+                         f"{source}=file {path}=<grid_dir>/{name}.npz (or {source}=none)")
+    return _solved(problem_cfg, name, offset, reference.grid_shape, reference.accuracy)
 
 
 def build_reference(
-    cfg: DictConfig, name: str, settings: dict[str, Any]
-) -> tuple[GridReference | None, dict[str, Any]]:
-    """The validation reference of value ``name`` (None for ``validation.reference=none``) and the
-    settings completed from it (the R-CLVF offset ``a`` when the problem leaves it open)."""
-    if cfg.validation.reference == "none":
+    problem_cfg: Mapping[str, Any], name: str, settings: ValueSettings, reference: ReferenceSettings
+) -> tuple[GridReference | None, ValueSettings]:
+    """The grid reference of value ``name`` of the problem ``problem_cfg``, trained with ``settings``, as
+    ``reference`` says (None for ``reference=none``), and ``settings`` completed from it (the R-CLVF offset
+    ``a`` when the problem leaves it open)."""
+    if reference.reference == "none":
         return None, settings
-    problem_cfg = to_plain(cfg.problem)
-    ref_vf = _reference_value_function(cfg, problem_cfg, name, settings.get("rclvf_offset"))
+    problem_cfg = to_plain(problem_cfg)
+    ref_vf = _reference_value_function(reference, problem_cfg, name, settings.rclvf_offset)
     grid = ref_vf.grid
     problem = Problem.from_config(problem_cfg)
-    settings = dict(settings)
-    if name == "rclvf" and settings.get("rclvf_offset") is None and problem.rclvf_offset is None:
-        settings["rclvf_offset"] = float(ref_vf.meta["a"])
+    if name == "rclvf" and settings.rclvf_offset is None and problem.rclvf_offset is None:
+        settings = dataclasses.replace(settings, rclvf_offset=float(ref_vf.meta["a"]))
     chained = problem.check_value_name(name).chained
     spec = value_spec(
-        problem, name, horizon=settings.get("horizon"), rclvf_offset=settings.get("rclvf_offset"),
-        divergence_cap=settings.get("divergence_cap"),
+        problem, name, horizon=settings.horizon, rclvf_offset=settings.rclvf_offset,
+        divergence_cap=settings.divergence_cap,
         chained=make_chained_terminal(problem, name, None, None) if chained else None,
     )
-    times = slice_times(math.inf if spec.stationary else spec.horizon, int(cfg.validation.slices))
+    times = slice_times(math.inf if spec.stationary else spec.horizon, reference.slices)
     frames = reference_from_value_function(ref_vf, grid, times, name=name)
-    level = cfg.validation.level
+    level = reference.level
     mask = None
     if spec.kind == "rclvf":
         caps = [c for c in (ref_vf.meta.get("divergence_cap"), spec.cap) if c is not None]
         mask = frames.values[0] < 0.95 * min(caps) if caps else torch.isfinite(frames.values[0])
         if not bool(mask.any()):
             raise ValueError(
-                f"the grid reference of {name} ({_source(cfg)}, grid {list(grid.shape)}) is at or near its divergence "
-                f"cap {min(caps) if caps else 'inf'} on every node (D_gamma is empty on it), so no node can be "
-                "compared and the check would pass vacuously; use a finer grid or a higher accuracy for the reference"
+                f"the grid reference of {name} ({reference.source}, grid {list(grid.shape)}) is at or near its "
+                f"divergence cap {min(caps) if caps else 'inf'} on every node (D_gamma is empty on it), so no node "
+                "can be compared and the check would pass vacuously; use a finer grid or a higher accuracy for the "
+                "reference"
             )
         if level == "auto":
-            level = _rclvf_level(problem, grid, ref_vf, frames.values[0][mask], name, cfg)
+            level = _rclvf_level(problem, grid, ref_vf, frames.values[0][mask], name, reference)
     level = 0.0 if level == "auto" else float(level)
-    reference = GridReference(name, grid, times, frames.values, level, float(cfg.validation.band), mask)
-    return reference, settings
-
-
-def _source(cfg: DictConfig) -> str:
-    """Where the reference comes from, in words (for messages)."""
-    if cfg.validation.reference == "file":
-        return f"file {cfg.validation.path}"
-    return f"solved at accuracy {cfg.validation.accuracy}"
+    return GridReference(name, grid, times, frames.values, level, float(reference.band), mask), settings
 
 
 def _rclvf_level(
-    problem: Problem, grid: Grid, ref_vf: GridValueFunction, compared: torch.Tensor, name: str, cfg: DictConfig
+    problem: Problem, grid: Grid, ref_vf: GridValueFunction, compared: torch.Tensor, name: str,
+    reference: ReferenceSettings,
 ) -> float:
     """The R-CLVF's ``level='auto'``: the grid's ``I_M`` level with a forever obstacle, else the median
     of the compared values; a ValueError says why when it is undefined (an empty comparison)."""
@@ -155,8 +180,9 @@ def _rclvf_level(
         return float(compared.median())
     except ValueError as err:
         raise ValueError(
-            f"the I_M level of the grid reference of {name} ({_source(cfg)}) is undefined, so the comparison would be "
-            f"empty: {err}; use a finer grid or a higher accuracy for the reference, or give level=<number>"
+            f"the I_M level of the grid reference of {name} ({reference.source}) is undefined, so the comparison "
+            f"would be empty: {err}; use a finer grid or a higher accuracy for the reference, or give "
+            f"{reference.key('level')}=<number>"
         ) from err
 
 

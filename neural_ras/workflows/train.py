@@ -15,6 +15,7 @@ included), every value's validation reference, the writability of every run fold
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -38,13 +39,22 @@ from neural_ras.neural.checkpoints import check_resume
 from neural_ras.neural.collocation import curriculum_share
 from neural_ras.neural.csv_history import segment_version
 from neural_ras.neural.module import ValueFunctionModule
+from neural_ras.neural.options import ValueSettings, section
+from neural_ras.neural.reference_options import ValidationSettings
+from neural_ras.neural.sampler_options import SamplerOptions
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number
 from neural_ras.workflows.chained_targets import chained_target
-from neural_ras.workflows.references import build_reference, value_settings_for, warm_start_value, with_own_im
+from neural_ras.workflows.config_store import register
+from neural_ras.workflows.references import (
+    build_reference,
+    check_per_value,
+    value_settings_for,
+    warm_start_value,
+    with_own_im,
+)
 
 log = logging.getLogger("neural_ras.train")
-REFERENCE_SOURCES = ("none", "solve", "file")
 VALUE_SETS = ("all", "robust")
 """``value=all``: the paper's values; ``value=robust``: robust mode's (``chain_i``, ``finish``, ``avoid_j``,
 ``rclvf``), one run folder each, in solve order."""
@@ -76,25 +86,25 @@ Target = tuple[Tensor, float | None] | None
 None for the paper's values and for a chained value whose target is built later."""
 
 
+def _selected(cfg: DictConfig, problem: Problem) -> list[str]:
+    """The value names ``cfg.value`` selects (a value set of :data:`VALUE_SETS`: several, in solve order)."""
+    names = problem.value_names_in(("paper", "robust"))
+    if cfg.value in VALUE_SETS:
+        if cfg.ckpt_path:
+            raise ValueError(f"ckpt_path resumes one value: set value=<name>, not value={cfg.value}")
+        return problem.value_names() if cfg.value == "all" else solve_order(problem, problem.value_names("robust"))
+    if cfg.value in names:
+        return [str(cfg.value)]
+    raise ValueError(f"unknown value {cfg.value!r} for problem {problem.name!r}; expected one of {names} or one "
+                     f"of {list(VALUE_SETS)}")
+
+
 def _checked_config(cfg: DictConfig) -> tuple[list[str], dict[str, Target]]:
     """:func:`check_config`'s names and each one's target, built once (None where :func:`_chained_later`)."""
     problem = Problem.from_config(cfg.problem)
-    names = problem.value_names_in(("paper", "robust"))
-    if cfg.value in VALUE_SETS:
-        if cfg.get("ckpt_path"):
-            raise ValueError(f"ckpt_path resumes one value: set value=<name>, not value={cfg.value}")
-        selected = problem.value_names() if cfg.value == "all" else solve_order(problem, problem.value_names("robust"))
-    elif cfg.value in names:
-        selected = [str(cfg.value)]
-    else:
-        raise ValueError(f"unknown value {cfg.value!r} for problem {problem.name!r}; expected one of {names} or one "
-                         f"of {list(VALUE_SETS)}")
-    if cfg.validation.reference not in REFERENCE_SOURCES:
-        raise ValueError(
-            f"validation.reference must be one of {list(REFERENCE_SOURCES)}, got {cfg.validation.reference!r}"
-        )
-    if cfg.validation.reference == "file" and not cfg.validation.path:
-        raise ValueError("validation.reference=file needs validation.path (a GridValueFunction npz)")
+    selected = _selected(cfg, problem)
+    check_per_value(problem, cfg.per_value)
+    _validation(cfg)
     if cfg.ckpt_path and not Path(cfg.ckpt_path).is_file():
         raise FileNotFoundError(f"ckpt_path {cfg.ckpt_path} does not exist")
     if not isinstance(cfg.trainer.max_steps, int) or cfg.trainer.max_steps < 1:
@@ -110,8 +120,13 @@ def _checked_config(cfg: DictConfig) -> tuple[list[str], dict[str, Target]]:
     return selected, targets
 
 
-def _target(problem: Problem, name: str, settings: dict[str, Any]) -> Target:
-    """Value ``name``'s target from ``settings['chained_to']`` (errors name the value)."""
+def _validation(cfg: DictConfig) -> ValidationSettings:
+    """The run's :class:`ValidationSettings` (its ``validation`` section)."""
+    return section(ValidationSettings, "validation", cfg.validation)
+
+
+def _target(problem: Problem, name: str, settings: ValueSettings) -> Target:
+    """Value ``name``'s target from ``settings.chained_to`` (errors name the value)."""
     try:
         return chained_target(problem, name, settings)
     except ValueError as err:
@@ -122,14 +137,15 @@ def _chained_later(cfg: DictConfig, problem: Problem, name: str) -> bool:
     """Whether chained value ``name`` of a ``value=robust`` run is chained to a value this run trains first
     (``chained_to`` left null), so its target exists only once that value is trained."""
     chained = problem.check_value_name(name).chained
-    return cfg.value == "robust" and chained and not value_settings_for(cfg, name).get("chained_to")
+    return cfg.value == "robust" and chained and not value_settings_for(cfg, name).chained_to
 
 
 def _warn_short_curriculum(cfg: DictConfig) -> None:
     """A warning where ``trainer.max_steps`` ends before the curriculum reaches the full horizon: the
     network is then never trained on the tube's far end, and its IoU there is no measure of the method
     (BENCHMARKS.md: 2000 steps on the 3000-step curriculum of ``paper_di1_reach_1`` reach IoU 0.45)."""
-    pretrain, curriculum = int(cfg.sampler.get("pretrain_steps", 0)), int(cfg.sampler.curriculum_steps)
+    sampler = section(SamplerOptions, "sampler", cfg.sampler)
+    pretrain, curriculum = sampler.pretrain_steps, sampler.curriculum_steps
     steps = int(cfg.trainer.max_steps)
     reached = curriculum_share(steps - 1, pretrain, curriculum)  # at the last step
     if reached < 1.0:
@@ -141,25 +157,19 @@ def _warn_short_curriculum(cfg: DictConfig) -> None:
         )
 
 
-def _checked_settings(cfg: DictConfig, problem: Problem, name: str) -> dict[str, Any]:
+def _checked_settings(cfg: DictConfig, problem: Problem, name: str) -> ValueSettings:
     """Value ``name``'s settings, checked; an R-CLVF offset left to the grid reference is stood in by 0
     (and its cap, which depends on it, checked once the reference has given it)."""
     settings = value_settings_for(cfg, name)
-    check_number(f"value_settings.horizon for {name}", settings.get("horizon"), minimum=0, strict_minimum=True,
-                 allow_none=True)
-    for key in ("rclvf_offset", "divergence_cap"):
-        check_number(f"value_settings.{key} for {name}", settings.get(key), minimum=0, allow_none=True)
-    deferred = (name == "rclvf" and settings.get("rclvf_offset") is None and problem.rclvf_offset is None
-                and cfg.validation.reference != "none")
-    if deferred:
-        settings = {**settings, "rclvf_offset": 0.0, "divergence_cap": None}
-    return settings
+    deferred = (name == "rclvf" and settings.rclvf_offset is None and problem.rclvf_offset is None
+                and _validation(cfg).reference != "none")
+    return dataclasses.replace(settings, rclvf_offset=0.0, divergence_cap=None) if deferred else settings
 
 
 def _module(
     cfg: DictConfig,
     name: str,
-    settings: dict[str, Any],
+    settings: ValueSettings,
     reference: GridReference | None,
     target: Target,
     warm_start: Any = None,
@@ -172,7 +182,7 @@ def _module(
             problem=to_plain(cfg.problem),
             value=name,
             model=to_plain(cfg.model),
-            value_settings=settings,
+            value_settings=dataclasses.asdict(settings),
             sampler=to_plain(cfg.sampler),
             optim=to_plain(cfg.optim),
             loss=to_plain(cfg.loss),
@@ -220,11 +230,12 @@ def _prepared(cfg: DictConfig, name: str, run_dir: Path) -> tuple[DictConfig, Gr
     with open_dict(cfg):
         cfg.value = name
         cfg.output_dir = str(run_dir)
-    reference, settings = build_reference(cfg, name, value_settings_for(cfg, name))
+    reference, settings = build_reference(cfg.problem, name, value_settings_for(cfg, name), _validation(cfg))
     with open_dict(cfg):
-        cfg.value_settings = settings
+        for key, value in dataclasses.asdict(settings).items():  # a schema node takes values key by key
+            cfg.value_settings[key] = value
         cfg.per_value = {}
-        if reference is None and str(cfg.validation.monitor).startswith("val/"):
+        if reference is None and str(_validation(cfg).monitor).startswith("val/"):
             cfg.validation.monitor = None
     return cfg, reference
 
@@ -243,7 +254,7 @@ def _loggers(cfg: DictConfig, resume_step: int | None) -> list[Any]:
 def _trainer(cfg: DictConfig, reference: GridReference | None, resume_step: int | None) -> L.Trainer:
     """The Lightning trainer of a run: its callbacks (no best checkpoint without a monitor) and loggers."""
     callbacks_cfg = cfg.callbacks.copy()
-    if cfg.validation.monitor is None and "best" in callbacks_cfg:
+    if _validation(cfg).monitor is None and "best" in callbacks_cfg:
         with open_dict(callbacks_cfg):
             del callbacks_cfg["best"]
     extra: dict[str, Any] = {} if reference is not None else {"limit_val_batches": 0}
@@ -264,8 +275,8 @@ def train_value(
     prepared config (:func:`_prepared`), reference and (a chained value) target; a resume is checked before
     anything is written."""
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
-    module = _module(cfg, name, to_plain(cfg.value_settings), reference, target,
-                     warm_start=warm_start_value(cfg, name, to_plain(cfg.value_settings)))
+    settings = section(ValueSettings, "value_settings", cfg.value_settings)
+    module = _module(cfg, name, settings, reference, target, warm_start=warm_start_value(cfg, name, settings))
     resume_step = check_resume(cfg.ckpt_path, dict(module.hparams), module, run_dir) if cfg.ckpt_path else None
     run_dir.mkdir(parents=True, exist_ok=True)
     if _is_rank_zero():
@@ -323,13 +334,14 @@ def train(cfg: DictConfig) -> list[TrainResult]:
             cfg.value_settings.chained_to = str(root)
     prepared = {name: _prepared(cfg, name, run_dirs[name]) for name in names}  # every reference before training
     for name, (run_cfg, _) in prepared.items():  # the settings the references completed (the R-CLVF cap vs a)
-        _module(run_cfg, name, to_plain(run_cfg.value_settings), None, targets[name])
+        _module(run_cfg, name, section(ValueSettings, "value_settings", run_cfg.value_settings), None, targets[name])
     for run_dir in run_dirs.values():
         check_writable(run_dir, "output_dir")
     results = []
     for name in names:  # a target built later comes from the run of its dependency, trained just before
         run_cfg, reference = prepared[name]
-        target = _target(problem, name, to_plain(run_cfg.value_settings)) if later[name] else targets[name]
+        settings = section(ValueSettings, "value_settings", run_cfg.value_settings)
+        target = _target(problem, name, settings) if later[name] else targets[name]
         results.append(train_value(run_cfg, name, run_dirs[name], reference, target))
     return results
 
@@ -356,6 +368,7 @@ def train_runs(
     """
     from hydra import compose, initialize_config_dir
 
+    register()
     runs_dir = Path(runs_dir)
     out: dict[str, Path] = {}
     for name in names:

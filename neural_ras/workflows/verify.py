@@ -1,11 +1,13 @@
 """``neural-ras-verify``'s recipe: a trained run against its grid ground truth: load, compare slice by
-slice, gate, write (:func:`verify_run`, :func:`write_outputs`).
+slice, gate, write (:func:`verify_run`, :func:`write_outputs`), with the tool's settings
+(:class:`VerifySettings`: the :class:`~neural_ras.neural.reference_options.ReferenceSettings` that
+training's validation uses too, the checkpoint, the output folder, the figure and the gates).
 
 :func:`verify_run` loads a ``neural-ras-train`` run folder (``config.yaml`` + a checkpoint, nothing
 else), gets the grid value of the same name -- solved with :func:`neural_ras.ground_truth.solve_value`
-on the run's problem (optionally on a coarser ``grid_shape``) or loaded from a ``neural-ras-grid``
-npz -- and compares the network with it at the reference nodes, per value-time slice
-(:mod:`neural_ras.metrics`: value MSE, max error where ``|V_grid - level| < band``, sign
+on the run's problem (optionally on a coarser ``grid_shape``) or, with ``reference=file``, loaded from
+the ``neural-ras-grid`` npz at ``path`` -- and compares the network with it at the reference nodes, per
+value-time slice (:mod:`neural_ras.metrics`: value MSE, max error where ``|V_grid - level| < band``, sign
 agreement, IoU, false-safe and false-unsafe shares). Levels: 0 for reach and avoid sets; for the
 R-CLVF (``level='auto'``) the grid's ``I_M`` level (largest level clear of the forever obstacle).
 
@@ -18,23 +20,27 @@ Bad input (missing, unreadable or mismatched config, checkpoint or grid file) ra
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig
 
-from neural_ras.grid.settings import ACCURACY_PRESETS
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import fingerprint_differences, value_fingerprint
 from neural_ras.io import check_writable, json_ready, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
+from neural_ras.neural.checkpoints import check_checkpoint_name
+from neural_ras.neural.options import check_flag, section
+from neural_ras.neural.reference_options import ReferenceSettings
 from neural_ras.neural.runs import RunInputError, load_run
 from neural_ras.problem import Problem
-from neural_ras.validation import check_number, check_numbers
-from neural_ras.workflows.references import build_reference, value_settings_for, with_own_im
+from neural_ras.validation import check_number
+from neural_ras.workflows.references import build_reference, reference_file, value_settings_for, with_own_im
 
 GATES: dict[str, tuple[str, str]] = {
     "max_false_safe": ("false_safe", "max"),
@@ -45,6 +51,60 @@ GATES: dict[str, tuple[str, str]] = {
     "max_mse": ("mse", "max"),
 }
 """Gate name -> (summary metric, whether the gate is an upper ``max`` or lower ``min`` bound)."""
+
+
+@dataclass(frozen=True)
+class GateBounds:
+    """Bounds on the worst slice's metrics (:data:`GATES`); null: not checked."""
+
+    max_false_safe: float | None = None
+    max_false_unsafe: float | None = None
+    min_iou: float | None = None
+    min_sign_agreement: float | None = None
+    max_error: float | None = None
+    max_mse: float | None = None
+
+    def __post_init__(self) -> None:
+        for gate in GATES:
+            check_number(f"gates.{gate}", getattr(self, gate), allow_none=True)
+
+
+assert tuple(f.name for f in dataclasses.fields(GateBounds)) == tuple(GATES), "GateBounds must list every gate"
+
+
+@dataclass(frozen=True)
+class VerifySettings(ReferenceSettings):
+    """``neural-ras-verify``'s options (its config's top level): the :class:`ReferenceSettings` of the
+    comparison (solved at ``accuracy=high`` by default; ``reference=file path=<npz>`` reads one), the
+    ``checkpoint`` (``best``, falling back to ``last``, or ``last``), ``output_dir`` (null:
+    ``<RUN_DIR>/verify``), ``plot`` (the figure) and ``gates`` (:class:`GateBounds`, or a mapping of them)."""
+
+    KEY: ClassVar[str] = ""
+
+    accuracy: str = "high"
+    checkpoint: str = "best"
+    output_dir: str | None = None
+    plot: bool = True
+    gates: GateBounds = field(default_factory=GateBounds)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.reference == "none":
+            raise ValueError("reference=none compares nothing: neural-ras-verify needs reference=solve or "
+                             "reference=file path=<npz>")
+        check_number("slices", self.slices, minimum=2, integer=True)
+        check_checkpoint_name(self.checkpoint)
+        check_flag("plot", self.plot)
+        if self.output_dir is not None and not isinstance(self.output_dir, str):
+            raise ValueError(f"output_dir must be a folder (a string) or null, got {self.output_dir!r}")
+        if isinstance(self.gates, Mapping):
+            object.__setattr__(self, "gates", section(GateBounds, "gates", self.gates))
+        if not isinstance(self.gates, GateBounds):
+            raise ValueError(f"gates must map gate names to bounds, got {self.gates!r}")
+
+    def output_folder(self, run_dir: str | Path) -> Path:
+        """Where the outputs go: ``output_dir``, else ``<run_dir>/verify``."""
+        return Path(self.output_dir) if self.output_dir else Path(run_dir) / "verify"
 
 
 REFERENCE_FREE = ("grid", "frame_dt", "offset")
@@ -59,7 +119,7 @@ def check_grid_file(path: str | Path, cfg: DictConfig) -> GridValueFunction:
     try:
         vf = GridValueFunction.load(path)
     except (FileNotFoundError, ValueError, OSError, KeyError) as err:  # the message names the file
-        raise RunInputError(f"grid_values: {err}") from err
+        raise RunInputError(f"path: {err}") from err
     problem = Problem.from_config(cfg.problem)
     name = str(cfg.value)
     kind = problem.value_kind(name)
@@ -128,13 +188,10 @@ class RunVerification:
         })
 
 
-def check_gates(summary: dict[str, float], gates: dict[str, float | None]) -> tuple[dict[str, float], list[str]]:
+def check_gates(summary: dict[str, float], gates: GateBounds) -> tuple[dict[str, float], list[str]]:
     """The non-null gates and the messages of those ``summary`` (worst case over slices) fails."""
-    unknown = sorted(set(gates) - set(GATES))
-    if unknown:
-        raise ValueError(f"unknown gates {unknown}; expected some of {sorted(GATES)}")
     used, failures = {}, []
-    for gate, bound in gates.items():
+    for gate, bound in dataclasses.asdict(gates).items():
         if bound is None:
             continue
         metric, side = GATES[gate]
@@ -147,75 +204,30 @@ def check_gates(summary: dict[str, float], gates: dict[str, float | None]) -> tu
     return used, failures
 
 
-def verify_run(
-    run_dir: str | Path,
-    *,
-    grid_values: str | Path | None = None,
-    grid_shape: list[int] | None = None,
-    accuracy: str = "high",
-    slices: int = 5,
-    band: float = 0.1,
-    level: str | float = "auto",
-    which: str = "best",
-    gates: dict[str, float | None] | None = None,
-    output_dir: str | Path | None = None,
-) -> RunVerification:
-    """Compare a trained run with its grid ground truth (see the module docstring).
-
-    Args:
-        run_dir: a ``neural-ras-train`` run folder of one value.
-        grid_values: a ``neural-ras-grid`` npz of the same value (else it is solved).
-        grid_shape: solve on this grid instead of the run's problem grid (e.g. coarser, faster).
-        accuracy: solver preset for the solve (``low`` .. ``very_high``).
-        slices: value-time slices of a finite-horizon value (``>= 2``: ``-T`` .. 0).
-        band: half-width of the band around the level for the max error.
-        level: ``auto`` (0; the grid's I_M level for the R-CLVF) or a number.
-        which: checkpoint, ``best`` (falls back to ``last``) or ``last``.
-        gates: bounds on the summary (:data:`GATES`); failures are listed, not raised.
-        output_dir: where :func:`write_outputs` will write; checked writable before the comparison starts.
-
-    Every option is checked (a ValueError names it) before the run is loaded.
-    """
-    gates = dict(gates or {})
-    for gate, bound in gates.items():
-        check_number(f"gates.{gate}", bound, allow_none=True)
-    check_gates({metric: 0.0 for metric, _ in GATES.values()}, gates)
-    check_number("slices", slices, minimum=2, integer=True)
-    check_number("band", band, minimum=0, strict_minimum=True)
-    if level != "auto":
-        check_number("level ('auto' or a number)", level)
-    if accuracy not in ACCURACY_PRESETS:
-        raise ValueError(f"accuracy must be one of {list(ACCURACY_PRESETS)}, got {accuracy!r}")
-    if grid_shape is not None:
-        grid_shape = list(check_numbers("grid_shape", grid_shape, minimum=2, integer=True))
-    cfg, neural = load_run(run_dir, which)
-    if output_dir is not None:
-        check_writable(output_dir, "output_dir")
+def verify_run(run_dir: str | Path, settings: VerifySettings | None = None) -> RunVerification:
+    """Compare a trained run (a ``neural-ras-train`` run folder of one value) with its grid ground truth as
+    ``settings`` say (see the module docstring; None: :class:`VerifySettings`' defaults). The output folder
+    (:meth:`VerifySettings.output_folder`) is checked writable before the comparison starts; gate failures
+    are listed in the result, not raised."""
+    settings = VerifySettings() if settings is None else settings
+    cfg, neural = load_run(run_dir, settings.checkpoint)
+    check_writable(settings.output_folder(run_dir), "output_dir")
     name = str(cfg.value)
-    if grid_values is not None:
-        check_grid_file(grid_values, cfg)
-        source: dict[str, Any] = {"file": str(grid_values)}
+    if settings.reference == "file":
+        path = reference_file(settings.path, name)
+        check_grid_file(path, cfg)
+        source: dict[str, Any] = {"file": str(path)}
     else:
-        source = {"solve": {"accuracy": accuracy, "shape": list(grid_shape) if grid_shape else None}}
-    with open_dict(cfg):
-        cfg.per_value = {}
-        cfg.validation = {
-            "reference": "solve" if grid_values is None else "file",
-            "path": None if grid_values is None else str(grid_values),
-            "grid_shape": list(grid_shape) if grid_shape else None,
-            "accuracy": accuracy,
-            "slices": int(slices),
-            "band": float(band),
-            "level": level,
-        }
-    reference, _ = build_reference(cfg, name, value_settings_for(cfg, name))
+        shape = list(settings.grid_shape) if settings.grid_shape else None
+        source = {"solve": {"accuracy": settings.accuracy, "shape": shape}}
+    reference, _ = build_reference(cfg.problem, name, value_settings_for(cfg, name), settings)
     problem = Problem.from_config(cfg.problem)
     report = with_own_im(problem, neural, reference, compare_on_reference(neural, reference))
     grid = reference.grid
     states = grid.states(torch.float64).reshape(-1, grid.ndim)
     frames = torch.stack([torch.as_tensor(neural.value(states, float(t))).reshape(grid.shape) for t in reference.times])
-    used, failures = check_gates(report.summary(), gates)
-    meta = {"source": "neural", "run_dir": str(Path(run_dir)), "checkpoint": which, **neural.meta}
+    used, failures = check_gates(report.summary(), settings.gates)
+    meta = {"source": "neural", "run_dir": str(Path(run_dir)), "checkpoint": settings.checkpoint, **neural.meta}
     return RunVerification(
         Path(run_dir), name, problem, report, reference, frames, source, neural.kind, meta,
         used, failures,

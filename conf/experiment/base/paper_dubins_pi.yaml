@@ -8,7 +8,6 @@ defaults:
 threads: 1
 model:
   width: 128
-  depth: 3
   first_omega_0: 10.0
   output_scale: 4.0
 sampler:

@@ -1,0 +1,149 @@
+"""The shipped configs against their schemas (:mod:`neural_ras.workflows.config_store`): every experiment and
+group option composes and each section builds its settings object, no shipped YAML repeats a Python default,
+renamed keys are refused naming the new ones, and ``per_value`` is checked at both levels."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import yaml
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+from train_configs import compose_train
+
+from neural_ras.configs import config_dir
+from neural_ras.neural.options import section
+from neural_ras.problem import Problem
+from neural_ras.workflows.config_store import GROUPS, TRAIN_SECTIONS, check_renamed, register
+from neural_ras.workflows.references import check_per_value, value_settings_for
+from neural_ras.workflows.train import check_config
+from neural_ras.workflows.verify import VerifySettings
+
+CONF = config_dir()
+EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
+GROUP_OPTIONS = [f"{group}={p.stem}" for group in GROUPS for p in sorted((CONF / group).glob("*.yaml"))]
+TINY = ["problem=cart1d", "model.width=8", "model.depth=1", "sampler.batch_size=16", "validation.reference=none",
+        "trainer.max_steps=2", "sampler.curriculum_steps=1", "plot=false"]
+
+
+def _settings_of(cfg) -> dict[str, object]:
+    """Every schema-backed section of a composed training config as its settings object."""
+    return {key: section(cls, key, cfg[key]) for key, cls in TRAIN_SECTIONS.items()}
+
+
+@pytest.mark.parametrize("override", [f"experiment={name}" for name in EXPERIMENTS] + GROUP_OPTIONS)
+def test_every_shipped_config_composes_and_builds_its_settings(override, tmp_path):
+    cfg = compose_train([override, f"output_dir={tmp_path}"])
+    if cfg.validation.reference == "file":  # the chained experiments: the grid folder is the user's
+        cfg.validation.path = str(tmp_path)
+    built = _settings_of(cfg)
+    for key, cls in TRAIN_SECTIONS.items():
+        assert isinstance(built[key], cls)
+        assert OmegaConf.get_type(cfg, key).__name__ == f"{cls.__name__}Schema"
+    problem = Problem.from_config(cfg.problem)
+    assert cfg.value in problem.value_names_in(("paper", "robust"))
+    assert value_settings_for(cfg, cfg.value) == built["value_settings"]
+
+
+def test_the_verify_config_composes_to_its_settings():
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("verify", overrides=["gates.min_iou=0.9", "grid_shape=[41]"])
+    settings = section(VerifySettings, "verify", cfg)
+    assert settings == VerifySettings(grid_shape=[41], gates={"min_iou": 0.9})
+    assert settings.accuracy == "high" and settings.reference == "solve" and settings.band == 0.1
+    assert set(cfg) == {f.name for f in dataclasses.fields(VerifySettings)}
+
+
+def _defaults(cls: type) -> dict[str, object]:
+    out = {}
+    for f in dataclasses.fields(cls):
+        value = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def _body(path: Path) -> dict:
+    data = yaml.safe_load(path.read_text()) or {}
+    data.pop("defaults", None)
+    return data
+
+
+def _repeated(values: dict, defaults: dict, inherited: dict, where: str) -> list[str]:
+    """``where.key`` for every value equal to what it would be without it (a base config's, else the default)."""
+    return [f"{where}.{key} = {value!r}" for key, value in values.items()
+            if key in defaults and value == inherited.get(key, defaults[key])]
+
+
+def test_no_shipped_yaml_repeats_a_python_default():
+    found = []
+    for path in [CONF / "train.yaml", *sorted((CONF / "experiment").rglob("*.yaml"))]:
+        bases = [d for d in (yaml.safe_load(path.read_text()).get("defaults") or []) if str(d).startswith("base/")]
+        inherited: dict[str, dict] = {}
+        for base in bases:
+            for key, values in _body(CONF / "experiment" / f"{base}.yaml").items():
+                inherited.setdefault(key, {}).update(values if isinstance(values, dict) else {})
+        for key, values in _body(path).items():
+            if key in TRAIN_SECTIONS:
+                found += _repeated(values, _defaults(TRAIN_SECTIONS[key]), inherited.get(key, {}),
+                                   f"{path.relative_to(CONF)}: {key}")
+    for group in GROUPS:
+        for path in sorted((CONF / group).glob("*.yaml")):
+            found += _repeated(_body(path), _defaults(TRAIN_SECTIONS[group]), {}, str(path.relative_to(CONF)))
+    found += _repeated(_body(CONF / "verify.yaml"), _defaults(VerifySettings), {}, "verify.yaml")
+    assert not found, "shipped YAML repeats the settings' defaults:\n" + "\n".join(found)
+
+
+def test_register_is_idempotent():
+    from hydra.core.config_store import ConfigStore
+
+    register()
+    repo = ConfigStore.instance().repo
+    before = (repo["train_schema.yaml"], repo["model"]["base_model.yaml"])
+    register()
+    assert (repo["train_schema.yaml"], repo["model"]["base_model.yaml"]) == before
+
+
+def test_renamed_keys_are_refused_naming_the_new_ones():
+    with pytest.raises(ValueError, match=r"^grid_values was renamed: use reference=file path=<npz>$"):
+        check_renamed("verify", ["slices=3", "grid_values=x.npz"])
+    check_renamed("train", ["grid_values=x"])  # another tool's key
+
+
+@pytest.mark.parametrize("form", [["per_value={rclvf: {horizon: 20, divergence_cap: 4}}"],
+                                  ["+per_value.rclvf.horizon=20", "+per_value.rclvf.divergence_cap=4"]])
+def test_per_value_takes_both_override_forms(form, tmp_path):
+    cfg = compose_train([*TINY, "value=all", "value_settings.horizon=1", "value_settings.rclvf_offset=0",
+                         f"output_dir={tmp_path}", *form])
+    assert value_settings_for(cfg, "rclvf").horizon == 20 and value_settings_for(cfg, "rclvf").divergence_cap == 4
+    assert value_settings_for(cfg, "reach_1").horizon == 1 and value_settings_for(cfg, "reach_1").divergence_cap is None
+    assert check_config(cfg) == ["reach_1", "rclvf"]
+
+
+@pytest.mark.parametrize(("override", "match"), [
+    ("+per_value.reach_9.horizon=1", r"per_value\.reach_9: 'reach_9' is not a value of problem 'cart1d'; expected"),
+    ("+per_value.rclvf.colour=red", r"per_value\.rclvf\.colour: 'colour' is not a value setting of rclvf; expected"),
+    ("per_value={rclvf: 3}", r"per_value\.rclvf must map value_settings keys to values, got 3"),
+    ("+per_value.rclvf.horizon=-1", r"value rclvf: value_settings\.horizon must be a finite number > 0 or null"),
+])
+def test_per_value_keys_are_checked_naming_both_levels(override, match, tmp_path):
+    cfg = compose_train([*TINY, "value=all", "value_settings.horizon=1", "value_settings.rclvf_offset=0",
+                         f"output_dir={tmp_path}", override])
+    with pytest.raises(ValueError, match=match):
+        check_config(cfg)
+    with pytest.raises(ValueError, match=r"per_value\.reach_9"):
+        check_per_value(Problem.from_config(cfg.problem), {"reach_9": {"horizon": 1}})
+
+
+def test_a_section_refuses_an_unknown_key_and_a_bad_type_while_composing(tmp_path):
+    with pytest.raises(ConfigCompositionException, match=r"model\.colour") as exc:
+        compose_train(["model.colour=red", f"output_dir={tmp_path}"])
+    assert "Key 'colour' not in 'ModelOptionsSchema'" in str(exc.value.__cause__)
+    with pytest.raises(ConfigCompositionException) as exc:
+        compose_train(["optim.lr=fast", f"output_dir={tmp_path}"])
+    assert "Value 'fast' of type 'str' could not be converted to Float" in str(exc.value.__cause__)
+    with pytest.raises(ConfigCompositionException) as exc:
+        compose_train(["validation.slices=2.5", f"output_dir={tmp_path}"])
+    assert "could not be converted to Integer" in str(exc.value.__cause__)
