@@ -1,7 +1,7 @@
 # neural-ras-train: train SIREN value functions on their HJI-VI residuals.
 #   neural-ras-train problem=paper_di1 value=reach_1
 #   neural-ras-train experiment=paper_di1_reach_1 trainer=gpu
-#   neural-ras-train problem=paper_di1 value=all          # every value Algorithm 1 needs
+#   neural-ras-train problem=paper_di1 value=paper        # every value Algorithm 1 needs
 #   neural-ras-train problem=paper_di3 value=robust value_settings.chained_to=<grid_dir>   # robust mode's values
 #   neural-ras-train ... ckpt_path=<run>/checkpoints/last.ckpt   # resume exactly
 #   neural-ras-train ... --cfg job                        # print the composed config, defaults included
@@ -51,14 +51,14 @@ defaults:
   - experiment: null
 
 task_name: train
-value: reach_1               # a value name of the problem, `all` (the paper's values) or `robust` (chain_i, finish, ...)
+value: reach_1               # a value name of the problem, `paper` (the paper's values) or `robust` (chain_i, finish, ...)
 seed: 0
 # torch intra-op CPU threads (null: torch's default). On small CPU machines 1 is often fastest.
 threads: null
-# One folder per run: resolved config.yaml, checkpoints/, logs, figures/ (value=all: one subfolder per value).
+# One folder per run: resolved config.yaml, checkpoints/, logs, figures/ (value=paper: one subfolder per value).
 output_dir: ${paths.output_root}/train/${file_name:${problem.name},problem.name}/${file_name:${value},value}/${now:%Y-%m-%d_%H-%M-%S}
 ckpt_path: null              # resume from this checkpoint (value must name one value)
-# Per-value overrides of value_settings for value=all / robust, e.g. {rclvf: {horizon: 20, divergence_cap: 4}}
+# Per-value overrides of value_settings for value=paper / robust, e.g. {rclvf: {horizon: 20, divergence_cap: 4}}
 # or +per_value.rclvf.horizon=20 (each key a value of the problem, each inner key a value_settings key).
 per_value: {}
 

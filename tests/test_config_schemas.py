@@ -1,6 +1,6 @@
 """The shipped configs against their schemas (:mod:`neural_ras.workflows.config_store`): every experiment and
 group option composes and each section builds its settings object, no shipped YAML repeats a Python default,
-renamed keys are refused naming the new ones, and ``per_value`` is checked at both levels."""
+renamed keys and values are refused naming the new ones, and ``per_value`` is checked at both levels."""
 
 from __future__ import annotations
 
@@ -106,16 +106,32 @@ def test_register_is_idempotent():
     assert (repo["train_schema.yaml"], repo["model"]["base_model.yaml"]) == before
 
 
-def test_renamed_keys_are_refused_naming_the_new_ones():
+def test_renamed_keys_and_values_are_refused_naming_the_new_ones(tmp_path):
     with pytest.raises(ValueError, match=r"^grid_values was renamed: use reference=file path=<npz>$"):
         check_renamed("verify", ["slices=3", "grid_values=x.npz"])
-    check_renamed("train", ["grid_values=x"])  # another tool's key
+    with pytest.raises(ValueError, match=r"^value=all was renamed: use value=paper \(the paper's values; value=robust"):
+        check_renamed("train", ["problem=cart1d", "value=all"])
+    check_renamed("train", ["value=paper", "value=robust", "grid_values=x"])  # another tool's key
+    with pytest.raises(ValueError, match="value=all was renamed: use value=paper"):
+        check_config(compose_train([*TINY, "value=all", f"output_dir={tmp_path}"]))
+
+
+def test_the_train_tool_refuses_value_all_with_exit_2(monkeypatch, capsys):
+    from neural_ras.cli import train as train_cli
+
+    monkeypatch.setattr("sys.argv", ["neural-ras-train", "problem=cart1d", "value=all"])
+    with pytest.raises(SystemExit) as exc:
+        train_cli.main()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["neural-ras-train: error: value=all was renamed: use value=paper (the paper's values; "
+                   "value=robust: robust mode's)"]
 
 
 @pytest.mark.parametrize("form", [["per_value={rclvf: {horizon: 20, divergence_cap: 4}}"],
                                   ["+per_value.rclvf.horizon=20", "+per_value.rclvf.divergence_cap=4"]])
 def test_per_value_takes_both_override_forms(form, tmp_path):
-    cfg = compose_train([*TINY, "value=all", "value_settings.horizon=1", "value_settings.rclvf_offset=0",
+    cfg = compose_train([*TINY, "value=paper", "value_settings.horizon=1", "value_settings.rclvf_offset=0",
                          f"output_dir={tmp_path}", *form])
     assert value_settings_for(cfg, "rclvf").horizon == 20 and value_settings_for(cfg, "rclvf").divergence_cap == 4
     assert value_settings_for(cfg, "reach_1").horizon == 1 and value_settings_for(cfg, "reach_1").divergence_cap is None
@@ -129,7 +145,7 @@ def test_per_value_takes_both_override_forms(form, tmp_path):
     ("+per_value.rclvf.horizon=-1", r"value rclvf: value_settings\.horizon must be a finite number > 0 or null"),
 ])
 def test_per_value_keys_are_checked_naming_both_levels(override, match, tmp_path):
-    cfg = compose_train([*TINY, "value=all", "value_settings.horizon=1", "value_settings.rclvf_offset=0",
+    cfg = compose_train([*TINY, "value=paper", "value_settings.horizon=1", "value_settings.rclvf_offset=0",
                          f"output_dir={tmp_path}", override])
     with pytest.raises(ValueError, match=match):
         check_config(cfg)

@@ -288,7 +288,7 @@ def test_a_resume_keeps_the_csv_history(tmp_path: Path) -> None:
     assert steps == list(range(12)), steps
 
 
-def test_value_all_checks_every_value_before_training_any(tmp_path: Path) -> None:
+def test_value_paper_checks_every_value_before_training_any(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"value rclvf: .*value_settings\.horizon"):
-        train(compose_train([*TINY, "value=all", f"output_dir={tmp_path}", "trainer.max_steps=2"]))
+        train(compose_train([*TINY, "value=paper", f"output_dir={tmp_path}", "trainer.max_steps=2"]))
     assert not any(tmp_path.rglob("*.ckpt"))

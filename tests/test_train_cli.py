@@ -115,7 +115,8 @@ def test_training_options_resume_exactly(options, tmp_path):
          r"value rclvf: value_settings\.horizon must be a finite number > 0"),
         (["model.width=0", "trainer.max_steps=1"], ValueError, "width must be an integer >= 1"),
         (["model.depth=0", "trainer.max_steps=1"], ValueError, "depth must be an integer >= 1"),
-        (["value=all", "ckpt_path=x.ckpt"], ValueError, "value=all"),
+        (["value=paper", "ckpt_path=x.ckpt"], ValueError, "not value=paper"),
+        (["value=all"], ValueError, r"value=all was renamed: use value=paper \(the paper's values; value=robust"),
         (["ckpt_path=/nonexistent.ckpt"], FileNotFoundError, "does not exist"),
         (["validation.reference=grid"], ValueError, "validation.reference must be"),
         (["trainer.max_steps=0"], ValueError, "max_steps must be >= 1"),
@@ -201,8 +202,8 @@ def _assert_bitwise_equal(a, b, where: str) -> None:
         assert a == b, (where, a, b)
 
 
-def test_value_all_trains_every_value(tmp_path):
-    results = train(compose_train([*TINY, "problem=cart1d", "value=all", "value_settings.horizon=1",
+def test_value_paper_trains_every_value(tmp_path):
+    results = train(compose_train([*TINY, "problem=cart1d", "value=paper", "value_settings.horizon=1",
                               "value_settings.rclvf_offset=0", "trainer.max_steps=2", "logger={}",
                               f"output_dir={tmp_path}"]))
     assert [r.name for r in results] == ["reach_1", "rclvf"]

@@ -2,14 +2,14 @@
 
     neural-ras-train problem=paper_di1 value=reach_1
     neural-ras-train experiment=paper_di1_reach_1
-    neural-ras-train problem=paper_di1 value=all               # every value Algorithm 1 needs
+    neural-ras-train problem=paper_di1 value=paper             # every value Algorithm 1 needs
     neural-ras-train ... ckpt_path=<run>/checkpoints/last.ckpt  # resume exactly where it stopped
     neural-ras-train ... trainer=ddp trainer.devices=4          # each rank samples its own points
 
     neural-ras-train ... --cfg job                              # the composed config, every default included
 
 The config's schemas (:mod:`neural_ras.workflows.config_store`) are registered before Hydra composes it, and
-a renamed key is refused first. See :mod:`neural_ras.workflows.train` for the run
+a renamed key or value (``value=all``) is refused first. See :mod:`neural_ras.workflows.train` for the run
 folder it writes. Exit codes: 0 trained, 1 training diverged, 2 bad input (one line on stderr naming the key
 or file), 3 an internal error.
 """

@@ -2,8 +2,8 @@
 
 A ``neural-ras-train`` run folder holds the resolved ``config.yaml`` and ``checkpoints/{best,last}.ckpt``
 (plus logs and metrics); a *runs folder* holds one run per value name, ``<runs>/<name>/``, as
-``neural-ras-train value=all`` writes it. Everything here rebuilds value functions from those files
-alone, and every bad file raises :class:`RunInputError` (a ValueError) naming it and what was expected.
+``neural-ras-train value=paper`` (or ``value=robust``) writes it. Everything here rebuilds value functions from
+those files alone, and every bad file raises :class:`RunInputError` (a ValueError) naming it and what was expected.
 """
 
 from __future__ import annotations
@@ -95,8 +95,8 @@ def load_run_config(run_dir: str | Path) -> DictConfig:
     missing = [k for k in ("problem", "value", "value_settings") if k not in cfg]
     if missing:
         raise RunInputError(f"{path} lacks {missing}: expected a neural-ras-train run config")
-    if cfg.value == "all":
-        raise RunInputError(f"{path} is the parent of a value=all run; pass one of its value subfolders")
+    if cfg.value in ("paper", "robust", "all"):  # "all": the value set's name before value=paper
+        raise RunInputError(f"{path} is the parent of a value={cfg.value} run; pass one of its value subfolders")
     try:
         problem = Problem.from_config(cfg.problem)
     except (ValueError, TypeError, KeyError) as err:

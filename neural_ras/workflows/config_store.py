@@ -1,5 +1,5 @@
 """The config schemas of ``neural-ras-train`` and ``neural-ras-verify`` in Hydra's ConfigStore
-(:func:`register`), and the keys that were renamed (:func:`check_renamed`).
+(:func:`register`), and the keys and values that were renamed (:func:`check_renamed`).
 
 Every schema-backed section is the :func:`~neural_ras.configs.structured` twin of its settings dataclass,
 so its defaults are written once, in Python, and OmegaConf refuses an unknown key or a value of the wrong
@@ -63,6 +63,10 @@ RENAMED_KEYS: dict[str, dict[str, str]] = {
     "verify": {"grid_values": "reference=file path=<npz>"},
 }
 """Tool -> old key -> what replaces it (refused with exit code 2 and a line naming the new key)."""
+RENAMED_VALUES: dict[str, dict[tuple[str, str], str]] = {
+    "train": {("value", "all"): "value=paper (the paper's values; value=robust: robust mode's)"},
+}
+"""Tool -> (key, old value) -> what replaces it."""
 
 
 def _open_mapping() -> Any:
@@ -108,9 +112,13 @@ def _override_key_value(override: str) -> tuple[str, str | None]:
 
 
 def check_renamed(tool: str, overrides: Sequence[str]) -> None:
-    """A ValueError naming the new key when ``overrides`` use one of ``tool``'s renamed keys (:data:`RENAMED_KEYS`)."""
-    keys = RENAMED_KEYS.get(tool, {})
+    """A ValueError naming the new key or value when ``overrides`` use one of ``tool``'s renamed ones
+    (:data:`RENAMED_KEYS`, :data:`RENAMED_VALUES`)."""
+    keys, values = RENAMED_KEYS.get(tool, {}), RENAMED_VALUES.get(tool, {})
     for override in overrides:
-        top = _override_key_value(override)[0].split(".")[0]
+        key, value = _override_key_value(override)
+        top = key.split(".")[0]
         if top in keys:
             raise ValueError(f"{top} was renamed: use {keys[top]}")
+        if (key, value) in values:
+            raise ValueError(f"{key}={value} was renamed: use {values[key, value]}")

@@ -6,7 +6,7 @@ TensorBoard logs, ``metrics.json`` (final metrics against the grid reference) an
 alone. :func:`train_runs` trains several values of a problem into a runs folder (one run per value
 name), the layout ``neural-ras-ras values=neural`` reads.
 
-Everything that can be checked is checked before the first step: every value's settings (``value=all``
+Everything that can be checked is checked before the first step: every value's settings (``value=paper``
 included), every value's validation reference, the writability of every run folder and, for a resume
 (``ckpt_path``), the checkpoint and the run folder's ``config.yaml`` against the new config
 (:func:`neural_ras.neural.checkpoints.check_resume`); a resume logs to a new CSV segment
@@ -45,7 +45,7 @@ from neural_ras.neural.sampler_options import SamplerOptions
 from neural_ras.problem import Problem
 from neural_ras.validation import check_number
 from neural_ras.workflows.chained_targets import chained_target
-from neural_ras.workflows.config_store import register
+from neural_ras.workflows.config_store import RENAMED_VALUES, register
 from neural_ras.workflows.references import (
     build_reference,
     check_per_value,
@@ -55,8 +55,8 @@ from neural_ras.workflows.references import (
 )
 
 log = logging.getLogger("neural_ras.train")
-VALUE_SETS = ("all", "robust")
-"""``value=all``: the paper's values; ``value=robust``: robust mode's (``chain_i``, ``finish``, ``avoid_j``,
+VALUE_SETS = ("paper", "robust")
+"""``value=paper``: the paper's values; ``value=robust``: robust mode's (``chain_i``, ``finish``, ``avoid_j``,
 ``rclvf``), one run folder each, in solve order."""
 
 
@@ -89,10 +89,13 @@ None for the paper's values and for a chained value whose target is built later.
 def _selected(cfg: DictConfig, problem: Problem) -> list[str]:
     """The value names ``cfg.value`` selects (a value set of :data:`VALUE_SETS`: several, in solve order)."""
     names = problem.value_names_in(("paper", "robust"))
+    renamed = RENAMED_VALUES["train"].get(("value", str(cfg.value)))
+    if renamed is not None and cfg.value not in names:
+        raise ValueError(f"value={cfg.value} was renamed: use {renamed}")
     if cfg.value in VALUE_SETS:
         if cfg.ckpt_path:
             raise ValueError(f"ckpt_path resumes one value: set value=<name>, not value={cfg.value}")
-        return problem.value_names() if cfg.value == "all" else solve_order(problem, problem.value_names("robust"))
+        return problem.value_names() if cfg.value == "paper" else solve_order(problem, problem.value_names("robust"))
     if cfg.value in names:
         return [str(cfg.value)]
     raise ValueError(f"unknown value {cfg.value!r} for problem {problem.name!r}; expected one of {names} or one "
@@ -318,7 +321,7 @@ def run_dir_of(cfg: DictConfig) -> Path:
 
 
 def train(cfg: DictConfig) -> list[TrainResult]:
-    """Train ``cfg.value`` (or every value of ``value=all`` / ``value=robust``, one subfolder each; a
+    """Train ``cfg.value`` (or every value of ``value=paper`` / ``value=robust``, one subfolder each; a
     ``value=robust`` run with ``value_settings.chained_to`` null chains each value to the run of its
     dependency trained before it in the same folder)."""
     names, targets = _checked_config(cfg)
