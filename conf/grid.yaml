@@ -20,7 +20,12 @@ value_set: auto
 reach_avoid: false         # also compute the classic reach-avoid value (target 1, forever obstacle)
 plot: true
 progress: true
-# torch intra-op threads of the solves (null: one thread below 50000 nodes, else the cores other processes
-# leave free; neural_ras.threads). Compiled graphs are cached in TORCHINDUCTOR_CACHE_DIR, default
-# ~/.cache/neural_ras/inductor (neural_ras.grid.compilation), so a second run on this machine starts warm.
-threads: null
+# How the work runs on this machine (neural_ras.runtime.Runtime; no result depends on it): torch intra-op
+# threads (null: one below 50000 grid nodes / candidates, else the cores other processes leave free, chosen
+# once at start), the compile policy of the grid stages and gradient packers (true | false | auto: compile
+# where the modelled time saved beats the compile) and the compile cache (null: TORCHINDUCTOR_CACHE_DIR, else
+# ~/.cache/neural_ras/inductor, so a second run on this machine starts warm).
+runtime:
+  threads: null
+  compile: auto
+  cache_dir: null

@@ -67,7 +67,6 @@ ras:
   im_refine: 2              # I_M level from the problem grid refined this many times
   dtype: float64
   device: cpu
-  num_threads: ${threads}   # torch CPU threads during the loop (the top-level `threads`)
   acs:                      # the admissible control sets (neural_ras.acs.settings.ACSSettings)
     _target_: neural_ras.acs.settings.ACSSettings
     band_lower: 1.0         # banded values: no constraint below -band_lower * w (w = max |dV| per step)
@@ -96,6 +95,12 @@ robustness:
   seeds: 0
   policies: [uniform, bang_bang]
 plot: true
-# torch intra-op threads of Algorithm 1 and of any solve of a missing value (null: one thread below 50000
-# candidates / nodes, else the cores other processes leave free; neural_ras.threads).
-threads: null
+# How the work runs on this machine (neural_ras.runtime.Runtime; no result depends on it): torch intra-op
+# threads (null: one below 50000 grid nodes / candidates, else the cores other processes leave free, chosen
+# once at start), the compile policy of the grid stages and gradient packers (true | false | auto: compile
+# where the modelled time saved beats the compile) and the compile cache (null: TORCHINDUCTOR_CACHE_DIR, else
+# ~/.cache/neural_ras/inductor, so a second run on this machine starts warm).
+runtime:
+  threads: null
+  compile: auto
+  cache_dir: null

@@ -51,6 +51,7 @@ from neural_ras.grid.solver import solve_reach_avoid, solve_reach_tube
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation.im_level import compute_im_level
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import ValueFunction, ValueName
 
 
@@ -107,7 +108,7 @@ def margin_field(value: ValueFunction, grid: Grid, t: float, cells: float) -> tu
     ``m = cells * sum_d |dW/dx_d| h_d + 1e-6`` (``h`` the spacings of ``grid``). A grid value on ``grid``
     gives its stored node gradients (interpolated in time); any other value (a network, a grid value on
     another grid) is evaluated at the nodes."""
-    if isinstance(value, GridValueFunction) and value.grid == grid:
+    if getattr(value, "grid", None) == grid:  # node values on this grid: their stored gradients
         packed = value.packed_frame(t)
         values, grads = packed[..., 0], packed[..., 1:]
     else:
@@ -141,7 +142,7 @@ def target_field(problem: Problem, name: str | ValueName, source: ValueFunction,
 def finish_level(problem: Problem, rclvf: ValueFunction) -> float:
     """``l*``, the ``I_M`` level of the finish target (an :class:`~neural_ras.propagation.EmptyIMError`
     when the R-CLVF has none: then nothing can finish robustly)."""
-    dtype = rclvf.dtype if isinstance(rclvf, GridValueFunction) else torch.float64
+    dtype = rclvf.dtype if getattr(rclvf, "grid", None) is not None else torch.float64
     return compute_im_level(problem, rclvf, IM_REFINE, dtype)
 
 
@@ -157,6 +158,7 @@ def solve_chained(
     settings: SolverSettings,
     dependencies: Mapping[str, GridValueFunction],
     progress: bool = False,
+    runtime: Runtime = DEFAULT_RUNTIME,
 ) -> GridValueFunction:
     """Solve robust value ``name`` (``chain_i`` or ``finish``) from the value it depends on
     (``dependencies[dependency(problem, name)]``, a grid value on the problem's grid)."""
@@ -183,8 +185,8 @@ def solve_chained(
         target = torch.maximum(own, field.values.to(states))
         frame_dt = problem.frame_dt
     start, deadline = problem.value_window(parsed)
-    common = {"horizon": deadline - start, "frame_dt": frame_dt, "settings": settings, "progress": progress,
-              "meta": meta, "at_deadline": parsed.family == "chain"}
+    common = {"horizon": deadline - start, "frame_dt": frame_dt, "settings": settings, "runtime": runtime,
+              "progress": progress, "meta": meta, "at_deadline": parsed.family == "chain"}
     obstacle = problem.robust_obstacle_function(states)
     dynamics = with_control_reserve(problem.dynamics, reserve)
     if obstacle is None:

@@ -247,3 +247,26 @@ class Grid:
             return cls(lo, hi, shape, periodic_dims)
         except ValueError as err:
             raise ValueError(f"{label}: {err}") from err
+
+
+class StencilCache:
+    """The interpolation stencils of one set of states, for a caller that reads several grid values at them
+    (Algorithm 1 reads every value of a step at the same states): one stencil per grid and dtype, kept while
+    the states are the same tensor object, unmodified since (its version counter; an inference tensor has
+    none and is never cached). The caller that owns the cache decides its life (a stepper keeps one)."""
+
+    def __init__(self) -> None:
+        self._states: Tensor | None = None
+        self._version = -1
+        self._stencils: dict[tuple[Grid, torch.dtype], Stencil] = {}
+
+    def stencil(self, grid: Grid, states: Tensor, dtype: torch.dtype) -> Stencil:
+        """``grid.stencil(states, dtype)``, computed once for these states."""
+        if states.is_inference():
+            return grid.stencil(states, dtype)
+        if states is not self._states or states._version != self._version:
+            self._states, self._version, self._stencils = states, states._version, {}
+        key = (grid, dtype)
+        if key not in self._stencils:
+            self._stencils[key] = grid.stencil(states, dtype)
+        return self._stencils[key]

@@ -34,6 +34,7 @@ from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import check_writable, json_ready
 from neural_ras.problem import EDGE_CELLS, Problem
 from neural_ras.propagation.modes import PaperMode
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import STATIONARY_KINDS, ValueName
 
 log = logging.getLogger(__name__)
@@ -148,20 +149,22 @@ def solve_value(
     settings: SolverSettings,
     progress: bool = False,
     dependencies: Mapping[str, GridValueFunction] | None = None,
+    runtime: Runtime = DEFAULT_RUNTIME,
 ) -> GridValueFunction:
     """Solve one of the problem's values: ``reach_i``, ``avoid_j``, ``avoid_forever``, ``rclvf``, the
     robust ``chain_i`` and ``finish`` (:mod:`neural_ras.chaining`; from ``dependencies``, which must hold
     the value each is chained to) or ``reach_avoid`` (target 1 against the forever obstacle, else
-    obstacle 1, over target 1's horizon)."""
+    obstacle 1, over target 1's horizon), on ``runtime``'s threads and compile policy."""
     parsed = problem.check_value_name(name, allow_reach_avoid=True)
     if parsed.chained:
-        vf = solve_chained(problem, parsed, settings, dependencies or {}, progress)
+        vf = solve_chained(problem, parsed, settings, dependencies or {}, progress, runtime)
         vf.meta["fingerprint"] = value_fingerprint(problem, parsed, settings)
         return vf
     grid, dyn = problem.grid, problem.dynamics
     states = grid.states(dtype=settings.torch_dtype, device=settings.device)
     meta = {"problem": problem.name, "name": str(parsed), "fingerprint": value_fingerprint(problem, parsed, settings)}
-    common = {"frame_dt": problem.frame_dt, "settings": settings, "progress": progress, "meta": meta}
+    common = {"frame_dt": problem.frame_dt, "settings": settings, "runtime": runtime, "progress": progress,
+              "meta": meta}
     if parsed.family == "reach":
         r = _set_field(problem, parsed, states, f"{problem.name} target {parsed.index}")
         return solve_reach_tube(dyn, grid, r, horizon=problem.reach_horizon(parsed.index), **common)
@@ -199,6 +202,7 @@ def compute_problem_values(
     names: Sequence[str] | None = None,
     reach_avoid: bool = False,
     progress: bool = False,
+    runtime: Runtime = DEFAULT_RUNTIME,
 ) -> dict[str, GridValueFunction]:
     """The values ``names`` (default: every value paper mode's Algorithm 1 reads; a mode's ``value_names()``
     for another) and the values they are chained to, in solve order (:func:`selected_names`; ``reach_avoid``
@@ -206,7 +210,7 @@ def compute_problem_values(
     out: dict[str, GridValueFunction] = {}
     chosen = PaperMode(problem).value_names() if names is None else names
     for name in selected_names(problem, chosen, reach_avoid):
-        out[name] = solve_value(problem, name, settings, progress, dependencies=out)
+        out[name] = solve_value(problem, name, settings, progress, dependencies=out, runtime=runtime)
     return out
 
 
@@ -231,7 +235,11 @@ def check_grid_value(problem: Problem, name: str, vf: GridValueFunction, solver:
 
 
 def load_grid_values(
-    problem: Problem, grid_dir: str | Path, names: Sequence[str], solver: SolverSettings | None = None
+    problem: Problem,
+    grid_dir: str | Path,
+    names: Sequence[str],
+    solver: SolverSettings | None = None,
+    runtime: Runtime = DEFAULT_RUNTIME,
 ) -> dict[str, GridValueFunction]:
     """Load ``<grid_dir>/<name>.npz`` for every value of ``names`` (e.g. a mode's ``value_names()``), each
     checked by its fingerprint (:func:`check_grid_value`); missing ones are solved with ``solver`` (chained
@@ -247,7 +255,7 @@ def load_grid_values(
         if not path.is_file():
             missing.append(name)
             continue
-        vf = GridValueFunction.load(path)
+        vf = GridValueFunction.load(path, runtime=runtime)
         check_grid_value(problem, name, vf, solver)
         out[name] = vf
     if missing and solver is None:
@@ -257,7 +265,7 @@ def load_grid_values(
         check_writable(grid_dir, "grid_dir")
     for name in missing:
         log.info("%s missing: solving it", grid_dir / f"{name}.npz")
-        vf = solve_value(problem, name, solver, dependencies=out)
+        vf = solve_value(problem, name, solver, dependencies=out, runtime=runtime)
         vf.save(grid_dir / f"{name}.npz")
         out[name] = vf
     return {name: out[name] for name in wanted}

@@ -21,6 +21,11 @@ Conventions:
       ``max_horizon``) is an approximation; :func:`warn_if_unconverged` says so where one is used.
     * signs: ``V <= 0`` is good (reachable / avoidable / inside the SRCIS) for every kind.
     * shapes: states ``(N, n)``, values ``(N,)``, ``dV/dx`` ``(N, n)``, ``dV/dt`` ``(N,)``.
+
+Capability: a value function's ``grid`` is the grid of the node values it interpolates, None for one defined
+everywhere (a network). One with a grid takes a caller's :class:`~neural_ras.domain.StencilCache` in ``value``
+and ``evaluate`` (:func:`evaluate_at`, :func:`value_at`), and lends its nodes where a node field is needed
+(held-step margins, chained targets).
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import torch
 from torch import Tensor
+
+from neural_ras.domain import Grid, StencilCache
 
 CAP_ROUNDING = 1e-9
 """Relative distance below an R-CLVF's divergence cap within which a value counts as capped (values
@@ -120,11 +127,13 @@ class ValueFunction(Protocol):
         horizon: ``T`` for finite-horizon kinds (defined on ``t in [-T, 0]``), ``inf`` for stationary ones.
         meta: free-form metadata; the R-CLVF carries ``gamma`` and ``a`` (the offset of ``h``) and
             ``divergence_cap`` (values at or above it are outside ``D_gamma``).
+        grid: the grid of the node values it interpolates; None where it is defined everywhere (a network).
     """
 
     kind: str
     horizon: float
     meta: dict[str, Any]
+    grid: Grid | None
 
     def value(self, states: Tensor, t: float) -> Tensor:
         """``V(x, t)``: states ``(N, n)`` -> ``(N,)`` (NaN where undefined, e.g. off the grid)."""
@@ -142,6 +151,23 @@ class ValueFunction(Protocol):
         caller needs all three, as every admissible control set does.
         """
         ...
+
+
+def evaluate_at(
+    value_function: ValueFunction, states: Tensor, t: float, stencils: StencilCache | None = None
+) -> tuple[Tensor, Tensor, Tensor]:
+    """``value_function.evaluate(states, t)``, through the caller's ``stencils`` where it interpolates node
+    values (its ``grid`` is not None): every grid value read at the same states shares one stencil."""
+    if stencils is None or getattr(value_function, "grid", None) is None:
+        return value_function.evaluate(states, t)
+    return value_function.evaluate(states, t, stencils)
+
+
+def value_at(value_function: ValueFunction, states: Tensor, t: float, stencils: StencilCache | None = None) -> Tensor:
+    """``value_function.value(states, t)``, through ``stencils`` as :func:`evaluate_at` does."""
+    if stencils is None or getattr(value_function, "grid", None) is None:
+        return value_function.value(states, t)
+    return value_function.value(states, t, stencils)
 
 
 class UnconvergedValueWarning(UserWarning):

@@ -16,7 +16,7 @@ Cases (the goals of "Fast on a fresh machine"):
   cache; ``hj_dubins_reach_2``: hj_reachability on that target (113 x 113 x 51, 8 s, frames 0.1 s).
 * ``ras_busy``: ``neural-ras-ras problem=paper_di1`` on ``grid_cli_cold``'s values with one busy process
   beside it (started 60 s before, so the load average shows it), with the chosen threads and with
-  ``threads=2``; the time is report.json's ``propagation_seconds``.
+  ``runtime.threads=2``; the time is report.json's ``propagation_seconds``.
 
 Writes ``bench_results/cold.json`` (``--out``) and prints a table; the load average before each case is kept.
 The warm step time of the solver (the last goal) is scripts/bench_grid.py's.
@@ -125,7 +125,7 @@ def _grid_cli(problem: str, out: Path, extra: list[str], small: bool, work: Path
 
 
 def _ras_busy(work: Path, small: bool) -> dict[str, Any]:
-    """neural-ras-ras on grid_cli_cold's values beside one busy process: chosen threads, then threads=2."""
+    """neural-ras-ras on grid_cli_cold's values beside one busy process: chosen threads, then runtime.threads=2."""
     grid_dir = work / "grid" / "paper_di1"
     if not (grid_dir / "summary.json").is_file():
         _grid_cli("paper_di1", grid_dir, [], small, work)
@@ -134,7 +134,7 @@ def _ras_busy(work: Path, small: bool) -> dict[str, Any]:
     try:
         time.sleep(60)
         out: dict[str, Any] = {"busy_processes": 1}
-        for label, threads in (("chosen", []), ("two_threads", ["threads=2"])):
+        for label, threads in (("chosen", []), ("two_threads", ["runtime.threads=2"])):
             folder = work / "ras" / label
             wall = _tool("ras", ["problem=paper_di1", f"grid_dir={grid_dir}", f"output_dir={folder}", "plot=false",
                                  *shape, *threads], work)
@@ -169,7 +169,7 @@ def _seconds(row: dict[str, Any]) -> str:
     res = row["result"]
     if "chosen" in res:
         chosen, two = res["chosen"]["propagation_s"], res["two_threads"]["propagation_s"]
-        return f"propagation {chosen:.2f} s (threads=2: {two:.2f} s)"
+        return f"propagation {chosen:.2f} s (runtime.threads=2: {two:.2f} s)"
     if "first_s" in res:
         return f"first call {res['first_s']:.2f} s, run {res['run_s']:.2f} s, process {res['process_s']:.1f} s"
     if "solve_s" in res:

@@ -39,6 +39,7 @@ from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_avoid_forever, solve_reach_tube
 from neural_ras.io import write_json_atomic
 from neural_ras.problem import Problem, load_problem
+from neural_ras.runtime import Runtime
 
 
 def _import_hj() -> Any:
@@ -175,19 +176,21 @@ def run_case(case: Case, hj: Any, repeats: int) -> dict[str, Any]:
     problem = case.problem
     grid: Grid = problem.grid
     states = grid.states()
-    settings = SolverSettings(accuracy="very_high", dissipation="local", cfl=0.75, dtype="float64", compile=True)
+    settings = SolverSettings(accuracy="very_high", dissipation="local", cfl=0.75, dtype="float64")
+    runtime = Runtime(compile=True)  # the warm steps this benchmark times are the compiled ones
     if case.kind == "reach":
         field = problem.targets[case.set_index - 1].target_function(states)
 
         def ours():
             return solve_reach_tube(problem.dynamics, grid, field, horizon=case.horizon, frame_dt=case.frame_dt,
-                settings=settings)
+                settings=settings, runtime=runtime)
 
     else:
         field = problem.forever_obstacle.obstacle_function(states)
 
         def ours():
-            return solve_avoid_forever(problem.dynamics, grid, field, frame_dt=case.frame_dt, settings=settings)
+            return solve_avoid_forever(problem.dynamics, grid, field, frame_dt=case.frame_dt, settings=settings,
+                                       runtime=runtime)
 
     ours_first, vf = _timed(ours)
     if case.kind == "reach":

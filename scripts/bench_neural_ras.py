@@ -138,7 +138,7 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     shape = tuple(args.candidates) if args.candidates else CANDIDATES[problem.dynamics.state_dim]
     candidates = Grid(base.lo, base.hi, shape, base.periodic_dims)
     states = candidates.states().reshape(-1, problem.dynamics.state_dim)
-    settings = PropagationSettings(mode="paper", num_threads=args.threads)
+    settings = PropagationSettings(mode="paper")
     margin = neural_margin(problem, neural, grid_values, settings, factor=args.margin_factor)
     neural_settings = margin.apply(settings)
     net_problem = neural_problem(problem, args.stabilize_rate)
@@ -316,6 +316,7 @@ def main() -> None:
                         help="explain at most this many states (every k-th; trajectories are kept in memory)")
     parser.add_argument("--out", default="bench_results/neural_ras.json")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)  # this process's threads, as a tool's
     rows = []
     for name in args.problems:
         rows.append(bench_problem(args, name))

@@ -53,7 +53,7 @@ def compute(work: Path) -> dict[str, str]:
     digests: dict[str, str] = {}
     for problem, shape in GRID_CASES.items():
         grid_dir = work / "grid" / problem
-        _tool("grid", [f"problem={problem}", f"grid.shape={shape}", f"output_dir={grid_dir}", "solver.compile=false",
+        _tool("grid", [f"problem={problem}", f"grid.shape={shape}", f"output_dir={grid_dir}", "runtime.compile=false",
                        "progress=false", *COMMON], work)
         for npz in sorted(grid_dir.glob("*.npz")):
             digests[f"grid/{problem}/{npz.stem}"] = _array_digest(npz, ["values", "times"])
@@ -62,7 +62,7 @@ def compute(work: Path) -> dict[str, str]:
                       *COMMON], work)
         digests[f"ras/{problem}"] = _array_digest(ras_dir / "ras.npz", ["states", "accepted", "reason", "removal_time"])
     run = work / "train" / "cart1d_reach_1"
-    _tool("train", ["problem=cart1d", "value=reach_1", "threads=1", "trainer.max_steps=40",
+    _tool("train", ["problem=cart1d", "value=reach_1", "runtime.threads=1", "trainer.max_steps=40",
                     "trainer.val_check_interval=20", "model.width=16", "model.depth=2", "sampler.batch_size=256",
                     "sampler.curriculum_steps=20", "validation.grid_shape=[41]", "validation.accuracy=low",
                     f"output_dir={run}", *COMMON], work)

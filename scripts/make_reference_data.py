@@ -30,11 +30,13 @@ import numpy as np
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_avoid_forever
 from neural_ras.problem import Problem, load_problem
+from neural_ras.runtime import Runtime
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_grid import _hj_solve, _import_hj  # the hj_reachability side of the benchmark
 
-MATCHING = SolverSettings(accuracy="very_high", dissipation="local", cfl=0.75, dtype="float64", compile=False)
+MATCHING = SolverSettings(accuracy="very_high", dissipation="local", cfl=0.75, dtype="float64")
+EAGER = Runtime(compile=False)
 """neural_ras's settings that solve hj_reachability's discrete problem (tests/test_hj_reference.py uses them)."""
 
 CASES: dict[str, dict] = {
@@ -67,7 +69,8 @@ def _avoid_forever(hj, problem: Problem, case: dict) -> tuple[np.ndarray, np.nda
     """hj_reachability's avoid value over the horizon (and check intervals) at which neural_ras's
     avoid-forever run converges: the last frame, its time 0, and that horizon."""
     c = problem.forever_obstacle.obstacle_function(problem.grid.states())
-    ours = solve_avoid_forever(problem.dynamics, problem.grid, c, frame_dt=case["frame_dt"], settings=MATCHING)
+    ours = solve_avoid_forever(problem.dynamics, problem.grid, c, frame_dt=case["frame_dt"], settings=MATCHING,
+                              runtime=EAGER)
     horizon = ours.meta["converged_at"]
     if horizon is None:
         raise SystemExit(f"neural_ras's avoid-forever run did not converge: {ours.meta}")

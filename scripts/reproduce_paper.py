@@ -165,7 +165,7 @@ def ras_example(name: str, mode: str, args, out: Path, solver: SolverSettings) -
         print(f"note: {name} rclvf has a = {a}, the script's choice is {OFFSETS[name]}")
     candidates = problem.candidate_grid()
     states = candidates.states(torch.float64).reshape(-1, problem.dynamics.state_dim)
-    settings = PropagationSettings(mode=mode, num_threads=args.threads)
+    settings = PropagationSettings(mode=mode)
     start = time.perf_counter()
     try:
         im_level = compute_im_level(problem, values["rclvf"], settings.im_refine)
@@ -304,6 +304,7 @@ def main() -> None:
         "with a disturbance (0: skip)",
     )
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)  # this process's threads, as a tool's
     args.out.mkdir(parents=True, exist_ok=True)
     solver = SolverSettings(accuracy=args.accuracy or ("high" if args.quick else "very_high"))
     results: dict = {"quick": args.quick, "solver": solver.to_json(), "examples": {}}

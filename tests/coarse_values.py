@@ -11,6 +11,7 @@ from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import compute_problem_values
 from neural_ras.problem import Problem, load_problem
+from neural_ras.runtime import Runtime
 
 
 @functools.cache
@@ -42,5 +43,5 @@ def coarse_values(
     """:func:`coarse_problem` and every value Algorithm 1 needs (and ``reach_avoid`` if asked), solved
     eagerly at ``accuracy`` with ``convergence_tol`` (per unit time, for the converged kinds)."""
     problem = coarse_problem(name, shape, rclvf_offset=rclvf_offset, disturbance_bound=disturbance_bound)
-    settings = SolverSettings(accuracy=accuracy, compile=False, convergence_tol=convergence_tol)
-    return problem, compute_problem_values(problem, settings, reach_avoid=reach_avoid)
+    settings = SolverSettings(accuracy=accuracy, convergence_tol=convergence_tol)
+    return problem, compute_problem_values(problem, settings, reach_avoid=reach_avoid, runtime=Runtime(compile=False))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections import OrderedDict
 from collections.abc import Callable
 
 import pytest
@@ -22,6 +23,9 @@ from neural_ras.grid.solver import solve_reach_tube
 from neural_ras.grid.time_integration import RK_STAGE_WEIGHTS
 from neural_ras.ground_truth import compute_problem_values
 from neural_ras.problem import load_problem
+from neural_ras.runtime import Runtime
+
+EAGER = Runtime(compile=False)
 
 CASES = {
     "cart": (Cart1D(), Grid((-2.0,), (2.0,), (41,))),
@@ -82,14 +86,14 @@ def test_the_shared_stage_equals_the_per_kind_steps_bit_for_bit(case, accuracy):
     """Every kind (reach ``min(V, r)``, avoid ``max(V, c)``, reach-avoid, the R-CLVF's ``gamma V``) and every
     TVD-RK order through one stage with tensor weights, gamma and bounds: the same bits, step after step."""
     dynamics, grid = CASES[case]
-    settings = SolverSettings(accuracy=accuracy, compile=False)
+    settings = SolverSettings(accuracy=accuracy)
     r, c = _fields(grid)
     moved = set()
     for kind in KINDS:
         fields, bounds, gamma, initial = _runs(kind, r, c)
         post = "lower" if kind == "rclvf" else kind
         ref = _reference_step(dynamics, grid, settings.resolved_scheme, settings.resolved_rk_order, post, gamma)
-        integ = steps.integrator(dynamics, grid, settings, gamma=gamma, **bounds)
+        integ = steps.integrator(dynamics, grid, settings, runtime=EAGER, gamma=gamma, **bounds)
         ours, theirs = initial, initial
         for _ in range(4):
             ours = integ.step(ours, torch.tensor([integ.max_dt], dtype=torch.float64))
@@ -112,13 +116,13 @@ def test_one_stage_is_built_for_every_kind_of_a_problem(monkeypatch, tmp_path):
         compiled.append(fn.__name__)
         return fn
 
-    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(torch, "compile", fake_compile)
-    monkeypatch.setattr(compilation, "one_shot_inductor", contextlib.nullcontext)
-    monkeypatch.setattr(packing, "_PACKERS", {})
+    monkeypatch.setattr(compilation, "one_shot_inductor", lambda runtime: contextlib.nullcontext())
+    monkeypatch.setattr(packing, "_PACKERS", OrderedDict())
     problem = load_problem("paper_di1", {"shape": [21, 23]})
-    settings = SolverSettings(accuracy="low", compile=True, convergence_tol=1e-2, max_horizon=3.0)
-    values = compute_problem_values(problem, settings, reach_avoid=True)
+    settings = SolverSettings(accuracy="low", convergence_tol=1e-2, max_horizon=3.0)
+    runtime = Runtime(compile=True, cache_dir=str(tmp_path))
+    values = compute_problem_values(problem, settings, reach_avoid=True, runtime=runtime)
     assert sorted(compiled) == ["<lambda>", "stage"]
     assert list(values) == ["reach_1", "avoid_forever", "rclvf", "reach_avoid"]
     for name, vf in values.items():
@@ -135,8 +139,9 @@ def _patch_costs(monkeypatch, *, eager: float, compiled: float, compile_s: float
     monkeypatch.setattr(compilation, "step_costs", lambda *args: (eager, compiled))
     monkeypatch.setattr(compilation, "compile_seconds", lambda scheme, ndim, cache: compile_s)
 
-    def fake_compile(self, like):
+    def fake_compile(self, like, runtime):
         self.compiled = self.eager
+        self.threads.add(torch.get_num_threads())
         compiled_at.append(1)
         return True, 0.0, "cold"
 
@@ -156,8 +161,8 @@ def test_auto_compiles_a_finite_run_only_when_it_pays_back(monkeypatch):
                                       (0.0, False, False)]:
         compiled_at = _patch_costs(monkeypatch, eager=0.1, compiled=0.0, compile_s=compile_s)
         dynamics, grid, r = _fresh_cart()
-        vf = solve_reach_tube(dynamics, grid, r, horizon=1.0, frame_dt=0.5,
-                              settings=SolverSettings(accuracy="low", compile=mode))
+        vf = solve_reach_tube(dynamics, grid, r, horizon=1.0, frame_dt=0.5, settings=SolverSettings(accuracy="low"),
+                              runtime=Runtime(compile=mode))
         steps_taken = vf.meta["steps"]
         assert steps_taken == 40  # CFL step 0.025 s: the cart's |x + u| <= 3, dx = 0.1, cfl 0.75
         assert vf.meta["compiled"] is expected and bool(compiled_at) is expected, (compile_s, mode)
@@ -171,9 +176,9 @@ def test_auto_compiles_a_converged_run_once_its_eager_steps_would_have_paid(monk
     steps again as it has taken, so it compiles at the first interval whose steps pay for the compile."""
     _patch_costs(monkeypatch, eager=0.01, compiled=0.0, compile_s=1.0)  # pays back from 100 steps on
     dynamics, grid, r = _fresh_cart()
-    settings = SolverSettings(accuracy="low", compile="auto", max_horizon=6.0)
-    run = run_converged(dynamics, grid, r, floor=r, check_dt=1.0, settings=settings, kind="avoid_forever",
-                        progress=False, measure=lambda new, old, frozen: math.inf)
+    settings = SolverSettings(accuracy="low", max_horizon=6.0)
+    run = run_converged(dynamics, grid, r, floor=r, check_dt=1.0, settings=settings, runtime=Runtime(),
+                        kind="avoid_forever", progress=False, measure=lambda new, old, frozen: math.inf)
     assert run.integ.compiled and not run.converged and run.steps == 240  # 6 intervals of 40 steps
     assert run.integ.decision["compiled_at_step"] == 120  # after 40 and 80 steps it does not pay, after 120 it does
 
@@ -203,28 +208,34 @@ def test_pays_back_and_break_even_follow_the_cost_model():
 
 
 def test_the_cache_index_remembers_compiled_graphs(tmp_path, monkeypatch):
-    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))
+    runtime = Runtime(cache_dir=str(tmp_path / "inductor"))
     key = compilation.graph_key("stage", (41,), "weno5")
     assert key == compilation.graph_key("stage", (41,), "weno5") != compilation.graph_key("stage", (43,), "weno5")
-    assert compilation.cache_state(key) == "cold"
-    compilation.record_compile(key, 12.5, "cold")
-    compilation.record_compile(key, 2.25, "warm")
-    assert compilation.cache_state(key) == "warm"
+    assert compilation.cache_state(key, runtime) == "cold"
+    compilation.record_compile(key, 12.5, "cold", runtime)
+    compilation.record_compile(key, 2.25, "warm", runtime)
+    assert compilation.cache_state(key, runtime) == "warm"
     assert (tmp_path / "inductor" / compilation.INDEX_NAME).is_file()
+    assert compilation.cache_state(key, Runtime(cache_dir=str(tmp_path / "other"))) == "cold"
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))
+    assert compilation.cache_state(key, Runtime()) == "warm"  # no folder of its own: inductor's
     (tmp_path / "inductor" / compilation.INDEX_NAME).write_text("not json")
-    assert compilation.cache_state(key) == "cold"  # an unreadable index knows nothing
+    assert compilation.cache_state(key, runtime) == "cold"  # an unreadable index knows nothing
 
 
-def test_the_default_cache_is_persistent_and_the_users_choice_wins(tmp_path, monkeypatch):
-    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
-    monkeypatch.delenv("NEURAL_RAS_CACHE", raising=False)
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    assert compilation.cache_dir() == tmp_path / "xdg" / "neural_ras" / "inductor"
-    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR")
-    monkeypatch.setenv("NEURAL_RAS_CACHE", str(tmp_path / "nr"))
-    assert compilation.cache_dir() == tmp_path / "nr" / "inductor"
-    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "mine"))
-    assert compilation.cache_dir() == tmp_path / "mine"
+def test_a_stage_compiled_on_one_thread_count_compiles_again_on_another_and_says_so(monkeypatch):
+    """dynamo guards on torch's thread count: a run on a count the stage was not compiled for plans a compile
+    (the cost model weighs it, ``compile_seconds`` records it) instead of retracing unseen inside its steps."""
+    compiled_at = _patch_costs(monkeypatch, eager=0.1, compiled=0.0, compile_s=1.0)
+    dynamics, grid, r = _fresh_cart()
+    settings = SolverSettings(accuracy="low")
+    for threads, compiles in ((1, 1), (1, 1), (2, 2), (1, 2), (2, 2)):
+        before = len(compiled_at)
+        vf = solve_reach_tube(dynamics, grid, r, horizon=1.0, frame_dt=0.5, settings=settings,
+                              runtime=Runtime(threads=threads))
+        assert len(compiled_at) == compiles, threads
+        assert vf.meta["compiled"] and vf.meta["threads"] == threads
+        assert ("modelled" in vf.meta["compile_decision"]) == (compiles > before), threads
 
 
 @pytest.mark.slow
@@ -232,23 +243,22 @@ def test_the_compiled_shared_stage_equals_the_compiled_per_kind_steps_and_eager(
     """Where torch.compile works: the compiled shared stage gives the bits of each compiled per-kind step (and of
     the eager stage) on the cart; four per-kind compiles and one shared one (minutes with a cold cache)."""
     dynamics, grid = CASES["cart"]
-    settings = SolverSettings(accuracy="very_high", compile=True)
+    settings = SolverSettings(accuracy="very_high")
     r, c = _fields(grid)
     for kind in KINDS:
         fields, bounds, gamma, initial = _runs(kind, r, c)
         post = "lower" if kind == "rclvf" else kind
-        integ = steps.integrator(dynamics, grid, settings, gamma=gamma, **bounds)
+        integ = steps.integrator(dynamics, grid, settings, runtime=Runtime(compile=True), gamma=gamma, **bounds)
         integ.plan(1)
         if not integ.compiled:
             pytest.skip("torch.compile is unavailable here (the solver fell back to eager stages)")
-        eager = steps.integrator(dynamics, grid, SolverSettings(accuracy="very_high", compile=False), gamma=gamma,
-                                 **bounds)
+        eager = steps.integrator(dynamics, grid, settings, runtime=EAGER, gamma=gamma, **bounds)
         dt = torch.tensor(integ.max_dt, dtype=torch.float64)
         ref = torch.compile(compilation.fresh_function(_reference_step(dynamics, grid, "weno5", 3, post, gamma)))
         ours, theirs, plain = initial.clone(), initial.clone(), initial.clone()
         for _ in range(3):
             ours = integ.step(ours, dt.reshape(1))
-            with compilation.one_shot_inductor():
+            with compilation.one_shot_inductor(Runtime()):
                 theirs = ref(theirs, dt, *fields)
             plain = eager.step(plain, dt.reshape(1))
             assert torch.equal(ours, theirs) and torch.equal(ours, plain), kind

@@ -18,11 +18,14 @@ from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_avoid, solve_avoid_forever, solve_reach_avoid, solve_reach_tube
 from neural_ras.ground_truth import compute_problem_values, solve_value
 from neural_ras.problem import load_problem
+from neural_ras.runtime import Runtime
 
 CART = Cart1D(control_bound=1.0)
 CART_GRID = Grid((-2.0,), (2.0,), (201,))
 Z = CART_GRID.axis(0).abs()
-EAGER = SolverSettings(compile=False)
+DEFAULTS = SolverSettings()
+EAGER = {"settings": DEFAULTS, "runtime": Runtime(compile=False)}
+"""The default settings, solved eagerly."""
 
 
 def _away(z: Tensor, kinks: list[float], margin: float) -> Tensor:
@@ -37,7 +40,7 @@ def _away(z: Tensor, kinks: list[float], margin: float) -> Tensor:
 
 def test_cart_reach_tube_matches_the_closed_form_at_every_frame():
     rho = 0.5
-    vf = solve_reach_tube(CART, CART_GRID, Z - rho, horizon=1.0, frame_dt=0.1, settings=EAGER)
+    vf = solve_reach_tube(CART, CART_GRID, Z - rho, horizon=1.0, frame_dt=0.1, **EAGER)
     assert vf.kind == "reach" and vf.horizon == pytest.approx(1.0)
     assert torch.allclose(vf.times, torch.linspace(-1.0, 0.0, 11, dtype=torch.float64))
     for k, t in enumerate(vf.times.tolist()):
@@ -63,10 +66,10 @@ def test_cart_reach_at_the_deadline_is_the_closed_form_and_drops_the_states_that
     the state is now and must leave."""
     tau, h = 0.5, CART_GRID.spacings[0]
     r = (CART_GRID.axis(0) - 1.3).abs() - 0.1
-    tube = solve_reach_tube(CART, CART_GRID, r, horizon=tau, frame_dt=0.1, settings=EAGER)
-    deadline = solve_reach_tube(CART, CART_GRID, r, horizon=tau, frame_dt=0.1, settings=EAGER, at_deadline=True)
+    tube = solve_reach_tube(CART, CART_GRID, r, horizon=tau, frame_dt=0.1, **EAGER)
+    deadline = solve_reach_tube(CART, CART_GRID, r, horizon=tau, frame_dt=0.1, **EAGER, at_deadline=True)
     far = -5.0 * torch.ones_like(r)
-    deadline_ra = solve_reach_avoid(CART, CART_GRID, r, far, horizon=tau, frame_dt=0.1, settings=EAGER,
+    deadline_ra = solve_reach_avoid(CART, CART_GRID, r, far, horizon=tau, frame_dt=0.1, **EAGER,
                                     at_deadline=True)
     assert torch.allclose(deadline.values, deadline_ra.values, atol=1e-12)
     assert bool((deadline.values >= tube.values - 1e-5).all())  # up to the WENO scheme's non-monotone round-off
@@ -77,7 +80,7 @@ def test_cart_reach_at_the_deadline_is_the_closed_form_and_drops_the_states_that
 
 
 def test_cart_avoid_matches_the_closed_form():
-    vf = solve_avoid(CART, CART_GRID, Z - 1.0, horizon=1.0, frame_dt=0.25, settings=EAGER)
+    vf = solve_avoid(CART, CART_GRID, Z - 1.0, horizon=1.0, frame_dt=0.25, **EAGER)
     exact = torch.where(Z <= 1, Z - 1, (Z - 1) * math.e)
     mask = _away(Z, [0.0, 1.0], 0.08)
     assert float((vf.values[0] - exact).abs()[mask].max()) < 5e-4
@@ -94,7 +97,7 @@ def _cart_rclvf_exact(z: Tensor, gamma: float, a: float) -> Tensor:
 
 @pytest.mark.parametrize("gamma", [0.5, 0.2])
 def test_cart_rclvf_matches_the_closed_form(gamma):
-    settings = SolverSettings(compile=False, convergence_tol=1e-3, divergence_cap=20.0)
+    settings = SolverSettings(convergence_tol=1e-3, divergence_cap=20.0)
     vf = solve_rclvf(CART, CART_GRID, Z, gamma=gamma, frame_dt=0.05, settings=settings, offset=0.0)
     meta = vf.meta
     assert meta["converged"] and meta["a"] == 0.0 and meta["gamma"] == gamma and meta["divergence_cap"] == 20.0
@@ -113,7 +116,7 @@ def test_cart_rclvf_with_the_computed_offset_matches_the_closed_form():
     """The offset pass (gamma = 0, capped like the R-CLVF: the values beyond ``|x| = 1`` run away) finds
     ``a_raw ~ 0``; the R-CLVF of ``h = z - a`` with ``a = a_raw + 2 dx`` matches its closed form."""
     gamma = 0.5
-    settings = SolverSettings(compile=False, convergence_tol=1e-3, divergence_cap=20.0)
+    settings = SolverSettings(convergence_tol=1e-3, divergence_cap=20.0)
     vf = solve_rclvf(CART, CART_GRID, Z, gamma=gamma, frame_dt=0.05, settings=settings)
     meta, dx = vf.meta, CART_GRID.spacings[0]
     assert meta["offset_pass"]["computed"] and meta["offset_pass"]["converged"] and meta["converged"]
@@ -130,7 +133,7 @@ def test_rclvf_offset_of_a_stabilizable_poi_is_about_zero():
     grid = Grid((-2.0,), (2.0,), (81,))
     z = grid.axis(0).abs()
     settings = SolverSettings(
-        compile=False, convergence_tol=1e-3, divergence_cap=10.0, dissipation="local", offset_margin=0.01
+        convergence_tol=1e-3, divergence_cap=10.0, dissipation="local", offset_margin=0.01
     )
     vf = solve_rclvf(CART, grid, z, gamma=0.5, frame_dt=0.05, settings=settings)
     assert vf.meta["offset_pass"]["computed"] and vf.meta["offset_pass"]["converged"]
@@ -145,7 +148,7 @@ def test_di3_rclvf_with_the_computed_offset_converges_on_a_region_around_the_poi
     problem = load_problem("paper_di3", {"shape": [61, 61]})
     states = problem.grid.states(dtype=torch.float64)
     dist = problem.poi_distance(states)
-    settings = SolverSettings(accuracy="medium", compile=False, max_horizon=40.0)
+    settings = SolverSettings(accuracy="medium", max_horizon=40.0)
     vf = solve_rclvf(problem.dynamics, problem.grid, dist, gamma=problem.gamma, frame_dt=problem.frame_dt,
         settings=settings)
     meta, dx = vf.meta, max(problem.grid.spacings)
@@ -165,14 +168,14 @@ def test_single_integrator_interval_reach_closed_form():
     by the scheme (a known O(dx) effect at kinked minima, here ~0.1 dx)."""
     grid = Grid((-2.0,), (2.0,), (81,))
     x = grid.axis(0)
-    vf = solve_reach_tube(SingleIntegrator(1), grid, x.abs() - 0.5, horizon=0.5, frame_dt=0.5, settings=EAGER)
+    vf = solve_reach_tube(SingleIntegrator(1), grid, x.abs() - 0.5, horizon=0.5, frame_dt=0.5, **EAGER)
     error = (vf.values[0] - ((x.abs() - 0.5).clamp(min=0) - 0.5)).abs()
     assert float(error[x.abs() >= 0.74].max()) < 5e-5
     assert float(error.max()) < 0.5 * grid.spacings[0]
     # WENO is not monotone: near the kinked minimum it undershoots min r = -0.5 by ~0.1 dx (first order: exact)
     assert float(vf.values.min()) > -0.5 - 0.15 * grid.spacings[0]
     low = solve_reach_tube(SingleIntegrator(1), grid, x.abs() - 0.5, horizon=0.5, frame_dt=0.5,
-        settings=SolverSettings("low", compile=False))
+        settings=SolverSettings("low"))
     assert float(low.values.min()) >= -0.5 - 1e-12
 
 
@@ -189,7 +192,7 @@ def test_single_integrator_reach_converges_at_the_scheme_order(accuracy, min_ord
         x = grid.axis(0)
         vf = solve_reach_tube(
             dyn, grid, torch.sqrt(1 + x**2) - 1, horizon=horizon, frame_dt=horizon,
-            settings=SolverSettings(accuracy, compile=False)
+            settings=SolverSettings(accuracy)
         )
         exact = torch.sqrt(1 + (x.abs() - horizon).clamp(min=0) ** 2) - 1
         mask = (x.abs() >= 0.8) & (x.abs() <= 1.8)
@@ -221,7 +224,7 @@ def test_periodic_transport_reach_wraps_around():
     theta = grid.axis(0)
     horizon = 2.0
     vf = solve_reach_tube(Rotor(), grid, torch.sin(theta), horizon=horizon, frame_dt=horizon,
-        settings=SolverSettings(compile=False))
+        settings=SolverSettings())
     start, end = theta, theta + horizon
     contains_min = torch.remainder(1.5 * math.pi - start, 2 * math.pi) <= horizon
     exact = torch.where(contains_min, torch.full_like(theta, -1.0), torch.minimum(torch.sin(start), torch.sin(end)))
@@ -241,11 +244,11 @@ def test_periodic_transport_reach_wraps_around():
 def test_reach_avoid_equals_reach_when_the_obstacle_is_far_and_respects_the_obstacle():
     r = Z - 0.5
     far = -torch.ones_like(Z) * 5.0
-    reach = solve_reach_tube(CART, CART_GRID, r, horizon=0.5, frame_dt=0.1, settings=EAGER)
-    ra = solve_reach_avoid(CART, CART_GRID, r, far, horizon=0.5, frame_dt=0.1, settings=EAGER)
+    reach = solve_reach_tube(CART, CART_GRID, r, horizon=0.5, frame_dt=0.1, **EAGER)
+    ra = solve_reach_avoid(CART, CART_GRID, r, far, horizon=0.5, frame_dt=0.1, **EAGER)
     assert torch.allclose(reach.values, ra.values, atol=1e-12)
     c = 0.1 - (Z - 0.9).abs()  # an obstacle shell around |x| = 0.9
-    blocked = solve_reach_avoid(CART, CART_GRID, r, c, horizon=0.5, frame_dt=0.1, settings=EAGER)
+    blocked = solve_reach_avoid(CART, CART_GRID, r, c, horizon=0.5, frame_dt=0.1, **EAGER)
     assert bool((blocked.values >= c - 1e-12).all()) and bool((blocked.values >= reach.values - 1e-5).all())
     assert blocked.kind == "reach_avoid"
 
@@ -254,19 +257,19 @@ def test_avoid_forever_reports_convergence():
     dyn = SingleIntegrator(1)
     grid = Grid((-2.0,), (2.0,), (81,))
     x = grid.axis(0)
-    vf = solve_avoid_forever(dyn, grid, 0.5 - x.abs(), frame_dt=0.1, settings=EAGER)
+    vf = solve_avoid_forever(dyn, grid, 0.5 - x.abs(), frame_dt=0.1, **EAGER)
     interval = vf.meta["check_interval"]
     assert interval == pytest.approx(max(MIN_CHECK_STEPS * 0.75 * 0.05, MIN_CHECK_TIME))  # more than frame_dt
     assert vf.meta["converged"] is True and vf.meta["converged_at"] == pytest.approx(interval)
     assert vf.horizon == math.inf and vf.values.shape == (1, 81)
     diverging = solve_avoid_forever(CART, CART_GRID, Z - 1.0, frame_dt=0.1,
-        settings=SolverSettings(compile=False, max_horizon=0.5))
+        settings=SolverSettings(max_horizon=0.5))
     assert diverging.meta["converged"] is False and diverging.meta["converged_at"] is None
 
 
 def test_problem_values_come_in_order_with_their_metadata():
     problem = load_problem("paper_di1", {"shape": [31, 31]})
-    settings = SolverSettings(accuracy="medium", compile=False, convergence_tol=1e-2, max_horizon=10.0)
+    settings = SolverSettings(accuracy="medium", convergence_tol=1e-2, max_horizon=10.0)
     values = compute_problem_values(problem, settings, reach_avoid=True)
     assert list(values) == [*problem.value_names(), "reach_avoid"]
     for name, vf in values.items():
@@ -288,7 +291,7 @@ def test_problem_values_come_in_order_with_their_metadata():
 
 
 def test_frames_land_on_a_horizon_that_is_not_a_multiple_of_frame_dt():
-    vf = solve_reach_tube(CART, CART_GRID, Z - 0.5, horizon=0.25, frame_dt=0.1, settings=EAGER)
+    vf = solve_reach_tube(CART, CART_GRID, Z - 0.5, horizon=0.25, frame_dt=0.1, **EAGER)
     assert vf.times.tolist() == pytest.approx([-0.25, -0.2, -0.1, 0.0])
 
 
@@ -297,16 +300,16 @@ def test_frames_land_on_a_horizon_that_is_not_a_multiple_of_frame_dt():
 
 def test_compiled_stages_equal_eager_stages():
     compiled = solve_reach_tube(CART, CART_GRID, Z - 0.5, horizon=0.2, frame_dt=0.1,
-        settings=SolverSettings(compile=True))
+        settings=DEFAULTS, runtime=Runtime(compile=True))
     if not compiled.meta["compiled"]:
         pytest.skip("torch.compile is unavailable here (the solver fell back to eager stages)")
-    eager = solve_reach_tube(CART, CART_GRID, Z - 0.5, horizon=0.2, frame_dt=0.1, settings=EAGER)
+    eager = solve_reach_tube(CART, CART_GRID, Z - 0.5, horizon=0.2, frame_dt=0.1, **EAGER)
     assert torch.equal(compiled.values, eager.values)  # the same IEEE operations in the same order
 
 
 def test_settings_presets_overrides_and_validation():
     assert (SolverSettings("low").resolved_scheme, SolverSettings("low").resolved_rk_order) == ("upwind1", 1)
-    s = SolverSettings(accuracy="high", scheme="weno5", dtype="float32", compile=False)
+    s = SolverSettings(accuracy="high", scheme="weno5", dtype="float32")
     assert (s.resolved_scheme, s.resolved_rk_order, s.torch_dtype) == ("weno5", 3, torch.float32)
     assert SolverSettings(dtype=torch.float32).dtype == "float32"
     bad = [
@@ -317,7 +320,6 @@ def test_settings_presets_overrides_and_validation():
         ({"cfl": 1.5}, r"cfl must be a number in \(0, 1\]"),
         ({"cfl": True}, r"cfl must be a number in \(0, 1\]"),
         ({"dtype": "float16"}, "unknown dtype 'float16'"),
-        ({"compile": "maybe"}, "compile must be True, False or 'auto'"),
         ({"convergence_tol": 0.0}, "convergence_tol must be a finite number > 0"),
         ({"max_horizon": "10"}, "max_horizon must be a finite number > 0, got '10'"),
         ({"offset_margin": -0.1}, "offset_margin must be a finite number >= 0 or None"),
@@ -327,16 +329,20 @@ def test_settings_presets_overrides_and_validation():
     for cfg, message in bad:
         with pytest.raises(ValueError, match=message):
             SolverSettings(**cfg)
+    with pytest.raises(TypeError, match="compile"):  # how a solve runs is a Runtime's (neural_ras.runtime)
+        SolverSettings(compile=False)
+    with pytest.raises(ValueError, match="runtime.compile must be true, false or 'auto', got 'maybe'"):
+        Runtime(compile="maybe")
 
 
 def test_bad_solver_inputs_are_rejected_before_work():
     with pytest.raises(ValueError, match="horizon must be a finite number > 0"):
-        solve_reach_tube(CART, CART_GRID, Z, horizon=0.0, frame_dt=0.1, settings=EAGER)
+        solve_reach_tube(CART, CART_GRID, Z, horizon=0.0, frame_dt=0.1, **EAGER)
     with pytest.raises(ValueError, match="frame_dt must be a finite number > 0"):
-        solve_avoid(CART, CART_GRID, Z, horizon=1.0, frame_dt=-0.1, settings=EAGER)
+        solve_avoid(CART, CART_GRID, Z, horizon=1.0, frame_dt=-0.1, **EAGER)
     with pytest.raises(ValueError, match=r"target_values has shape \(5,\)"):
-        solve_reach_tube(CART, CART_GRID, torch.zeros(5), horizon=1.0, frame_dt=0.1, settings=EAGER)
+        solve_reach_tube(CART, CART_GRID, torch.zeros(5), horizon=1.0, frame_dt=0.1, **EAGER)
     with pytest.raises(ValueError, match="gamma must be a finite number > 0"):
-        solve_rclvf(CART, CART_GRID, Z, gamma=0.0, frame_dt=0.1, settings=EAGER)
+        solve_rclvf(CART, CART_GRID, Z, gamma=0.0, frame_dt=0.1, **EAGER)
     with pytest.raises(ValueError, match="non-finite"):
-        solve_avoid_forever(CART, CART_GRID, Z / 0.0, frame_dt=0.1, settings=EAGER)
+        solve_avoid_forever(CART, CART_GRID, Z / 0.0, frame_dt=0.1, **EAGER)

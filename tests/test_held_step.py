@@ -77,7 +77,7 @@ def _first_order(problem, grad: torch.Tensor, rate: torch.Tensor, x: torch.Tenso
 )
 def test_no_disturbance_signal_beats_the_held_step_bound(name, overrides, box, delta, step):
     problem = load_problem(name, overrides)
-    value = solve_value(problem, "reach_2", SolverSettings(accuracy="medium", compile=False))
+    value = solve_value(problem, "reach_2", SolverSettings(accuracy="medium"))
     bound = HeldStepBound(value, problem.dynamics, delta)
     gen = torch.Generator().manual_seed(0)
     n, dim = 3000, problem.dynamics.state_dim
@@ -113,7 +113,7 @@ def test_the_window_covers_a_held_step():
     """The pooled window reaches as far as a held step can move (speed bound times delta) plus the
     interpolation cell, in every dimension (the heading of the Dubins car turns by up to pi * delta)."""
     problem = load_problem("paper_dubins_pi", {"shape": [25, 25, 17]})
-    value = solve_value(problem, "reach_2", SolverSettings(accuracy="low", compile=False))
+    value = solve_value(problem, "reach_2", SolverSettings(accuracy="low"))
     delta = 0.1
     bound = HeldStepBound(value, problem.dynamics, delta)
     reach = [1.2 * delta, 1.2 * delta, problem.dynamics.control_hi[0] * delta]

@@ -15,9 +15,11 @@ import pytest
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_avoid_forever, solve_reach_tube
 from neural_ras.problem import load_problem
+from neural_ras.runtime import Runtime
 
 DATA = Path(__file__).resolve().parent / "data"
-MATCHING = SolverSettings(accuracy="very_high", dissipation="local", cfl=0.75, dtype="float64", compile=False)
+MATCHING = SolverSettings(accuracy="very_high", dissipation="local", cfl=0.75, dtype="float64")
+EAGER = Runtime(compile=False)
 
 
 @pytest.mark.parametrize("case", ["di_reach", "di_disturbed_reach", "di_avoid_forever", "dubins_reach"])
@@ -30,13 +32,15 @@ def test_grid_solver_matches_hj_reachability(case):
     if "target" in meta:
         r = problem.targets[meta["target"] - 1].target_function(states)
         vf = solve_reach_tube(problem.dynamics, problem.grid, r, horizon=meta["horizon"], frame_dt=meta["frame_dt"],
-                              settings=MATCHING)
+                              settings=MATCHING,
+                              runtime=EAGER)
         rows = [int(np.argmin(np.abs(vf.times.numpy() - t))) for t in times]
         assert np.allclose(vf.times.numpy()[rows], times, atol=1e-12, rtol=0)
         ours = vf.values.numpy()[rows]
     else:
         c = problem.forever_obstacle.obstacle_function(states)
-        vf = solve_avoid_forever(problem.dynamics, problem.grid, c, frame_dt=meta["frame_dt"], settings=MATCHING)
+        vf = solve_avoid_forever(problem.dynamics, problem.grid, c, frame_dt=meta["frame_dt"], settings=MATCHING,
+                              runtime=EAGER)
         assert vf.meta["converged_at"] == pytest.approx(meta["horizon"]), "converges where the reference was cut"
         ours = vf.values.numpy()
     assert ours.shape == reference.shape

@@ -5,6 +5,7 @@ module or function outgrows one job (docs/architecture.md has the picture)."""
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "neural_ras"
 FLOORS: dict[str, int] = {
     # floor 1: the problem and its conventions
     "__init__": 1, "configs": 1, "dtypes": 1, "io": 1, "validation": 1, "value": 1, "dynamics": 1, "sets": 1,
-    "domain": 1, "problem": 1, "problem_config": 1, "threads": 1,
+    "domain": 1, "problem": 1, "problem_config": 1, "runtime": 1,
     # floor 2: value functions (grid solver, networks) and their metrics
     "grid": 2, "neural": 2, "metrics": 2,
     # floor 3: a problem's ground truth, admissible control sets, Algorithm 1 and the closed loop
@@ -132,3 +133,14 @@ def test_modules_and_functions_stay_small(module):
         and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
     ]
     assert not long, f"{path}: functions over {MAX_FUNCTION_LINES} lines: {long}"
+
+
+ENV_WRITE = re.compile(r"os\.environ\[[^]]+\]\s*=[^=]|os\.environ\.(setdefault|update|pop)\(|os\.putenv\(")
+
+
+def test_the_library_writes_no_environment_variable():
+    """Only the command line sets up its process (``cli/runtime.py``); the library takes a Runtime instead."""
+    writers = [module for module, path in MODULES.items()
+               if not module.startswith("neural_ras.cli") and ENV_WRITE.search(path.read_text())]
+    assert not writers, writers
+    assert ENV_WRITE.search((PACKAGE / "cli" / "runtime.py").read_text()), "the check must see the tool's write"

@@ -189,7 +189,7 @@ def test_small_dubins_runs_replay_soundly():
     must hold for any values). RK4 departs from the exact arcs by its truncation error, so the replay
     agrees to 1e-5 only (measured: 4e-7 over at most 26 steps); some headings wrap past pi."""
     problem = Problem.from_config(SMALL_DUBINS)
-    values = compute_problem_values(problem, SolverSettings(accuracy="medium", compile=False, max_horizon=5.0))
+    values = compute_problem_values(problem, SolverSettings(accuracy="medium", max_horizon=5.0))
     settings = settings_for(delta=0.1, substeps=2)
     states = Grid((-3.0, -3.0, -math.pi), (3.0, 3.0, math.pi), (9, 9, 8), periodic_dims=(2,)).states().reshape(-1, 3)
     result = tracked_run(problem, values, states, settings)

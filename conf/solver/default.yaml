@@ -7,7 +7,6 @@ dissipation: global        # global | local Lax-Friedrichs
 cfl: 0.75
 dtype: float64
 device: cpu
-compile: auto              # true | false | auto: compile when the modelled time saved beats the compile (cold/warm cache)
 convergence_tol: 1.0e-4    # converged kinds stop when the sup-norm change per unit time falls below this
 max_horizon: 100.0         # ... or at this time-to-go
 divergence_cap: 100.0      # R-CLVF values reaching it are frozen there (outside D_gamma)
@@ -15,4 +14,3 @@ offset_margin: null        # R-CLVF a = min V_0 + offset_margin (null: 2 grid ce
 chain_margin_cells: 1.0    # robust mode: chained targets ask the next value for W <= -(cells x its change per cell)
 control_reserve: null      # robust mode: chained / finish values are solved with (1 - reserve) of the control box
                            # (null: 0.1 with a disturbance input, 0 without one)
-num_threads: ${oc.select:threads,null}  # torch threads during a solve (null: 1 below 50000 nodes, else the free cores)

@@ -16,9 +16,10 @@ from torch import Tensor
 
 from neural_ras.acs.held_step import StepVariation
 from neural_ras.acs.settings import BANDED_KINDS, ACSSettings
+from neural_ras.domain import StencilCache
 from neural_ras.dynamics import ControlAffineDynamics
 from neural_ras.dynamics.base import apply_transpose
-from neural_ras.value import ValueFunction, below_cap
+from neural_ras.value import ValueFunction, below_cap, evaluate_at
 
 
 @dataclass
@@ -142,6 +143,7 @@ def value_halfspace(
     settings: ACSSettings,
     terms: DynamicsTerms | None = None,
     held_step: StepVariation | None = None,
+    stencils: StencilCache | None = None,
 ) -> HalfSpace:
     """The banded reach / avoid / avoid-forever / reach-avoid half-space of one value at value time ``t``.
 
@@ -158,10 +160,11 @@ def value_halfspace(
             ``b`` is lowered by ``kappa``, so the level form's ``V(end) <= -level_margin`` holds under every
             disturbance signal, and the half-space is inactive only below ``-band_lower * max(w, w_sup) -
             kappa delta`` (a state entering it has the slack its margin needs).
+        stencils: the caller's stencil cache for the states (:func:`~neural_ras.value.evaluate_at`).
     """
     if value_function.kind not in BANDED_KINDS:
         raise ValueError(f"value {name!r} has kind {value_function.kind!r}; a banded ACS needs one of {BANDED_KINDS}")
-    values, grad_x, grad_t = value_function.evaluate(states, t)
+    values, grad_x, grad_t = evaluate_at(value_function, states, t, stencils)
     terms = terms or dynamics_terms(dynamics, states)
     a, drift_term, d_star = _coefficients(terms, grad_x)
     b = -grad_t - drift_term
@@ -189,6 +192,7 @@ def stabilize_halfspace(
     hat_gamma: float,
     settings: ACSSettings,
     terms: DynamicsTerms | None = None,
+    stencils: StencilCache | None = None,
 ) -> HalfSpace:
     """The stabilize ACS (eq. SCS_CLVF2) of an R-CLVF: ``a . u < -hat_gamma V - dV/dx . (f + G_d d*)``.
 
@@ -200,7 +204,7 @@ def stabilize_halfspace(
     if not hat_gamma >= 0:
         raise ValueError(f"hat_gamma must be >= 0, got {hat_gamma}")
     cap = float(value_function.meta.get("divergence_cap", float("inf")))
-    values, grad_x, _ = value_function.evaluate(states, 0.0)
+    values, grad_x, _ = evaluate_at(value_function, states, 0.0, stencils)
     a, drift_term, d_star = _coefficients(terms or dynamics_terms(dynamics, states), grad_x)
     b = -hat_gamma * values - drift_term - settings.strict_margin
     finite = torch.isfinite(values) & torch.isfinite(b) & torch.isfinite(a).all(-1)

@@ -50,7 +50,7 @@ from functools import lru_cache
 import torch
 from torch import Tensor
 
-from neural_ras.domain import Grid
+from neural_ras.domain import Grid, StencilCache
 from neural_ras.dynamics import ControlAffineDynamics
 from neural_ras.grid.value_function import GridValueFunction
 
@@ -267,16 +267,18 @@ class HeldStepBound:
         self._last = (key, rows)
         return rows
 
-    def variation(self, states: Tensor, t: float) -> StepVariation:
+    def variation(self, states: Tensor, t: float, stencils: StencilCache | None = None) -> StepVariation:
         """The bounds at ``states`` ``(N, n)`` for the step from value time ``t`` to ``t + delta`` (NaN rows
-        off the grid)."""
+        off the grid; ``stencils``: the caller's stencil cache for the states)."""
         value = self.value
         start, end = value.bracket(t), value.bracket(min(t + self.delta, 0.0))
         first_frame = start[0]
         last_frame = max(first_frame, end[1] if end[2] > 0 else end[0])
         crossing = len(value.frame_times) > 1 and end[0] > start[0] and end[2] > 1e-9
         rows = self._rows(first_frame, last_frame, crossing)
-        stencil = value.grid.stencil(states.to(dtype=value.dtype, device=value.device), value.dtype)
+        x = states.to(dtype=value.dtype, device=value.device)
+        grid = value.grid
+        stencil = grid.stencil(x, value.dtype) if stencils is None else stencils.stencil(grid, x, value.dtype)
         g = value.grid.gather(rows, stencil).to(states)
         n = value.grid.ndim
         return StepVariation(g[:, 0], g[:, 1], g[:, 2 : 2 + n], self.delta * g[:, 2 + n], self.delta)

@@ -12,6 +12,7 @@ from torch import Tensor
 
 from neural_ras.acs import row_dot
 from neural_ras.certification.settings import CertificationSettings
+from neural_ras.domain import StencilCache
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import RASStepper, Reason, StepCheck, compute_im_level
@@ -22,20 +23,30 @@ GRID_REASONS: tuple[Reason, ...] = (Reason.GRID_REACH, Reason.GRID_AVOID, Reason
 
 
 def value_and_tolerance(
-    value_function: GridValueFunction, states: Tensor, t: float, settings: CertificationSettings
+    value_function: GridValueFunction,
+    states: Tensor,
+    t: float,
+    settings: CertificationSettings,
+    stencils: StencilCache | None = None,
 ) -> tuple[Tensor, Tensor]:
     """``(V(x, t), tol(x))`` from one :meth:`~GridValueFunction.evaluate`, with
-    ``tol(x) = cells * sum_d |dV/dx_d(x)| h_d + abs_tol``: ``(N, n)`` -> ``(N,)``, ``(N,)`` (NaN off the grid)."""
-    values, grad, _ = value_function.evaluate(states, t)
+    ``tol(x) = cells * sum_d |dV/dx_d(x)| h_d + abs_tol``: ``(N, n)`` -> ``(N,)``, ``(N,)`` (NaN off the grid;
+    ``stencils``: the caller's stencil cache for the states)."""
+    values, grad, _ = value_function.evaluate(states, t, stencils)
     spacing = torch.tensor(value_function.grid.spacings, dtype=grad.dtype, device=grad.device)
     return values, settings.cells * row_dot(grad.abs(), spacing) + settings.abs_tol
 
 
 def confirmed(
-    value_function: GridValueFunction, states: Tensor, t: float, level: float, settings: CertificationSettings
+    value_function: GridValueFunction,
+    states: Tensor,
+    t: float,
+    level: float,
+    settings: CertificationSettings,
+    stencils: StencilCache | None = None,
 ) -> Tensor:
     """Whether the grid confirms ``V(x, t) <= level`` within the tolerance: ``(N,)`` bool (False off the grid)."""
-    values, tol = value_and_tolerance(value_function, states, t, settings)
+    values, tol = value_and_tolerance(value_function, states, t, settings, stencils)
     return (values <= level + tol).to(states.device)
 
 
@@ -55,7 +66,8 @@ def _unconfirmed_in_windows(
     for i in range(1, len(window_steps)):
         if window_steps[i - 1] <= step <= window_steps[i]:
             name = name_of(i)
-            bad |= ~confirmed(values[name], states, stepper.problem.value_time(name, s), 0.0, settings)
+            bad |= ~confirmed(values[name], states, stepper.problem.value_time(name, s), 0.0, settings,
+                              stepper.stencils)
     return bad
 
 
@@ -78,7 +90,7 @@ class GridReachCheck:
         finish = mode.finish_value
         if finish is not None and stepper.stabilize_start <= step <= stepper.stabilize_start + stepper.budget_steps:
             t = stepper.problem.value_time(finish, step * stepper.delta)
-            bad |= ~confirmed(self.values[finish], states, t, 0.0, self.settings)
+            bad |= ~confirmed(self.values[finish], states, t, 0.0, self.settings, stepper.stencils)
         return bad
 
 
@@ -98,7 +110,7 @@ class GridAvoidCheck:
         bad = _unconfirmed_in_windows(self.values, lambda j: str(ValueName("avoid", j)), stepper.avoid_steps, stepper,
                                       states, step, self.settings)
         if stepper.problem.forever_obstacle is not None and stepper.mode.reads_forever_avoid:
-            bad |= ~confirmed(self.values["avoid_forever"], states, 0.0, 0.0, self.settings)
+            bad |= ~confirmed(self.values["avoid_forever"], states, 0.0, 0.0, self.settings, stepper.stencils)
         return bad
 
 
@@ -186,8 +198,9 @@ def grid_checks(
     if missing:
         raise ValueError(f"grid values {missing} are missing; got {sorted(grid_values)}, need {names}")
     for name in names:
-        if not isinstance(grid_values[name], GridValueFunction):
-            raise ValueError(f"grid value {name!r} must be a GridValueFunction, got {type(grid_values[name]).__name__}")
+        if getattr(grid_values[name], "grid", None) is None:
+            raise ValueError(f"grid value {name!r} must be a value on a grid (a GridValueFunction), got "
+                             f"{type(grid_values[name]).__name__}")
     im_level = mode.known_im_level(dict(grid_values))
     if im_level is None:
         im_level = compute_im_level(problem, grid_values["rclvf"], settings.im_refine, dtype)

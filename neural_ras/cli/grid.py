@@ -21,9 +21,11 @@ from neural_ras.configs import config_dir
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="grid")
 def _task(cfg: DictConfig) -> None:
     matplotlib.use("Agg")
+    from neural_ras.cli.runtime import build_runtime
+    from neural_ras.workflows.common import work_size
     from neural_ras.workflows.grid import run_grid
 
-    run_grid(cfg)
+    run_grid(cfg, build_runtime(cfg.runtime, work_size(cfg)))
 
 
 def main() -> None:

@@ -21,9 +21,11 @@ from neural_ras.configs import config_dir
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="ras")
 def _task(cfg: DictConfig) -> None:
     matplotlib.use("Agg")
+    from neural_ras.cli.runtime import build_runtime
+    from neural_ras.workflows.common import work_size
     from neural_ras.workflows.ras import run_ras
 
-    run_ras(cfg)
+    run_ras(cfg, build_runtime(cfg.runtime, work_size(cfg)))
 
 
 def main() -> None:

@@ -12,20 +12,22 @@ average of 5-6 (BENCHMARKS.md, "Compilation and threads"); eager and compile tim
 machine, so their ratios carry over. The model, not a timing, decides, so a run's decisions depend only on
 its settings, the process and the cache.
 
-The inductor cache lives in ``TORCHINDUCTOR_CACHE_DIR`` when the user sets it, else in
-``$NEURAL_RAS_CACHE/inductor``, ``$XDG_CACHE_HOME/neural_ras/inductor`` or ``~/.cache/neural_ras/inductor``
-(not inductor's default under the temporary folder, which a reboot clears), so a second run on the same
-machine starts warm.
+The inductor cache lives where the run's :class:`~neural_ras.runtime.Runtime` says (:func:`cache_folder`);
+the command-line tools point it at ``~/.cache/neural_ras/inductor`` (``cli/runtime.py``), not inductor's
+default under the temporary folder, which a reboot clears, so a second run on the same machine starts warm.
 """
 
 from __future__ import annotations
 
 import contextlib
+import getpass
 import hashlib
 import json
 import math
 import os
+import re
 import sys
+import tempfile
 import types
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -35,6 +37,7 @@ from typing import Any
 import torch
 
 from neural_ras.io import write_json_atomic
+from neural_ras.runtime import Runtime
 
 INDEX_NAME = "neural_ras_compiles.json"
 """The file in the inductor cache folder that lists the graphs compiled there and their compile seconds."""
@@ -137,24 +140,22 @@ def graph_key(*parts: Any) -> str:
 # ---- the persistent cache ----------------------------------------------------------------------
 
 
-def default_cache_dir() -> Path:
-    """``$NEURAL_RAS_CACHE/inductor``, ``$XDG_CACHE_HOME/neural_ras/inductor`` or ``~/.cache/neural_ras/inductor``."""
-    if os.environ.get("NEURAL_RAS_CACHE"):
-        return Path(os.environ["NEURAL_RAS_CACHE"]) / "inductor"
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "neural_ras" / "inductor"
+def cache_folder(runtime: Runtime) -> Path:
+    """Where inductor caches what this runtime compiles, and where :data:`INDEX_NAME` lists it:
+    ``runtime.cache_dir``, else ``TORCHINDUCTOR_CACHE_DIR``, else inductor's default folder
+    ``<temporary folder>/torchinductor_<user>`` (read, never set; written out here because importing
+    inductor to ask it costs over a second, paid by every process that only decides not to compile)."""
+    if runtime.cache_dir is not None:
+        return Path(runtime.cache_dir)
+    if os.environ.get("TORCHINDUCTOR_CACHE_DIR"):
+        return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
+    user = re.sub(r'[\\/:*?"<>|]', "_", getpass.getuser())
+    return Path(tempfile.gettempdir()) / f"torchinductor_{user}"
 
 
-def cache_dir() -> Path:
-    """The inductor cache folder, set to :func:`default_cache_dir` unless ``TORCHINDUCTOR_CACHE_DIR`` names one."""
-    if not os.environ.get("TORCHINDUCTOR_CACHE_DIR"):
-        os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(default_cache_dir())
-    return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
-
-
-def _read_index() -> dict[str, dict[str, float]]:
+def _read_index(runtime: Runtime) -> dict[str, dict[str, float]]:
     """The index of compiled graphs (key -> the seconds of its cold and warm compiles); {} when unreadable."""
-    path = cache_dir() / INDEX_NAME
+    path = cache_folder(runtime) / INDEX_NAME
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -162,38 +163,41 @@ def _read_index() -> dict[str, dict[str, float]]:
     return data if isinstance(data, dict) else {}
 
 
-def cache_state(key: str) -> str:
-    """``"warm"`` when graph ``key`` was compiled into this cache folder before, else ``"cold"``."""
-    return "warm" if key in _read_index() else "cold"
+def cache_state(key: str, runtime: Runtime) -> str:
+    """``"warm"`` when graph ``key`` was compiled into the runtime's cache folder before, else ``"cold"``."""
+    return "warm" if key in _read_index(runtime) else "cold"
 
 
-def record_compile(key: str, seconds: float, cache: str) -> None:
+def record_compile(key: str, seconds: float, cache: str, runtime: Runtime) -> None:
     """Remember that graph ``key`` is in the cache, with the seconds of this (``cache``: cold or warm) compile."""
-    index = _read_index()
+    index = _read_index(runtime)
     entry = index.setdefault(key, {})
     entry[f"{cache}_s"] = round(float(seconds), 3)
     with contextlib.suppress(OSError):
-        write_json_atomic(cache_dir() / INDEX_NAME, index)
+        write_json_atomic(cache_folder(runtime) / INDEX_NAME, index)
 
 
 @contextlib.contextmanager
-def one_shot_inductor() -> Iterator[None]:
+def one_shot_inductor(runtime: Runtime) -> Iterator[None]:
     """Inductor options for compiling one graph in a short-lived process, for the duration of the block.
 
     ``compile_threads = 1``: one C++ kernel gains nothing from a pool of compile workers, which cost a
     Python start each; ``cpp.vec_isa_ok = True`` when torch's own kernels already run with AVX2 or AVX-512
     (skips inductor's test build of the vector headers and the dlopen probe in a child process, about
     half of a cold compile and 4 s of a warm one); ``cpp.dynamic_threads = True``: the kernels read the
-    thread count when they run instead of baking in the count of the compiling process, so one cached
-    graph serves every thread count. Options the user set through the environment are kept.
+    thread count when they run instead of baking in the count of the compiling process. Options the user
+    set through the environment are kept. A runtime with its own ``cache_dir`` compiles into that folder
+    (inductor's :func:`~torch._inductor.runtime.cache_dir_utils.temporary_cache_dir`, which restores the
+    previous folder after the block).
     """
     import torch._inductor.config as config
+    from torch._inductor.runtime.cache_dir_utils import temporary_cache_dir
 
-    cache_dir()
     options: dict[str, Any] = {"cpp.dynamic_threads": True}
     if "TORCHINDUCTOR_COMPILE_THREADS" not in os.environ:
         options["compile_threads"] = 1
     if config.cpp.vec_isa_ok is None and torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512"):
         options["cpp.vec_isa_ok"] = True
-    with config.patch(options):
+    own = runtime.cache_dir is not None and os.environ.get("TORCHINDUCTOR_CACHE_DIR") != runtime.cache_dir
+    with config.patch(options), temporary_cache_dir(runtime.cache_dir) if own else contextlib.nullcontext():
         yield

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
@@ -15,10 +16,10 @@ from torch import Tensor
 
 from neural_ras.domain import Grid
 from neural_ras.grid import compilation
+from neural_ras.runtime import Runtime
 
-_PACKERS: dict[tuple[Grid, torch.dtype, str], Callable[[Tensor], Tensor] | None] = {}
-"""Compiled per-frame packers by grid, dtype and device (None: compiling failed, use the eager path)."""
-
+NO_COMPILE = Runtime(compile=False)
+"""The runtime of a packing that names none: eager (a one-off packing never pays a compile back)."""
 
 def _with_gradient(values: Tensor, grid: Grid) -> Tensor:
     """Functional core of :func:`pack_with_gradient` (any number of leading batch dims)."""
@@ -40,65 +41,99 @@ def _with_gradient(values: Tensor, grid: Grid) -> Tensor:
     return torch.stack(channels, dim=-1)
 
 
-def _pack_graph(grid: Grid, like: Tensor) -> str:
-    """The packer's key in the persistent cache index."""
-    return compilation.graph_key("pack", grid.lo, grid.hi, grid.shape, grid.periodic_dims, str(like.dtype),
-                                 str(like.device))
+PACKER_CACHE = 8
+"""Compiled packers kept per process (by grid, dtype and device), the least recently used dropped first."""
 
 
-def _compiled_packer(grid: Grid, like: Tensor) -> tuple[Callable[[Tensor], Tensor] | None, float]:
-    """The compiled per-frame packer of ``grid`` (None when compiling failed) and the seconds compiling took now."""
+class _Packer:
+    """One grid's compiled per-frame packer (built at its first compile), the intra-op thread counts it was
+    compiled for (dynamo guards on the count, so another count compiles again), and whether compiling
+    failed (the eager path serves from then on)."""
+
+    def __init__(self, grid: Grid, like: Tensor) -> None:
+        self.grid = grid
+        self.graph = compilation.graph_key("pack", grid.lo, grid.hi, grid.shape, grid.periodic_dims,
+                                           str(like.dtype), str(like.device))
+        self.fn: Callable[[Tensor], Tensor] | None = None
+        self.threads: set[int] = set()
+        self.failed = False
+
+    def ready(self) -> bool:
+        """Whether the compiled packer serves torch's current thread count without compiling again."""
+        return self.fn is not None and torch.get_num_threads() in self.threads
+
+    def compile(self, like: Tensor, runtime: Runtime) -> float:
+        """Compile for the current thread count; the seconds it took (on a failure the packer stays eager)."""
+        cache = compilation.cache_state(self.graph, runtime)
+        start = time.perf_counter()
+        grid = self.grid
+        try:
+            with compilation.one_shot_inductor(runtime):
+                fn = self.fn or torch.compile(
+                    compilation.fresh_function(lambda frame: _with_gradient(frame, grid)), dynamic=False)
+                fn(like.clone())
+        except Exception as err:  # no compiler / unsupported backend: the eager path gives the same numbers
+            warnings.warn(f"compiling the gradient packer failed ({type(err).__name__}: {err}); using eager",
+                          stacklevel=4)
+            self.failed = True
+            return time.perf_counter() - start
+        seconds = time.perf_counter() - start
+        self.fn = fn
+        self.threads.add(torch.get_num_threads())
+        compilation.record_compile(self.graph, seconds, cache, runtime)
+        return seconds
+
+
+_PACKERS: OrderedDict[tuple[Grid, torch.dtype, str], _Packer] = OrderedDict()
+"""The process's packers, at most :data:`PACKER_CACHE`."""
+
+
+def _packer(grid: Grid, like: Tensor) -> _Packer:
     key = (grid, like.dtype, str(like.device))
     if key in _PACKERS:
-        return _PACKERS[key], 0.0
-    graph = _pack_graph(grid, like)
-    cache = compilation.cache_state(graph)
-    start = time.perf_counter()
-    try:
-        with compilation.one_shot_inductor():
-            fn = torch.compile(compilation.fresh_function(lambda frame: _with_gradient(frame, grid)), dynamic=False)
-            fn(like.clone())
-    except Exception as err:  # no compiler / unsupported backend: the eager path gives the same numbers
-        warnings.warn(f"compiling the gradient packer failed ({type(err).__name__}: {err}); using eager", stacklevel=3)
-        fn = None
-    seconds = time.perf_counter() - start
-    if fn is not None:
-        compilation.record_compile(graph, seconds, cache)
-    _PACKERS[key] = fn
-    return fn, seconds
+        _PACKERS.move_to_end(key)
+    else:
+        _PACKERS[key] = _Packer(grid, like)
+        while len(_PACKERS) > PACKER_CACHE:
+            _PACKERS.popitem(last=False)
+    return _PACKERS[key]
 
 
-def _pack_pays_back(grid: Grid, like: Tensor, frames: int) -> bool:
-    """Whether compiling the packer pays back over ``frames`` frames (:func:`neural_ras.grid.compilation.pays_back`)."""
-    key = (grid, like.dtype, str(like.device))
-    if key in _PACKERS:
-        return _PACKERS[key] is not None
-    graph = _pack_graph(grid, like)
-    cache = compilation.cache_state(graph)
+def _pays_back(packer: _Packer, grid: Grid, frames: int, runtime: Runtime) -> bool:
+    """Whether compiling the packer for this thread count pays back over ``frames`` frames
+    (:func:`neural_ras.grid.compilation.pays_back`)."""
+    cache = compilation.cache_state(packer.graph, runtime)
     eager, compiled = compilation.pack_costs(grid.num_nodes, 1 + grid.ndim)
     costs = compilation.CompileCosts(eager, compiled, compilation.pack_compile_seconds(cache), cache)
     return compilation.pays_back(costs, frames)
 
 
-def pack_with_gradient(values: Tensor, grid: Grid, *, compile: bool | str = False) -> tuple[Tensor, dict[str, Any]]:
+def pack_with_gradient(
+    values: Tensor, grid: Grid, *, runtime: Runtime = NO_COMPILE
+) -> tuple[Tensor, dict[str, Any]]:
     """Node values ``(..., *shape)`` and their gradient in one tensor ``(..., *shape, 1 + n)``, and how it went.
 
     Channel 0 is ``V``, channel ``1 + d`` is ``dV/dx_d``: second-order central differences inside,
     second-order one-sided differences at non-periodic edges (first order when a dimension has only
     two nodes), wrapped central differences on periodic dims. Leading dims are batch (frames), packed
-    one at a time (a whole batch at once is slower: its temporaries leave the caches). ``compile``:
-    True, False or ``"auto"`` (compile the per-frame packer when that pays back for these frames).
-    The report holds ``compiled``, ``compile_seconds`` and ``seconds`` (both included).
+    one at a time (a whole batch at once is slower: its temporaries leave the caches). ``runtime``'s
+    ``compile``: True, False or ``"auto"`` (compile the per-frame packer for torch's current thread count
+    when that pays back for these frames). The report holds ``compiled``, ``compile_seconds`` and ``seconds``
+    (both included).
     """
     start = time.perf_counter()
     frames = values.reshape(-1, *grid.shape)
-    wanted = compile is True or (compile == "auto" and _pack_pays_back(grid, frames[0], frames.shape[0]))
-    packer, compile_seconds = _compiled_packer(grid, frames[0]) if wanted else (None, 0.0)
-    pack = packer if packer is not None else (lambda frame: _with_gradient(frame, grid))
+    policy, compile_seconds = runtime.compile, 0.0
+    packer = _packer(grid, frames[0]) if policy is not False else None
+    wanted = packer is not None and not packer.failed and not packer.ready()
+    if wanted and (policy is True or _pays_back(packer, grid, frames.shape[0], runtime)):
+        compile_seconds = packer.compile(frames[0], runtime)
+    ready = packer is not None and packer.ready()
+    pack = packer.fn if ready else (lambda frame: _with_gradient(frame, grid))
     packed = values.new_empty(frames.shape[0], *grid.shape, 1 + grid.ndim)
     for k in range(frames.shape[0]):
         packed[k] = pack(frames[k])
-    report = {"compiled": packer is not None, "compile_seconds": compile_seconds,
+    report = {"compiled": ready, "compile_seconds": compile_seconds,
               "seconds": time.perf_counter() - start}
     return packed.reshape(*values.shape, 1 + grid.ndim), report
 

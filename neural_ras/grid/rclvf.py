@@ -45,6 +45,7 @@ from neural_ras.grid.runs import (
 )
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 
 OFFSET_MARGIN_CELLS = 2.0
 """Default R-CLVF offset allowance, in grid cells of ``l`` (see :func:`solve_rclvf`)."""
@@ -64,6 +65,7 @@ def rclvf_offset(
     *,
     frame_dt: float,
     settings: SolverSettings,
+    runtime: Runtime = DEFAULT_RUNTIME,
     progress: bool = False,
 ) -> tuple[float, float, float, dict[str, Any], Converged]:
     """The offset ``a = a_raw + margin`` of the R-CLVF of ``l`` = ``dist`` (node field ``(*shape)``).
@@ -81,6 +83,7 @@ def rclvf_offset(
         floor=dist,
         check_dt=frame_dt,
         settings=settings,
+        runtime=runtime,
         kind="rclvf_offset",
         progress=progress,
         freezer=freezer,
@@ -117,6 +120,7 @@ def solve_rclvf(
     gamma: float,
     frame_dt: float,
     settings: SolverSettings,
+    runtime: Runtime = DEFAULT_RUNTIME,
     offset: float | None = None,
     progress: bool = False,
     meta: Mapping[str, Any] | None = None,
@@ -148,7 +152,7 @@ def solve_rclvf(
     passes = []
     if offset is None:
         a, a_raw, margin, offset_pass, first = rclvf_offset(
-            dynamics, grid, dist, frame_dt=frame_dt, settings=settings, progress=progress
+            dynamics, grid, dist, frame_dt=frame_dt, settings=settings, runtime=runtime, progress=progress
         )
         passes.append(first.integ)
     else:
@@ -156,7 +160,8 @@ def solve_rclvf(
     h = dist - a
     freezer = Freezer(h, cap)
     run = run_converged(
-        dynamics, grid, h, floor=h, check_dt=frame_dt, settings=settings, kind="rclvf", progress=progress,
+        dynamics, grid, h, floor=h, check_dt=frame_dt, settings=settings, runtime=runtime, kind="rclvf",
+        progress=progress,
         gamma=gamma, freezer=freezer,
     )
     outside = int(freezer.frozen.sum())
@@ -180,4 +185,4 @@ def solve_rclvf(
         {**(meta or {}), **extra}, "rclvf", settings, [*passes, run.integ], start=start, steps=run.steps,
         threads=run.threads, converged=run.converged, converged_at=run.converged_at,
     )
-    return stationary_value(grid, run.values, "rclvf", info, settings, start=start)
+    return stationary_value(grid, run.values, "rclvf", info, settings, runtime, start=start)

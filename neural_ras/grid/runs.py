@@ -1,7 +1,7 @@
 """The solver's run loops: a finite horizon with stored frames, and a run to convergence.
 
 Both integrate in time-to-go ``tau = -t`` with the shared fused stage (:mod:`neural_ras.grid.steps`), on the
-settings' intra-op threads (``SolverSettings.threads``). A finite run knows its steps and decides before the
+runtime's intra-op threads (:class:`~neural_ras.runtime.Runtime`). A finite run knows its steps and decides before the
 first whether compiling pays back; a converged run decides for one check interval, then again after each
 interval with the steps it is expected to take from there (:func:`expected_steps`).
 A run is *converged* once the change of its result (by default the sup-norm change of the non-frozen
@@ -28,7 +28,7 @@ from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.steps import Integrator, integrator
 from neural_ras.grid.time_integration import advance, substeps
 from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.threads import intra_op_threads
+from neural_ras.runtime import Runtime
 
 MIN_CHECK_STEPS = 20
 """Converged kinds compare values at least this many CFL steps apart."""
@@ -85,6 +85,7 @@ def run_finite(
     horizon: float,
     frame_dt: float,
     settings: SolverSettings,
+    runtime: Runtime,
     kind: str,
     progress: bool,
     meta: Mapping[str, Any],
@@ -92,13 +93,13 @@ def run_finite(
     """Integrate ``horizon`` of time-to-go from ``initial``, storing frames every ``frame_dt``; each step's
     result is clamped into ``[lower, upper]`` (None: unbounded on that side)."""
     start = time.perf_counter()
-    integ = integrator(dynamics, grid, settings, lower=lower, upper=upper)
+    integ = integrator(dynamics, grid, settings, lower=lower, upper=upper, runtime=runtime)
     taus = frame_taus(horizon, frame_dt)
     frames = [initial]
     values = initial
     steps = 0
     bar = progress_bar(horizon, progress, kind)
-    with intra_op_threads(settings.threads(grid)) as threads:
+    with runtime.in_effect() as threads:
         integ.plan(sum(len(substeps(b - a, integ.max_dt)) for a, b in itertools.pairwise(taus)))
         for tau0, tau1 in itertools.pairwise(taus):
             values, n = advance(integ.step, values, tau1 - tau0, integ.max_dt)
@@ -111,18 +112,19 @@ def run_finite(
     stacked = torch.stack(frames[::-1])
     times = -torch.tensor(taus[::-1], dtype=torch.float64)
     info = run_meta(meta, kind, settings, [integ], start=start, steps=steps, threads=threads)
-    return value_function(grid, stacked, times, kind, info, settings, start=start)
+    return value_function(grid, stacked, times, kind, info, settings, runtime, start=start)
 
 
 def value_function(
-    grid: Grid, frames: Tensor, times: Tensor, kind: str, info: dict[str, Any], settings: SolverSettings, *,
-    start: float,
+    grid: Grid, frames: Tensor, times: Tensor, kind: str, info: dict[str, Any], settings: SolverSettings,
+    runtime: Runtime, *, start: float,
 ) -> GridValueFunction:
-    """The solved value of ``frames (F, *shape)`` at ``times (F,)``; its gradient packer compiles by
-    ``settings.compile``, and ``meta`` gains the packing's ``pack_seconds`` (its compile in ``compile_seconds``)
-    and the total ``seconds`` since ``start``."""
-    vf = GridValueFunction(grid, frames, times, kind, info, settings.torch_dtype, settings.device,
-                           compile=settings.compile)
+    """The solved value of ``frames (F, *shape)`` at ``times (F,)``; its gradient packer compiles by the
+    runtime's policy (on its threads), and ``meta`` gains the packing's ``pack_seconds`` (its compile in
+    ``compile_seconds``) and the total ``seconds`` since ``start``."""
+    with runtime.in_effect():
+        vf = GridValueFunction(grid, frames, times, kind, info, settings.torch_dtype, settings.device,
+                               runtime=runtime)
     pack = vf.pack_report
     vf.meta["compile_seconds"] += pack["compile_seconds"]
     vf.meta["pack_seconds"] = pack["seconds"] - pack["compile_seconds"]
@@ -132,10 +134,11 @@ def value_function(
 
 
 def stationary_value(
-    grid: Grid, values: Tensor, kind: str, info: dict[str, Any], settings: SolverSettings, *, start: float
+    grid: Grid, values: Tensor, kind: str, info: dict[str, Any], settings: SolverSettings, runtime: Runtime, *,
+    start: float,
 ) -> GridValueFunction:
     """A converged kind's value: one frame ``values (*shape)`` at ``t = 0`` (see :func:`value_function`)."""
-    return value_function(grid, values.unsqueeze(0), torch.zeros(1), kind, info, settings, start=start)
+    return value_function(grid, values.unsqueeze(0), torch.zeros(1), kind, info, settings, runtime, start=start)
 
 
 @dataclass
@@ -183,6 +186,7 @@ def run_converged(
     floor: Tensor,
     check_dt: float,
     settings: SolverSettings,
+    runtime: Runtime,
     kind: str,
     progress: bool,
     gamma: float = 0.0,
@@ -196,7 +200,7 @@ def run_converged(
     bounded step-to-step chatter (ENO stencil switching at inflow edges) must not read as a large rate
     of change.
     """
-    integ = integrator(dynamics, grid, settings, lower=floor, upper=None, gamma=gamma)
+    integ = integrator(dynamics, grid, settings, lower=floor, upper=None, runtime=runtime, gamma=gamma)
     check_dt = max(check_dt, MIN_CHECK_STEPS * integ.max_dt, MIN_CHECK_TIME)
     values = initial
     tau = 0.0
@@ -205,7 +209,7 @@ def run_converged(
     frozen = None
     bar = progress_bar(settings.max_horizon, progress, kind)
     rates: list[float] = []
-    with intra_op_threads(settings.threads(grid)) as threads:
+    with runtime.in_effect() as threads:
         while tau < settings.max_horizon - 1e-12:
             interval = min(check_dt, settings.max_horizon - tau)
             per_interval = len(substeps(interval, integ.max_dt))

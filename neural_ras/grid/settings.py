@@ -8,13 +8,11 @@ from typing import Any
 
 import torch
 
-from neural_ras.domain import Grid
 from neural_ras.dtypes import dtype_name, torch_dtype
 from neural_ras.grid.hamiltonian import DISSIPATIONS
 from neural_ras.grid.schemes import get_scheme
 from neural_ras.grid.time_integration import check_rk_order
-from neural_ras.threads import choose_threads
-from neural_ras.validation import check_device, check_number
+from neural_ras.validation import check_device
 
 ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
     "low": ("upwind1", 1),
@@ -22,9 +20,6 @@ ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
     "high": ("weno3", 3),
     "very_high": ("weno5", 3),
 }
-PARALLEL_NODES = 50_000
-"""Grids with fewer nodes run on one intra-op thread when ``num_threads`` is None (too little work per
-operation to split); larger ones on the free cores (:func:`neural_ras.threads.choose_threads`)."""
 
 
 def _finite_number(value: Any) -> bool:
@@ -33,7 +28,8 @@ def _finite_number(value: Any) -> bool:
 
 @dataclass(frozen=True)
 class SolverSettings:
-    """Numerical settings of the grid solver (validated on construction).
+    """Numerical settings of the grid solver (validated on construction): what a solve computes. How it runs
+    (threads, compilation, the compile cache) is a :class:`~neural_ras.runtime.Runtime`'s.
 
     Attributes:
         accuracy: preset for ``(scheme, rk_order)``: ``low`` (upwind1, 1), ``medium`` (eno2, 2),
@@ -43,10 +39,6 @@ class SolverSettings:
         cfl: CFL number in ``(0, 1]``.
         dtype: ``"float64"`` or ``"float32"`` (a torch dtype is accepted and stored by name).
         device: torch device string (``"cpu"``, ``"cuda"``, ...).
-        compile: ``True``, ``False`` or ``"auto"``: compile the step (and a value's gradient packer) when the
-            modelled time saved exceeds the compile time, cold or warm cache (:mod:`neural_ras.grid.compilation`).
-        num_threads: torch intra-op threads while a solve runs (restored after); None chooses: one thread
-            below ``PARALLEL_NODES`` nodes, else the free cores (:func:`neural_ras.threads.free_cores`).
         convergence_tol: sup-norm change per unit time below which converged kinds stop.
         max_horizon: the longest time-to-go a converged kind may run.
         divergence_cap: R-CLVF values reaching it are frozen there (outside ``D_gamma``).
@@ -72,14 +64,12 @@ class SolverSettings:
     cfl: float = 0.75
     dtype: str = "float64"
     device: str = "cpu"
-    compile: bool | str = "auto"
     convergence_tol: float = 1e-4
     max_horizon: float = 100.0
     divergence_cap: float = 100.0
     offset_margin: float | None = None
     chain_margin_cells: float = 1.0
     control_reserve: float | None = None
-    num_threads: int | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.dtype, torch.dtype):
@@ -96,13 +86,10 @@ class SolverSettings:
             raise ValueError(f"cfl must be a number in (0, 1], got {self.cfl!r}")
         dtype_name(self.dtype)
         object.__setattr__(self, "device", check_device("SolverSettings.device", self.device))
-        if self.compile not in (True, False, "auto"):
-            raise ValueError(f"compile must be True, False or 'auto', got {self.compile!r}")
         for name in ("convergence_tol", "max_horizon", "divergence_cap"):
             value = getattr(self, name)
             if not (_finite_number(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        check_number("SolverSettings.num_threads", self.num_threads, minimum=1, integer=True, allow_none=True)
         margin = self.offset_margin
         if margin is not None and not (_finite_number(margin) and margin >= 0):
             raise ValueError(f"offset_margin must be a finite number >= 0 or None, got {margin!r}")
@@ -126,10 +113,6 @@ class SolverSettings:
     @property
     def torch_dtype(self) -> torch.dtype:
         return torch_dtype(self.dtype)
-
-    def threads(self, grid: Grid) -> int:
-        """The intra-op thread count of a solve on ``grid`` (``num_threads``, or chosen from the free cores)."""
-        return choose_threads(self.num_threads, work=grid.num_nodes, parallel_work=PARALLEL_NODES)
 
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON-ready dict (the constructor's arguments)."""

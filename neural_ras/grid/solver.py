@@ -39,6 +39,7 @@ from neural_ras.grid.runs import (
 )
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 
 
 def solve_reach_tube(
@@ -49,6 +50,7 @@ def solve_reach_tube(
     horizon: float,
     frame_dt: float,
     settings: SolverSettings,
+    runtime: Runtime = DEFAULT_RUNTIME,
     progress: bool = False,
     meta: Mapping[str, Any] | None = None,
     at_deadline: bool = False,
@@ -68,7 +70,7 @@ def solve_reach_tube(
     r = as_field(target_values, settings)
     return run_finite(
         dynamics, grid, r, lower=None, upper=None if at_deadline else r, horizon=horizon, frame_dt=frame_dt,
-        settings=settings, kind="reach", progress=progress, meta=meta or {},
+        settings=settings, runtime=runtime, kind="reach", progress=progress, meta=meta or {},
     )
 
 
@@ -80,6 +82,7 @@ def solve_avoid(
     horizon: float,
     frame_dt: float,
     settings: SolverSettings,
+    runtime: Runtime = DEFAULT_RUNTIME,
     progress: bool = False,
     meta: Mapping[str, Any] | None = None,
 ) -> GridValueFunction:
@@ -89,7 +92,7 @@ def solve_avoid(
     c = as_field(obstacle_values, settings)
     return run_finite(
         dynamics, grid, c, lower=c, upper=None, horizon=horizon, frame_dt=frame_dt, settings=settings,
-        kind="avoid", progress=progress, meta=meta or {},
+        runtime=runtime, kind="avoid", progress=progress, meta=meta or {},
     )
 
 
@@ -102,6 +105,7 @@ def solve_reach_avoid(
     horizon: float,
     frame_dt: float,
     settings: SolverSettings,
+    runtime: Runtime = DEFAULT_RUNTIME,
     progress: bool = False,
     meta: Mapping[str, Any] | None = None,
     at_deadline: bool = False,
@@ -114,7 +118,7 @@ def solve_reach_avoid(
     c = as_field(obstacle_values, settings)
     return run_finite(
         dynamics, grid, torch.maximum(r, c), lower=c, upper=None if at_deadline else r, horizon=horizon,
-        frame_dt=frame_dt, settings=settings, kind="reach_avoid", progress=progress, meta=meta or {},
+        frame_dt=frame_dt, settings=settings, runtime=runtime, kind="reach_avoid", progress=progress, meta=meta or {},
     )
 
 
@@ -125,6 +129,7 @@ def solve_avoid_forever(
     *,
     frame_dt: float,
     settings: SolverSettings,
+    runtime: Runtime = DEFAULT_RUNTIME,
     progress: bool = False,
     meta: Mapping[str, Any] | None = None,
 ) -> GridValueFunction:
@@ -136,11 +141,11 @@ def solve_avoid_forever(
     start = time.perf_counter()
     c = as_field(obstacle_values, settings)
     run = run_converged(
-        dynamics, grid, c, floor=c, check_dt=frame_dt, settings=settings, kind="avoid_forever",
+        dynamics, grid, c, floor=c, check_dt=frame_dt, settings=settings, runtime=runtime, kind="avoid_forever",
         progress=progress,
     )
     info = run_meta(
         {**(meta or {}), "check_interval": run.check_interval}, "avoid_forever", settings, [run.integ], start=start,
         steps=run.steps, threads=run.threads, converged=run.converged, converged_at=run.converged_at,
     )
-    return stationary_value(grid, run.values, "avoid_forever", info, settings, start=start)
+    return stationary_value(grid, run.values, "avoid_forever", info, settings, runtime, start=start)

@@ -5,8 +5,10 @@ Hamiltonian, the stage combination, the R-CLVF's ``gamma V`` and the clamp into 
 (:func:`neural_ras.grid.time_integration.rk_stage`). Everything that differs between kinds and TVD-RK
 orders is a tensor argument, so reach, avoid, reach-avoid, avoid-forever, the R-CLVF and its offset
 pass share one stage per dynamics, grid, scheme, dissipation, dtype and device: it is built once,
-cached, and ``torch.compile``d at most once (when :mod:`neural_ras.grid.compilation` says it pays
-back; on a failure, one warning and eager stages).
+cached for as long as its dynamics object lives, and ``torch.compile``d at most once per intra-op thread
+count (dynamo guards on the thread count, so a run on another count retraces the graph: that is a compile
+the cost model weighs and the run's ``compile_seconds`` records like any other) when
+:mod:`neural_ras.grid.compilation` says it pays back; on a failure, one warning and eager stages.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from neural_ras.grid.hamiltonian import GridHamiltonian
 from neural_ras.grid.schemes import get_scheme
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.time_integration import RK_STAGE_WEIGHTS, RhsFunction, check_rk_order, rk_stage
+from neural_ras.runtime import Runtime
 
 StageFunction = Callable[..., Tensor]
 """``stage(values, current, dt, weight, gamma, lower, upper) -> Tensor`` (see ``rk_stage``)."""
@@ -93,7 +96,8 @@ class SharedStage:
         unit_dt: the CFL step at CFL number 1 (``GridHamiltonian.time_step(1.0)``).
         key: the compiled graph's key in the persistent cache index.
         ndim, nodes, scheme: what the cost model needs.
-        compiled: the compiled stage, None until compiled (or when compiling failed).
+        compiled: the compiled stage, None until first compiled (or when compiling failed).
+        threads: the intra-op thread counts it has been compiled for in this process.
         failed: compiling was tried and failed (never tried again).
     """
 
@@ -104,19 +108,25 @@ class SharedStage:
     nodes: int
     scheme: str
     compiled: StageFunction | None = None
+    threads: set[int] = field(default_factory=set)
     failed: bool = False
 
-    def compile(self, like: Tensor) -> tuple[bool, float, str]:
-        """Compile and run once on example inputs shaped like ``like`` (no two of them aliased, as in every
-        later call). Returns ``(compiled, seconds, cache)``; on failure warns once and keeps eager stages."""
-        cache = compilation.cache_state(self.key)
+    def ready(self, threads: int) -> bool:
+        """Whether the compiled stage serves ``threads`` intra-op threads without compiling again."""
+        return self.compiled is not None and threads in self.threads
+
+    def compile(self, like: Tensor, runtime: Runtime) -> tuple[bool, float, str]:
+        """Compile for torch's current thread count and run once on example inputs shaped like ``like`` (no two
+        of them aliased, as in every later call). Returns ``(compiled, seconds, cache)``; on failure warns once
+        and keeps eager stages."""
+        cache = compilation.cache_state(self.key, runtime)
         scalar = like.new_zeros(1)
         example = (like.new_zeros(like.shape), like.new_zeros(like.shape), scalar, scalar.clone(), scalar.clone(),
                    torch.full_like(like, -torch.inf), torch.full_like(like, torch.inf))
         start = time.perf_counter()
         try:
-            with compilation.one_shot_inductor():
-                fn = torch.compile(compilation.fresh_function(self.eager), dynamic=False)
+            with compilation.one_shot_inductor(runtime):
+                fn = self.compiled or torch.compile(compilation.fresh_function(self.eager), dynamic=False)
                 fn(*example)
         except Exception as err:  # any backend failure (no compiler, unsupported op, ...) -> eager
             _warn_compile_once(err)
@@ -124,7 +134,8 @@ class SharedStage:
             return False, time.perf_counter() - start, cache
         seconds = time.perf_counter() - start
         self.compiled = fn
-        compilation.record_compile(self.key, seconds, cache)
+        self.threads.add(torch.get_num_threads())
+        compilation.record_compile(self.key, seconds, cache, runtime)
         return True, seconds, cache
 
 
@@ -154,7 +165,7 @@ class Integrator:
 
     Attributes:
         stage: the shared stage.
-        mode: ``settings.compile`` (True, False or ``"auto"``).
+        runtime: the run's runtime (its ``compile`` policy: True, False or ``"auto"``, and cache folder).
         order, scheme: the TVD-RK order and spatial scheme.
         lower, upper: the bounds of each step's result (``(*shape)``; ``-inf`` / ``+inf`` where a kind has none).
         gamma: the R-CLVF's decay rate as a 1-element tensor (0 for the other kinds).
@@ -164,7 +175,7 @@ class Integrator:
     """
 
     stage: SharedStage
-    mode: bool | str
+    runtime: Runtime
     order: int
     scheme: str
     lower: Tensor
@@ -180,34 +191,40 @@ class Integrator:
         self._free = (torch.full_like(like, -torch.inf), torch.full_like(like, torch.inf))
         self._unused = torch.zeros_like(like)
         self._steps_done = 0
+        self._threads = torch.get_num_threads()
 
     @property
     def compiled(self) -> bool:
-        """Whether this run's steps use the compiled stage (never with ``compile=False``)."""
-        return self.mode is not False and self.stage.compiled is not None
+        """Whether this run's steps use the compiled stage (never with ``compile=False``; only where it was
+        compiled for the thread count the run is on, torch's count at :meth:`plan`)."""
+        return self.runtime.compile is not False and self.stage.ready(self._threads)
 
     def costs(self) -> compilation.CompileCosts:
-        """The modelled costs of one step and of compiling the stage now (0 s when compiled in this process)."""
+        """The modelled costs of one step and of compiling the stage now (0 s when compiled in this process
+        for this thread count)."""
         eager, compiled = compilation.step_costs(self.scheme, self.order, self.stage.ndim, self.stage.nodes)
         if self.compiled:
             return compilation.CompileCosts(eager, compiled, 0.0, "in-process")
-        cache = compilation.cache_state(self.stage.key)
+        cache = compilation.cache_state(self.stage.key, self.runtime)
         seconds = compilation.compile_seconds(self.scheme, self.stage.ndim, cache)
         return compilation.CompileCosts(eager, compiled, seconds, cache)
 
     def plan(self, steps: float) -> None:
         """Compile now when ``compile=True``, or under ``"auto"`` when compiling pays back over ``steps`` more
-        steps (:func:`neural_ras.grid.compilation.pays_back`); the decision lands in :attr:`decision`."""
-        if self.compiled or self.mode is False or self.stage.failed:
+        steps (:func:`neural_ras.grid.compilation.pays_back`); the decision lands in :attr:`decision`. The run's
+        steps are on torch's thread count now."""
+        self._threads = torch.get_num_threads()
+        policy = self.runtime.compile
+        if self.compiled or policy is False or self.stage.failed:
             if not self.decision:
-                self.decision = {"mode": self.mode, "compiled_at_step": 0 if self.compiled else None}
+                self.decision = {"policy": policy, "compiled_at_step": 0 if self.compiled else None}
             return
         costs = self.costs()
-        wanted = self.mode is True or compilation.pays_back(costs, steps)
-        self.decision = {"mode": self.mode, "planned_steps": steps, "modelled": costs.to_json(),
+        wanted = policy is True or compilation.pays_back(costs, steps)
+        self.decision = {"policy": policy, "planned_steps": steps, "modelled": costs.to_json(),
                          "compiled_at_step": None}
         if wanted:
-            ok, seconds, cache = self.stage.compile(self.lower)
+            ok, seconds, cache = self.stage.compile(self.lower, self.runtime)
             self.compile_seconds += seconds
             self.decision.update(compiled_at_step=self._steps_done if ok else None, cache=cache,
                                  compile_s=seconds)
@@ -233,10 +250,12 @@ def integrator(
     *,
     lower: Tensor | None,
     upper: Tensor | None,
+    runtime: Runtime,
     gamma: float = 0.0,
 ) -> Integrator:
     """The step of one run: ``lower`` / ``upper`` bound each step's result (None: unbounded), ``gamma`` the
-    R-CLVF's decay; the CFL step is ``settings.cfl`` times the stage's, and at most ``cfl / gamma``."""
+    R-CLVF's decay, ``runtime`` its compile policy; the CFL step is ``settings.cfl`` times the stage's, and at
+    most ``cfl / gamma``."""
     order = check_rk_order(settings.resolved_rk_order)
     stage = shared_stage(dynamics, grid, settings)
     like = lower if lower is not None else upper
@@ -247,4 +266,4 @@ def integrator(
     max_dt = settings.cfl * stage.unit_dt
     if gamma > 0:
         max_dt = min(max_dt, settings.cfl / gamma)
-    return Integrator(stage, settings.compile, order, stage.scheme, lo, hi, like.new_full((1,), gamma), max_dt)
+    return Integrator(stage, runtime, order, stage.scheme, lo, hi, like.new_full((1,), gamma), max_dt)

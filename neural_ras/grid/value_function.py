@@ -25,9 +25,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from neural_ras.domain import Grid, Stencil
+from neural_ras.domain import Grid, StencilCache
 from neural_ras.grid.packing import pack_with_gradient
 from neural_ras.io import atomic_path, strict_json
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import STATIONARY_KINDS, VALUE_KINDS
 
 NPZ_KEYS = ("values", "times", "meta", "lo", "hi", "shape", "periodic_dims")
@@ -35,31 +36,6 @@ TIME_TOL = 1e-9
 """Value times this far outside ``[times[0], 0]`` count as round-off and are clamped."""
 
 
-class _StencilMemo:
-    """The interpolation stencil of the most recent query, shared by every grid value function.
-
-    Algorithm 1 reads all of a problem's values (one grid) at the same states tensor within a step,
-    and a stencil depends only on the grid, the states and the dtype, so it is computed once. A hit
-    needs the very same tensor object, unmodified since (its version counter), on an equal grid in the
-    same dtype; anything else recomputes. Only the last query is kept.
-    """
-
-    def __init__(self) -> None:
-        self._entry: tuple[Tensor, tuple[Grid, torch.dtype, int], Stencil] | None = None
-
-    def get(self, grid: Grid, states: Tensor, dtype: torch.dtype) -> Stencil:
-        if states.is_inference():  # no version counter to tell whether it changed
-            return grid.stencil(states, dtype)
-        key = (grid, dtype, states._version)
-        entry = self._entry  # one read and one write of the entry: safe if threads share the memo
-        if entry is not None and entry[0] is states and entry[1] == key:
-            return entry[2]
-        stencil = grid.stencil(states, dtype)
-        self._entry = (states, key, stencil)
-        return stencil
-
-
-_STENCILS = _StencilMemo()
 
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
@@ -84,8 +60,8 @@ class GridValueFunction:
         kind: one of :data:`neural_ras.value.VALUE_KINDS`.
         meta: solver metadata (JSON-serialisable; see :func:`neural_ras.grid.runs.run_meta`).
         dtype, device: storage (float64 by default).
-        compile: whether the gradient packer may be compiled (True, False or ``"auto"``, see
-            :func:`pack_with_gradient`; its report is :attr:`pack_report`).
+        runtime: the gradient packer's compile policy and cache folder (:func:`pack_with_gradient`; its
+            report is :attr:`pack_report`).
 
     Attributes:
         path: the file :meth:`load` read it from or :meth:`save` last wrote (None when only in memory).
@@ -101,7 +77,7 @@ class GridValueFunction:
         dtype: torch.dtype = torch.float64,
         device: torch.device | str = "cpu",
         *,
-        compile: bool | str = "auto",
+        runtime: Runtime = DEFAULT_RUNTIME,
     ) -> None:
         if kind not in VALUE_KINDS:
             raise ValueError(f"unknown value kind {kind!r}; expected one of {list(VALUE_KINDS)}")
@@ -122,7 +98,7 @@ class GridValueFunction:
         self.times = times
         self._time_list = [float(t) for t in times]
         self.horizon = math.inf if kind in STATIONARY_KINDS else -self._time_list[0]
-        self._packed, self.pack_report = pack_with_gradient(values, grid, compile=compile)
+        self._packed, self.pack_report = pack_with_gradient(values, grid, runtime=runtime)
 
     # ---- data ---------------------------------------------------------------------------------
 
@@ -210,35 +186,42 @@ class GridValueFunction:
 
     # ---- ValueFunction protocol ---------------------------------------------------------------
 
-    def _interpolated(self, states: Tensor, frames: tuple[int, ...]) -> list[Tensor]:
-        """Packed ``[V, dV/dx]`` ``(N, 1 + n)`` of each frame in ``frames`` at ``states``, from one stencil."""
-        stencil = _STENCILS.get(self.grid, self._check_states(states), self.dtype)
+    def _interpolated(self, states: Tensor, frames: tuple[int, ...], stencils: StencilCache | None) -> list[Tensor]:
+        """Packed ``[V, dV/dx]`` ``(N, 1 + n)`` of each frame in ``frames`` at ``states``, from one stencil (the
+        caller's ``stencils`` cache's, when it passes one)."""
+        states = self._check_states(states)
+        if stencils is None:
+            stencil = self.grid.stencil(states, self.dtype)
+        else:
+            stencil = stencils.stencil(self.grid, states, self.dtype)
         rows = self._packed.reshape(self._packed.shape[0], self.grid.num_nodes, 1 + self.grid.ndim)
         return [self.grid.gather(rows[k], stencil) for k in frames]
 
-    def value(self, states: Tensor, t: float) -> Tensor:
-        """``V(x, t)``: ``(N, n)`` -> ``(N,)``; NaN off the grid."""
+    def value(self, states: Tensor, t: float, stencils: StencilCache | None = None) -> Tensor:
+        """``V(x, t)``: ``(N, n)`` -> ``(N,)``; NaN off the grid (``stencils``: see :meth:`evaluate`)."""
         k0, k1, w = self.bracket(t)
         if w == 0.0:
-            return self._interpolated(states, (k0,))[0][:, 0]
-        p0, p1 = self._interpolated(states, (k0, k1))
+            return self._interpolated(states, (k0,), stencils)[0][:, 0]
+        p0, p1 = self._interpolated(states, (k0, k1), stencils)
         return (1 - w) * p0[:, 0] + w * p1[:, 0]
 
-    def gradients(self, states: Tensor, t: float) -> tuple[Tensor, Tensor]:
+    def gradients(self, states: Tensor, t: float, stencils: StencilCache | None = None) -> tuple[Tensor, Tensor]:
         """``(dV/dx (N, n), dV/dt (N,))`` at value time ``t``; NaN rows off the grid."""
-        _, grad, dv_dt = self.evaluate(states, t)
+        _, grad, dv_dt = self.evaluate(states, t, stencils)
         return grad, dv_dt
 
-    def evaluate(self, states: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
+    def evaluate(
+        self, states: Tensor, t: float, stencils: StencilCache | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """``(V (N,), dV/dx (N, n), dV/dt (N,))`` at value time ``t``; NaN rows off the grid. Equal to
-        :meth:`value` and :meth:`gradients`, at the cost of one stencil (shared with the other values
-        on this grid queried at the same states tensor) and one gather per frame (two frames for a
-        time-dependent value, one for a stationary one)."""
+        :meth:`value` and :meth:`gradients`, at the cost of one stencil (the caller's ``stencils`` cache
+        shares it with the other values on this grid queried at the same states) and one gather per frame
+        (two frames for a time-dependent value, one for a stationary one)."""
         k0, k1, w = self.bracket(t)
         if k0 == k1:
-            (p0,) = self._interpolated(states, (k0,))
+            (p0,) = self._interpolated(states, (k0,), stencils)
             return p0[:, 0], p0[:, 1:], p0[:, 0] * 0.0  # dV/dt: 0, NaN off the grid
-        p0, p1 = self._interpolated(states, (k0, k1))
+        p0, p1 = self._interpolated(states, (k0, k1), stencils)
         mixed = (1 - w) * p0 + w * p1  # channel 0 is what value() returns for w != 0
         values = p0[:, 0] if w == 0.0 else mixed[:, 0]
         dv_dt = (p1[:, 0] - p0[:, 0]) / (self._time_list[k1] - self._time_list[k0])
@@ -269,7 +252,8 @@ class GridValueFunction:
 
     @classmethod
     def load(
-        cls, path: str | Path, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu"
+        cls, path: str | Path, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu",
+        runtime: Runtime = DEFAULT_RUNTIME,
     ) -> GridValueFunction:
         """Read a file written by :meth:`save`. A missing file is a FileNotFoundError; an unreadable one
         (empty, truncated, not an npz), missing keys or inconsistent shapes a ValueError naming the file."""
@@ -305,7 +289,8 @@ class GridValueFunction:
             if data[key].shape != (grid.shape[d],) or not np.allclose(data[key], grid.axis(d).numpy()):
                 raise ValueError(f"{path}: {key} does not match lo/hi/shape of dimension {d}")
         try:
-            out = cls(grid, torch.from_numpy(values), torch.from_numpy(times), kind, meta, dtype, device)
+            out = cls(grid, torch.from_numpy(values), torch.from_numpy(times), kind, meta, dtype, device,
+                      runtime=runtime)
         except (ValueError, TypeError) as err:
             raise ValueError(f"{path}: {err}") from err
         out.path = path

@@ -90,6 +90,9 @@ class NeuralValueFunction:
                     out.append((self.network(x, tau),))
         return out
 
+    grid = None
+    """Defined everywhere: no node grid (:class:`~neural_ras.value.ValueFunction`)."""
+
     def value(self, states: Tensor | np.ndarray, t: float = 0.0) -> Tensor | np.ndarray:
         """``V(x, t)``: ``(N, n)`` -> ``(N,)``."""
         tensor, is_numpy, dtype, device = self._prepare(states)

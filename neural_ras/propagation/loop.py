@@ -155,22 +155,20 @@ def propagate(
             (robust mode; see :class:`RASStepper`).
         held_step_cache: held-step bounds shared by several runs on the same values (see
             :class:`~neural_ras.acs.HeldStepCache`).
+
+    The loop runs on torch's intra-op threads as the caller set them (``with Runtime(threads=n).in_effect():``
+    around the call picks a count, :class:`~neural_ras.runtime.Runtime`).
     """
     settings = settings or PropagationSettings()
     warn_if_unconverged(values, "Algorithm 1")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(settings.threads(states.shape[0]))
-    try:
-        stepper = RASStepper(problem, values, settings, im_level, held_step_values, held_step_cache)
-        batch = initial_batch(problem, stepper, states, track, keys, disturbance_keys, disturbances)
-        n_cand = batch.states.shape[0]
-        candidates = Candidates(problem.grid.wrap(batch.x), batch, stepper)
-        tracks = Tracks(batch.names, batch.x, n_cand * settings.draws)
-        start = time.perf_counter()
-        step = _run(problem, stepper, candidates, tracks, checks)
-        wall = time.perf_counter() - start
-    finally:
-        torch.set_num_threads(threads)
+    stepper = RASStepper(problem, values, settings, im_level, held_step_values, held_step_cache)
+    batch = initial_batch(problem, stepper, states, track, keys, disturbance_keys, disturbances)
+    n_cand = batch.states.shape[0]
+    candidates = Candidates(problem.grid.wrap(batch.x), batch, stepper)
+    tracks = Tracks(batch.names, batch.x, n_cand * settings.draws)
+    start = time.perf_counter()
+    step = _run(problem, stepper, candidates, tracks, checks)
+    wall = time.perf_counter() - start
     reasons, removal_times, draw, draw_accepted = per_candidate(candidates, n_cand, settings.draws)
     return RASResult(
         states=batch.states,

@@ -1,5 +1,6 @@
-"""The settings of Algorithm 1: step, sub-steps, sampling and disturbance policies, seeds, the
-stabilize budget, dtype and threads, and the admissible control sets' own settings."""
+"""The settings of Algorithm 1: mode, step, sub-steps, sampling and disturbance policies, seeds, the
+stabilize budget, dtype and device, and the admissible control sets' own settings (what a run computes;
+its threads are a :class:`~neural_ras.runtime.Runtime`'s)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,6 @@ from neural_ras.acs import SAMPLING_POLICIES, ACSSettings
 from neural_ras.dtypes import torch_dtype
 from neural_ras.propagation.modes import AUTO, MODE_NAMES
 from neural_ras.propagation.policies import check_policy
-from neural_ras.threads import choose_threads
 from neural_ras.validation import check_device, check_number
 
 MAX_DRAWS = 256
@@ -19,9 +19,6 @@ MAX_DRAWS = 256
 MAX_SUBSTEPS = 1000
 """RK4 sub-steps per held step above this are refused (a typo, not a setting: 1000 sub-steps of a
 0.01 s step already resolve 10 us)."""
-PARALLEL_STATES = 50_000
-"""With ``num_threads`` None, fewer candidate states than this run on one intra-op thread (each step's
-tensors are too small to split), more on the free cores (:func:`neural_ras.threads.choose_threads`)."""
 
 
 SAMPLING_CHOICES: tuple[str, ...] = (AUTO, *SAMPLING_POLICIES)
@@ -56,9 +53,6 @@ class PropagationSettings:
         disturbance_seed: seed of random disturbances (None: ``seed``).
         im_refine: ``I_M``'s level is computed on the problem grid refined by this factor per dim.
         dtype, device: where the propagation runs.
-        num_threads: torch intra-op CPU threads while the loop runs (restored after); None chooses one
-            thread below ``PARALLEL_STATES`` candidates, else the free cores: the per-step tensors are
-            small, and on a busy machine one thread is much faster than several (BENCHMARKS.md, "Threads").
         acs: the band and tolerances of the ACS.
     """
 
@@ -74,7 +68,6 @@ class PropagationSettings:
     im_refine: int = 2
     dtype: str = "float64"
     device: str = "cpu"
-    num_threads: int | None = None
     acs: ACSSettings = field(default_factory=ACSSettings)
 
     def __post_init__(self) -> None:
@@ -94,7 +87,6 @@ class PropagationSettings:
         check_number("PropagationSettings.seed", self.seed, integer=True)
         check_number("PropagationSettings.disturbance_seed", self.disturbance_seed, integer=True, allow_none=True)
         check_number("PropagationSettings.im_refine", self.im_refine, minimum=1, integer=True)
-        check_number("PropagationSettings.num_threads", self.num_threads, minimum=1, integer=True, allow_none=True)
         torch_dtype(self.dtype)
         object.__setattr__(self, "device", check_device("PropagationSettings.device", self.device))
         if not isinstance(self.acs, ACSSettings):
@@ -114,10 +106,6 @@ class PropagationSettings:
                 "random stream, so every draw would repeat draw 0; use draws=1, or sampling='uniform' for "
                 "several random signals"
             )
-
-    def threads(self, candidates: int) -> int:
-        """The intra-op thread count of a run on ``candidates`` states (``num_threads``, or chosen)."""
-        return choose_threads(self.num_threads, work=candidates, parallel_work=PARALLEL_STATES)
 
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON-ready dict (the constructor's arguments, ``acs`` nested)."""

@@ -28,6 +28,7 @@ from neural_ras.acs import (
     tightened,
     value_halfspace,
 )
+from neural_ras.domain import StencilCache
 from neural_ras.dtypes import torch_dtype
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
@@ -36,7 +37,7 @@ from neural_ras.propagation.modes import Mode, resolve_mode
 from neural_ras.propagation.settings import PropagationSettings
 from neural_ras.propagation.streams import hash_uniform
 from neural_ras.sets import ImplicitSet
-from neural_ras.value import ValueFunction
+from neural_ras.value import ValueFunction, value_at
 
 
 def _steps(times: Sequence[float], delta: float, name: str) -> list[int]:
@@ -98,6 +99,8 @@ class RASStepper:
         self.held_step_sources = dict(held_step_values or {})
         self.held_step_cache = held_step_cache or HeldStepCache(budget_bytes=0)
         self._held: dict[str, HeldStepBound | None] = {}
+        self.stencils = StencilCache()
+        """The interpolation stencils of the step's states, shared by every grid value read at them."""
 
     # ---- windows and phases ---------------------------------------------------------------------
 
@@ -143,7 +146,7 @@ class RASStepper:
         """The R-CLVF's stabilize half-space at ``states``."""
         return stabilize_halfspace(
             "rclvf", self.dynamics, self.values["rclvf"], states, hat_gamma=self.problem.hat_gamma,
-            settings=self.settings.acs, terms=terms,
+            settings=self.settings.acs, terms=terms, stencils=self.stencils,
         )
 
     def finishing(self, states: Tensor, step: int) -> tuple[Tensor, HalfSpace | None]:
@@ -152,7 +155,7 @@ class RASStepper:
         finish value leads the block instead)."""
         closed = self.avoid_window(step) is None
         if self.mode.finish_value is not None:
-            return (self.values["rclvf"].value(states, 0.0) < self.im_level) & closed, None
+            return (value_at(self.values["rclvf"], states, 0.0, self.stencils) < self.im_level) & closed, None
         stabilize = self.stabilize_constraint(states)
         return (stabilize.values < self.im_level) & closed, stabilize
 
@@ -178,7 +181,7 @@ class RASStepper:
         if not self.mode.held_step_margins(self.settings.acs):
             return None
         if name not in self._held:
-            source = self.values[name] if isinstance(self.values[name], GridValueFunction) else None
+            source = self.values[name] if self.values[name].grid is not None else None
             source = self.held_step_sources.get(name, source)
             self._held[name] = None if source is None else self.held_step_cache.bound(source, self.dynamics, self.delta)
         return self._held[name]
@@ -191,7 +194,8 @@ class RASStepper:
         bound = self.held_step(name) if held_step else None
         return value_halfspace(
             name, self.dynamics, self.values[name], states, t=t, delta=self.delta, settings=self.settings.acs,
-            terms=terms, held_step=None if bound is None else bound.variation(states, t),
+            terms=terms, held_step=None if bound is None else bound.variation(states, t, self.stencils),
+            stencils=self.stencils,
         )
 
     def admissible(self, halfspaces: Sequence[HalfSpace]) -> AdmissibleSet:

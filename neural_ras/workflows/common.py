@@ -1,7 +1,9 @@
-"""What several workflows share: settings objects built from their config nodes, grid overrides."""
+"""What several workflows share: settings objects built from their config nodes, grid overrides, the size of
+a tool's work (for the command line's choice of threads)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -30,3 +32,17 @@ def grid_overrides(cfg: Mapping[str, Any] | DictConfig | None, key: str) -> dict
         if not isinstance(value, list):
             raise ValueError(f"{key}.{name} must be a list with one entry per state dimension, got {value!r}")
     return out
+
+
+def work_size(cfg: DictConfig) -> int:
+    """The nodes of the problem's grid (with ``cfg.grid``'s overrides), or its candidate states (with
+    ``cfg.candidates``') where there are more: the size of one operation of a solve or a propagation."""
+    from neural_ras.problem import Problem
+
+    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.get("grid"), "grid"))
+    work = problem.grid.num_nodes
+    if "candidates" in cfg:
+        spec = {**grid_overrides(cfg.candidates, "candidates")}
+        shape = spec.get("shape") or list(problem.candidate_grid().shape)
+        work = max(work, int(math.prod(shape)))
+    return work

@@ -26,6 +26,7 @@ from neural_ras.ground_truth import check_grid_value, selected_names, solve_valu
 from neural_ras.io import check_writable, write_json_atomic
 from neural_ras.problem import Problem
 from neural_ras.propagation.modes import value_names_of
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
 
 log = logging.getLogger("neural_ras.grid")
@@ -45,14 +46,16 @@ def value_set_names(problem: Problem, value_set: str) -> list[str]:
     return value_names_of(problem, VALUE_SETS[value_set])
 
 
-def reusable(problem: Problem, name: str, path: Path, settings: SolverSettings) -> GridValueFunction | None:
+def reusable(
+    problem: Problem, name: str, path: Path, settings: SolverSettings, runtime: Runtime
+) -> GridValueFunction | None:
     """The value file ``path`` when it holds ``name`` of ``problem`` solved with ``settings`` (its fingerprint,
     :func:`~neural_ras.ground_truth.check_grid_value`), else None: a value that was not asked for but that
     an asked one is chained to is read from a valid file rather than solved again."""
     if not path.is_file():
         return None
     try:
-        vf = GridValueFunction.load(path)
+        vf = GridValueFunction.load(path, runtime=runtime)
         check_grid_value(problem, name, vf, settings)
     except ValueError:
         return None
@@ -60,9 +63,9 @@ def reusable(problem: Problem, name: str, path: Path, settings: SolverSettings) 
     return vf
 
 
-def run_grid(cfg: DictConfig) -> dict[str, Path]:
-    """Solve and save the values of ``cfg.problem`` named by ``cfg.values`` (null: all); returns
-    name -> npz path.
+def run_grid(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME) -> dict[str, Path]:
+    """Solve and save the values of ``cfg.problem`` named by ``cfg.values`` (null: those of ``cfg.value_set``)
+    on ``runtime``; returns name -> npz path.
 
     All inputs (problem, value names, grid overrides, solver settings, output folder) are validated
     before the first solve starts.
@@ -83,9 +86,9 @@ def run_grid(cfg: DictConfig) -> dict[str, Path]:
     summary = []
     for name in names:
         path = out / f"{name}.npz"
-        reused = None if name in asked else reusable(problem, name, path, settings)
+        reused = None if name in asked else reusable(problem, name, path, settings, runtime)
         vf = reused if reused is not None else solve_value(problem, name, settings, progress=bool(cfg.progress),
-                                                           dependencies=solved)
+                                                           dependencies=solved, runtime=runtime)
         if reused is None:
             vf.save(path)
         solved[name] = vf

@@ -67,6 +67,7 @@ from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
 from neural_ras.propagation.modes import AUTO, Mode, PaperMode, RobustMode, resolve_mode
 from neural_ras.propagation.policies import check_policy
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
@@ -242,8 +243,14 @@ def _neural_mode(settings: PropagationSettings, source: str, problem: Problem, r
     return replace(settings, mode=PaperMode.name)
 
 
-def run_ras(cfg: DictConfig) -> dict[str, Any]:
-    """Run Algorithm 1 as configured; returns the report (also written to ``output_dir``)."""
+def run_ras(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME) -> dict[str, Any]:
+    """Run Algorithm 1 as configured, on ``runtime`` (its threads, and the compile policy of any solve of a
+    missing value); returns the report (also written to ``output_dir``)."""
+    with runtime.in_effect():
+        return _run_ras(cfg, runtime)
+
+
+def _run_ras(cfg: DictConfig, runtime: Runtime) -> dict[str, Any]:
     source = cfg["values"]
     if source not in VALUE_SOURCES:
         raise ValueError(f"values={source!r} is not available; expected one of {list(VALUE_SOURCES)}")
@@ -260,7 +267,7 @@ def run_ras(cfg: DictConfig) -> dict[str, Any]:
     names = mode.value_names()
     neural = load_neural_values(problem, cfg.runs, cfg.checkpoint, names=names) if source == "neural" else None
     out = check_writable(cfg.output_dir, "output_dir")
-    grid_values = load_grid_values(problem, Path(cfg.grid_dir), names, solver)
+    grid_values = load_grid_values(problem, Path(cfg.grid_dir), names, solver, runtime)
     states = candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
     log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode.name, states.shape[0])
     track = {ns.name: ns.state for ns in problem.named_states}

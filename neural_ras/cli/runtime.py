@@ -1,27 +1,38 @@
-"""Intra-op thread counts from the cores that are free, and a block that runs with one.
+"""The runtime a command-line tool runs the library on (:func:`build_runtime`): its intra-op threads, chosen
+from the cores other processes leave free when ``runtime.threads`` is null, its compile policy and a
+persistent compile cache folder.
 
 torch's default is one intra-op thread per core. On a machine whose cores other processes keep busy,
-every OpenMP barrier then waits for a descheduled thread: on 2 cores with one other busy process,
-Algorithm 1 on the paper's double integrator took 21 s on 2 threads against about 2 s on one
-(BENCHMARKS.md, "Threads"). :func:`choose_threads` therefore takes all free cores only for work large
-enough to split, and one thread otherwise or when no core is free.
+every OpenMP barrier then waits for a descheduled thread (BENCHMARKS.md, "Threads"), so a tool takes the
+free cores only for work large enough to split (:data:`PARALLEL_WORK` grid nodes or candidate states),
+one thread otherwise or when no core is free. The count is chosen once, when the tool starts, and holds
+for the whole process: the library never chooses one.
 
 A core is free when no other process is running on it: the cores this process may use
 (``os.sched_getaffinity``) minus the other processes' load. That load is the larger of the 1-minute
 load average (``os.getloadavg``) less this process's own use of the CPU since the previous estimate
 (or since this module was imported), and the tasks running right now besides this one (Linux'
 ``/proc/loadavg``, the least of a few samples: the load average lags a process that just started).
+
+The compile cache is ``TORCHINDUCTOR_CACHE_DIR`` when the user sets it, else ``runtime.cache_dir``, else
+``$NEURAL_RAS_CACHE/inductor``, ``$XDG_CACHE_HOME/neural_ras/inductor`` or ``~/.cache/neural_ras/inductor``
+(not inductor's default under the temporary folder, which a reboot clears), so a second run on the same
+machine starts warm; the tool points inductor at it by setting ``TORCHINDUCTOR_CACHE_DIR`` for its process.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
-import torch
+from neural_ras.runtime import Runtime
+
+PARALLEL_WORK = 50_000
+"""Work (grid nodes, candidate states) below this runs on one intra-op thread when ``runtime.threads`` is
+null: each operation's tensors are too small to split."""
 
 _last_sample = (time.monotonic(), time.process_time())
 _own_use = 0.0
@@ -83,12 +94,23 @@ def choose_threads(requested: int | None, *, work: int, parallel_work: int) -> i
     return free_cores()
 
 
-@contextlib.contextmanager
-def intra_op_threads(count: int) -> Iterator[int]:
-    """Run the block with ``count`` torch intra-op threads; the previous count is restored after it."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(count)
-    try:
-        yield count
-    finally:
-        torch.set_num_threads(previous)
+def default_cache_dir() -> Path:
+    """``$NEURAL_RAS_CACHE/inductor``, ``$XDG_CACHE_HOME/neural_ras/inductor`` or ``~/.cache/neural_ras/inductor``."""
+    if os.environ.get("NEURAL_RAS_CACHE"):
+        return Path(os.environ["NEURAL_RAS_CACHE"]) / "inductor"
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "neural_ras" / "inductor"
+
+
+def build_runtime(node: Mapping[str, Any], work: int | None) -> Runtime:
+    """The process's runtime from a tool's ``runtime`` config node (``threads``, ``compile``, ``cache_dir``):
+    ``threads`` null chooses from the free cores for ``work`` (:func:`choose_threads`; None: leave torch's
+    count); the cache folder as the module docstring says, which inductor is pointed at (the process's
+    ``TORCHINDUCTOR_CACHE_DIR``)."""
+    requested = node.get("threads")
+    threads = requested if requested is not None or work is None else choose_threads(None, work=work,
+                                                                                      parallel_work=PARALLEL_WORK)
+    cache = os.environ.get("TORCHINDUCTOR_CACHE_DIR") or node.get("cache_dir") or str(default_cache_dir())
+    runtime = Runtime(threads=threads, compile=node["compile"], cache_dir=str(cache))
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = runtime.cache_dir
+    return runtime
