@@ -1,7 +1,24 @@
 # neural-ras-grid: compute the grid value functions a problem's Algorithm 1 needs (values=[...]: only those).
 #   neural-ras-grid problem=paper_di1 grid.shape=[101,101] solver.accuracy=high
 #   neural-ras-grid problem=paper_dubins_pi values=[reach_2]
+#   neural-ras-grid problem=paper_di3 value_set=both         # robust and paper mode's values
+#   neural-ras-grid ... --cfg job                             # print the composed config, defaults included
+#
+# The sections' defaults live in Python, each written once (the schema: neural_ras/workflows/config_store.py):
+#   solver   the grid solver (neural_ras.grid.settings.SolverSettings): accuracy (low | medium | high |
+#            very_high: hj_reachability's presets, very_high = WENO5 + TVD-RK3), scheme and rk_order overrides,
+#            dissipation (global | local Lax-Friedrichs), cfl, dtype, device, convergence_tol and max_horizon
+#            of the converged kinds, divergence_cap (R-CLVF values reaching it are outside D_gamma),
+#            offset_margin (R-CLVF a = min V_0 + margin; null: 2 cells of ||x - p||), chain_margin_cells and
+#            control_reserve of robust mode's chained values (null: 0.1 with a disturbance input, else 0)
+#   runtime  how the work runs (neural_ras.runtime.Runtime; no result depends on it): threads (null: one below
+#            50000 grid nodes, else the cores other processes leave free, chosen once at start), compile
+#            (true | false | auto: compile the stages and gradient packers where the modelled time saved beats
+#            the compile) and cache_dir (null: TORCHINDUCTOR_CACHE_DIR, else ~/.cache/neural_ras/inductor, so
+#            a second run on this machine starts warm)
+# Renamed: mode -> value_set, threads -> runtime.threads, solver.compile -> runtime.compile.
 defaults:
+  - grid_schema
   - problem: paper_di1
   - solver: default
   - grid_overrides@grid: none
@@ -20,12 +37,3 @@ value_set: auto
 reach_avoid: false         # also compute the classic reach-avoid value (target 1, forever obstacle)
 plot: true
 progress: true
-# How the work runs on this machine (neural_ras.runtime.Runtime; no result depends on it): torch intra-op
-# threads (null: one below 50000 grid nodes / candidates, else the cores other processes leave free, chosen
-# once at start), the compile policy of the grid stages and gradient packers (true | false | auto: compile
-# where the modelled time saved beats the compile) and the compile cache (null: TORCHINDUCTOR_CACHE_DIR, else
-# ~/.cache/neural_ras/inductor, so a second run on this machine starts warm).
-runtime:
-  threads: null
-  compile: auto
-  cache_dir: null

@@ -36,6 +36,8 @@
 #                   npz at path, or a folder holding <value>.npz), slices, band (max error where
 #                   |V_grid - level| < band), level (auto: 0, the I_M level for rclvf; or a number); the best
 #                   checkpoint's monitor (val/iou; train/loss without a reference) and monitor_mode
+#   runtime         threads (torch intra-op threads; null: torch's default; on small CPU machines 1 is often
+#                   fastest), compile and cache_dir (of any grid solve of a reference), neural_ras.runtime.Runtime
 defaults:
   - train_schema
   - problem: paper_di1
@@ -53,8 +55,6 @@ defaults:
 task_name: train
 value: reach_1               # a value name of the problem, `paper` (the paper's values) or `robust` (chain_i, finish, ...)
 seed: 0
-# torch intra-op CPU threads (null: torch's default). On small CPU machines 1 is often fastest.
-threads: null
 # One folder per run: resolved config.yaml, checkpoints/, logs, figures/ (value=paper: one subfolder per value).
 output_dir: ${paths.output_root}/train/${file_name:${problem.name},problem.name}/${file_name:${value},value}/${now:%Y-%m-%d_%H-%M-%S}
 ckpt_path: null              # resume from this checkpoint (value must name one value)

@@ -50,7 +50,7 @@ from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_reach_avoid, solve_reach_tube
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
-from neural_ras.propagation.im_level import compute_im_level
+from neural_ras.propagation.im_level import IM_REFINE, compute_im_level
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import ValueFunction, ValueName
 
@@ -69,9 +69,6 @@ class ChainedTarget:
     im_level: float | None
 
 
-IM_REFINE = 2
-"""The finish target's ``I_M`` level is computed on the problem grid refined this many times per dim
-(:func:`~neural_ras.propagation.im_level.compute_im_level`); robust runs accept at that same level."""
 ABS_MARGIN = 1e-6
 
 

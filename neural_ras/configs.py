@@ -15,11 +15,13 @@ import functools
 import pathlib
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from neural_ras.validation import check_file_name
+
+T = TypeVar("T")
 
 
 def config_dir() -> Path:
@@ -39,6 +41,20 @@ def to_plain(cfg: Any) -> Any:
     if isinstance(cfg, Mapping):
         return dict(cfg)
     return cfg
+
+
+def checked(name: str, cfg: Mapping[str, Any] | None, keys: Sequence[str]) -> dict[str, Any]:
+    """``cfg`` as a plain dict, with a ValueError naming any key not in ``keys``."""
+    cfg = dict(to_plain(cfg) or {})
+    unknown = sorted(set(cfg) - set(keys))
+    if unknown:
+        raise ValueError(f"{name} has unknown keys {unknown}; expected some of {list(keys)}")
+    return cfg
+
+
+def section(cls: type[T], name: str, cfg: Mapping[str, Any] | None) -> T:
+    """The settings ``cls`` of config section ``name`` from a mapping or config node (None: the defaults)."""
+    return cls(**checked(name, cfg, [f.name for f in dataclasses.fields(cls)]))
 
 
 def register_resolvers() -> None:

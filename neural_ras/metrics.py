@@ -35,6 +35,10 @@ from neural_ras.domain import Grid
 from neural_ras.io import json_ready
 from neural_ras.value import ValueFunction
 
+ERROR_BAND = 0.1
+"""The half-width of the band ``|V_grid - level| < band`` where a value's max error is taken (the verification
+and validation of networks, the neural runs' sampling buffer)."""
+
 
 @dataclass(frozen=True)
 class SliceMetrics:
@@ -109,7 +113,7 @@ def compare_values(
     reference: Tensor,
     t: float = 0.0,
     level: float = 0.0,
-    band: float = 0.1,
+    band: float = ERROR_BAND,
     mask: Tensor | None = None,
     value_level: float | None = None,
 ) -> SliceMetrics:
@@ -162,7 +166,7 @@ class GridReference:
     times: Sequence[float]
     values: Tensor
     level: float = 0.0
-    band: float = 0.1
+    band: float = ERROR_BAND
     mask: Tensor | None = None
 
     def __post_init__(self) -> None:
@@ -178,7 +182,7 @@ def reference_from_value_function(
     grid: Grid,
     times: Sequence[float],
     level: float = 0.0,
-    band: float = 0.1,
+    band: float = ERROR_BAND,
     mask: Tensor | None = None,
     name: str | None = None,
 ) -> GridReference:

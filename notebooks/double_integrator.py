@@ -38,10 +38,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
-from omegaconf import OmegaConf
 
 from neural_ras.certification import certified_run, rclvf_at_network_offset
-from neural_ras.configs import config_dir
+from neural_ras.certification.neural_runs import margin_of
+from neural_ras.certification.settings import NeuralRunSettings
 from neural_ras.domain import Grid
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
@@ -54,7 +54,6 @@ from neural_ras.plotting.verification import plot_ras_overlap, verification_figu
 from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, compute_im_level
 from neural_ras.propagation.modes import PaperMode
-from neural_ras.workflows.ras_neural import neural_options_from_config
 from neural_ras.workflows.train import train_runs
 
 QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
@@ -133,9 +132,9 @@ print(json.dumps(metrics, indent=1))
 candidates = Grid(problem.grid.lo, problem.grid.hi, CANDIDATE_SHAPE)
 states = candidates.states().reshape(-1, 2)
 settings = PropagationSettings(mode="paper", stabilize_budget=10.0 if QUICK else 30.0)
-# the sampling buffer and neural stabilize rate of `neural-ras-ras values=neural` (conf/ras.yaml)
-margin, rate = neural_options_from_config(OmegaConf.load(config_dir() / "ras.yaml"), problem, neural_values,
-                                          grid_values, settings)
+# the sampling buffer and neural stabilize rate of `neural-ras-ras source=neural` (NeuralRunSettings)
+options = NeuralRunSettings()
+margin, rate = margin_of(problem, neural_values, grid_values, settings, options), options.stabilize_rate
 out = certified_run(problem, neural_values, grid_values, states, settings=settings, margin=margin, stabilize_rate=rate)
 print(json.dumps(out.report.to_json(), indent=1))
 

@@ -36,10 +36,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
-from omegaconf import OmegaConf
 
 from neural_ras.certification import certified_run, rclvf_at_network_offset
-from neural_ras.configs import config_dir
+from neural_ras.certification.neural_runs import margin_of
+from neural_ras.certification.settings import NeuralRunSettings
 from neural_ras.domain import Grid
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
@@ -52,7 +52,6 @@ from neural_ras.plotting.verification import plot_ras_overlap, verification_figu
 from neural_ras.problem import load_problem
 from neural_ras.propagation import EmptyIMError, PropagationSettings, compute_im_level
 from neural_ras.propagation.modes import PaperMode
-from neural_ras.workflows.ras_neural import neural_options_from_config
 from neural_ras.workflows.train import train_runs
 
 QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
@@ -146,10 +145,10 @@ else:
     candidates = Grid(base.lo, base.hi, CANDIDATE_SHAPE, base.periodic_dims)
     states = candidates.states().reshape(-1, 3)
     settings = PropagationSettings(mode="paper", stabilize_budget=10.0 if QUICK else 30.0)
-    # the sampling buffer and neural stabilize rate of `neural-ras-ras values=neural` (conf/ras.yaml); the
+    # the sampling buffer and neural stabilize rate of `neural-ras-ras source=neural` (NeuralRunSettings); the
     # grid's I_M finishes the states, so a network R-CLVF without an I_M of its own still drives them there
-    margin, rate = neural_options_from_config(OmegaConf.load(config_dir() / "ras.yaml"), problem, neural_values,
-                                              grid_values, settings)
+    options = NeuralRunSettings()
+    margin, rate = margin_of(problem, neural_values, grid_values, settings, options), options.stabilize_rate
     out = certified_run(problem, neural_values, grid_values, states, settings=settings, margin=margin,
         stabilize_rate=rate)
 if out is not None:

@@ -24,9 +24,9 @@ so nothing is certifiable (``conf/problem/paper_dubins.yaml``). On each:
 * the grid-only run with the next control seed (``grid_other_seed_iou``): Algorithm 1 accepts a state
   when its one sampled control signal succeeds, so two seeds' sets differ, and their IoU is the
   floor below which an IoU with the grid-only set says nothing about the networks;
-* the robustness re-runs of the certified procedure (:func:`neural_ras.certification.certified_robustness`:
+* the robustness re-runs of the certified procedure (:func:`neural_ras.certification.certified_robustness_reruns`:
   neural ACSs with the grid checks) on the certified states, and of the grid-only run on its states
-  (:func:`neural_ras.robustness.check_robustness`): on a disturbed problem (DI 3, Dubins) Algorithm 1
+  (:func:`neural_ras.robustness.robustness_reruns`): on a disturbed problem (DI 3, Dubins) Algorithm 1
   itself accepts states that another disturbance sequence makes fail (BENCHMARKS.md, Algorithm 1).
 
 The neural runs sample with the buffer of :class:`neural_ras.neural_ras_run.NeuralMargin`
@@ -65,13 +65,13 @@ import torch
 from neural_ras.certification import (
     FINISH_RULES,
     CertificationSettings,
-    certified_robustness,
+    certified_robustness_reruns,
     certify,
-    check_robustness,
     explain_rejections,
     grid_checks,
     neural_margin,
     neural_problem,
+    robustness_reruns,
     set_overlap,
 )
 from neural_ras.domain import Grid
@@ -170,13 +170,13 @@ def bench_problem(args: argparse.Namespace, name: str) -> dict[str, Any]:
     grid_reseeded = propagate(problem, grid_values, states, settings=dataclasses.replace(settings,
         seed=settings.seed + 1))
     same = set_overlap(out.result.accepted, grid_same.accepted)
-    robust = certified_robustness(
+    robust = certified_robustness_reruns(
         net_problem, neural, grid_values, states[out.result.accepted], settings=neural_settings,
         certification=certification, seeds=range(args.seeds)
     )
     # the grid-only set under the same re-runs: on a disturbed problem Algorithm 1 certifies one closed-loop run
     # under one disturbance sequence, so some accepted states fail under others whatever the values
-    grid_robust = check_robustness(problem, grid_values, states[grid_run.accepted], settings=settings,
+    grid_robust = robustness_reruns(problem, grid_values, states[grid_run.accepted], settings=settings,
         seeds=range(args.seeds),
                                    im_level=grid_run.im_level)
     report = out.report

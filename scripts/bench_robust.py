@@ -106,7 +106,7 @@ def main() -> None:
     uniform = dataclasses.replace(robust, sampling="uniform")
     cases = {
         "paper": PropagationSettings(mode="paper"),
-        "robust, no held-step": dataclasses.replace(robust, acs=ACSSettings(held_step=False)),
+        "robust, no held-step": dataclasses.replace(robust, acs=ACSSettings(held_step_margins=False)),
         "robust": robust,
         "robust, uniform": uniform,
         "robust, uniform, seed 1": dataclasses.replace(uniform, seed=1),

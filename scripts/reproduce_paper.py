@@ -48,7 +48,7 @@ import matplotlib.pyplot as plt
 import torch
 
 from neural_ras.acs import ACSSettings, intersect, stabilize_halfspace
-from neural_ras.certification import GateSettings, check_robustness, falsification_gate
+from neural_ras.certification import GateSettings, falsification_gate, robustness_reruns
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import selected_names, solve_value
@@ -228,7 +228,7 @@ def ras_example(name: str, mode: str, args, out: Path, solver: SolverSettings) -
         row["accepted_area"] = row["accepted"] * candidates.cell_volume
         result = gated
     if args.robustness_seeds > 0 and problem.dynamics.disturbance_dim > 0:
-        robust = check_robustness(
+        robust = robustness_reruns(
             problem, values, states[result.accepted], settings=settings, seeds=range(args.robustness_seeds),
             im_level=im_level
         )

@@ -16,7 +16,7 @@ from neural_ras.certification import (
     CertificationSettings,
     GridFinishCheck,
     GridStabilizeCheck,
-    certified_robustness,
+    certified_robustness_reruns,
     certified_run,
     certify,
     explain_rejections,
@@ -481,14 +481,14 @@ def test_certified_robustness_reruns_the_certified_procedure(setup, finish):
     cert = CertificationSettings(finish=finish)
     out = certify(problem, wrong, values, states, settings=SETTINGS, certification=cert)
     accepted = out.result.accepted
-    passed = certified_robustness(problem, wrong, values, states[accepted], settings=SETTINGS,
+    passed = certified_robustness_reruns(problem, wrong, values, states[accepted], settings=SETTINGS,
         certification=cert, seeds=[0, 1])
     assert passed.to_json()["failed_in_any_run"] == 0 and len(passed.runs) == 4
-    rejected = certified_robustness(problem, wrong, values, states[~accepted][:20], settings=SETTINGS,
+    rejected = certified_robustness_reruns(problem, wrong, values, states[~accepted][:20], settings=SETTINGS,
         certification=cert, seeds=[0],
                                     policies=["uniform"])
     assert bool(rejected.failed_any.all())
-    empty = certified_robustness(problem, wrong, values, states[:0], settings=SETTINGS, certification=cert)
+    empty = certified_robustness_reruns(problem, wrong, values, states[:0], settings=SETTINGS, certification=cert)
     assert empty.failed_any.numel() == 0 and not empty.runs
 
 

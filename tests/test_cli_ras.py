@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
 
 from neural_ras.configs import config_dir
 from neural_ras.grid.value_function import GridValueFunction
@@ -61,12 +62,14 @@ def test_cli_writes_ras_npz_report_and_figure(tmp_path):
 
 
 def test_cli_rejects_unknown_value_source_and_mismatched_grid(tmp_path):
-    with pytest.raises(ValueError, match="values='bogus' is not available"):
-        run_ras(_cfg(tmp_path, "values=bogus"))
+    with pytest.raises(ValueError, match="source='bogus' is not available"):
+        run_ras(_cfg(tmp_path, "source=bogus"))
     run_ras(_cfg(tmp_path, "plot=false"))
     with pytest.raises(ValueError, match=r"grid\.shape: file \[31, 31\], expected \[21, 21\]"):
         run_ras(_cfg(tmp_path, "grid.shape=[21,21]", "plot=false"))
     with pytest.raises(ValueError, match=r"ras: .*unexpected keyword argument 'bogus'"):
         run_ras(_cfg(tmp_path, "+ras.bogus=1"))
     with pytest.raises(ValueError, match=r"ras: PropagationSettings\.substeps must be an integer >= 1"):
-        run_ras(_cfg(tmp_path, "ras.substeps=2.5"))
+        run_ras(_cfg(tmp_path, "ras.substeps=0"))
+    with pytest.raises(ConfigCompositionException, match=r"ras\.substeps=2\.5"):  # the schema's type: an integer
+        _cfg(tmp_path, "ras.substeps=2.5")

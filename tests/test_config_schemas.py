@@ -14,10 +14,18 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 from train_configs import compose_train
 
-from neural_ras.configs import config_dir
-from neural_ras.neural.options import section
+from neural_ras.configs import config_dir, section
 from neural_ras.problem import Problem
-from neural_ras.workflows.config_store import GROUPS, TRAIN_SECTIONS, check_renamed, register
+from neural_ras.workflows.config_store import (
+    GRID_SECTIONS,
+    GRID_TOP,
+    GROUPS,
+    RAS_SECTIONS,
+    RAS_TOP,
+    TRAIN_SECTIONS,
+    check_renamed,
+    register,
+)
 from neural_ras.workflows.references import check_per_value, value_settings_for
 from neural_ras.workflows.train import check_config
 from neural_ras.workflows.verify import VerifySettings
@@ -93,7 +101,56 @@ def test_no_shipped_yaml_repeats_a_python_default():
         for path in sorted((CONF / group).glob("*.yaml")):
             found += _repeated(_body(path), _defaults(TRAIN_SECTIONS[group]), {}, str(path.relative_to(CONF)))
     found += _repeated(_body(CONF / "verify.yaml"), _defaults(VerifySettings), {}, "verify.yaml")
+    for tool, sections in (("grid", GRID_SECTIONS), ("ras", RAS_SECTIONS)):
+        for key, values in _body(CONF / f"{tool}.yaml").items():
+            if key in sections:
+                found += _repeated(values, _defaults(sections[key]), {}, f"{tool}.yaml: {key}")
+    for path in sorted((CONF / "solver").glob("*.yaml")):
+        found += _repeated(_body(path), _defaults(GRID_SECTIONS["solver"]), {}, str(path.relative_to(CONF)))
     assert not found, "shipped YAML repeats the settings' defaults:\n" + "\n".join(found)
+
+
+def _compose_tool(tool: str, overrides: list[str]):
+    register()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(tool, overrides=overrides)
+
+
+@pytest.mark.parametrize("problem", sorted(p.stem for p in (CONF / "problem").glob("*.yaml")))
+@pytest.mark.parametrize(("tool", "sections"), [("grid", GRID_SECTIONS), ("ras", RAS_SECTIONS)])
+def test_the_grid_and_ras_configs_compose_for_every_problem_and_build_their_settings(tool, sections, problem):
+    """Every key of ``conf/<tool>.yaml`` is a field of its schema (an unknown key would fail composition) and
+    every section builds its settings object with the Python defaults the tool's YAML does not repeat."""
+    from neural_ras.configs import section
+    from neural_ras.workflows.common import instantiate_settings
+    from neural_ras.workflows.config_store import INSTANTIATED
+
+    cfg = _compose_tool(tool, [f"problem={problem}"])
+    for key, cls in sections.items():
+        built = instantiate_settings(cfg[key], key) if cls in INSTANTIATED else section(cls, key, cfg[key])
+        assert built == cls(), (tool, key)
+    assert set(cfg) == {name for name, _ in (GRID_TOP if tool == "grid" else RAS_TOP)} | set(sections)
+    Problem.from_config(cfg.problem)
+
+
+@pytest.mark.parametrize(("tool", "override", "new"), [
+    ("grid", "mode=both", "value_set"), ("grid", "threads=2", "runtime.threads"),
+    ("grid", "solver.compile=false", "runtime.compile"), ("ras", "values=neural", "source"),
+    ("ras", "ras.acs.held_step=false", "ras.acs.held_step_margins"), ("ras", "ras.num_threads=1", "runtime.threads"),
+    ("ras", "neural_stabilize_rate=1", "neural.stabilize_rate"),
+    ("ras", "neural_margin.factor=2", "neural.margin_factor"), ("train", "threads=1", "runtime.threads"),
+])
+def test_the_tools_refuse_a_renamed_key_with_exit_2_naming_the_new_one(tool, override, new, monkeypatch, capsys):
+    import importlib
+
+    cli = importlib.import_module(f"neural_ras.cli.{tool}")
+    monkeypatch.setattr("sys.argv", [f"neural-ras-{tool}", override])
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"neural-ras-{tool}: error: ") and f"use {new}" in err[0]
+    check_renamed(tool, [override.replace(override.split("=")[0], new.split(" ")[0])])  # the new key passes
 
 
 def test_register_is_idempotent():

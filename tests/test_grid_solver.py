@@ -331,7 +331,7 @@ def test_settings_presets_overrides_and_validation():
             SolverSettings(**cfg)
     with pytest.raises(TypeError, match="compile"):  # how a solve runs is a Runtime's (neural_ras.runtime)
         SolverSettings(compile=False)
-    with pytest.raises(ValueError, match="runtime.compile must be true, false or 'auto', got 'maybe'"):
+    with pytest.raises(ValueError, match=r"runtime.compile must be true, false or 'auto', got 'maybe'"):
         Runtime(compile="maybe")
 
 

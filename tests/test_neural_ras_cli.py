@@ -1,4 +1,4 @@
-"""``neural-ras-ras values=neural runs=<dir>``: tiny trained cart runs drive Algorithm 1, the grid
+"""``neural-ras-ras source=neural runs=<dir>``: tiny trained cart runs drive Algorithm 1, the grid
 certifies; the report's certification block is checked against independent runs, and bad run
 folders give clear errors."""
 
@@ -32,7 +32,7 @@ QUICK_TRAIN = [
     "validation.reference=none",
     "logger=csv",
     "plot=false",
-    "threads=1",
+    "runtime.threads=1",
 ]
 RCLVF = ["value_settings.horizon=10", "value_settings.divergence_cap=10", "value_settings.rclvf_offset=0.0"]
 
@@ -55,11 +55,11 @@ def test_neural_ras_cli_report_matches_independent_runs(runs: Path, tmp_path: Pa
     out, grid_dir = tmp_path / "out", tmp_path / "grid"
     common = ["problem=cart1d", "grid.shape=[101]", "candidates.shape=[21]", f"grid_dir={grid_dir}",
               "solver.accuracy=medium", "ras.stabilize_budget=5.0"]
-    res = ras([*common, "values=neural", f"runs={runs}", f"output_dir={out}", "robustness.seeds=1"], tmp_path)
+    res = ras([*common, "source=neural", f"runs={runs}", f"output_dir={out}", "robustness.seeds=1"], tmp_path)
     assert res.returncode == 0, res.stderr[-4000:]
     report = json.loads((out / "report.json").read_text())
     cert = report["certification"]
-    assert report["values"] == "neural" and report["runs"] == str(runs)
+    assert report["source"] == "neural" and report["runs"] == str(runs)
     with np.load(out / "ras.npz") as data:
         accepted = torch.from_numpy(data["accepted"])
         states = torch.from_numpy(data["states"])
@@ -104,7 +104,7 @@ def test_neural_ras_cli_report_matches_independent_runs(runs: Path, tmp_path: Pa
 
 
 def test_neural_ras_cli_bad_runs_folder(runs: Path, tmp_path: Path) -> None:
-    res = ras(["problem=cart1d", "values=neural", f"runs={tmp_path / 'none'}", f"output_dir={tmp_path}"], tmp_path)
+    res = ras(["problem=cart1d", "source=neural", f"runs={tmp_path / 'none'}", f"output_dir={tmp_path}"], tmp_path)
     assert res.returncode != 0
     assert "runs folder" in res.stderr and "does not exist" in res.stderr
 

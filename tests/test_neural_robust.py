@@ -1,5 +1,5 @@
 """Robust mode with networks on the disturbed 1D cart: chained values trained on a target given by another
-value function (a grid file or a trained run), and ``neural-ras-ras values=neural`` running the robust
+value function (a grid file or a trained run), and ``neural-ras-ras source=neural`` running the robust
 pipeline (grid checks of the chained values, the falsification gate, the controller handed out).
 
 ``cart1d_disturbed`` (see tests/test_robust_mode.py for the closed forms): ``chain_2`` is target 2's
@@ -147,14 +147,14 @@ def test_a_checkpoint_holds_the_chained_target(cart):
     assert torch.equal(opened.value_function().value(x, -2.0), trained.value_function().value(x, -2.0))
 
 
-QUICK = ["problem=cart1d_disturbed", f"problem.grid.shape=[{SHAPE}]", "logger=csv", "plot=false", "threads=1",
+QUICK = ["problem=cart1d_disturbed", f"problem.grid.shape=[{SHAPE}]", "logger=csv", "plot=false", "runtime.threads=1",
          "trainer.enable_progress_bar=false", "model.width=32", "model.depth=2", "model.first_omega_0=10.0",
          "sampler.batch_size=512", "optim.lr=1e-3", "optim.lr_final=1e-4"]
 
 
 def test_values_neural_runs_the_robust_pipeline_and_hands_out_a_controller_that_holds(cart, tmp_path):
     """``neural-ras-train value=robust`` (each chained value trained on the target of the network trained
-    before it: ``chained_to`` null), then ``neural-ras-ras values=neural``:
+    before it: ``chained_to`` null), then ``neural-ras-ras source=neural``:
     ``ras.mode=auto`` is robust for those runs, every step is checked against the grid's chained values, the
     gate re-runs the set, and the controller rebuilt from the run folder meets both deadlines and enters
     I_M from every certified state under each of the gate's adversaries."""
@@ -170,11 +170,11 @@ def test_values_neural_runs_the_robust_pipeline_and_hands_out_a_controller_that_
     out = tmp_path / "ras"
     with initialize_config_dir(version_base="1.3", config_dir=str(config_dir())):
         ras_cfg = compose(config_name="ras", overrides=[
-            "problem=cart1d_disturbed", f"grid.shape=[{SHAPE}]", "candidates.shape=[41]", "values=neural",
+            "problem=cart1d_disturbed", f"grid.shape=[{SHAPE}]", "candidates.shape=[41]", "source=neural",
             f"runs={runs}", f"grid_dir={grid_dir}", f"output_dir={out}", "gate.scenario_runs=300", "plot=false"])
     run_ras(ras_cfg)
     report = json.loads((out / "report.json").read_text())
-    assert report["mode"] == "robust" and report["values"] == "neural" and report["accepted"] > 0
+    assert report["mode"] == "robust" and report["source"] == "neural" and report["accepted"] > 0
     assert report["reasons"]["FALSIFIED"] == report["gate"]["falsified_states"]
     assert report["certification"]["grid_check_removals"]["GRID_REACH"] > 0
     with np.load(out / "ras.npz") as ras:

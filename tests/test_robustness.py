@@ -9,7 +9,7 @@ from coarse_values import coarse_values
 from test_propagation import cart_problem, cart_values
 
 from neural_ras.acs import ACSSettings
-from neural_ras.certification import check_robustness
+from neural_ras.certification import robustness_reruns
 from neural_ras.domain import Grid
 from neural_ras.propagation import PropagationSettings, propagate
 
@@ -23,7 +23,7 @@ def test_no_disturbance_means_no_failure():
     settings = PropagationSettings(stabilize_budget=2.0)
     accepted = states[propagate(problem, values, states, settings=settings).accepted]
     assert accepted.shape[0] > 10
-    report = check_robustness(problem, values, accepted, settings=settings, seeds=range(3))
+    report = robustness_reruns(problem, values, accepted, settings=settings, seeds=range(3))
     summary = report.to_json()
     assert summary["failed_in_any_run"] == 0
     assert len(summary["runs"]) == 6 and all(run["failed"] == 0 for run in summary["runs"])
@@ -42,7 +42,7 @@ def test_disturbed_double_integrator_reports_failures_with_reasons():
     first = propagate(problem, values, states, settings=settings)
     accepted = states[first.accepted]
     assert accepted.shape[0] > 20
-    report = check_robustness(problem, values, accepted, settings=settings, seeds=range(2))
+    report = robustness_reruns(problem, values, accepted, settings=settings, seeds=range(2))
     summary = report.to_json()
     assert summary["states"] == accepted.shape[0]
     assert [run["policy"] for run in summary["runs"]] == ["uniform", "uniform", "bang_bang", "bang_bang"]

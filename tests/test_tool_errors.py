@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
 from omegaconf import open_dict
 from train_configs import compose_train
 
@@ -22,8 +23,8 @@ from neural_ras.configs import config_dir
 from neural_ras.workflows.train import train
 
 TINY = ["problem=cart1d", "model.width=16", "model.depth=2", "sampler.batch_size=64", "validation.reference=none",
-        "plot=false", "trainer.enable_progress_bar=false", "threads=1", "logger=csv", "trainer.log_every_n_steps=1",
-        "trainer.val_check_interval=5"]
+        "plot=false", "trainer.enable_progress_bar=false", "runtime.threads=1", "logger=csv",
+        "trainer.log_every_n_steps=1", "trainer.val_check_interval=5"]
 CART_RCLVF = ["value=rclvf", "value_settings.horizon=1", "value_settings.rclvf_offset=0",
               "value_settings.divergence_cap=2.2"]
 
@@ -130,6 +131,27 @@ def _compose(config: str, tmp_path: Path, *overrides: str):
 
 
 @pytest.mark.parametrize(
+    ("config", "override", "key"),
+    [("grid", "values=reach_1", "values"), ("grid", "value_set=7", None), ("ras", "ras.seed=abc", "ras.seed"),
+     ("ras", "gate.beta=x", "gate.beta"), ("ras", "runtime.threads=two", "runtime.threads"),
+     ("ras", "ras.acs.bogus=1", "ras.acs.bogus"), ("grid", "solver.cfl=fast", "solver.cfl")],
+)
+def test_a_bad_type_or_key_is_refused_by_the_schema_naming_it(tmp_path: Path, config: str, override: str,
+                                                               key: str | None) -> None:
+    """Every section of every tool is a schema: OmegaConf refuses an unknown key or a value of the wrong type
+    while Hydra composes, before any work, naming the full key."""
+    if key is None:  # a str key takes any scalar: the workflow's own check names it
+        from neural_ras.workflows.grid import run_grid
+
+        with pytest.raises(ValueError, match="value_set='7' is not a value set"):
+            run_grid(_compose(config, tmp_path, override))
+        return
+    with pytest.raises(ConfigCompositionException) as err:
+        _compose(config, tmp_path, override)
+    assert f"full_key: {key}" in str(err.value.__cause__)
+
+
+@pytest.mark.parametrize(
     ("config", "overrides", "message"),
     [
         ("grid", ["grid.shape=41"], r"grid\.shape must be a list with one entry per state dimension, got 41"),
@@ -137,12 +159,11 @@ def _compose(config: str, tmp_path: Path, *overrides: str):
         ("grid", ["grid.shape=[41.7,41]"], r"grid\.shape must be a list of integers >= 2, got \[41\.7, 41\]"),
         ("grid", ["problem.gamma=abc"], r"problem\.gamma must be a finite number > 0, got 'abc'"),
         ("grid", ["problem.gamma=inf"], r"problem\.gamma must be a finite number, got inf"),
-        ("grid", ["values=reach_1"], r"values must be a list of value names"),
         ("ras", ["robustness.seeds=-3"], r"robustness\.seeds must be an integer >= 0, got -3"),
         ("ras", ["robustness.policies=[uniform,storm]"], r"robustness\.policies must be a list of"),
         ("ras", ["candidates.shape=[5.5,5]"], r"candidates\.shape must be a list of integers"),
         ("ras", ["ras.substeps=1000000"], r"PropagationSettings\.substeps must be an integer >= 1 and <= 1000"),
-        ("ras", ["values=neural", "runs=x", "checkpoint=worst"], r"checkpoint must be one of \['best', 'last'\]"),
+        ("ras", ["source=neural", "runs=x", "checkpoint=worst"], r"checkpoint must be one of \['best', 'last'\]"),
         ("ras", ["ras.mode=robust", "ras.draws=4"], r"draws=4 with sampling 'value_optimal'"),
     ],
 )

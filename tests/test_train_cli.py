@@ -254,7 +254,7 @@ def test_ddp_two_cpu_processes(tmp_path):
     env = {**os.environ, "NEURAL_RAS_OUTPUT": str(tmp_path), "PYTHONPATH": os.pathsep.join(sys.path)}
     cmd = [sys.executable, "-m", "neural_ras.cli.train", "problem=cart1d", "value=reach_1", "trainer=ddp",
            "trainer.devices=2", "trainer.accelerator=cpu", "trainer.max_steps=4", "trainer.val_check_interval=2",
-           "threads=1", "logger=csv", "plot=false", *TINY]
+           "runtime.threads=1", "logger=csv", "plot=false", *TINY]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     runs = list((tmp_path / "train" / "cart1d" / "reach_1").iterdir())

@@ -38,7 +38,7 @@ def train_tiny(out: Path, value: str = "reach_1", steps: int = 30) -> Path:
         "validation.reference=none",
         "logger=csv",
         "plot=false",
-        "threads=1",
+        "runtime.threads=1",
     ]
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
         cfg = compose("train", overrides=overrides)

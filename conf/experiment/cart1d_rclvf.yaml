@@ -8,7 +8,8 @@
 defaults:
   - override /problem: cart1d
 value: rclvf
-threads: 1
+runtime:
+  threads: 1
 value_settings:
   horizon: 2.0               # converged on |x| <= 0.955 (s* = ln(gamma / ((1 + gamma)(1 - |x|))))
   rclvf_offset: 0.0          # p = 0 is stabilizable: a = 0

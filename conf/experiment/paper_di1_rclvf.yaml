@@ -7,7 +7,8 @@
 defaults:
   - override /problem: paper_di1
 value: rclvf
-threads: 1
+runtime:
+  threads: 1
 value_settings:
   horizon: 20.0
   divergence_cap: 10.0

@@ -10,7 +10,8 @@
 defaults:
   - override /problem: paper_di1
 value: reach_1
-threads: 1
+runtime:
+  threads: 1
 model:
   first_omega_0: 10.0
 sampler:

@@ -4,7 +4,8 @@
 defaults:
   - override /problem: paper_di2
 value: avoid_forever
-threads: 1
+runtime:
+  threads: 1
 value_settings:
   horizon: 3.0
 model:

@@ -7,7 +7,8 @@
 defaults:
   - override /problem: paper_di3
 value: chain_2
-threads: 1
+runtime:
+  threads: 1
 model:
   first_omega_0: 10.0
 sampler:

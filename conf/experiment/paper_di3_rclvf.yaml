@@ -10,7 +10,8 @@
 defaults:
   - override /problem: paper_di3
 value: rclvf
-threads: 1
+runtime:
+  threads: 1
 value_settings:
   horizon: 20.0
   divergence_cap: 10.0

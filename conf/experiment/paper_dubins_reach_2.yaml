@@ -6,7 +6,8 @@
 defaults:
   - override /problem: paper_dubins
 value: reach_2
-threads: 1
+runtime:
+  threads: 1
 model:
   width: 128
   first_omega_0: 10.0

@@ -142,7 +142,7 @@ def value_halfspace(
     delta: float,
     settings: ACSSettings,
     terms: DynamicsTerms | None = None,
-    held_step: StepVariation | None = None,
+    step_variation: StepVariation | None = None,
     stencils: StencilCache | None = None,
 ) -> HalfSpace:
     """The banded reach / avoid / avoid-forever / reach-avoid half-space of one value at value time ``t``.
@@ -156,7 +156,7 @@ def value_halfspace(
         delta: the sample-and-hold step, sets the band (see :class:`ACSSettings`).
         settings: band and tolerances.
         terms: the dynamics at ``states`` if already evaluated (:func:`dynamics_terms`).
-        held_step: the held-step bounds at ``states`` (:class:`~neural_ras.acs.held_step.HeldStepBound`):
+        step_variation: the held-step bounds at ``states`` (:class:`~neural_ras.acs.held_step.HeldStepBound`):
             ``b`` is lowered by ``kappa``, so the level form's ``V(end) <= -level_margin`` holds under every
             disturbance signal, and the half-space is inactive only below ``-band_lower * max(w, w_sup) -
             kappa delta`` (a state entering it has the slack its margin needs).
@@ -173,10 +173,10 @@ def value_halfspace(
         b = b - (values + settings.level_margin) / delta
     b = b + settings.closed_tol
     lower = settings.band_lower * width
-    if held_step is not None:
-        kappa = held_step.kappa(grad_x)
+    if step_variation is not None:
+        kappa = step_variation.kappa(grad_x)
         b = b - kappa
-        lower = settings.band_lower * torch.maximum(width, held_step.w_sup) + kappa * delta
+        lower = settings.band_lower * torch.maximum(width, step_variation.w_sup) + kappa * delta
     finite = torch.isfinite(values) & torch.isfinite(b) & torch.isfinite(a).all(-1)
     empty = ~finite | (values > settings.band_upper * width)
     active = finite & (values >= -lower - settings.level_margin) & ~empty

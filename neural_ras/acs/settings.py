@@ -66,7 +66,7 @@ class ACSSettings:
         strict_margin: ``>= 0``, the strict stabilize inequality ``a.u < b`` is ``a.u <= b - margin``.
         vertex_tol: ``> 0``, vector controls: vertices are computed with every constraint tightened
             by this amount and then checked against the untightened ones.
-        held_step: robust mode tightens every grid value's half-space by its held-step margin
+        held_step_margins: robust mode tightens every grid value's half-space by its held-step margin
             (:mod:`neural_ras.acs.held_step`); paper mode never does.
     """
 
@@ -78,7 +78,7 @@ class ACSSettings:
     closed_tol: float = 1e-9
     strict_margin: float = 1e-9
     vertex_tol: float = 1e-10
-    held_step: bool = True
+    held_step_margins: bool = True
 
     def __post_init__(self) -> None:
         if self.halfspace not in HALFSPACE_FORMS:
@@ -86,8 +86,8 @@ class ACSSettings:
         for name in ("band_lower", "band_upper", "level_margin", "sample_margin", "closed_tol", "strict_margin"):
             check_number(f"ACSSettings.{name}", getattr(self, name), minimum=0)
         check_number("ACSSettings.vertex_tol", self.vertex_tol, minimum=0, strict_minimum=True)
-        if not isinstance(self.held_step, bool):
-            raise ValueError(f"ACSSettings.held_step must be true or false, got {self.held_step!r}")
+        if not isinstance(self.held_step_margins, bool):
+            raise ValueError(f"ACSSettings.held_step_margins must be true or false, got {self.held_step_margins!r}")
 
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON-ready dict (the constructor's arguments)."""

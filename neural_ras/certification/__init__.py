@@ -37,9 +37,9 @@ and avoid checks of the same step. The real target and obstacle checks of Algori
 are. Signs: ``V <= 0`` is good for every kind; value time ``t <= 0``. Shapes: states ``(N, n)``,
 masks ``(N,)``.
 
-Robustness: :func:`~neural_ras.certification.robustness.certified_robustness` re-runs the certified
+Robustness: :func:`~neural_ras.certification.robustness.certified_robustness_reruns` re-runs the certified
 procedure (neural ACSs and the grid checks, the finish rule included) on the certified states under
-other disturbance realisations; :func:`~neural_ras.certification.robustness.check_robustness` does the
+other disturbance realisations; :func:`~neural_ras.certification.robustness.robustness_reruns` does the
 same for a plain Algorithm 1 run.
 
 Tolerance (:class:`CertificationSettings`): grid values are known at nodes only, and multilinear
@@ -91,7 +91,7 @@ from neural_ras.certification.neural_runs import (
     neural_problem,
     rclvf_at_network_offset,
 )
-from neural_ras.certification.robustness import RobustnessReport, certified_robustness, check_robustness
+from neural_ras.certification.robustness import RobustnessReport, certified_robustness_reruns, robustness_reruns
 from neural_ras.certification.settings import FINISH_RULES, CertificationSettings
 
 __all__ = [
@@ -111,10 +111,9 @@ __all__ = [
     "RobustnessReport",
     "ScenarioBound",
     "adversary_suite",
-    "certified_robustness",
+    "certified_robustness_reruns",
     "certified_run",
     "certify",
-    "check_robustness",
     "clopper_pearson_upper",
     "confirmed",
     "explain_rejections",
@@ -125,6 +124,7 @@ __all__ = [
     "neural_margin",
     "neural_problem",
     "rclvf_at_network_offset",
+    "robustness_reruns",
     "set_overlap",
     "value_and_tolerance",
 ]

@@ -40,11 +40,12 @@ from torch import Tensor
 
 from neural_ras.acs import BANDED_KINDS, dynamics_terms, step_change_bound
 from neural_ras.certification.certify import CertifiedRAS, certify
-from neural_ras.certification.settings import CertificationSettings
+from neural_ras.certification.settings import CertificationSettings, NeuralRunSettings
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import solve_value
 from neural_ras.io import json_ready
+from neural_ras.metrics import ERROR_BAND
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, propagate
@@ -98,7 +99,7 @@ def neural_error_ratio(
     grid_values: Mapping[str, GridValueFunction],
     delta: float,
     *,
-    band: float = 0.1,
+    band: float = ERROR_BAND,
     slices: int = 11,
     max_nodes: int = 40000,
     names: Sequence[str] | None = None,
@@ -167,7 +168,7 @@ def neural_margin(
     settings: PropagationSettings,
     *,
     factor: float = 1.0,
-    band: float = 0.1,
+    band: float = ERROR_BAND,
 ) -> NeuralMargin:
     """The :class:`NeuralMargin` of these networks against these grid values (at ``settings``' step)."""
     if not (math.isfinite(factor) and factor >= 0):
@@ -176,6 +177,20 @@ def neural_margin(
     ratio = neural_error_ratio(problem, neural_values, grid_values, mode.delta(settings.delta), band=band,
                                names=mode.value_names())
     return NeuralMargin(float(factor), float(band), ratio, factor * max(ratio.values(), default=0.0))
+
+
+def margin_of(
+    problem: Problem,
+    neural_values: Mapping[str, NeuralValueFunction],
+    grid_values: Mapping[str, GridValueFunction],
+    settings: PropagationSettings,
+    options: NeuralRunSettings,
+) -> NeuralMargin | None:
+    """The sampling buffer ``options`` ask for (None where ``margin_factor`` is None)."""
+    if options.margin_factor is None:
+        return None
+    return neural_margin(problem, neural_values, grid_values, settings, factor=float(options.margin_factor),
+                         band=float(options.margin_band))
 
 
 def neural_problem(problem: Problem, stabilize_rate: float) -> Problem:

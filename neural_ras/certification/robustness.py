@@ -61,7 +61,7 @@ class RobustnessReport:
         })
 
 
-def check_robustness(
+def robustness_reruns(
     problem: Problem,
     values: Mapping[str, ValueFunction],
     states: Tensor,
@@ -81,7 +81,7 @@ def check_robustness(
     (e.g. the original run's ``RASResult.im_level``) spares every re-run computing ``I_M`` again;
     None computes it once here for all of them. ``checks`` go to every re-run as to
     :func:`neural_ras.propagation.propagate` (the certified procedure re-runs its grid checks, see
-    :func:`certified_robustness`). ``keys`` ``(N,)`` are the control streams of the accepted draws
+    :func:`certified_robustness_reruns`). ``keys`` ``(N,)`` are the control streams of the accepted draws
     (``RASResult.draw_keys`` at ``RASResult.draw``; default the states' own, draw 0); every re-run is one
     draw per state.
     """
@@ -107,7 +107,7 @@ def check_robustness(
     return report
 
 
-def certified_robustness(
+def certified_robustness_reruns(
     problem: Problem,
     neural_values: Mapping[str, ValueFunction],
     grid_values: Mapping[str, GridValueFunction],
@@ -119,14 +119,14 @@ def certified_robustness(
     policies: Sequence[str] = ("uniform", "bang_bang"),
     keys: Tensor | None = None,
 ) -> RobustnessReport:
-    """:func:`check_robustness` for the certified procedure: re-run the neural ACSs with the grid checks
+    """:func:`robustness_reruns` for the certified procedure: re-run the neural ACSs with the grid checks
     and the finish rule on ``states`` ``(N, n)`` (normally the certified ones), per disturbance policy
     and seed (``disturbance_seed``; every other setting, the control seed included, stays ``settings``').
     A state fails when a re-run does not accept it."""
     certification = certification or CertificationSettings()
     mode = resolve_mode((settings or PropagationSettings()).mode, problem)
     checks = grid_checks(problem, grid_values, certification, mode=mode)
-    return check_robustness(
+    return robustness_reruns(
         problem, neural_values, states, settings=settings, seeds=seeds, policies=policies,
         im_level=certification.run_im_level, checks=checks, keys=keys, held_step_values=grid_values,
     )

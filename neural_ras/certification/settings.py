@@ -1,4 +1,5 @@
-"""The tolerances of the grid cross-check and the finish rule of a certified run."""
+"""The settings of a certified run: the tolerances of the grid cross-check and the finish rule, how its
+networks are driven (sampling buffer, stabilize rate), and the robustness re-runs."""
 
 from __future__ import annotations
 
@@ -6,6 +7,9 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from neural_ras.metrics import ERROR_BAND
+from neural_ras.propagation.im_level import IM_REFINE
+from neural_ras.propagation.policies import check_policy
 from neural_ras.validation import check_number
 
 FINISH_RULES: tuple[str, ...] = ("grid", "neural")
@@ -26,7 +30,7 @@ class CertificationSettings:
 
     cells: float = 1.0
     abs_tol: float = 1e-6
-    im_refine: int = 2
+    im_refine: int = IM_REFINE
     finish: str = "grid"
 
     def __post_init__(self) -> None:
@@ -45,3 +49,49 @@ class CertificationSettings:
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON-ready dict (the constructor's arguments)."""
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class NeuralRunSettings:
+    """How a certified run's networks are driven (:mod:`neural_ras.certification.neural_runs`); neither decides
+    membership, so both are sound for any value.
+
+    Attributes:
+        margin_factor: the sampling buffer (:class:`~neural_ras.certification.neural_runs.NeuralMargin`):
+            ``ras.acs.band_lower`` and ``sample_margin`` raised to ``K = margin_factor * max |V_net - V_grid| /
+            w_net`` on the nodes with ``|V_grid| < margin_band``, so sampling aims the networks' worst value error
+            inside their level sets (``>= 0``; None: no buffer, ``ras.acs.*`` as given).
+        margin_band: ``> 0``, the verification band that error is measured on.
+        stabilize_rate: the neural stabilize ACS demands ``dV/ds < -rate * hat_gamma * V`` of the network's
+            R-CLVF (:func:`~neural_ras.certification.neural_runs.neural_problem`): a rate below 1 absorbs the
+            network's gradient error; acceptance needs the grid's ``I_M`` and every check on the way (``>= 0``).
+    """
+
+    margin_factor: float | None = 1.0
+    margin_band: float = ERROR_BAND
+    stabilize_rate: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_number("neural.margin_factor", self.margin_factor, minimum=0, allow_none=True)
+        check_number("neural.margin_band", self.margin_band, minimum=0, strict_minimum=True)
+        check_number("neural.stabilize_rate", self.stabilize_rate, minimum=0)
+
+
+@dataclass(frozen=True)
+class RobustnessSettings:
+    """Re-runs of the accepted states under random disturbances (:mod:`neural_ras.certification.robustness`):
+    ``seeds`` disturbance seeds (0: none) of each of the disturbance ``policies``."""
+
+    seeds: int = 0
+    policies: tuple[str, ...] = ("uniform", "bang_bang")
+
+    def __post_init__(self) -> None:
+        check_number("robustness.seeds", self.seeds, minimum=0, integer=True)
+        if isinstance(self.policies, str) or not all(isinstance(p, str) for p in self.policies):
+            raise ValueError(f"robustness.policies must be a list of disturbance policy names, got {self.policies!r}")
+        for policy in self.policies:
+            try:
+                check_policy(policy)
+            except ValueError as err:
+                raise ValueError(f"robustness.policies must be a list of disturbance policy names: {err}") from None
+        object.__setattr__(self, "policies", tuple(self.policies))

@@ -38,6 +38,22 @@ def one_line(err: BaseException) -> str:
     return "; ".join([line.removesuffix(".") for line in lines[:-1]] + lines[-1:]) or type(err).__name__
 
 
+def run_hydra_tool(
+    tool: str, task: Callable[[], None], failures: tuple[type[BaseException], ...] = ()
+) -> None:
+    """:func:`run_tool` of a ``@hydra.main`` ``task`` of ``neural-ras-<name>``: its renamed keys are refused
+    before Hydra composes (naming the new ones) and the config schemas are registered first
+    (:mod:`neural_ras.workflows.config_store`)."""
+    from neural_ras.workflows.config_store import check_renamed, register
+
+    def body() -> None:
+        check_renamed(tool.removeprefix("neural-ras-"), sys.argv[1:])
+        register()
+        task()
+
+    run_tool(tool, body, failures=failures)
+
+
 def run_tool(
     tool: str, body: Callable[[], int | None], failures: tuple[type[BaseException], ...] = ()
 ) -> None:

@@ -14,7 +14,7 @@ import hydra
 import matplotlib
 from omegaconf import DictConfig
 
-from neural_ras.cli.errors import run_tool
+from neural_ras.cli.errors import run_hydra_tool
 from neural_ras.configs import config_dir
 
 
@@ -31,7 +31,7 @@ def _task(cfg: DictConfig) -> None:
 def main() -> None:
     """Console entry point: exit code 0 on success, 2 on bad input (one line on stderr), 3 on an internal
     error (:mod:`neural_ras.cli.errors`)."""
-    run_tool("neural-ras-grid", _task)
+    run_hydra_tool("neural-ras-grid", _task)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
     neural-ras-ras problem=paper_di1
     neural-ras-ras problem=paper_dubins_pi ras.sampling=value_optimal
     neural-ras-ras problem=paper_di3 robustness.seeds=5
-    neural-ras-ras problem=paper_di1 values=neural runs=runs/paper_di1   # networks, certified by the grid
+    neural-ras-ras problem=paper_di1 source=neural runs=runs/paper_di1   # networks, certified by the grid
 
 See :mod:`neural_ras.workflows.ras` for what it reads and writes.
 """
@@ -14,7 +14,7 @@ import hydra
 import matplotlib
 from omegaconf import DictConfig
 
-from neural_ras.cli.errors import run_tool
+from neural_ras.cli.errors import run_hydra_tool
 from neural_ras.configs import config_dir
 
 
@@ -31,7 +31,7 @@ def _task(cfg: DictConfig) -> None:
 def main() -> None:
     """Console entry point: exit code 0 on success, 2 on bad input (one line on stderr), 3 on an internal
     error (:mod:`neural_ras.cli.errors`)."""
-    run_tool("neural-ras-ras", _task)
+    run_hydra_tool("neural-ras-ras", _task)
 
 
 if __name__ == "__main__":

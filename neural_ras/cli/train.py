@@ -16,36 +16,29 @@ or file), 3 an internal error.
 
 from __future__ import annotations
 
-import sys
-
 import hydra
 import matplotlib
 from omegaconf import DictConfig
 
-from neural_ras.cli.errors import run_tool
+from neural_ras.cli.errors import run_hydra_tool
 from neural_ras.configs import config_dir
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="train")
 def _task(cfg: DictConfig) -> None:
     matplotlib.use("Agg")
+    from neural_ras.cli.runtime import build_runtime
     from neural_ras.workflows.train import train
 
-    train(cfg)
+    train(cfg, build_runtime(cfg.runtime, None))
 
 
 def main() -> None:
     """Console entry point: exit code 0 on success, 1 when training diverged, 2 on bad input (one line on
     stderr), 3 on an internal error (:mod:`neural_ras.cli.errors`)."""
     from neural_ras.neural.callbacks import TrainingDiverged
-    from neural_ras.workflows.config_store import check_renamed, register
 
-    def body() -> None:
-        check_renamed("train", sys.argv[1:])
-        register()
-        _task()
-
-    run_tool("neural-ras-train", body, failures=(TrainingDiverged,))
+    run_hydra_tool("neural-ras-train", _task, failures=(TrainingDiverged,))
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ def build_settings(overrides: Sequence[str]) -> VerifySettings:
     :class:`~neural_ras.workflows.verify.VerifySettings` (a renamed key is refused first, naming the new one)."""
     from hydra import compose, initialize_config_dir
 
-    from neural_ras.neural.options import section
+    from neural_ras.configs import section
     from neural_ras.workflows.config_store import check_renamed, register
     from neural_ras.workflows.verify import VerifySettings
 
@@ -55,9 +55,11 @@ def build_settings(overrides: Sequence[str]) -> VerifySettings:
 
 def _verify(run_dir: str, overrides: Sequence[str]) -> int:
     """Verify, write the outputs and report; returns the exit code (0 passed, 1 a gate failed)."""
+    from neural_ras.cli.runtime import build_runtime
     from neural_ras.workflows.verify import verify_run, write_outputs
 
     settings = build_settings(overrides)
+    settings = dataclasses.replace(settings, runtime=build_runtime(dataclasses.asdict(settings.runtime), None))
     result = verify_run(run_dir, settings)
     paths = write_outputs(result, settings.output_folder(run_dir), plot=settings.plot)
     report = result.to_json()

@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, IterableDataset
 
+from neural_ras.configs import section
 from neural_ras.dynamics import resolved_control_reserve, with_control_reserve
 from neural_ras.metrics import GridReference, compare_on_reference
 from neural_ras.neural.collocation import CollocationSampler, select_band
@@ -42,7 +43,6 @@ from neural_ras.neural.options import (
     StepOptions,
     SupervisionOptions,
     ValueSettings,
-    section,
 )
 from neural_ras.neural.residuals import ValueSpec, hji_residual, level_of_interest, make_chained_terminal, value_spec
 from neural_ras.neural.rollouts import disturbance_drift_rate, reach_upper_bounds

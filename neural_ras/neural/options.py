@@ -6,37 +6,21 @@ dataclasses below (``sampler`` is :class:`~neural_ras.neural.sampler_options.Sam
 checks its values with a message naming the key (``model.width must be an integer >= 1, got 0``).
 ``neural-ras-train``'s config schemas are made from these classes
 (:func:`neural_ras.configs.structured`), so the shipped YAML holds only what differs from them;
-:func:`section` builds one from a plain mapping (a checkpoint's hyperparameters, a test's dict).
+:func:`neural_ras.configs.section` builds one from a plain mapping (a checkpoint's hyperparameters, a
+test's dict).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
-from typing import Any, TypeVar
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
-from neural_ras.configs import to_plain
 from neural_ras.grid.settings import ACCURACY_PRESETS
 from neural_ras.neural.derivatives import DERIVATIVE_MODES
 from neural_ras.neural.losses import NORMS
 from neural_ras.validation import check_number, check_numbers
-
-T = TypeVar("T")
-
-
-def checked(name: str, cfg: Mapping[str, Any] | None, keys: Sequence[str]) -> dict[str, Any]:
-    """``cfg`` as a plain dict, with a ValueError naming any key not in ``keys``."""
-    cfg = dict(to_plain(cfg) or {})
-    unknown = sorted(set(cfg) - set(keys))
-    if unknown:
-        raise ValueError(f"{name} has unknown keys {unknown}; expected some of {list(keys)}")
-    return cfg
-
-
-def section(cls: type[T], name: str, cfg: Mapping[str, Any] | None) -> T:
-    """The settings ``cls`` of config section ``name`` from a mapping or config node (None: the defaults)."""
-    return cls(**checked(name, cfg, [f.name for f in fields(cls)]))
 
 
 def check_choice(label: str, value: Any, choices: Sequence[Any]) -> Any:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from neural_ras.grid.settings import ACCURACY_PRESETS
+from neural_ras.metrics import ERROR_BAND
 from neural_ras.neural.options import check_choice
 from neural_ras.validation import check_number, check_numbers
 
@@ -45,7 +46,7 @@ class ReferenceSettings:
     grid_shape: Sequence[int] | None = None
     accuracy: str = "medium"
     slices: int = 5
-    band: float = 0.1
+    band: float = ERROR_BAND
     level: float | str = "auto"
 
     def key(self, name: str) -> str:

@@ -138,7 +138,7 @@ def load_neural_values(
     that value of that problem (:class:`RunInputError` naming the folder otherwise)."""
     check_checkpoint_name(which)
     if runs_dir is None:
-        raise RunInputError("values=neural needs runs=<folder> holding one neural-ras-train run per value name")
+        raise RunInputError("source=neural needs runs=<folder> holding one neural-ras-train run per value name")
     runs_dir = Path(runs_dir)
     if not runs_dir.is_dir():
         raise RunInputError(f"runs folder {runs_dir} does not exist (expected <runs>/<value name>/ training runs)")

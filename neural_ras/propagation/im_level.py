@@ -11,6 +11,10 @@ from neural_ras.domain import Grid
 from neural_ras.problem import Problem
 from neural_ras.value import ValueFunction, below_cap
 
+IM_REFINE = 2
+"""The default refinement per dim of the grid ``I_M``'s level is computed on (Algorithm 1's, the certified
+run's grid check, robust mode's finish target)."""
+
 
 class EmptyIMError(ValueError):
     """The R-CLVF has no ``I_M`` (its SRCIS meets the forever obstacle or the domain edge, or no value
@@ -18,7 +22,7 @@ class EmptyIMError(ValueError):
 
 
 def compute_im_level(
-    problem: Problem, rclvf: ValueFunction, refine: int = 2, dtype: torch.dtype = torch.float64
+    problem: Problem, rclvf: ValueFunction, refine: int = IM_REFINE, dtype: torch.dtype = torch.float64
 ) -> float:
     """The level ``l*`` of ``I_M = {V_gamma < l*}``, from its definition.
 

@@ -202,8 +202,8 @@ class RobustMode:
         return float(self.problem.finish_horizon)
 
     def held_step_margins(self, acs: ACSSettings) -> bool:
-        """As ``acs.held_step`` says (on by default)."""
-        return bool(acs.held_step)
+        """As ``acs.held_step_margins`` says (on by default)."""
+        return bool(acs.held_step_margins)
 
     def known_im_level(self, values: dict[str, Any]) -> float | None:
         """The level the finish value's target was built at (its ``meta['im_level']``)."""

@@ -10,6 +10,7 @@ from typing import Any
 
 from neural_ras.acs import SAMPLING_POLICIES, ACSSettings
 from neural_ras.dtypes import torch_dtype
+from neural_ras.propagation.im_level import IM_REFINE
 from neural_ras.propagation.modes import AUTO, MODE_NAMES
 from neural_ras.propagation.policies import check_policy
 from neural_ras.validation import check_device, check_number
@@ -65,7 +66,7 @@ class PropagationSettings:
     stabilize_budget: float = 30.0
     seed: int = 0
     disturbance_seed: int | None = None
-    im_refine: int = 2
+    im_refine: int = IM_REFINE
     dtype: str = "float64"
     device: str = "cpu"
     acs: ACSSettings = field(default_factory=ACSSettings)

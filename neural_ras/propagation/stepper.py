@@ -175,9 +175,9 @@ class RASStepper:
             out.append(self._banded("avoid_forever", states, 0.0, terms))
         return out
 
-    def held_step(self, name: str) -> HeldStepBound | None:
-        """The held-step margin of value ``name`` (None where the mode applies none, with ``acs.held_step``
-        off, or without a grid value to take it from)."""
+    def held_step_bound(self, name: str) -> HeldStepBound | None:
+        """The held-step margin of value ``name`` (None where the mode applies none, with
+        ``acs.held_step_margins`` off, or without a grid value to take it from)."""
         if not self.mode.held_step_margins(self.settings.acs):
             return None
         if name not in self._held:
@@ -186,15 +186,13 @@ class RASStepper:
             self._held[name] = None if source is None else self.held_step_cache.bound(source, self.dynamics, self.delta)
         return self._held[name]
 
-    def _banded(
-        self, name: str, states: Tensor, t: float, terms: DynamicsTerms, held_step: bool = True
-    ) -> HalfSpace:
-        """The banded half-space of value ``name`` at value time ``t`` (with its held-step margin unless
-        ``held_step`` is False)."""
-        bound = self.held_step(name) if held_step else None
+    def _banded(self, name: str, states: Tensor, t: float, terms: DynamicsTerms) -> HalfSpace:
+        """The banded half-space of value ``name`` at value time ``t``, with its held-step margin where the
+        mode applies one (:meth:`held_step_bound`)."""
+        bound = self.held_step_bound(name)
         return value_halfspace(
             name, self.dynamics, self.values[name], states, t=t, delta=self.delta, settings=self.settings.acs,
-            terms=terms, held_step=None if bound is None else bound.variation(states, t, self.stencils),
+            terms=terms, step_variation=None if bound is None else bound.variation(states, t, self.stencils),
             stencils=self.stencils,
         )
 

@@ -20,14 +20,14 @@ Robust mode (``ras.mode``: ``auto`` is robust for a problem with a disturbance i
 values (:mod:`neural_ras.chaining`; missing ones are solved) and runs every accepted state through the
 falsification gate (:mod:`neural_ras.certification.gate`, settings ``gate``).
 
-``values=neural`` runs the same robust pipeline with trained chained values (``neural-ras-train
+``source=neural`` runs the same robust pipeline with trained chained values (``neural-ras-train
 value=robust``: ``chain_i`` and ``finish`` chained to a grid file or to a trained run): the networks'
 ACSs drive Algorithm 1, the grid's chained values check every step, and the gate re-runs the result.
 ``ras.mode=auto`` resolves to robust for it where the runs folder holds those runs, else to paper (with
 a warning); on a problem with a disturbance input the certified set passes the gate in either mode.
 
-``values=neural runs=<dir>``: the networks of ``<dir>/<name>/`` (one ``neural-ras-train`` run per
-value name, as ``neural-ras-train value=all`` writes) drive Algorithm 1, every state is
+``source=neural runs=<dir>``: the networks of ``<dir>/<name>/`` (one ``neural-ras-train`` run per
+value name, as ``neural-ras-train value=paper`` or ``value=robust`` writes) drive Algorithm 1, every state is
 cross-checked against the grid values (:func:`neural_ras.certification.certified_run`), and
 report.json gains ``certification`` and ``neural_margin``; the robustness re-runs re-run the
 certified procedure with the neural runs' settings.
@@ -50,12 +50,12 @@ from neural_ras.acs import HeldStepCache
 from neural_ras.certification import (
     GateReport,
     GateSettings,
-    certified_robustness,
-    check_robustness,
+    certified_robustness_reruns,
     falsification_gate,
-    neural_problem,
+    robustness_reruns,
 )
-from neural_ras.configs import to_plain
+from neural_ras.certification.settings import CertificationSettings, RobustnessSettings
+from neural_ras.configs import section, to_plain
 from neural_ras.controller_spec import ControllerSpec
 from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction
@@ -66,12 +66,10 @@ from neural_ras.neural.runs import load_neural_values
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
 from neural_ras.propagation.modes import AUTO, Mode, PaperMode, RobustMode, resolve_mode
-from neural_ras.propagation.policies import check_policy
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
-from neural_ras.validation import check_number
 from neural_ras.value import ValueFunction
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
-from neural_ras.workflows.ras_neural import CertifiedRun, certified_from_config, stabilize_rate_from_config
+from neural_ras.workflows.ras_neural import RASRun, certified_from_config
 
 log = logging.getLogger("neural_ras.ras")
 VALUE_SOURCES = ("grid", "neural")
@@ -83,20 +81,6 @@ def candidate_grid(problem: Problem, overrides: Mapping[str, Any]) -> Grid:
     base = problem.candidate_grid()
     spec = {"lo": base.lo, "hi": base.hi, "shape": base.shape, **overrides}
     return Grid.from_config(spec["lo"], spec["hi"], spec["shape"], base.periodic_dims, label="candidates")
-
-
-def check_robustness_options(cfg: Mapping[str, Any]) -> None:
-    """``robustness.seeds`` (an integer >= 0) and ``robustness.policies`` (disturbance policy names),
-    checked before Algorithm 1 runs."""
-    check_number("robustness.seeds", cfg.get("seeds"), minimum=0, integer=True)
-    policies = to_plain(cfg.get("policies"))
-    if not isinstance(policies, list) or not all(isinstance(p, str) for p in policies):
-        raise ValueError(f"robustness.policies must be a list of disturbance policy names, got {policies!r}")
-    for policy in policies:
-        try:
-            check_policy(policy)
-        except ValueError as err:
-            raise ValueError(f"robustness.policies must be a list of disturbance policy names: {err}") from None
 
 
 def ras_report(problem: Problem, result: RASResult, candidates: Grid) -> dict[str, Any]:
@@ -112,29 +96,28 @@ def ras_report(problem: Problem, result: RASResult, candidates: Grid) -> dict[st
 
 
 def _robustness(
-    cfg: DictConfig,
-    problem: Problem,
+    run: RASRun,
     values: Mapping[str, ValueFunction],
     grid_values: Mapping[str, GridValueFunction],
     states: Tensor,
-    result: RASResult,
+    robustness: RobustnessSettings,
+    certification: CertificationSettings,
 ) -> dict[str, Any]:
-    """The robustness re-runs of the accepted states (each with its certified draw) under
-    ``cfg.robustness``' disturbance policies and seeds: of the certified procedure (``values=neural``:
-    the neural problem at the configured stabilize rate, the grid checks and finish rule) or of plain
-    Algorithm 1 (``values=grid``)."""
-    seeds, policies = range(int(cfg.robustness.seeds)), list(cfg.robustness.policies)
+    """The robustness re-runs of the accepted states (each with its certified draw) under ``robustness``'
+    disturbance policies and seeds: of the certified procedure (``source=neural``: the neural problem at the
+    configured stabilize rate, the grid checks and finish rule) or of plain Algorithm 1 (``source=grid``)."""
+    result = run.result
+    seeds, policies = range(robustness.seeds), list(robustness.policies)
     accepted = states[result.accepted]
     keys = result.certified_keys()[result.accepted]
-    if cfg["values"] == "neural":
-        report = certified_robustness(
-            neural_problem(problem, stabilize_rate_from_config(cfg)), values, grid_values, accepted,
-            settings=result.settings, certification=instantiate_settings(cfg.certification, "certification"),
+    if run.checks:
+        report = certified_robustness_reruns(
+            run.problem, values, grid_values, accepted, settings=result.settings, certification=certification,
             seeds=seeds, policies=policies, keys=keys,
         )
     else:
-        report = check_robustness(
-            problem, values, accepted, settings=result.settings, seeds=seeds, policies=policies,
+        report = robustness_reruns(
+            run.problem, values, accepted, settings=result.settings, seeds=seeds, policies=policies,
             im_level=result.im_level, keys=keys,
         )
     return report.to_json()
@@ -169,14 +152,14 @@ def _write(
         save_figure(ras_figure(problem, result, candidates, values), out / "ras.png")
 
 
-def _spec(cfg: DictConfig, problem: Problem, run: CertifiedRun, mode: Mode) -> ControllerSpec:
+def _spec(cfg: DictConfig, problem: Problem, run: RASRun, mode: Mode) -> ControllerSpec:
     """The controller spec of a finished run (see :mod:`neural_ras.controller_spec`)."""
-    neural = cfg["values"] == "neural"
+    neural = cfg.source == "neural"
     return ControllerSpec(
         problem=to_plain(cfg.problem),
         grid={"lo": list(problem.grid.lo), "hi": list(problem.grid.hi), "shape": list(problem.grid.shape)},
         mode=mode.name,
-        source=str(cfg["values"]),
+        source=str(cfg.source),
         grid_dir=str(Path(cfg.grid_dir).resolve()),
         settings=run.result.settings.to_json(),
         im_level=float(run.result.im_level),
@@ -188,7 +171,7 @@ def _spec(cfg: DictConfig, problem: Problem, run: CertifiedRun, mode: Mode) -> C
 
 def _gated(
     cfg: DictConfig,
-    run: CertifiedRun,
+    run: RASRun,
     values: Mapping[str, ValueFunction],
     grid_values: Mapping[str, GridValueFunction],
     held_step_cache: HeldStepCache,
@@ -204,11 +187,11 @@ def _gated(
     return {"gate": report.to_json(), "gate_settings": gate.to_json(), "certificate": _certificate(run, report)}
 
 
-def _certificate(run: CertifiedRun, report: GateReport) -> dict[str, Any]:
+def _certificate(run: RASRun, report: GateReport) -> dict[str, Any]:
     """The checks every accepted state of a gated run passed, and the scenario bound."""
     settings, mode = run.result.settings, run.result.mode
     passed = [mode.guarantee]
-    neural = run.extra.get("values") == "neural"
+    neural = run.extra.get("source") == "neural"
     if neural:
         passed.append("the networks' ACSs checked at every step against the grid values of the same names "
                       "(GRID_REACH, GRID_AVOID), finished only in the grid's I_M")
@@ -228,7 +211,7 @@ def _certificate(run: CertifiedRun, report: GateReport) -> dict[str, Any]:
 
 
 def _neural_mode(settings: PropagationSettings, source: str, problem: Problem, runs: Any) -> PropagationSettings:
-    """``settings`` for the value source: with ``values=neural``, ``ras.mode=auto`` on a disturbed problem is
+    """``settings`` for the value source: with ``source=neural``, ``ras.mode=auto`` on a disturbed problem is
     robust where the runs folder holds robust mode's trained values (``neural-ras-train value=robust``),
     else paper, with a warning that says what robust mode needs."""
     if source != "neural" or settings.mode != AUTO or problem.dynamics.disturbance_dim == 0:
@@ -237,7 +220,7 @@ def _neural_mode(settings: PropagationSettings, source: str, problem: Problem, r
     names = robust.value_names()
     if runs is not None and all((Path(str(runs)) / name).is_dir() for name in names):
         return replace(settings, mode=robust.name)
-    log.warning("values=neural: %s holds no trained robust values %s, so ras.mode=auto runs paper mode, which "
+    log.warning("source=neural: %s holds no trained robust values %s, so ras.mode=auto runs paper mode, which "
                 "promises less under other disturbance signals (the gate still runs); train them with "
                 "neural-ras-train problem=%s value=robust output_dir=<runs>", runs, names, problem.name)
     return replace(settings, mode=PaperMode.name)
@@ -251,9 +234,9 @@ def run_ras(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME) -> dict[str, An
 
 
 def _run_ras(cfg: DictConfig, runtime: Runtime) -> dict[str, Any]:
-    source = cfg["values"]
+    source = cfg.source
     if source not in VALUE_SOURCES:
-        raise ValueError(f"values={source!r} is not available; expected one of {list(VALUE_SOURCES)}")
+        raise ValueError(f"source={source!r} is not available; expected one of {list(VALUE_SOURCES)}")
     problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid, "grid"))
     settings: PropagationSettings = instantiate_settings(cfg.ras, "ras")
     settings = _neural_mode(settings, source, problem, cfg.runs)
@@ -262,7 +245,7 @@ def _run_ras(cfg: DictConfig, runtime: Runtime) -> dict[str, Any]:
     settings.checked_sampling(mode.sampling(settings.sampling))  # draws > 1 with a deterministic one fails here
     solver = instantiate_settings(cfg.solver, "solver")
     candidates = candidate_grid(problem, grid_overrides(cfg.candidates, "candidates"))
-    check_robustness_options(cfg.robustness)
+    robustness = section(RobustnessSettings, "robustness", cfg.robustness)
     check_checkpoint_name(cfg.checkpoint)
     names = mode.value_names()
     neural = load_neural_values(problem, cfg.runs, cfg.checkpoint, names=names) if source == "neural" else None
@@ -275,14 +258,15 @@ def _run_ras(cfg: DictConfig, runtime: Runtime) -> dict[str, Any]:
     held_step_cache = HeldStepCache()
     if neural is None:
         result = propagate(problem, values, states, settings=settings, track=track, held_step_cache=held_step_cache)
-        run = CertifiedRun(result, {}, problem, [], None)
+        run = RASRun(result, {}, problem, [], None)
     else:
         run = certified_from_config(cfg, problem, neural, grid_values, states, settings, track)
     gated = mode.gated or (neural is not None and problem.dynamics.disturbance_dim > 0)
     extra = _gated(cfg, run, values, grid_values, held_step_cache) if gated else {}
     report = {**ras_report(problem, run.result, candidates), **run.extra, **extra}
-    if int(cfg.robustness.seeds) > 0:
-        report["robustness"] = _robustness(cfg, problem, values, grid_values, states, run.result)
+    if robustness.seeds > 0:
+        certification = instantiate_settings(cfg.certification, "certification")
+        report["robustness"] = _robustness(run, values, grid_values, states, robustness, certification)
     _write(cfg, out, problem, run.result, candidates, values, report)
     _spec(cfg, problem, run, mode).save(out)
     log.info(

@@ -20,7 +20,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig
 
-from neural_ras.configs import to_plain
+from neural_ras.configs import section, to_plain
 from neural_ras.domain import Grid
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
@@ -33,11 +33,12 @@ from neural_ras.metrics import (
     reference_from_value_function,
     slice_times,
 )
-from neural_ras.neural.options import InitOptions, ValueSettings, section
+from neural_ras.neural.options import InitOptions, ValueSettings
 from neural_ras.neural.reference_options import ReferenceSettings, ValidationSettings
 from neural_ras.neural.residuals import make_chained_terminal, value_spec
 from neural_ras.problem import Problem
 from neural_ras.propagation import EmptyIMError, compute_im_level
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import ValueFunction
 
 VALUE_SETTINGS_KEYS = tuple(f.name for f in dataclasses.fields(ValueSettings))
@@ -83,17 +84,20 @@ def reference_file(path: str | Path, name: str) -> Path:
 
 
 def _solved(
-    problem_cfg: Mapping[str, Any], name: str, offset: float | None, shape: Any, accuracy: str
+    problem_cfg: Mapping[str, Any], name: str, offset: float | None, shape: Any, accuracy: str, runtime: Runtime
 ) -> GridValueFunction:
-    """Value ``name`` solved on ``shape`` (None: the problem's grid); the R-CLVF with ``offset`` when given."""
+    """Value ``name`` solved on ``shape`` (None: the problem's grid) on ``runtime``; the R-CLVF with ``offset``
+    when given."""
     overrides = {"shape": list(shape)} if shape else None
     if name == "rclvf" and offset is not None:
         problem_cfg = {**problem_cfg, "rclvf_offset": offset}
     problem = Problem.from_config(problem_cfg, overrides)
-    return solve_value(problem, name, SolverSettings(accuracy=str(accuracy)))
+    return solve_value(problem, name, SolverSettings(accuracy=str(accuracy)), runtime=runtime)
 
 
-def warm_start_value(cfg: DictConfig, name: str, settings: ValueSettings) -> GridValueFunction | None:
+def warm_start_value(
+    cfg: DictConfig, name: str, settings: ValueSettings, runtime: Runtime = DEFAULT_RUNTIME
+) -> GridValueFunction | None:
     """The coarse grid value of ``init=coarse_grid`` (None otherwise): value ``name`` solved on
     ``init.grid_shape`` (default ``validation.grid_shape``) with ``init.accuracy``, with the run's R-CLVF
     offset."""
@@ -101,17 +105,17 @@ def warm_start_value(cfg: DictConfig, name: str, settings: ValueSettings) -> Gri
     if init.warm_steps == 0:
         return None
     shape = init.grid_shape or section(ValidationSettings, "validation", cfg.validation).grid_shape
-    return _solved(to_plain(cfg.problem), name, settings.rclvf_offset, shape, init.accuracy)
+    return _solved(to_plain(cfg.problem), name, settings.rclvf_offset, shape, init.accuracy, runtime)
 
 
 def _reference_value_function(
-    reference: ReferenceSettings, problem_cfg: Mapping[str, Any], name: str, offset: float | None
+    reference: ReferenceSettings, problem_cfg: Mapping[str, Any], name: str, offset: float | None, runtime: Runtime
 ) -> GridValueFunction:
     """The grid reference of value ``name`` (``reference=file``: ``path``, a file or a folder holding
     ``<name>.npz``); for the R-CLVF with a given ``offset`` (``a``) it is solved with that offset, and a
     reference file must have been solved with it."""
     if reference.reference == "file":
-        ref_vf = GridValueFunction.load(reference_file(reference.path, name))
+        ref_vf = GridValueFunction.load(reference_file(reference.path, name), runtime=runtime)
         ref_offset = ref_vf.meta.get("a")
         if name == "rclvf" and offset is not None and ref_offset is not None and abs(ref_offset - offset) > 1e-9:
             raise ValueError(
@@ -123,13 +127,17 @@ def _reference_value_function(
     if problem.check_value_name(name).chained:
         source, path = reference.key("reference"), reference.key("path")
         raise ValueError(f"{source}=solve: {name} is chained to another value, which a solve here would need "
-                         f"first; solve the chain with neural-ras-grid problem={problem.name} mode=robust and give "
-                         f"{source}=file {path}=<grid_dir>/{name}.npz (or {source}=none)")
-    return _solved(problem_cfg, name, offset, reference.grid_shape, reference.accuracy)
+                         f"first; solve the chain with neural-ras-grid problem={problem.name} value_set=robust and "
+                         f"give {source}=file {path}=<grid_dir>/{name}.npz (or {source}=none)")
+    return _solved(problem_cfg, name, offset, reference.grid_shape, reference.accuracy, runtime)
 
 
 def build_reference(
-    problem_cfg: Mapping[str, Any], name: str, settings: ValueSettings, reference: ReferenceSettings
+    problem_cfg: Mapping[str, Any],
+    name: str,
+    settings: ValueSettings,
+    reference: ReferenceSettings,
+    runtime: Runtime = DEFAULT_RUNTIME,
 ) -> tuple[GridReference | None, ValueSettings]:
     """The grid reference of value ``name`` of the problem ``problem_cfg``, trained with ``settings``, as
     ``reference`` says (None for ``reference=none``), and ``settings`` completed from it (the R-CLVF offset
@@ -137,7 +145,7 @@ def build_reference(
     if reference.reference == "none":
         return None, settings
     problem_cfg = to_plain(problem_cfg)
-    ref_vf = _reference_value_function(reference, problem_cfg, name, settings.rclvf_offset)
+    ref_vf = _reference_value_function(reference, problem_cfg, name, settings.rclvf_offset, runtime)
     grid = ref_vf.grid
     problem = Problem.from_config(problem_cfg)
     if name == "rclvf" and settings.rclvf_offset is None and problem.rclvf_offset is None:

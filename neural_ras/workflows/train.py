@@ -4,7 +4,7 @@ A run folder holds the resolved ``config.yaml``, ``checkpoints/{last,best}.ckpt`
 TensorBoard logs, ``metrics.json`` (final metrics against the grid reference) and ``figures/``;
 :func:`neural_ras.neural.runs.load_value_function` rebuilds the value function from the folder
 alone. :func:`train_runs` trains several values of a problem into a runs folder (one run per value
-name), the layout ``neural-ras-ras values=neural`` reads.
+name), the layout ``neural-ras-ras source=neural`` reads.
 
 Everything that can be checked is checked before the first step: every value's settings (``value=paper``
 included), every value's validation reference, the writability of every run folder and, for a resume
@@ -32,17 +32,18 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from torch import Tensor
 
 from neural_ras.chaining import solve_order
-from neural_ras.configs import config_dir, to_plain
+from neural_ras.configs import config_dir, section, to_plain
 from neural_ras.io import atomic_path, check_writable, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.checkpoints import check_resume
 from neural_ras.neural.collocation import curriculum_share
 from neural_ras.neural.csv_history import segment_version
 from neural_ras.neural.module import ValueFunctionModule
-from neural_ras.neural.options import ValueSettings, section
+from neural_ras.neural.options import ValueSettings
 from neural_ras.neural.reference_options import ValidationSettings
 from neural_ras.neural.sampler_options import SamplerOptions
 from neural_ras.problem import Problem
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.validation import check_number
 from neural_ras.workflows.chained_targets import chained_target
 from neural_ras.workflows.config_store import RENAMED_VALUES, register
@@ -113,7 +114,6 @@ def _checked_config(cfg: DictConfig) -> tuple[list[str], dict[str, Target]]:
     if not isinstance(cfg.trainer.max_steps, int) or cfg.trainer.max_steps < 1:
         raise ValueError(f"trainer.max_steps must be >= 1 (an integer), got {cfg.trainer.max_steps!r}")
     check_number("seed", cfg.seed, integer=True)
-    check_number("threads", cfg.get("threads"), minimum=1, integer=True, allow_none=True)
     _warn_short_curriculum(cfg)
     targets: dict[str, Target] = {}
     for name in selected:
@@ -226,14 +226,17 @@ def neural_figure(module: ValueFunctionModule, reference: GridReference | None) 
     return fig
 
 
-def _prepared(cfg: DictConfig, name: str, run_dir: Path) -> tuple[DictConfig, GridReference | None]:
+def _prepared(
+    cfg: DictConfig, name: str, run_dir: Path, runtime: Runtime
+) -> tuple[DictConfig, GridReference | None]:
     """The run's own config (value, output folder and value settings resolved; no ``per_value``) and
-    its validation reference."""
+    its validation reference (a solve on ``runtime``)."""
     cfg = cfg.copy()
     with open_dict(cfg):
         cfg.value = name
         cfg.output_dir = str(run_dir)
-    reference, settings = build_reference(cfg.problem, name, value_settings_for(cfg, name), _validation(cfg))
+    reference, settings = build_reference(cfg.problem, name, value_settings_for(cfg, name), _validation(cfg),
+                                          runtime)
     with open_dict(cfg):
         for key, value in dataclasses.asdict(settings).items():  # a schema node takes values key by key
             cfg.value_settings[key] = value
@@ -272,14 +275,20 @@ def write_metrics(run_dir: Path, report: VerificationReport | None, extra: dict[
 
 
 def train_value(
-    cfg: DictConfig, name: str, run_dir: Path, reference: GridReference | None, target: Target = None
+    cfg: DictConfig,
+    name: str,
+    run_dir: Path,
+    reference: GridReference | None,
+    target: Target = None,
+    runtime: Runtime = DEFAULT_RUNTIME,
 ) -> TrainResult:
     """Train value ``name`` into ``run_dir`` (resolved config, checkpoints, logs, metrics, figure) from its
     prepared config (:func:`_prepared`), reference and (a chained value) target; a resume is checked before
-    anything is written."""
+    anything is written. A warm start's coarse grid value is solved on ``runtime``."""
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     settings = section(ValueSettings, "value_settings", cfg.value_settings)
-    module = _module(cfg, name, settings, reference, target, warm_start=warm_start_value(cfg, name, settings))
+    warm = warm_start_value(cfg, name, settings, runtime)
+    module = _module(cfg, name, settings, reference, target, warm_start=warm)
     resume_step = check_resume(cfg.ckpt_path, dict(module.hparams), module, run_dir) if cfg.ckpt_path else None
     run_dir.mkdir(parents=True, exist_ok=True)
     if _is_rank_zero():
@@ -320,13 +329,19 @@ def run_dir_of(cfg: DictConfig) -> Path:
     return Path(cfg.output_dir)
 
 
-def train(cfg: DictConfig) -> list[TrainResult]:
+def train(cfg: DictConfig, runtime: Runtime | None = None) -> list[TrainResult]:
     """Train ``cfg.value`` (or every value of ``value=paper`` / ``value=robust``, one subfolder each; a
     ``value=robust`` run with ``value_settings.chained_to`` null chains each value to the run of its
-    dependency trained before it in the same folder)."""
+    dependency trained before it in the same folder) on ``runtime`` (None: ``cfg.runtime`` as given, whose
+    null threads leave torch's count)."""
     names, targets = _checked_config(cfg)
-    if cfg.get("threads") is not None:
-        torch.set_num_threads(int(cfg.threads))
+    runtime = runtime or section(Runtime, "runtime", cfg.runtime)
+    with runtime.in_effect():
+        return _train(cfg, names, targets, runtime)
+
+
+def _train(cfg: DictConfig, names: list[str], targets: dict[str, Target], runtime: Runtime) -> list[TrainResult]:
+    """:func:`train` after its checks, on ``runtime``'s threads."""
     root = run_dir_of(cfg)
     problem = Problem.from_config(cfg.problem)
     run_dirs = {name: root / name if cfg.value in VALUE_SETS else root for name in names}
@@ -335,7 +350,7 @@ def train(cfg: DictConfig) -> list[TrainResult]:
         cfg = cfg.copy()
         with open_dict(cfg):
             cfg.value_settings.chained_to = str(root)
-    prepared = {name: _prepared(cfg, name, run_dirs[name]) for name in names}  # every reference before training
+    prepared = {name: _prepared(cfg, name, run_dirs[name], runtime) for name in names}  # references first
     for name, (run_cfg, _) in prepared.items():  # the settings the references completed (the R-CLVF cap vs a)
         _module(run_cfg, name, section(ValueSettings, "value_settings", run_cfg.value_settings), None, targets[name])
     for run_dir in run_dirs.values():
@@ -345,7 +360,7 @@ def train(cfg: DictConfig) -> list[TrainResult]:
         run_cfg, reference = prepared[name]
         settings = section(ValueSettings, "value_settings", run_cfg.value_settings)
         target = _target(problem, name, settings) if later[name] else targets[name]
-        results.append(train_value(run_cfg, name, run_dirs[name], reference, target))
+        results.append(train_value(run_cfg, name, run_dirs[name], reference, target, runtime))
     return results
 
 

@@ -30,15 +30,17 @@ from typing import Any, ClassVar
 import torch
 from omegaconf import DictConfig
 
+from neural_ras.configs import section
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import fingerprint_differences, value_fingerprint
 from neural_ras.io import check_writable, json_ready, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.checkpoints import check_checkpoint_name
-from neural_ras.neural.options import check_flag, section
+from neural_ras.neural.options import check_flag
 from neural_ras.neural.reference_options import ReferenceSettings
 from neural_ras.neural.runs import RunInputError, load_run
 from neural_ras.problem import Problem
+from neural_ras.runtime import Runtime
 from neural_ras.validation import check_number
 from neural_ras.workflows.references import build_reference, reference_file, value_settings_for, with_own_im
 
@@ -77,7 +79,8 @@ class VerifySettings(ReferenceSettings):
     """``neural-ras-verify``'s options (its config's top level): the :class:`ReferenceSettings` of the
     comparison (solved at ``accuracy=high`` by default; ``reference=file path=<npz>`` reads one), the
     ``checkpoint`` (``best``, falling back to ``last``, or ``last``), ``output_dir`` (null:
-    ``<RUN_DIR>/verify``), ``plot`` (the figure) and ``gates`` (:class:`GateBounds`, or a mapping of them)."""
+    ``<RUN_DIR>/verify``), ``plot`` (the figure), ``gates`` (:class:`GateBounds`, or a mapping of them) and the
+    ``runtime`` a solve of the reference runs on (:class:`~neural_ras.runtime.Runtime`, or a mapping)."""
 
     KEY: ClassVar[str] = ""
 
@@ -86,6 +89,7 @@ class VerifySettings(ReferenceSettings):
     output_dir: str | None = None
     plot: bool = True
     gates: GateBounds = field(default_factory=GateBounds)
+    runtime: Runtime = field(default_factory=Runtime)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -101,6 +105,8 @@ class VerifySettings(ReferenceSettings):
             object.__setattr__(self, "gates", section(GateBounds, "gates", self.gates))
         if not isinstance(self.gates, GateBounds):
             raise ValueError(f"gates must map gate names to bounds, got {self.gates!r}")
+        if isinstance(self.runtime, Mapping):
+            object.__setattr__(self, "runtime", section(Runtime, "runtime", self.runtime))
 
     def output_folder(self, run_dir: str | Path) -> Path:
         """Where the outputs go: ``output_dir``, else ``<run_dir>/verify``."""
@@ -210,6 +216,12 @@ def verify_run(run_dir: str | Path, settings: VerifySettings | None = None) -> R
     (:meth:`VerifySettings.output_folder`) is checked writable before the comparison starts; gate failures
     are listed in the result, not raised."""
     settings = VerifySettings() if settings is None else settings
+    with settings.runtime.in_effect():
+        return _verified(run_dir, settings)
+
+
+def _verified(run_dir: str | Path, settings: VerifySettings) -> RunVerification:
+    """:func:`verify_run` on its runtime's threads."""
     cfg, neural = load_run(run_dir, settings.checkpoint)
     check_writable(settings.output_folder(run_dir), "output_dir")
     name = str(cfg.value)
@@ -220,7 +232,7 @@ def verify_run(run_dir: str | Path, settings: VerifySettings | None = None) -> R
     else:
         shape = list(settings.grid_shape) if settings.grid_shape else None
         source = {"solve": {"accuracy": settings.accuracy, "shape": shape}}
-    reference, _ = build_reference(cfg.problem, name, value_settings_for(cfg, name), settings)
+    reference, _ = build_reference(cfg.problem, name, value_settings_for(cfg, name), settings, settings.runtime)
     problem = Problem.from_config(cfg.problem)
     report = with_own_im(problem, neural, reference, compare_on_reference(neural, reference))
     grid = reference.grid

@@ -5,7 +5,8 @@
 # 8192, Adam at 3e-4 decaying to 1e-6, validated against a 57 x 57 x 26 grid solved with the high preset.
 defaults:
   - override /problem: paper_dubins_pi
-threads: 1
+runtime:
+  threads: 1
 model:
   width: 128
   first_omega_0: 10.0
