@@ -33,7 +33,7 @@ from neural_ras.problem_config import (
 )
 from neural_ras.sets import ImplicitSet, make_set
 from neural_ras.validation import check_file_name, check_finite_tree, check_number, check_numbers
-from neural_ras.value import MODES, ValueName
+from neural_ras.value import ValueName
 
 EDGE_CELLS = 2.0
 """Width, in cells, of the strip along the grid's non-periodic faces that robust values avoid
@@ -211,28 +211,20 @@ class Problem:
         """Grid of Algorithm 1's candidate initial states."""
         return self.candidates if self.candidates is not None else self.grid
 
-    def value_names(self, mode: str = "paper") -> list[str]:
-        """Names of the value functions Algorithm 1 needs in ``mode`` (:data:`neural_ras.value.MODES`), in
-        the order of the output files: ``paper`` reach_i, avoid_j, avoid_forever, rclvf; ``robust``
-        chain_i, finish, avoid_j, rclvf (the chained values carry the forever obstacle)."""
-        if mode not in MODES:
-            raise ValueError(f"unknown mode {mode!r}; expected one of {list(MODES)}")
+    def all_value_names(self) -> list[str]:
+        """Every value this problem has, in the order of the output files: the paper's ``reach_i``, ``avoid_j``,
+        ``avoid_forever`` (with a forever obstacle), ``rclvf``, then robust mode's ``chain_i`` and ``finish``
+        (which values a run reads is its mode's, :mod:`neural_ras.propagation.modes`)."""
         targets = range(1, self.num_targets + 1)
-        names = [f"reach_{i}" for i in targets] if mode == "paper" else [*(f"chain_{i}" for i in targets), "finish"]
-        names += [f"avoid_{j}" for j in range(1, self.num_obstacles + 1)]
-        if self.forever_obstacle is not None and mode == "paper":
-            names.append("avoid_forever")
-        names.append("rclvf")
-        return names
-
-    def value_names_in(self, modes: Sequence[str]) -> list[str]:
-        """The values of every mode in ``modes`` (:meth:`value_names`), each once, in that order."""
-        return list(dict.fromkeys(name for mode in modes for name in self.value_names(mode)))
+        forever = ["avoid_forever"] if self.forever_obstacle is not None else []
+        avoid = [f"avoid_{j}" for j in range(1, self.num_obstacles + 1)]
+        return [*(f"reach_{i}" for i in targets), *avoid, *forever, "rclvf", *(f"chain_{i}" for i in targets),
+                "finish"]
 
     def check_value_name(self, name: str | ValueName, allow_reach_avoid: bool = False) -> ValueName:
-        """Parse ``name`` and check it is a value of this problem in some mode (:meth:`value_names`), or
-        ``reach_avoid`` when allowed."""
-        names = self.value_names_in(MODES) + (["reach_avoid"] if allow_reach_avoid else [])
+        """Parse ``name`` and check it is a value of this problem (:meth:`all_value_names`), or ``reach_avoid``
+        when allowed."""
+        names = self.all_value_names() + (["reach_avoid"] if allow_reach_avoid else [])
         parsed = ValueName.parse(name)
         if str(parsed) not in names:
             raise ValueError(f"unknown value {str(parsed)!r} for problem {self.name!r}; expected one of {names}")

@@ -61,9 +61,6 @@ INDEXED_FAMILIES: tuple[str, ...] = ("reach", "avoid", "chain")
 _UNINDEXED = ("avoid_forever", "rclvf", "reach_avoid", "finish")
 CHAINED_FAMILIES: tuple[str, ...] = ("chain", "finish")
 """Robust mode's values whose target is another value function (:mod:`neural_ras.chaining`)."""
-MODES: tuple[str, ...] = ("robust", "paper")
-"""Which values Algorithm 1 reads: ``paper`` the paper's reach, avoid, avoid-forever values and R-CLVF;
-``robust`` the chained values, the finish value, the windowed avoid values and the R-CLVF."""
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from neural_ras.workflows.config_store import (
     register,
 )
 from neural_ras.workflows.references import check_per_value, value_settings_for
-from neural_ras.workflows.train import check_config
+from neural_ras.workflows.train_checks import check_config
 from neural_ras.workflows.verify import VerifySettings
 
 CONF = config_dir()
@@ -52,7 +52,7 @@ def test_every_shipped_config_composes_and_builds_its_settings(override, tmp_pat
         assert isinstance(built[key], cls)
         assert OmegaConf.get_type(cfg, key).__name__ == f"{cls.__name__}Schema"
     problem = Problem.from_config(cfg.problem)
-    assert cfg.value in problem.value_names_in(("paper", "robust"))
+    assert cfg.value in problem.all_value_names()
     assert value_settings_for(cfg, cfg.value) == built["value_settings"]
 
 

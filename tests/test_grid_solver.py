@@ -18,6 +18,7 @@ from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_avoid, solve_avoid_forever, solve_reach_avoid, solve_reach_tube
 from neural_ras.ground_truth import compute_problem_values, solve_value
 from neural_ras.problem import load_problem
+from neural_ras.propagation.modes import PaperMode
 from neural_ras.runtime import Runtime
 
 CART = Cart1D(control_bound=1.0)
@@ -271,7 +272,7 @@ def test_problem_values_come_in_order_with_their_metadata():
     problem = load_problem("paper_di1", {"shape": [31, 31]})
     settings = SolverSettings(accuracy="medium", convergence_tol=1e-2, max_horizon=10.0)
     values = compute_problem_values(problem, settings, reach_avoid=True)
-    assert list(values) == [*problem.value_names(), "reach_avoid"]
+    assert list(values) == [*PaperMode(problem).value_names(), "reach_avoid"]
     for name, vf in values.items():
         for key in ("problem", "kind", "scheme", "rk_order", "dissipation", "cfl", "seconds", "converged"):
             assert key in vf.meta, (name, key)

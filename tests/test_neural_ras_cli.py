@@ -41,7 +41,7 @@ RCLVF = ["value_settings.horizon=10", "value_settings.divergence_cap=10", "value
 def runs(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("runs") / "cart1d"
     problem = load_problem("cart1d")
-    train_runs("cart1d", root, problem.value_names(), QUICK_TRAIN, per_value={"rclvf": RCLVF})
+    train_runs("cart1d", root, PaperMode(problem).value_names(), QUICK_TRAIN, per_value={"rclvf": RCLVF})
     return root
 
 

@@ -11,6 +11,7 @@ import yaml
 from neural_ras.configs import config_dir
 from neural_ras.domain import Grid
 from neural_ras.problem import Problem, load_problem
+from neural_ras.propagation.modes import PaperMode
 
 SHIPPED = ["cart1d", "paper_di1", "paper_di2", "paper_di3", "paper_dubins", "paper_dubins_pi"]
 
@@ -26,14 +27,14 @@ def test_shipped_problems_load(name: str) -> None:
     problem = load_problem(name)
     assert problem.name == name
     assert problem.reach_times[0] == 0.0
-    assert problem.value_names()[-1] == "rclvf"
+    assert PaperMode(problem).value_names()[-1] == "rclvf"
 
 
 def test_paper_parameters() -> None:
     di3 = load_problem("paper_di3")
     assert di3.reach_times == (0.0, 1.0, 2.0)
     assert di3.dynamics.disturbance_hi == (0.2,)
-    assert di3.value_names() == ["reach_1", "reach_2", "avoid_forever", "rclvf"]
+    assert PaperMode(di3).value_names() == ["reach_1", "reach_2", "avoid_forever", "rclvf"]
     assert {ns.name: ns.expected for ns in di3.named_states} == {
         "paper_success": "success",
         "paper_fail_a": "failure",

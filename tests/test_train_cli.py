@@ -20,7 +20,8 @@ from neural_ras.configs import config_dir
 from neural_ras.neural.callbacks import DivergenceGuard, TrainingDiverged
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.problem import Problem
-from neural_ras.workflows.train import check_config, train
+from neural_ras.workflows.train import train
+from neural_ras.workflows.train_checks import check_config
 
 TINY = [
     "model.width=16",

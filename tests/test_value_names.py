@@ -35,7 +35,9 @@ def test_bad_names_are_refused_with_the_expected_forms(text):
 def test_a_problem_names_its_values_windows_and_value_times():
     """DI problem 2: target 1 in [0, 1], target 2 in [1, 2]; a reach value is read at s - deadline."""
     problem = load_problem("paper_di2", {"shape": [21, 21]})
-    assert problem.value_names() == ["reach_1", "reach_2", "avoid_forever", "rclvf"]
+    assert PaperMode(problem).value_names() == ["reach_1", "reach_2", "avoid_forever", "rclvf"]
+    assert problem.all_value_names() == ["reach_1", "reach_2", "avoid_forever", "rclvf", "chain_1", "chain_2",
+                                         "finish"]
     assert problem.value_window("reach_2") == (1.0, 2.0)
     assert problem.value_window("rclvf") is None
     assert problem.value_time("reach_2", 1.25) == pytest.approx(-0.75)

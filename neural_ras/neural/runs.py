@@ -101,7 +101,7 @@ def load_run_config(run_dir: str | Path) -> DictConfig:
         problem = Problem.from_config(cfg.problem)
     except (ValueError, TypeError, KeyError) as err:
         raise RunInputError(f"{path}: its problem section is invalid: {err}") from err
-    names = problem.value_names_in(("paper", "robust"))
+    names = problem.all_value_names()
     if cfg.value not in names:
         raise RunInputError(f"{path}: value {cfg.value!r} is not one of problem {problem.name!r}'s {names}")
     return cfg

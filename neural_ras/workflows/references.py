@@ -47,7 +47,7 @@ VALUE_SETTINGS_KEYS = tuple(f.name for f in dataclasses.fields(ValueSettings))
 def check_per_value(problem: Problem, per_value: Mapping[str, Any] | None) -> None:
     """Every key of ``per_value`` names a value of ``problem`` and every inner key a :class:`ValueSettings`
     field; a ValueError names both otherwise (``per_value.reach_9``, ``per_value.rclvf.colour``)."""
-    names = problem.value_names_in(("paper", "robust"))
+    names = problem.all_value_names()
     for value, overrides in (to_plain(per_value) or {}).items():
         if value not in names:
             raise ValueError(f"per_value.{value}: {value!r} is not a value of problem {problem.name!r}; expected "

@@ -29,38 +29,34 @@ import hydra
 import lightning as L
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
-from torch import Tensor
 
-from neural_ras.chaining import solve_order
-from neural_ras.configs import config_dir, section, to_plain
+from neural_ras.configs import config_dir, section
 from neural_ras.io import atomic_path, check_writable, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.checkpoints import check_resume
-from neural_ras.neural.collocation import curriculum_share
 from neural_ras.neural.csv_history import segment_version
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.neural.options import ValueSettings
-from neural_ras.neural.reference_options import ValidationSettings
-from neural_ras.neural.sampler_options import SamplerOptions
 from neural_ras.problem import Problem
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
-from neural_ras.validation import check_number
-from neural_ras.workflows.chained_targets import chained_target
-from neural_ras.workflows.config_store import RENAMED_VALUES, register
+from neural_ras.workflows.config_store import register
 from neural_ras.workflows.references import (
     build_reference,
-    check_per_value,
     value_settings_for,
     warm_start_value,
     with_own_im,
 )
+from neural_ras.workflows.train_checks import (
+    VALUE_SETS,
+    Target,
+    chained_later,
+    checked_config,
+    validation_settings,
+    value_module,
+    value_target,
+)
 
 log = logging.getLogger("neural_ras.train")
-VALUE_SETS = ("paper", "robust")
-"""``value=paper``: the paper's values; ``value=robust``: robust mode's (``chain_i``, ``finish``, ``avoid_j``,
-``rclvf``), one run folder each, in solve order."""
-
-
 @dataclass(frozen=True)
 class TrainResult:
     """One trained value: its run folder, wall and CPU time of ``fit``, final metrics (None without a reference)."""
@@ -72,132 +68,6 @@ class TrainResult:
     steps: int
     final_loss: float
     metrics: dict[str, float] | None
-
-
-def check_config(cfg: DictConfig) -> list[str]:
-    """Validate the top-level choices and every selected value's settings (its module is built once, so a
-    bad model, sampler, optimiser, loss or value setting fails here, and a chained value's target is
-    built) before any long work; return the value names to train (``value=robust``: robust mode's values,
-    each after the value it is chained to)."""
-    return _checked_config(cfg)[0]
-
-
-Target = tuple[Tensor, float | None] | None
-"""A chained value's target field and ``l*`` (:func:`~neural_ras.workflows.chained_targets.chained_target`);
-None for the paper's values and for a chained value whose target is built later."""
-
-
-def _selected(cfg: DictConfig, problem: Problem) -> list[str]:
-    """The value names ``cfg.value`` selects (a value set of :data:`VALUE_SETS`: several, in solve order)."""
-    names = problem.value_names_in(("paper", "robust"))
-    renamed = RENAMED_VALUES["train"].get(("value", str(cfg.value)))
-    if renamed is not None and cfg.value not in names:
-        raise ValueError(f"value={cfg.value} was renamed: use {renamed}")
-    if cfg.value in VALUE_SETS:
-        if cfg.ckpt_path:
-            raise ValueError(f"ckpt_path resumes one value: set value=<name>, not value={cfg.value}")
-        return problem.value_names() if cfg.value == "paper" else solve_order(problem, problem.value_names("robust"))
-    if cfg.value in names:
-        return [str(cfg.value)]
-    raise ValueError(f"unknown value {cfg.value!r} for problem {problem.name!r}; expected one of {names} or one "
-                     f"of {list(VALUE_SETS)}")
-
-
-def _checked_config(cfg: DictConfig) -> tuple[list[str], dict[str, Target]]:
-    """:func:`check_config`'s names and each one's target, built once (None where :func:`_chained_later`)."""
-    problem = Problem.from_config(cfg.problem)
-    selected = _selected(cfg, problem)
-    check_per_value(problem, cfg.per_value)
-    _validation(cfg)
-    if cfg.ckpt_path and not Path(cfg.ckpt_path).is_file():
-        raise FileNotFoundError(f"ckpt_path {cfg.ckpt_path} does not exist")
-    if not isinstance(cfg.trainer.max_steps, int) or cfg.trainer.max_steps < 1:
-        raise ValueError(f"trainer.max_steps must be >= 1 (an integer), got {cfg.trainer.max_steps!r}")
-    check_number("seed", cfg.seed, integer=True)
-    _warn_short_curriculum(cfg)
-    targets: dict[str, Target] = {}
-    for name in selected:
-        settings = _checked_settings(cfg, problem, name)
-        targets[name] = None if _chained_later(cfg, problem, name) else _target(problem, name, settings)
-        _module(cfg, name, settings, None, targets[name])
-    return selected, targets
-
-
-def _validation(cfg: DictConfig) -> ValidationSettings:
-    """The run's :class:`ValidationSettings` (its ``validation`` section)."""
-    return section(ValidationSettings, "validation", cfg.validation)
-
-
-def _target(problem: Problem, name: str, settings: ValueSettings) -> Target:
-    """Value ``name``'s target from ``settings.chained_to`` (errors name the value)."""
-    try:
-        return chained_target(problem, name, settings)
-    except ValueError as err:
-        raise ValueError(f"value {name}: {err}") from err
-
-
-def _chained_later(cfg: DictConfig, problem: Problem, name: str) -> bool:
-    """Whether chained value ``name`` of a ``value=robust`` run is chained to a value this run trains first
-    (``chained_to`` left null), so its target exists only once that value is trained."""
-    chained = problem.check_value_name(name).chained
-    return cfg.value == "robust" and chained and not value_settings_for(cfg, name).chained_to
-
-
-def _warn_short_curriculum(cfg: DictConfig) -> None:
-    """A warning where ``trainer.max_steps`` ends before the curriculum reaches the full horizon: the
-    network is then never trained on the tube's far end, and its IoU there is no measure of the method
-    (BENCHMARKS.md: 2000 steps on the 3000-step curriculum of ``paper_di1_reach_1`` reach IoU 0.45)."""
-    sampler = section(SamplerOptions, "sampler", cfg.sampler)
-    pretrain, curriculum = sampler.pretrain_steps, sampler.curriculum_steps
-    steps = int(cfg.trainer.max_steps)
-    reached = curriculum_share(steps - 1, pretrain, curriculum)  # at the last step
-    if reached < 1.0:
-        log.warning(
-            "trainer.max_steps=%d ends before the curriculum reaches the full horizon (sampler.pretrain_steps + "
-            "sampler.curriculum_steps = %d): the last %.0f %% of the horizon is never trained; scale "
-            "sampler.curriculum_steps with trainer.max_steps for a short run", steps, pretrain + curriculum,
-            100.0 * (1.0 - reached),
-        )
-
-
-def _checked_settings(cfg: DictConfig, problem: Problem, name: str) -> ValueSettings:
-    """Value ``name``'s settings, checked; an R-CLVF offset left to the grid reference is stood in by 0
-    (and its cap, which depends on it, checked once the reference has given it)."""
-    settings = value_settings_for(cfg, name)
-    deferred = (name == "rclvf" and settings.rclvf_offset is None and problem.rclvf_offset is None
-                and _validation(cfg).reference != "none")
-    return dataclasses.replace(settings, rclvf_offset=0.0, divergence_cap=None) if deferred else settings
-
-
-def _module(
-    cfg: DictConfig,
-    name: str,
-    settings: ValueSettings,
-    reference: GridReference | None,
-    target: Target,
-    warm_start: Any = None,
-) -> ValueFunctionModule:
-    """The Lightning module of value ``name`` with ``settings`` as its value settings and ``target`` as a
-    chained value's target (None: a placeholder, for checking the other settings; ``warm_start``: the grid
-    value of ``init=coarse_grid``, :func:`~neural_ras.workflows.references.warm_start_value`)."""
-    try:
-        return ValueFunctionModule(
-            problem=to_plain(cfg.problem),
-            value=name,
-            model=to_plain(cfg.model),
-            value_settings=dataclasses.asdict(settings),
-            sampler=to_plain(cfg.sampler),
-            optim=to_plain(cfg.optim),
-            loss=to_plain(cfg.loss),
-            train_step=to_plain(cfg.train_step),
-            supervision=to_plain(cfg.supervision),
-            init=to_plain(cfg.init),
-            reference=reference,
-            warm_start=warm_start,
-            target_field=target,
-        )
-    except ValueError as err:
-        raise ValueError(f"value {name}: {err}") from err
 
 
 def _instantiate_group(group: DictConfig | None) -> list[Any]:
@@ -235,13 +105,13 @@ def _prepared(
     with open_dict(cfg):
         cfg.value = name
         cfg.output_dir = str(run_dir)
-    reference, settings = build_reference(cfg.problem, name, value_settings_for(cfg, name), _validation(cfg),
+    reference, settings = build_reference(cfg.problem, name, value_settings_for(cfg, name), validation_settings(cfg),
                                           runtime)
     with open_dict(cfg):
         for key, value in dataclasses.asdict(settings).items():  # a schema node takes values key by key
             cfg.value_settings[key] = value
         cfg.per_value = {}
-        if reference is None and str(_validation(cfg).monitor).startswith("val/"):
+        if reference is None and str(validation_settings(cfg).monitor).startswith("val/"):
             cfg.validation.monitor = None
     return cfg, reference
 
@@ -260,7 +130,7 @@ def _loggers(cfg: DictConfig, resume_step: int | None) -> list[Any]:
 def _trainer(cfg: DictConfig, reference: GridReference | None, resume_step: int | None) -> L.Trainer:
     """The Lightning trainer of a run: its callbacks (no best checkpoint without a monitor) and loggers."""
     callbacks_cfg = cfg.callbacks.copy()
-    if _validation(cfg).monitor is None and "best" in callbacks_cfg:
+    if validation_settings(cfg).monitor is None and "best" in callbacks_cfg:
         with open_dict(callbacks_cfg):
             del callbacks_cfg["best"]
     extra: dict[str, Any] = {} if reference is not None else {"limit_val_batches": 0}
@@ -288,7 +158,7 @@ def train_value(
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     settings = section(ValueSettings, "value_settings", cfg.value_settings)
     warm = warm_start_value(cfg, name, settings, runtime)
-    module = _module(cfg, name, settings, reference, target, warm_start=warm)
+    module = value_module(cfg, name, settings, reference, target, warm_start=warm)
     resume_step = check_resume(cfg.ckpt_path, dict(module.hparams), module, run_dir) if cfg.ckpt_path else None
     run_dir.mkdir(parents=True, exist_ok=True)
     if _is_rank_zero():
@@ -334,7 +204,7 @@ def train(cfg: DictConfig, runtime: Runtime | None = None) -> list[TrainResult]:
     ``value=robust`` run with ``value_settings.chained_to`` null chains each value to the run of its
     dependency trained before it in the same folder) on ``runtime`` (None: ``cfg.runtime`` as given, whose
     null threads leave torch's count)."""
-    names, targets = _checked_config(cfg)
+    names, targets = checked_config(cfg)
     runtime = runtime or section(Runtime, "runtime", cfg.runtime)
     with runtime.in_effect():
         return _train(cfg, names, targets, runtime)
@@ -345,21 +215,22 @@ def _train(cfg: DictConfig, names: list[str], targets: dict[str, Target], runtim
     root = run_dir_of(cfg)
     problem = Problem.from_config(cfg.problem)
     run_dirs = {name: root / name if cfg.value in VALUE_SETS else root for name in names}
-    later = {name: _chained_later(cfg, problem, name) for name in names}
+    later = {name: chained_later(cfg, problem, name) for name in names}
     if any(later.values()):
         cfg = cfg.copy()
         with open_dict(cfg):
             cfg.value_settings.chained_to = str(root)
     prepared = {name: _prepared(cfg, name, run_dirs[name], runtime) for name in names}  # references first
     for name, (run_cfg, _) in prepared.items():  # the settings the references completed (the R-CLVF cap vs a)
-        _module(run_cfg, name, section(ValueSettings, "value_settings", run_cfg.value_settings), None, targets[name])
+        settings = section(ValueSettings, "value_settings", run_cfg.value_settings)
+        value_module(run_cfg, name, settings, None, targets[name])
     for run_dir in run_dirs.values():
         check_writable(run_dir, "output_dir")
     results = []
     for name in names:  # a target built later comes from the run of its dependency, trained just before
         run_cfg, reference = prepared[name]
         settings = section(ValueSettings, "value_settings", run_cfg.value_settings)
-        target = _target(problem, name, settings) if later[name] else targets[name]
+        target = value_target(problem, name, settings) if later[name] else targets[name]
         results.append(train_value(run_cfg, name, run_dirs[name], reference, target, runtime))
     return results
 
