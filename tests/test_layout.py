@@ -22,8 +22,8 @@ FLOORS: dict[str, int] = {
     "ground_truth": 3, "chaining": 3, "acs": 3, "propagation": 3, "controller": 3, "controller_spec": 3,
     # floor 4: certification and figures
     "certification": 4, "plotting": 4,
-    # floor 5: the tools' recipes; floor 6: the command line
-    "workflows": 5, "cli": 6,
+    # floor 5: the tools' recipes; floor 6: the command line and the Python front door
+    "workflows": 5, "cli": 6, "api": 6,
 }
 MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 80
@@ -71,12 +71,16 @@ def test_every_module_has_a_floor():
     assert not unknown, f"modules without a floor in tests/test_layout.py: {unknown}"
 
 
+FRONT_DOOR = ("neural_ras", "neural_ras.api")
+"""The package's lazy ``__getattr__`` lends it the front door's names: the one import that goes up."""
+
+
 def test_imports_only_go_down():
     upward = [
         f"{module} (floor {_floor(module)}) imports {target} (floor {_floor(target)})"
         for module, targets in GRAPH.items()
         for target in sorted(targets)
-        if _floor(target) > _floor(module)
+        if _floor(target) > _floor(module) and (module, target) != FRONT_DOOR
     ]
     assert not upward, "\n".join(upward)
 
@@ -88,8 +92,10 @@ def test_command_line_and_workflows_are_imported_only_from_above():
         for target in targets
         if (target.startswith("neural_ras.cli") and not module.startswith("neural_ras.cli"))
         or (target.startswith("neural_ras.workflows") and _floor(module) < FLOORS["workflows"])
+        or (target == "neural_ras.api" and module != "neural_ras")
     ]
     assert not wrong, "\n".join(wrong)
+    assert "neural_ras.api" in GRAPH["neural_ras"], "the package lends the front door's names"
 
 
 def test_no_import_cycle():

@@ -46,30 +46,27 @@ import torch
 from omegaconf import DictConfig
 from torch import Tensor
 
-from neural_ras.acs import HeldStepCache
 from neural_ras.certification import (
-    GateReport,
     GateSettings,
     certified_robustness_reruns,
-    falsification_gate,
     robustness_reruns,
 )
+from neural_ras.certification.runs import RASRun, gate_run, grid_run
 from neural_ras.certification.settings import CertificationSettings, RobustnessSettings
 from neural_ras.configs import section, to_plain
 from neural_ras.controller_spec import ControllerSpec
 from neural_ras.domain import Grid
-from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import load_grid_values
 from neural_ras.io import check_writable, save_npz_atomic, write_json_atomic
 from neural_ras.neural.checkpoints import check_checkpoint_name
 from neural_ras.neural.runs import load_neural_values
 from neural_ras.problem import Problem
-from neural_ras.propagation import PropagationSettings, RASResult, Reason, propagate
+from neural_ras.propagation import PropagationSettings, RASResult, Reason
 from neural_ras.propagation.modes import AUTO, Mode, PaperMode, RobustMode, resolve_mode
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import ValueFunction
 from neural_ras.workflows.common import grid_overrides, instantiate_settings
-from neural_ras.workflows.ras_neural import RASRun, certified_from_config
+from neural_ras.workflows.ras_neural import certified_from_config
 
 log = logging.getLogger("neural_ras.ras")
 VALUE_SOURCES = ("grid", "neural")
@@ -97,8 +94,6 @@ def ras_report(problem: Problem, result: RASResult, candidates: Grid) -> dict[st
 
 def _robustness(
     run: RASRun,
-    values: Mapping[str, ValueFunction],
-    grid_values: Mapping[str, GridValueFunction],
     states: Tensor,
     robustness: RobustnessSettings,
     certification: CertificationSettings,
@@ -112,12 +107,12 @@ def _robustness(
     keys = result.certified_keys()[result.accepted]
     if run.checks:
         report = certified_robustness_reruns(
-            run.problem, values, grid_values, accepted, settings=result.settings, certification=certification,
+            run.problem, run.values, run.grid_values, accepted, settings=result.settings, certification=certification,
             seeds=seeds, policies=policies, keys=keys,
         )
     else:
         report = robustness_reruns(
-            run.problem, values, accepted, settings=result.settings, seeds=seeds, policies=policies,
+            run.problem, run.values, accepted, settings=result.settings, seeds=seeds, policies=policies,
             im_level=result.im_level, keys=keys,
         )
     return report.to_json()
@@ -169,47 +164,6 @@ def _spec(cfg: DictConfig, problem: Problem, run: RASRun, mode: Mode) -> Control
     )
 
 
-def _gated(
-    cfg: DictConfig,
-    run: RASRun,
-    values: Mapping[str, ValueFunction],
-    grid_values: Mapping[str, GridValueFunction],
-    held_step_cache: HeldStepCache,
-) -> dict[str, Any]:
-    """Run the falsification gate on ``run`` (its result replaced by the gated one, the run's held-step
-    bounds reused); returns the gate's report and ``certificate``, what an accepted state's guarantee
-    rests on."""
-    gate: GateSettings = instantiate_settings(cfg.gate, "gate")
-    run.result, report = falsification_gate(
-        run.problem, values, run.result, gate=gate, checks=run.checks, held_step_values=grid_values,
-        im_level=run.im_level, held_step_cache=held_step_cache,
-    )
-    return {"gate": report.to_json(), "gate_settings": gate.to_json(), "certificate": _certificate(run, report)}
-
-
-def _certificate(run: RASRun, report: GateReport) -> dict[str, Any]:
-    """The checks every accepted state of a gated run passed, and the scenario bound."""
-    settings, mode = run.result.settings, run.result.mode
-    passed = [mode.guarantee]
-    neural = run.extra.get("source") == "neural"
-    if neural:
-        passed.append("the networks' ACSs checked at every step against the grid values of the same names "
-                      "(GRID_REACH, GRID_AVOID), finished only in the grid's I_M")
-    if mode.held_step_margins(settings.acs):
-        passed.append("held-step margins from the grid values on every half-space" if neural
-                      else "held-step margins on every grid half-space")
-    passed.append(f"no failure under any of the {len(report.adversaries)} adversaries {report.adversaries}")
-    scenario = report.scenario
-    return {
-        "passed": passed,
-        "scenario": None if scenario is None else (
-            f"{scenario.failures} failures in {scenario.runs} random ({scenario.policy}) runs: failure probability "
-            f"<= {scenario.epsilon:.3g} with confidence {scenario.confidence}"),
-        "assumes": "the grid values' numerical error stays inside their margins (chain_margin_cells, the "
-                   "held-step bound); the values are a grid's, not exact",
-    }
-
-
 def _neural_mode(settings: PropagationSettings, source: str, problem: Problem, runs: Any) -> PropagationSettings:
     """``settings`` for the value source: with ``source=neural``, ``ras.mode=auto`` on a disturbed problem is
     robust where the runs folder holds robust mode's trained values (``neural-ras-train value=robust``),
@@ -254,20 +208,20 @@ def _run_ras(cfg: DictConfig, runtime: Runtime) -> dict[str, Any]:
     states = candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
     log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode.name, states.shape[0])
     track = {ns.name: ns.state for ns in problem.named_states}
-    values: dict[str, ValueFunction] = dict(grid_values) if neural is None else dict(neural)
-    held_step_cache = HeldStepCache()
     if neural is None:
-        result = propagate(problem, values, states, settings=settings, track=track, held_step_cache=held_step_cache)
-        run = RASRun(result, {}, problem, [], None)
+        run = grid_run(problem, grid_values, states, settings, track)
     else:
         run = certified_from_config(cfg, problem, neural, grid_values, states, settings, track)
-    gated = mode.gated or (neural is not None and problem.dynamics.disturbance_dim > 0)
-    extra = _gated(cfg, run, values, grid_values, held_step_cache) if gated else {}
+    extra = {}
+    if run.gated:
+        gate: GateSettings = instantiate_settings(cfg.gate, "gate")
+        gate_run(run, gate)
+        extra = {"gate": run.gate.to_json(), "gate_settings": gate.to_json(), "certificate": run.certificate()}
     report = {**ras_report(problem, run.result, candidates), **run.extra, **extra}
     if robustness.seeds > 0:
         certification = instantiate_settings(cfg.certification, "certification")
-        report["robustness"] = _robustness(run, values, grid_values, states, robustness, certification)
-    _write(cfg, out, problem, run.result, candidates, values, report)
+        report["robustness"] = _robustness(run, states, robustness, certification)
+    _write(cfg, out, problem, run.result, candidates, run.values, report)
     _spec(cfg, problem, run, mode).save(out)
     log.info(
         "%s: %d of %d accepted in %d iterations (%.2f s)",
