@@ -27,6 +27,7 @@ from matplotlib.figure import Figure
 from torch import Tensor
 
 from neural_ras.certification.gate import GateSettings
+from neural_ras.certification.neural_runs import rclvf_at_network_offset
 from neural_ras.certification.runs import RASRun, gate_run, grid_run, neural_run
 from neural_ras.certification.settings import CertificationSettings, NeuralRunSettings
 from neural_ras.domain import Grid
@@ -34,13 +35,22 @@ from neural_ras.dynamics import ControlAffineDynamics, make_dynamics, register_s
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import compute_problem_values, load_grid_values
-from neural_ras.metrics import VerificationReport, compare_on_reference, reference_from_value_function, slice_times
+from neural_ras.metrics import (
+    GridReference,
+    VerificationReport,
+    compare_on_reference,
+    reference_from_value_function,
+    slice_times,
+)
 from neural_ras.neural.runs import load_neural_values
 from neural_ras.neural.value_function import NeuralValueFunction
 from neural_ras.plotting.ras import ras_figure as _ras_figure
+from neural_ras.plotting.values import draw_problem_sets
+from neural_ras.plotting.verification import plot_ras_overlap
+from neural_ras.plotting.verification import verification_figure as _verification_figure
 from neural_ras.problem import Problem
 from neural_ras.problem import load_problem as _load_problem
-from neural_ras.propagation import PropagationSettings, compute_im_level
+from neural_ras.propagation import EmptyIMError, PropagationSettings, compute_im_level
 from neural_ras.propagation.modes import AUTO, resolve_mode
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.sets import Ball, Box, ImplicitSet, make_set
@@ -202,15 +212,59 @@ def certify(
     return _finished(run, grid, gate)
 
 
+def _reference(value: GridValueFunction, problem: Problem, slices: int, level: float | None) -> GridReference:
+    """The grid value at its nodes and ``slices`` value times, compared at ``level`` (None: 0, the grid's ``I_M``
+    level for an R-CLVF: an :class:`~neural_ras.propagation.EmptyIMError` where there is none)."""
+    if level is None:
+        level = compute_im_level(problem, value) if value.kind == "rclvf" else 0.0
+    times = slice_times(value.horizon, slices)
+    return reference_from_value_function(value, value.grid, times, level=level, name=value.meta.get("name"))
+
+
 def compare(
-    network: ValueFunction, value: GridValueFunction, problem: Problem, *, slices: int = 3
+    network: ValueFunction, value: GridValueFunction, problem: Problem, *, slices: int = 3,
+    level: float | None = None,
 ) -> VerificationReport:
     """A network against the grid value of the same name at the grid's nodes, per value-time slice (IoU, false
-    safe, errors): level 0, the grid's ``I_M`` level for an R-CLVF."""
-    level = compute_im_level(problem, value) if value.kind == "rclvf" else 0.0
-    times = slice_times(value.horizon, slices)
-    reference = reference_from_value_function(value, value.grid, times, level=level, name=value.meta.get("name"))
-    return compare_on_reference(network, reference)
+    safe, errors), at ``level`` (None: 0, the grid's ``I_M`` level for an R-CLVF)."""
+    return compare_on_reference(network, _reference(value, problem, slices, level))
+
+
+def at_network_offset(
+    problem: Problem, values: Mapping[str, GridValueFunction], networks: Mapping[str, ValueFunction],
+    solver: SolverSettings | None = None,
+) -> dict[str, GridValueFunction]:
+    """``values`` with the grid R-CLVF solved again at the networks' R-CLVF offset ``a`` where it differs (a
+    network keeps the offset of its training reference), so that a comparison is of one function."""
+    return rclvf_at_network_offset(problem, values, networks, solver or SolverSettings())
+
+
+def verification_figure(
+    network: ValueFunction, value: GridValueFunction, problem: Problem, *, slices: int = 3,
+    level: float | None = None, title: str | None = None,
+) -> Figure:
+    """The network's level sets over the grid value's (at ``level``, as :func:`compare`), and their error map, at
+    ``slices`` value times."""
+    reference = _reference(value, problem, slices, level)
+    grid = reference.grid
+    nodes = grid.states(torch.float64).reshape(-1, grid.ndim)
+    frames = torch.stack([torch.as_tensor(network.value(nodes, float(t))).reshape(grid.shape)
+                          for t in reference.times])
+    return _verification_figure(reference, frames, title or f"{problem.name}: {reference.name}")
+
+
+def overlap_figure(problem: Problem, run: RASRun) -> Figure:
+    """A certified run's set against the grid-only one on its candidate grid (needs ``compare_grid``)."""
+    import matplotlib.pyplot as plt
+
+    if run.grid_result is None or run.candidates is None:
+        raise ValueError("an overlap figure needs a certified run on a candidate grid with compare_grid=True")
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    plot_ras_overlap(run.candidates, run.grid_result.accepted, run.result.accepted, ax=ax)
+    draw_problem_sets(problem, ax)
+    iou = run.extra["certification"]["iou"]
+    ax.set_title(f"{problem.name}: certified neural RAS set vs grid (IoU {iou:.3f})")
+    return fig
 
 
 def ras_figure(problem: Problem, run: RASRun, title: str | None = None) -> Figure:
@@ -225,6 +279,7 @@ __all__ = [
     "Box",
     "CertificationSettings",
     "ControlAffineDynamics",
+    "EmptyIMError",
     "GateSettings",
     "Grid",
     "NeuralRunSettings",
@@ -233,15 +288,18 @@ __all__ = [
     "RASRun",
     "Runtime",
     "SolverSettings",
+    "at_network_offset",
     "certify",
     "compare",
     "define_problem",
     "load_networks",
     "load_problem",
     "make_dynamics",
+    "overlap_figure",
     "ras_figure",
     "ras_set",
     "register_system",
     "solve",
     "train",
+    "verification_figure",
 ]

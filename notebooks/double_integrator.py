@@ -24,7 +24,8 @@
 # shipped experiment configs (`conf/experiment/paper_di1_*.yaml`) and writes the README figures to
 # `notebooks/figures/` (`NEURAL_RAS_FIGURES=<folder>`: elsewhere). `NEURAL_RAS_RUNS=<folder>` reuses
 # trained runs `<folder>/<value>/`, `NEURAL_RAS_GRID=<folder>` the grid values `<folder>/<value>.npz`
-# that `neural-ras-grid` wrote.
+# that `neural-ras-grid problem=paper_di1 value_set=paper grid.shape=[201,201] output_dir=<folder>` wrote
+# (their fingerprints are checked: a file solved from other inputs is refused).
 # Run it as a script (`python notebooks/double_integrator.py`) or open it with jupytext.
 
 # %%
@@ -36,31 +37,15 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import torch
 
-from neural_ras.certification import certified_run, rclvf_at_network_offset
-from neural_ras.certification.neural_runs import margin_of
-from neural_ras.certification.settings import NeuralRunSettings
-from neural_ras.domain import Grid
-from neural_ras.grid.settings import SolverSettings
-from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.ground_truth import compute_problem_values
-from neural_ras.metrics import compare_on_reference, reference_from_value_function, slice_times
-from neural_ras.neural.runs import load_neural_values
-from neural_ras.plotting.figures import save_figure
-from neural_ras.plotting.values import draw_problem_sets
-from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
-from neural_ras.problem import load_problem
-from neural_ras.propagation import PropagationSettings, compute_im_level
-from neural_ras.propagation.modes import PaperMode
-from neural_ras.workflows.train import train_runs
+import neural_ras as nr
 
 QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
 PROBLEM = "paper_di1"
 GRID_SHAPE = [41, 41] if QUICK else [201, 201]
 CANDIDATE_SHAPE = (21, 21) if QUICK else (101, 101)
-ACCURACY = "medium" if QUICK else "high"
+SOLVER = nr.SolverSettings(accuracy="medium" if QUICK else "high")
 HERE = Path(__file__).resolve().parent if "__file__" in globals() else Path.cwd()
 FIGURES = Path(os.environ.get("NEURAL_RAS_FIGURES") or (tempfile.mkdtemp() if QUICK else HERE / "figures"))
 FIGURES.mkdir(parents=True, exist_ok=True)
@@ -68,16 +53,15 @@ torch.set_num_threads(2)
 
 # %% [markdown]
 # ## 1. Grid values (ground truth)
+#
+# `nr.solve` gives the values paper mode reads; with a folder it reads the files there that were solved
+# from this problem and these settings (their fingerprint) and solves the others into it.
 
 # %%
 grid_dir = Path(os.environ["NEURAL_RAS_GRID"]) if os.environ.get("NEURAL_RAS_GRID") else None
-if grid_dir is not None:
-    grid_values = {p.stem: GridValueFunction.load(p) for p in sorted(grid_dir.glob("*.npz"))}
-    GRID_SHAPE = list(grid_values["rclvf"].grid.shape)
-problem = load_problem(PROBLEM, {"shape": GRID_SHAPE})
-if grid_dir is None:
-    grid_values = compute_problem_values(problem, SolverSettings(accuracy=ACCURACY))
-grid_values = {name: grid_values[name] for name in PaperMode(problem).value_names()}
+problem = nr.load_problem(PROBLEM, grid={"shape": GRID_SHAPE})
+# files of neural-ras-grid were solved with its default settings; without them, SOLVER's
+grid_values = nr.solve(problem, "paper", solver=None if grid_dir else SOLVER, folder=grid_dir)
 for name, vf in grid_values.items():
     print(f"{name}: {vf.kind}, frames {vf.values.shape[0]}, {vf.meta.get('seconds', 0):.1f} s")
 
@@ -95,11 +79,11 @@ if runs is None:
              "sampler.curriculum_steps=20", "validation.reference=none", "logger=csv", "plot=false"]
     common = ["trainer.enable_progress_bar=false", *(quick if QUICK else [])]
     offset = [f"value_settings.rclvf_offset={grid_values['rclvf'].meta['a']}"]
-    train_runs(PROBLEM, runs, PaperMode(problem).value_names(), common, per_value={"rclvf": offset})
-neural_values = load_neural_values(problem, runs, names=PaperMode(problem).value_names())
+    nr.train(PROBLEM, list(grid_values), runs, common, per_value={"rclvf": offset})
+networks = nr.load_networks(problem, runs, "paper")
 # reused networks keep the R-CLVF offset a of their training reference: the grid R-CLVF is solved again
 # at that a when it differs, so that the comparison below is of one function
-grid_values = rclvf_at_network_offset(problem, grid_values, neural_values, SolverSettings(accuracy=ACCURACY))
+grid_values = nr.at_network_offset(problem, grid_values, networks, SOLVER)
 print(f"R-CLVF offset a = {grid_values['rclvf'].meta['a']:.4g}")
 
 # %% [markdown]
@@ -110,37 +94,22 @@ print(f"R-CLVF offset a = {grid_values['rclvf'].meta['a']:.4g}")
 # calls good and the grid does not.
 
 # %%
-levels = {"rclvf": compute_im_level(problem, grid_values["rclvf"])}
 metrics = {}
-for name, net in neural_values.items():
-    grid_vf = grid_values[name]
-    times = slice_times(grid_vf.horizon, 3)
-    reference = reference_from_value_function(grid_vf, problem.grid, times, level=levels.get(name, 0.0), name=name)
-    report = compare_on_reference(net, reference)
-    metrics[name] = report.summary()
-    neural = torch.stack(
-        [torch.as_tensor(net.value(problem.grid.states().reshape(-1, 2), t)).reshape(problem.grid.shape)
-         for t in reference.times]
-    )
-    save_figure(verification_figure(reference, neural, f"{PROBLEM}: {name}"), FIGURES / f"di1_{name}.png")
+for name, net in networks.items():
+    metrics[name] = nr.compare(net, grid_values[name], problem).summary()
+    nr.verification_figure(net, grid_values[name], problem).savefig(FIGURES / f"di1_{name}.png", dpi=110)
 print(json.dumps(metrics, indent=1))
 
 # %% [markdown]
 # ## 4. RAS sets: neural ACSs certified by the grid, against the grid-only set
+#
+# `nr.certify` runs what `neural-ras-ras source=neural` runs: the networks' ACSs drive Algorithm 1, the grid
+# values check every state at every step (the sampling buffer and neural stabilize rate of
+# `nr.NeuralRunSettings`), and the grid-only set on the same candidates gives the overlap.
 
 # %%
-candidates = Grid(problem.grid.lo, problem.grid.hi, CANDIDATE_SHAPE)
-states = candidates.states().reshape(-1, 2)
-settings = PropagationSettings(mode="paper", stabilize_budget=10.0 if QUICK else 30.0)
-# the sampling buffer and neural stabilize rate of `neural-ras-ras source=neural` (NeuralRunSettings)
-options = NeuralRunSettings()
-margin, rate = margin_of(problem, neural_values, grid_values, settings, options), options.stabilize_rate
-out = certified_run(problem, neural_values, grid_values, states, settings=settings, margin=margin, stabilize_rate=rate)
-print(json.dumps(out.report.to_json(), indent=1))
-
-fig, ax = plt.subplots(figsize=(5.5, 5))
-plot_ras_overlap(candidates, out.grid_result.accepted, out.result.accepted, ax=ax)
-draw_problem_sets(problem, ax)
-ax.set_title(f"{PROBLEM}: certified neural RAS set vs grid (IoU {out.report.iou:.3f})")
-save_figure(fig, FIGURES / "di1_ras.png")
+settings = nr.PropagationSettings(mode="paper", stabilize_budget=10.0 if QUICK else 30.0)
+run = nr.certify(problem, networks, grid_values, candidates=CANDIDATE_SHAPE, settings=settings)
+print(json.dumps(run.extra["certification"], indent=1))
+nr.overlap_figure(problem, run).savefig(FIGURES / "di1_ras.png", dpi=110)
 print("figures in", FIGURES)

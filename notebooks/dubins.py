@@ -34,31 +34,15 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import torch
 
-from neural_ras.certification import certified_run, rclvf_at_network_offset
-from neural_ras.certification.neural_runs import margin_of
-from neural_ras.certification.settings import NeuralRunSettings
-from neural_ras.domain import Grid
-from neural_ras.grid.settings import SolverSettings
-from neural_ras.grid.value_function import GridValueFunction
-from neural_ras.ground_truth import compute_problem_values
-from neural_ras.metrics import compare_on_reference, reference_from_value_function, slice_times
-from neural_ras.neural.runs import load_neural_values
-from neural_ras.plotting.figures import save_figure
-from neural_ras.plotting.values import draw_problem_sets
-from neural_ras.plotting.verification import plot_ras_overlap, verification_figure
-from neural_ras.problem import load_problem
-from neural_ras.propagation import EmptyIMError, PropagationSettings, compute_im_level
-from neural_ras.propagation.modes import PaperMode
-from neural_ras.workflows.train import train_runs
+import neural_ras as nr
 
 QUICK = os.environ.get("NEURAL_RAS_QUICK", "0") == "1"
 PROBLEM = "paper_dubins_pi"  # |u| <= pi as in the authors' code; with |u| <= 1 CPU grids give no I_M (see its YAML)
 GRID_SHAPE = [25, 25, 15] if QUICK else None  # full mode: the problem's 113 x 113 x 51
 CANDIDATE_SHAPE = (7, 7, 5) if QUICK else (36, 36, 18)
-ACCURACY = "low" if QUICK else "high"
+SOLVER = nr.SolverSettings(accuracy="low" if QUICK else "high")
 HERE = Path(__file__).resolve().parent if "__file__" in globals() else Path.cwd()
 FIGURES = Path(os.environ.get("NEURAL_RAS_FIGURES") or (tempfile.mkdtemp() if QUICK else HERE / "figures"))
 FIGURES.mkdir(parents=True, exist_ok=True)
@@ -69,13 +53,9 @@ torch.set_num_threads(2)
 
 # %%
 grid_dir = Path(os.environ["NEURAL_RAS_GRID"]) if os.environ.get("NEURAL_RAS_GRID") else None
-if grid_dir is not None:
-    grid_values = {p.stem: GridValueFunction.load(p) for p in sorted(grid_dir.glob("*.npz"))}
-    GRID_SHAPE = list(grid_values["rclvf"].grid.shape)
-problem = load_problem(PROBLEM, {"shape": GRID_SHAPE} if GRID_SHAPE else None)
-if grid_dir is None:
-    grid_values = compute_problem_values(problem, SolverSettings(accuracy=ACCURACY))
-grid_values = {name: grid_values[name] for name in PaperMode(problem).value_names()}
+problem = nr.load_problem(PROBLEM, grid={"shape": GRID_SHAPE} if GRID_SHAPE else None)
+# files of neural-ras-grid were solved with its default settings; without them, SOLVER's
+grid_values = nr.solve(problem, "paper", solver=None if grid_dir else SOLVER, folder=grid_dir)
 for name, vf in grid_values.items():
     print(f"{name}: {vf.kind}, frames {vf.values.shape[0]}, {vf.meta.get('seconds', 0):.1f} s")
 
@@ -97,12 +77,12 @@ if runs is None:
     per_value = None
     if grid_dir is not None and not QUICK:
         per_value = {n: ["validation.reference=file", f"validation.path={grid_dir / f'{n}.npz'}"]
-                     for n in PaperMode(problem).value_names()}
-    train_runs(PROBLEM, runs, PaperMode(problem).value_names(), common, per_value=per_value)
-neural_values = load_neural_values(problem, runs, names=PaperMode(problem).value_names())
+                     for n in grid_values}
+    nr.train(PROBLEM, list(grid_values), runs, common, per_value=per_value)
+networks = nr.load_networks(problem, runs, "paper")
 # reused networks keep the R-CLVF offset a of their training reference: the grid R-CLVF is solved again
 # at that a when it differs, so that the comparison below is of one function
-grid_values = rclvf_at_network_offset(problem, grid_values, neural_values, SolverSettings(accuracy=ACCURACY))
+grid_values = nr.at_network_offset(problem, grid_values, networks, SOLVER)
 print(f"R-CLVF offset a = {grid_values['rclvf'].meta['a']:.4g}")
 
 # %% [markdown]
@@ -110,52 +90,34 @@ print(f"R-CLVF offset a = {grid_values['rclvf'].meta['a']:.4g}")
 #
 # Level 0 for the reach tubes and the avoid set; for the R-CLVF the `I_M` level of the grid (the
 # largest sublevel set clear of the obstacle). *False safe* is the share of nodes the network
-# calls good and the grid does not.
+# calls good and the grid does not. A grid too coarse for the R-CLVF loses its SRCIS (quick mode):
+# then there is no `I_M`, and so no RAS set.
 
 # %%
-try:
-    im_level = compute_im_level(problem, grid_values["rclvf"])
-except EmptyIMError as err:  # a grid too coarse for the R-CLVF loses its SRCIS (quick mode): no I_M, no RAS set
-    im_level = None
-    print(err)
-levels = {"rclvf": 0.0 if im_level is None else im_level}
-metrics = {}
-for name, net in neural_values.items():
-    grid_vf = grid_values[name]
-    times = slice_times(grid_vf.horizon, 3)
-    reference = reference_from_value_function(grid_vf, problem.grid, times, level=levels.get(name, 0.0), name=name)
-    report = compare_on_reference(net, reference)
-    metrics[name] = report.summary()
-    neural = torch.stack(
-        [torch.as_tensor(net.value(problem.grid.states().reshape(-1, 3), t)).reshape(problem.grid.shape)
-         for t in reference.times]
-    )
-    save_figure(verification_figure(reference, neural, f"{PROBLEM}: {name}"), FIGURES / f"dubins_{name}.png")
+metrics, im_empty = {}, None
+for name, net in networks.items():
+    try:
+        metrics[name] = nr.compare(net, grid_values[name], problem).summary()
+        nr.verification_figure(net, grid_values[name], problem).savefig(FIGURES / f"dubins_{name}.png", dpi=110)
+    except nr.EmptyIMError as err:
+        im_empty = err
+        metrics[name] = nr.compare(net, grid_values[name], problem, level=0.0).summary()
+        nr.verification_figure(net, grid_values[name], problem, level=0.0).savefig(FIGURES / f"dubins_{name}.png",
+                                                                                   dpi=110)
 print(json.dumps(metrics, indent=1))
 
 # %% [markdown]
 # ## 4. RAS sets: neural ACSs certified by the grid, against the grid-only set
+#
+# The grid's `I_M` finishes the states, so a network R-CLVF without an `I_M` of its own still drives them
+# there (`nr.certify`, as `neural-ras-ras source=neural`).
 
 # %%
-out = None
-if im_level is None:
-    print("no I_M on this grid, so Algorithm 1 certifies nothing: refine the grid")
+if im_empty is not None:
+    print(f"{im_empty}; no I_M on this grid, so Algorithm 1 certifies nothing: refine the grid")
 else:
-    base = problem.candidate_grid()
-    candidates = Grid(base.lo, base.hi, CANDIDATE_SHAPE, base.periodic_dims)
-    states = candidates.states().reshape(-1, 3)
-    settings = PropagationSettings(mode="paper", stabilize_budget=10.0 if QUICK else 30.0)
-    # the sampling buffer and neural stabilize rate of `neural-ras-ras source=neural` (NeuralRunSettings); the
-    # grid's I_M finishes the states, so a network R-CLVF without an I_M of its own still drives them there
-    options = NeuralRunSettings()
-    margin, rate = margin_of(problem, neural_values, grid_values, settings, options), options.stabilize_rate
-    out = certified_run(problem, neural_values, grid_values, states, settings=settings, margin=margin,
-        stabilize_rate=rate)
-if out is not None:
-    print(json.dumps(out.report.to_json(), indent=1))
-    fig, ax = plt.subplots(figsize=(5.5, 5))
-    plot_ras_overlap(candidates, out.grid_result.accepted, out.result.accepted, ax=ax)
-    draw_problem_sets(problem, ax)
-    ax.set_title(f"{PROBLEM}: certified neural RAS set vs grid (IoU {out.report.iou:.3f})")
-    save_figure(fig, FIGURES / "dubins_ras.png")
+    settings = nr.PropagationSettings(mode="paper", stabilize_budget=10.0 if QUICK else 30.0)
+    run = nr.certify(problem, networks, grid_values, candidates=CANDIDATE_SHAPE, settings=settings)
+    print(json.dumps(run.extra["certification"], indent=1))
+    nr.overlap_figure(problem, run).savefig(FIGURES / "dubins_ras.png", dpi=110)
 print("figures in", FIGURES)

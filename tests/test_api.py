@@ -118,3 +118,6 @@ def test_the_front_door_loads_lazily_and_refuses_unknown_names():
     with pytest.raises(AttributeError, match="no attribute 'solver'"):
         nr.solver  # noqa: B018
     assert Path(nr.__file__).name == "__init__.py"
+    from neural_ras import api
+
+    assert sorted(nr.FRONT_DOOR) == sorted(api.__all__)

@@ -42,6 +42,7 @@ class RASRun:
         gate_settings: what the gate ran with.
         held_step_cache: the held-step bounds its runs share.
         candidates: the grid its candidate states came from (None: states given one by one).
+        grid_result: a certified run's grid-only Algorithm 1 on the same candidates (for the overlap).
     """
 
     result: RASResult
@@ -55,6 +56,7 @@ class RASRun:
     gate_settings: GateSettings | None = None
     held_step_cache: HeldStepCache = field(default_factory=HeldStepCache)
     candidates: Grid | None = None
+    grid_result: RASResult | None = None
 
     @property
     def neural(self) -> bool:
@@ -113,7 +115,7 @@ def neural_run(
              "neural_margin": margin.to_json() if margin is not None else None, "neural_stabilize_rate": rate}
     checks = grid_checks(problem, grid_values, certification, mode=out.result.mode)
     return RASRun(out.result, neural_values, grid_values, neural_problem(problem, rate), checks,
-                  certification.run_im_level, extra)
+                  certification.run_im_level, extra, grid_result=out.grid_result)
 
 
 def gate_run(run: RASRun, gate: GateSettings | None = None) -> RASRun:
