@@ -2,11 +2,9 @@
 # Double integrator problem 1, reach tube of target 1 (||x|| <= 0.5) over 1 s.
 # Targets: IoU >= 0.995, false-safe <= 0.1 %, max error <= 0.01 on |V| < 0.1 within 5 minutes on 2 CPU cores.
 # Half of every batch is chosen near the zero level (the closest of 4x as many uniform candidates under the
-# current network). Batches of 1024: a step costs 21 ms of CPU against 47 ms for 4096, and per CPU second the small
-# batches learn faster: IoU 0.9957, false-safe 0.09 %, band error 0.0115 after 18000 steps in 376 s beside
-# another run (234 s on a quiet machine), where 4096 reached 0.9966 / 0.08 % / 0.0092 in about 15 minutes
-# (BENCHMARKS.md, "DI reach tube: batch size"). One thread: two are 1.2-1.5x faster on an idle 2-core machine
-# but 10x slower beside one other busy process (BENCHMARKS.md, "DI reach tube speed, re-measured").
+# current network); batches of 1024, which learn more per CPU second than 4096 (BENCHMARKS.md, "DI reach tube:
+# batch size"); one thread, which a busy 2-core machine does not stall (BENCHMARKS.md, "DI reach tube speed,
+# re-measured").
 defaults:
   - override /problem: paper_di1
 value: reach_1

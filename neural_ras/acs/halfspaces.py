@@ -104,9 +104,8 @@ def dynamics_terms(dynamics: ControlAffineDynamics, states: Tensor) -> DynamicsT
 def row_dot(x: Tensor, y: Tensor) -> Tensor:
     """``sum_j x[:, j] y[:, j]`` for ``(N, c)`` tensors with a short last dim (``y`` may be ``(c,)``), as ``(N,)``.
 
-    Adds the columns one by one: on CPU, torch's reduction over a last dimension of 2-3 entries
-    costs about 20x the column adds at Algorithm 1's batch sizes (a profile of DI problem 2 found
-    these sums among its hot spots).
+    Adds the columns one by one: on CPU, torch's reduction over a last dimension of 2-3 entries costs
+    many times the column adds at Algorithm 1's batch sizes (BENCHMARKS.md, History, "Algorithm 1").
     """
     prod = x * y
     total = prod[:, 0]

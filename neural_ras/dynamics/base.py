@@ -207,8 +207,7 @@ def resolved_control_reserve(dynamics: ControlAffineDynamics, reserve: float | N
 
     The reserve buys slack against other disturbance signals and the values' numerical error. Without a
     disturbance the one trajectory Algorithm 1 simulates is the closed loop a user runs, so the run's own
-    checks certify it and a reserve only shrinks the set (DI problem 1: 91.4 % of the classic
-    reach-avoid set with 0.1, 99.7 % with 0)."""
+    checks certify it and a reserve only shrinks the set (BENCHMARKS.md, "Robust mode")."""
     if reserve is not None:
         return float(reserve)
     return DEFAULT_CONTROL_RESERVE if dynamics.disturbance_dim > 0 else 0.0

@@ -15,8 +15,7 @@ Two ways of chaining these Jacobians (both equal autograd's derivatives up to ro
   ``u = (x, tau)``; one extra stream of the network's width, whatever the state dimension;
 * ``forward``: the tangents ``de/du`` carried up with the values,
   ``J_k = cos z_k * (J_{k-1} (omega W_k)^T)``, then ``dNN/du = J_L W_out^T``; ``n + 1`` extra
-  streams (it costs more than ``reverse`` for every ``n >= 1``, kept for the measurements of
-  BENCHMARKS.md).
+  streams, against ``reverse``'s one.
 
 With ``NN`` and ``dNN/du`` (passed through the network's one-sided squash ``g`` where it has one:
 ``g(NN)``, ``g'(NN) dNN/du``), :class:`~neural_ras.neural.siren.ValueNetwork`'s output

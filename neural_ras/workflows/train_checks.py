@@ -105,8 +105,7 @@ def chained_later(cfg: DictConfig, problem: Problem, name: str) -> bool:
 
 def _warn_short_curriculum(cfg: DictConfig) -> None:
     """A warning where ``trainer.max_steps`` ends before the curriculum reaches the full horizon: the
-    network is then never trained on the tube's far end, and its IoU there is no measure of the method
-    (BENCHMARKS.md: 2000 steps on the 3000-step curriculum of ``paper_di1_reach_1`` reach IoU 0.45)."""
+    network is then never trained on the tube's far end, and its IoU there is no measure of the method."""
     sampler = section(SamplerOptions, "sampler", cfg.sampler)
     pretrain, curriculum = sampler.pretrain_steps, sampler.curriculum_steps
     steps = int(cfg.trainer.max_steps)
