@@ -26,7 +26,6 @@ defaults:
   - hydra: default
   - _self_
 
-task_name: grid
 # Deterministic folder so that neural-ras-ras finds the values: <output_root>/grid/<problem>.
 output_dir: ${paths.output_root}/grid/${file_name:${problem.name},problem.name}
 # The values to solve, e.g. values=[reach_2] (a chained value brings the values it is chained to);

@@ -56,7 +56,6 @@ defaults:
   - hydra: default
   - _self_
 
-task_name: ras
 output_dir: ${paths.output_root}/ras/${file_name:${problem.name},problem.name}
 # Where the value functions come from. `grid`: <grid_dir>/<name>.npz as written by neural-ras-grid,
 # computed with `solver` (and saved there) when a file is missing. `neural`: the networks in

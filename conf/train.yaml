@@ -52,7 +52,6 @@ defaults:
   - _self_
   - experiment: null
 
-task_name: train
 value: reach_1               # a value name of the problem, `paper` (the paper's values) or `robust` (chain_i, finish, ...)
 seed: 0
 # One folder per run: resolved config.yaml, checkpoints/, logs, figures/ (value=paper: one subfolder per value).

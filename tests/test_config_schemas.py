@@ -5,6 +5,7 @@ renamed keys and values are refused naming the new ones, and ``per_value`` is ch
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import pytest
@@ -23,6 +24,7 @@ from neural_ras.workflows.config_store import (
     RAS_SECTIONS,
     RAS_TOP,
     TRAIN_SECTIONS,
+    TRAIN_TOP,
     check_renamed,
     register,
 )
@@ -220,3 +222,30 @@ def test_a_section_refuses_an_unknown_key_and_a_bad_type_while_composing(tmp_pat
     with pytest.raises(ConfigCompositionException) as exc:
         compose_train(["validation.slices=2.5", f"output_dir={tmp_path}"])
     assert "could not be converted to Integer" in str(exc.value.__cause__)
+
+
+READERS = {
+    "train": ["workflows/train.py", "workflows/train_checks.py", "workflows/references.py"],
+    "grid": ["workflows/grid.py", "workflows/common.py", "cli/grid.py"],
+    "ras": ["workflows/ras.py", "workflows/ras_neural.py", "workflows/common.py", "cli/ras.py"],
+}
+"""The modules that read each tool's config."""
+INTERPOLATED = {"paths", "problem"}
+"""Keys other keys read through ``${...}`` (``output_dir``'s root, the problem's name)."""
+
+
+@pytest.mark.parametrize(("tool", "top", "sections"), [("train", TRAIN_TOP, TRAIN_SECTIONS),
+                                                       ("grid", GRID_TOP, GRID_SECTIONS),
+                                                       ("ras", RAS_TOP, RAS_SECTIONS)])
+def test_every_top_level_key_is_read(tool, top, sections):
+    """A key nobody reads is an error: each top-level key of a tool's schema is read by its workflow or
+    command line (``cfg.<key>``, ``cfg["<key>"]``), or through an interpolation of its YAML."""
+    package = Path(__file__).resolve().parents[1] / "neural_ras"
+    source = "\n".join((package / rel).read_text() for rel in READERS[tool])
+    yaml_text = (CONF / f"{tool}.yaml").read_text()
+    unread = []
+    for key in [name for name, _ in top] + list(sections):
+        read = re.search(rf"cfg(\.|\[\"){key}\b", source) or (key in INTERPOLATED and f"${{{key}." in yaml_text)
+        if not read and key not in ("trainer", "callbacks", "logger"):  # Lightning's nodes: hydra.utils.instantiate
+            unread.append(key)
+    assert not unread, f"{tool}: keys nobody reads: {unread}"

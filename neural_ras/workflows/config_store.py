@@ -64,14 +64,14 @@ GROUPS = ("model", "supervision", "init")
 """The sections that are config groups (``conf/<group>/*.yaml``); each option extends ``base_<group>``."""
 TRAIN_TOP: tuple[tuple[str, Any], ...] = (
     ("problem", Any), ("paths", Any), ("trainer", Any), ("callbacks", Any), ("logger", Any),
-    ("task_name", str), ("value", str), ("seed", int), ("output_dir", str),
+    ("value", str), ("seed", int), ("output_dir", str),
     ("ckpt_path", str | None), ("plot", bool),
 )
 """The top-level keys of ``conf/train.yaml`` besides the sections, with their types (values in the YAML)."""
 GRID_SECTIONS: dict[str, type] = {"solver": SolverSettings, "runtime": Runtime}
 """``neural-ras-grid``'s schema-backed sections."""
 GRID_TOP: tuple[tuple[str, Any], ...] = (
-    ("problem", Any), ("paths", Any), ("grid", Any), ("task_name", str), ("output_dir", str),
+    ("problem", Any), ("paths", Any), ("grid", Any), ("output_dir", str),
     ("values", list[str] | None), ("value_set", str), ("reach_avoid", bool), ("plot", bool), ("progress", bool),
 )
 """``conf/grid.yaml``'s other top-level keys (values in the YAML)."""
@@ -81,7 +81,7 @@ RAS_SECTIONS: dict[str, type] = {
 }
 """``neural-ras-ras``'s schema-backed sections."""
 RAS_TOP: tuple[tuple[str, Any], ...] = (
-    ("problem", Any), ("paths", Any), ("grid", Any), ("candidates", Any), ("task_name", str), ("output_dir", str),
+    ("problem", Any), ("paths", Any), ("grid", Any), ("candidates", Any), ("output_dir", str),
     ("source", str), ("grid_dir", str), ("runs", str | None), ("checkpoint", str), ("compare_grid", bool),
     ("plot", bool),
 )

@@ -72,7 +72,7 @@ def run_grid(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME) -> dict[str, P
     """
     problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid, "grid"))
     settings = instantiate_settings(cfg.solver, "solver")
-    requested = to_plain(cfg.get("values"))
+    requested = to_plain(cfg["values"])
     if requested is not None and not (isinstance(requested, list) and all(isinstance(n, str) for n in requested)):
         raise ValueError(f"values must be a list of value names such as [reach_1] or null, got {requested!r}")
     if requested is None:
