@@ -12,16 +12,22 @@ from train_configs import cart_config
 from neural_ras.neural.collocation import CollocationSampler
 from neural_ras.neural.losses import residual_penalty, upper_bound_hinge
 from neural_ras.neural.module import ValueFunctionModule, lr_factor
+from neural_ras.neural.sampler_options import SamplerOptions
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-BASE = {"lo": [-2.0, -1.0], "hi": [2.0, 1.0], "horizon": 2.0, "batch_size": 200, "curriculum_steps": 100, "seed": 5}
+BASE = {"batch_size": 200, "curriculum_steps": 100, "seed": 5}
 CART = cart_config("cart_curriculum", 41)
 
 
+def _sampler(**options) -> CollocationSampler:
+    """A sampler on the box [-2, 2] x [-1, 1] with horizon 2 and the options ``BASE`` updated by ``options``."""
+    return CollocationSampler([-2.0, -1.0], [2.0, 1.0], 2.0, SamplerOptions(**{**BASE, **options}), band_level=0.0)
+
+
 def test_leading_band_candidates_lie_in_the_curriculum_slab_and_leave_the_batch_alone():
-    uniform = CollocationSampler(**BASE, band_fraction=0.5)
-    leading = CollocationSampler(**BASE, band_fraction=0.5, band_tau="leading", band_tau_width=0.25)
+    uniform = _sampler(band_fraction=0.5)
+    leading = _sampler(band_fraction=0.5, band_tau="leading", band_tau_width=0.25)
     step = 59  # tau_max = 1.2
     _, tau = leading.band_candidates(step)
     assert float(tau.min()) >= 1.2 - 0.5 - 1e-6 and float(tau.max()) <= 1.2 + 1e-6
@@ -34,7 +40,7 @@ def test_leading_band_candidates_lie_in_the_curriculum_slab_and_leave_the_batch_
 
 
 def test_paced_tau_max_stops_at_the_first_slab_above_tolerance_and_never_below_linear():
-    s = CollocationSampler(**BASE, curriculum="residual", pace_levels=4, pace_points=8, pace_tolerance=0.1)
+    s = _sampler(curriculum="residual", pace_levels=4, pace_points=8, pace_tolerance=0.1)
     assert s.paced_tau_max(10, torch.tensor([0.5, 0.01, 0.01, 0.01])) == pytest.approx(0.5)  # first slab fails
     assert s.paced_tau_max(10, torch.tensor([0.05, 0.2, 0.01, 0.01])) == pytest.approx(1.0)  # the slab beyond
     assert s.paced_tau_max(10, torch.tensor([0.05, 0.05, 0.05, 0.05])) == pytest.approx(2.0)  # all learnt
@@ -42,7 +48,7 @@ def test_paced_tau_max_stops_at_the_first_slab_above_tolerance_and_never_below_l
 
 
 def test_pace_probe_is_stateless_rank_free_and_covers_every_slab():
-    s = CollocationSampler(**BASE, curriculum="residual", pace_levels=4, pace_points=50)
+    s = _sampler(curriculum="residual", pace_levels=4, pace_points=50)
     states, tau = s.pace_probe(7)
     again = s.pace_probe(7)
     assert torch.equal(states, again[0]) and torch.equal(tau, again[1])
@@ -54,15 +60,15 @@ def test_pace_probe_is_stateless_rank_free_and_covers_every_slab():
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [
-    ({"band_tau": "late"}, "band_tau must be"),
-    ({"band_tau_width": 0.0}, "band_tau_width"),
-    ({"curriculum": "adaptive"}, "curriculum must be"),
-    ({"pace_levels": 0}, "pace_levels must be"),
-    ({"pace_tolerance": 0.0}, "pace_tolerance must be"),
+    ({"band_tau": "late"}, r"sampler.band_tau must be one of \['uniform', 'leading'\]"),
+    ({"band_tau_width": 0.0}, "sampler.band_tau_width must be a finite number > 0"),
+    ({"curriculum": "adaptive"}, r"sampler.curriculum must be one of \['linear', 'residual'\]"),
+    ({"pace_levels": 0}, "sampler.pace_levels must be an integer >= 1"),
+    ({"pace_tolerance": 0.0}, "sampler.pace_tolerance must be a finite number > 0"),
 ])
 def test_time_options_are_checked(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        CollocationSampler(**BASE, **kwargs)
+        SamplerOptions(**BASE, **kwargs)
 
 
 def test_module_paces_its_curriculum_by_its_own_residual():
@@ -112,8 +118,8 @@ def test_lr_factor_warms_up_then_decays_to_the_final_rate():
 
 
 def test_band_level_must_be_a_number():
-    with pytest.raises(ValueError, match="band_level must be a finite number"):
-        CollocationSampler(**BASE, band_level="im")
+    with pytest.raises(ValueError, match=r"sampler.band_level must be 'auto' or a finite number"):
+        SamplerOptions(**BASE, band_level="im")
 
 
 @pytest.mark.parametrize(("problem_name", "offset", "expected"), [

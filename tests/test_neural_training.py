@@ -20,6 +20,7 @@ from neural_ras.ground_truth import solve_value
 from neural_ras.metrics import GridReference, compare_on_reference, reference_from_value_function
 from neural_ras.neural.collocation import CollocationSampler, select_band
 from neural_ras.neural.module import ValueFunctionModule
+from neural_ras.neural.sampler_options import SamplerOptions
 from neural_ras.problem import Problem, load_problem
 
 CART_CFG = cart_config("cart_short", 201)
@@ -71,8 +72,8 @@ def test_short_training_lowers_loss_and_raises_iou():
 
 
 def test_sampler_is_stateless_and_rank_dependent():
-    s = CollocationSampler([-2.0, -1.0], [2.0, 1.0], horizon=3.0, batch_size=128, curriculum_steps=10,
-                           pretrain_steps=2, terminal_fraction=0.25, seed=7)
+    options = SamplerOptions(batch_size=128, curriculum_steps=10, pretrain_steps=2, terminal_fraction=0.25, seed=7)
+    s = CollocationSampler([-2.0, -1.0], [2.0, 1.0], horizon=3.0, options=options, band_level=0.0)
     x1, t1 = s.sample(5, rank=0)
     x2, t2 = s.sample(5, rank=0)
     assert torch.equal(x1, x2) and torch.equal(t1, t2)
@@ -86,31 +87,44 @@ def test_sampler_is_stateless_and_rank_dependent():
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "match"),
+    ("horizon", "options", "band_level", "match"),
     [
-        ({"horizon": -1.0}, "horizon must be > 0"),
-        ({"batch_size": 0}, "batch_size must be >= 1"),
-        ({"terminal_fraction": 1.0}, "terminal_fraction"),
-        ({"curriculum_steps": -1}, "must be >= 0"),
-        ({"focus_lo": [0.2]}, "both focus_lo and focus_hi"),
-        ({"focus_fraction": 0.5}, "needs a focus box"),
-        ({"focus_lo": [0.5], "focus_hi": [1.5], "focus_fraction": 0.5}, "sub-box of the domain"),
-        ({"focus_lo": [0.5], "focus_hi": [0.5], "focus_fraction": 0.5}, "sub-box of the domain"),
-        ({"band_fraction": 1.0}, "band_fraction must be in"),
-        ({"band_pool": 0}, "band_pool must be an integer"),
-        ({"band_fraction": 0.5, "focus_lo": [0.0], "focus_hi": [0.5], "focus_fraction": 0.5}, "no uniform point"),
+        (-1.0, {}, 0.0, "horizon must be > 0"),
+        (1.0, {"focus_lo": [0.5], "focus_hi": [1.5], "focus_fraction": 0.5}, 0.0, "sub-box of the domain"),
+        (1.0, {"focus_lo": [0.5], "focus_hi": [0.5], "focus_fraction": 0.5}, 0.0, "sub-box of the domain"),
+        (1.0, {"focus_lo": [0.0, 0.0], "focus_hi": [0.5, 0.5], "focus_fraction": 0.5}, 0.0, "sub-box of the domain"),
+        (1.0, {"band_fraction": 0.5, "focus_lo": [0.0], "focus_hi": [0.5], "focus_fraction": 0.5}, 0.0,
+         "no uniform point"),
+        (1.0, {"band_level": 0.2}, 0.0, "must be the options' band_level"),
     ],
 )
-def test_sampler_rejects_bad_settings(kwargs, match):
-    base = {"lo": [0.0], "hi": [1.0], "horizon": 1.0, "batch_size": 4}
+def test_sampler_rejects_settings_that_do_not_fit_its_domain(horizon, options, band_level, match):
     with pytest.raises(ValueError, match=match):
-        CollocationSampler(**{**base, **kwargs})
+        CollocationSampler([0.0], [1.0], horizon, SamplerOptions(**{"batch_size": 4, **options}), band_level)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"batch_size": 0}, "sampler.batch_size must be an integer >= 1"),
+        ({"terminal_fraction": 1.0}, r"sampler.terminal_fraction must be in \[0, 1\)"),
+        ({"curriculum_steps": -1}, "sampler.curriculum_steps must be an integer >= 0"),
+        ({"focus_lo": [0.2]}, "sampler focus needs both focus_lo and focus_hi"),
+        ({"focus_fraction": 0.5}, "sampler.focus_fraction 0.5 needs a focus box"),
+        ({"band_fraction": 1.0}, r"sampler.band_fraction must be in \[0, 1\)"),
+        ({"band_pool": 0}, "sampler.band_pool must be an integer >= 1"),
+    ],
+)
+def test_sampler_options_reject_bad_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SamplerOptions(**{"batch_size": 4, **kwargs})
 
 
 def test_focus_share_lies_in_its_box_and_leaves_the_rest_uniform():
-    base = {"lo": [-2.0, -1.0], "hi": [2.0, 1.0], "horizon": 1.0, "batch_size": 400, "seed": 3}
-    plain = CollocationSampler(**base)
-    focused = CollocationSampler(**base, focus_lo=[-0.5, 0.0], focus_hi=[0.5, 0.25], focus_fraction=0.25)
+    base = {"batch_size": 400, "curriculum_steps": 0, "seed": 3}
+    plain = CollocationSampler([-2.0, -1.0], [2.0, 1.0], 1.0, SamplerOptions(**base), band_level=0.0)
+    focus = SamplerOptions(**base, focus_lo=[-0.5, 0.0], focus_hi=[0.5, 0.25], focus_fraction=0.25)
+    focused = CollocationSampler([-2.0, -1.0], [2.0, 1.0], 1.0, focus, band_level=0.0)
     x, t = focused.sample(4)
     x0, t0 = plain.sample(4)
     assert x.shape == (400, 2) and focused.focus_count == 100

@@ -13,6 +13,7 @@ from neural_ras.ground_truth import solve_value
 from neural_ras.neural.collocation import CollocationSampler
 from neural_ras.neural.module import ValueFunctionModule
 from neural_ras.neural.residuals import value_spec
+from neural_ras.neural.sampler_options import SamplerOptions
 from neural_ras.neural.warm_start import warm_start_batch
 from neural_ras.problem import Problem
 
@@ -28,7 +29,8 @@ def _grid_value(name: str):
 def test_warm_start_batch_reads_the_grid_at_its_time_levels():
     problem = Problem.from_config(CART)
     spec = value_spec(problem, "reach_1")
-    sampler = CollocationSampler(problem.grid.lo, problem.grid.hi, spec.horizon, batch_size=400, seed=3)
+    options = SamplerOptions(batch_size=400, curriculum_steps=0, seed=3)
+    sampler = CollocationSampler(problem.grid.lo, problem.grid.hi, spec.horizon, options, band_level=0.0)
     grid = _grid_value("reach_1")
     states, tau, targets = warm_start_batch(sampler, spec, grid, 7, levels=4)
     assert states.shape == (400, 1) and tau.unique().numel() == 4
@@ -46,7 +48,8 @@ def test_warm_start_batch_reads_the_grid_at_its_time_levels():
 def test_converged_values_are_warm_started_at_the_horizon_under_the_cap():
     problem = Problem.from_config(CART)
     spec = value_spec(problem, "rclvf", horizon=3.0, divergence_cap=2.2)
-    sampler = CollocationSampler(problem.grid.lo, problem.grid.hi, spec.horizon, batch_size=300)
+    options = SamplerOptions(batch_size=300, curriculum_steps=0)
+    sampler = CollocationSampler(problem.grid.lo, problem.grid.hi, spec.horizon, options, band_level=0.0)
     grid = _grid_value("rclvf")
     states, tau, targets = warm_start_batch(sampler, spec, grid, 0, levels=3)
     assert (tau == 3.0).all() and float(targets.max()) <= 2.2

@@ -18,7 +18,6 @@ residual-paced curriculum (:meth:`ValueFunctionModule.curriculum_tau_max`), the 
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from collections.abc import Iterator, Mapping
@@ -153,7 +152,7 @@ class ValueFunctionModule(L.LightningModule):
             self.dynamics = with_control_reserve(self.dynamics, reserve)
         self.net = build_network(self.problem, self.spec, self.model_options, settings.boundary, settings.one_sided)
         self.sampler = self._sampler(section(SamplerOptions, "sampler", sampler))
-        if settings.boundary == "exact" and self.sampler.pretrain_steps > 0:
+        if settings.boundary == "exact" and self.sampler.options.pretrain_steps > 0:
             raise ValueError(
                 "sampler.pretrain_steps > 0 fits the terminal condition: it needs value_settings.boundary=soft"
             )
@@ -174,10 +173,8 @@ class ValueFunctionModule(L.LightningModule):
     def _sampler(self, options: SamplerOptions) -> CollocationSampler:
         """The collocation sampler of ``options`` on the problem's domain and the value's horizon
         (``band_level=auto``: :func:`~neural_ras.neural.residuals.level_of_interest`)."""
-        settings = dataclasses.asdict(options)
-        if options.band_level == "auto":
-            settings["band_level"] = level_of_interest(self.problem, self.spec)
-        return CollocationSampler(self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, **settings)
+        level = level_of_interest(self.problem, self.spec) if options.band_level == "auto" else options.band_level
+        return CollocationSampler(self.problem.grid.lo, self.problem.grid.hi, self.spec.horizon, options, level)
 
     def _terminal_for(self, value: str, target_field: tuple[Tensor, float | None] | None) -> ChainedTerminal | None:
         """A robust value's terminal (None for the paper's values, which take no target field)."""
@@ -211,14 +208,14 @@ class ValueFunctionModule(L.LightningModule):
         """The curriculum's ``tau_max`` at ``step``: the sampler's linear schedule, or with
         ``sampler.curriculum=residual`` the one paced by the current network's residual on the sampler's
         probe points (closed-form derivatives, no parameter gradients; the same on every rank)."""
-        if self.sampler.curriculum == "linear" or self.sampler.pretraining(step):
+        if self.sampler.options.curriculum == "linear" or self.sampler.pretraining(step):
             return self.sampler.tau_max(step)
         states, tau = self.sampler.pace_probe(step, device=self.device, dtype=self.dtype)
         terminal = terminal_with_gradient(self.spec.terminal, states)
         with torch.no_grad():
             derivatives = value_with_input_derivatives(self.net, states, tau, *terminal, "reverse")
             res = hji_residual(self.spec, self.dynamics, states, *derivatives)
-        slab_rms = res.reshape(self.sampler.pace_levels, -1).square().mean(-1).sqrt()
+        slab_rms = res.reshape(self.sampler.options.pace_levels, -1).square().mean(-1).sqrt()
         return self.sampler.paced_tau_max(step, slab_rms)
 
     def collocation_points(self, step: int, rank: int = 0) -> tuple[Tensor, Tensor]:
