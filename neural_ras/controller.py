@@ -29,7 +29,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.acs import HalfSpace
-from neural_ras.controller_spec import ControllerSpec, certified_draws
+from neural_ras.controller_spec import accepted_draws, load_run_files
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASStepper, state_keys
@@ -95,11 +95,14 @@ class ACSController:
     def from_ras_run(cls, output_dir: str | Path) -> ACSController:
         """The controller that certified the ``neural-ras-ras`` run in ``output_dir`` (its
         ``controller.json`` and ``ras.npz``): the same values (grid files or networks), chained values,
-        held-step margins, settings, ``I_M`` level and each accepted state's control draw."""
-        spec = ControllerSpec.load(output_dir)
+        held-step margins, settings, ``I_M`` level and each accepted state's control draw. The run's files
+        are checked first (:func:`~neural_ras.controller_spec.load_run_files`: its manifest's digests, every
+        field, the files against each other); a ValueError names the file and field that fail."""
+        files = load_run_files(output_dir)
+        spec = files.spec
         problem, values, settings, grid_values = spec.build()
         controller = cls(problem, values, settings, spec.im_level, grid_values)
-        states, keys = certified_draws(output_dir)
+        states, keys = accepted_draws(files.arrays)
         own = state_keys(states.to(torch.float64))
         controller._certified = dict(zip(own.tolist(), keys.tolist(), strict=True))
         return controller

@@ -15,7 +15,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "neural_ras"
 FLOORS: dict[str, int] = {
     # floor 1: the problem and its conventions
     "__init__": 1, "configs": 1, "dtypes": 1, "io": 1, "validation": 1, "value": 1, "dynamics": 1, "sets": 1,
-    "domain": 1, "problem": 1, "problem_config": 1, "runtime": 1,
+    "domain": 1, "problem": 1, "problem_config": 1, "runtime": 1, "run_folder": 1, "budgets": 1,
     # floor 2: value functions (grid solver, networks) and their metrics
     "grid": 2, "neural": 2, "metrics": 2,
     # floor 3: a problem's ground truth, admissible control sets, Algorithm 1 and the closed loop

@@ -5,7 +5,7 @@ its threads are a :class:`~neural_ras.runtime.Runtime`'s)."""
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from neural_ras.acs import SAMPLING_POLICIES, ACSSettings
@@ -113,8 +113,26 @@ class PropagationSettings:
         return asdict(self)
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> PropagationSettings:
-        """The settings :meth:`to_json` wrote (an unknown key is a TypeError naming it)."""
+    def from_json(cls, data: Mapping[str, Any], strict: bool = False) -> PropagationSettings:
+        """The settings :meth:`to_json` wrote (an unknown key is a TypeError naming it); ``strict``: every key
+        (``acs``'s included) must be there, a ValueError naming the first missing one otherwise."""
         data = dict(data)
-        acs = ACSSettings(**data.pop("acs", {}))
-        return cls(**data, acs=acs)
+        if strict:
+            _require(data, [f.name for f in fields(cls)], "")
+            if not isinstance(data["acs"], Mapping):
+                raise ValueError(f"acs must be a mapping of the ACS settings, got {data['acs']!r}")
+            _require(data["acs"], [f.name for f in fields(ACSSettings)], "acs.")
+        acs = data.pop("acs", {})
+        if not isinstance(acs, Mapping):
+            raise ValueError(f"acs must be a mapping of the ACS settings, got {acs!r}")
+        return cls(**data, acs=ACSSettings(**acs))
+
+
+def _require(data: Mapping[str, Any], keys: list[str], prefix: str) -> None:
+    """A ValueError naming the first of ``keys`` missing from ``data``, and the first key that is none of them."""
+    missing = [key for key in keys if key not in data]
+    if missing:
+        raise ValueError(f"{prefix}{missing[0]} is missing (every setting is recorded)")
+    unknown = sorted(set(data) - set(keys))
+    if unknown:
+        raise ValueError(f"{prefix}{unknown[0]} is not a setting")
