@@ -50,6 +50,18 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
         ) from err
 
 
+def _check_finite(path: Path, key: str, array: np.ndarray) -> None:
+    """A ValueError naming the file, the key and how many entries are not finite numbers (the format has no NaN
+    or infinity: every node of a solved value holds a finite number, an R-CLVF's divergence capped)."""
+    if array.dtype.kind not in "fiu":
+        raise ValueError(f"{path}: {key} must be numbers, got dtype {array.dtype}")
+    bad = int(np.size(array) - np.count_nonzero(np.isfinite(array)))
+    if bad:
+        raise ValueError(f"{path}: {key} holds {bad} of {np.size(array)} entries that are not finite numbers (NaN or "
+                         "infinite; a neural-ras-grid value is finite at every node): a damaged or foreign file; "
+                         "re-solve it with neural-ras-grid")
+
+
 class GridValueFunction:
     """A value function on a grid, implementing :class:`neural_ras.value.ValueFunction`.
 
@@ -256,7 +268,8 @@ class GridValueFunction:
         runtime: Runtime = DEFAULT_RUNTIME,
     ) -> GridValueFunction:
         """Read a file written by :meth:`save`. A missing file is a FileNotFoundError; an unreadable one
-        (empty, truncated, not an npz), missing keys or inconsistent shapes a ValueError naming the file."""
+        (empty, truncated, not an npz), missing keys, inconsistent shapes or values and times that are not all
+        finite (the format has no NaN) a ValueError naming the file."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no value file {path}")
@@ -282,6 +295,8 @@ class GridValueFunction:
             raise ValueError(
                 f"{path}: values {values.shape} do not match times {times.shape} and grid shape {grid.shape}"
             )
+        _check_finite(path, "values", values)
+        _check_finite(path, "times", times)
         for d in range(grid.ndim):
             key = f"axis_{d}"
             if key not in data:
