@@ -97,6 +97,15 @@ def adversary_suite(problem: Problem, names: Sequence[str]) -> list[str]:
     return [*windowed, "bang_bang_substep", "uniform_substep", "gradient", *(f"corner_{c}" for c in range(2**k))]
 
 
+def check_gate(gate: GateSettings, problem: Problem) -> None:
+    """A ValueError when ``gate.adversaries`` is an empty list on a problem with a disturbance input: a gate
+    that re-runs nothing checks nothing, and a certificate must never list it as passed."""
+    if gate.adversaries is not None and not gate.adversaries and problem.dynamics.disturbance_dim > 0:
+        raise ValueError("gate.adversaries=[] re-runs the accepted set under no adversary, so the gate would check "
+                         "nothing; leave gate.adversaries null (the suite of the problem: "
+                         f"{adversary_suite(problem, [])}, and each windowed value's worst case) or name some")
+
+
 def clopper_pearson_upper(failures: int, runs: int, beta: float) -> float:
     """The one-sided ``1 - beta`` upper confidence bound of a failure probability from ``failures`` of ``runs``."""
     if runs == 0:
@@ -254,6 +263,7 @@ def falsification_gate(
     (FALSIFIED states removed, each accepted state's ``draw`` the one that survived) and the report.
     The re-runs share ``held_step_cache`` (a new one if None; pass the run's own to reuse its frames)."""
     gate = gate or GateSettings()
+    check_gate(gate, problem)
     settings = result.settings
     start = time.perf_counter()
     names = result.mode.value_names()

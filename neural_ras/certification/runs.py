@@ -131,7 +131,8 @@ def gate_run(run: RASRun, gate: GateSettings | None = None) -> RASRun:
 
 
 def certificate(run: RASRun, report: GateReport) -> dict[str, Any]:
-    """The checks every accepted state of a gated run passed, and the scenario bound."""
+    """The checks every accepted state of a gated run passed (a check that ran on nothing is listed under
+    ``not_checked``, never under ``passed``), and the scenario bound."""
     settings, mode = run.result.settings, run.result.mode
     passed = [mode.guarantee]
     if run.neural:
@@ -140,10 +141,19 @@ def certificate(run: RASRun, report: GateReport) -> dict[str, Any]:
     if mode.held_step_margins(settings.acs):
         passed.append("held-step margins from the grid values on every half-space" if run.neural
                       else "held-step margins on every grid half-space")
-    passed.append(f"no failure under any of the {len(report.adversaries)} adversaries {report.adversaries}")
+    not_checked = []
+    if report.adversaries:
+        passed.append(f"no failure under any of the {len(report.adversaries)} adversaries {report.adversaries}")
+    else:
+        not_checked.append("no adversary re-ran the set (the problem has no disturbance input: the one signal is "
+                           "the zero signal the run itself checked)" if run.problem.dynamics.disturbance_dim == 0
+                           else "no adversary re-ran the set")
     scenario = report.scenario
+    if scenario is None:
+        not_checked.append("no scenario bound (no scenario runs)")
     return {
         "passed": passed,
+        "not_checked": not_checked,
         "scenario": None if scenario is None else (
             f"{scenario.failures} failures in {scenario.runs} random ({scenario.policy}) runs: failure probability "
             f"<= {scenario.epsilon:.3g} with confidence {scenario.confidence}"),
