@@ -128,16 +128,21 @@ def value_fingerprint(
     return json_ready(record)
 
 
-def fingerprint_differences(stored: Mapping[str, Any], expected: Mapping[str, Any], prefix: str = "") -> list[str]:
+def fingerprint_differences(
+    stored: Mapping[str, Any], expected: Mapping[str, Any], prefix: str = "", ignore: Sequence[str] = ()
+) -> list[str]:
     """The dotted keys of ``expected`` whose value in ``stored`` differs or is missing, each as
-    ``"key: file X, expected Y"`` (keys only ``stored`` has are not compared)."""
+    ``"key: file X, expected Y"`` (keys only ``stored`` has are not compared, nor keys named in ``ignore`` at
+    any level)."""
     out = []
     for key, want in expected.items():
         label = f"{prefix}{key}"
+        if key in ignore:
+            continue
         if key not in stored:
             out.append(f"{label}: missing in the file, expected {want!r}")
         elif isinstance(want, Mapping) and isinstance(stored[key], Mapping):
-            out += fingerprint_differences(stored[key], want, f"{label}.")
+            out += fingerprint_differences(stored[key], want, f"{label}.", ignore)
         elif stored[key] != want:
             out.append(f"{label}: file {stored[key]!r}, expected {want!r}")
     return out
@@ -186,12 +191,18 @@ def solve_value(
 def selected_names(problem: Problem, names: Sequence[str], reach_avoid: bool = False) -> list[str]:
     """``names`` checked against the problem, with ``reach_avoid`` appended when asked, in solve order (a
     chained value after the values it is chained to, which are added: :func:`neural_ras.chaining.solve_order`);
-    a ValueError names an unknown one before anything is solved."""
+    a ValueError names an unknown one, or a reach-avoid value of a problem without an obstacle, before
+    anything is solved."""
     chosen = list(names)
     for name in chosen:
         problem.check_value_name(name, allow_reach_avoid=True)
     if reach_avoid and "reach_avoid" not in chosen:
         chosen.append("reach_avoid")
+    if "reach_avoid" in chosen:
+        try:
+            _obstacle_of_reach_avoid(problem)
+        except ValueError as err:
+            raise ValueError(f"reach_avoid=true: {err}") from None
     return solve_order(problem, chosen)
 
 
@@ -214,9 +225,12 @@ def compute_problem_values(
     return out
 
 
-def check_grid_value(problem: Problem, name: str, vf: GridValueFunction, solver: SolverSettings | None) -> None:
+def check_grid_value(
+    problem: Problem, name: str, vf: GridValueFunction, solver: SolverSettings | None, ignore: Sequence[str] = ()
+) -> None:
     """A ValueError unless the loaded value ``vf`` has the fingerprint :func:`value_fingerprint` gives
-    for ``name`` of ``problem`` with ``solver`` (None: the solver's part is not compared). The message
+    for ``name`` of ``problem`` with ``solver`` (None: the solver's part is not compared; ``ignore``: fields
+    not compared at any level, e.g. ``grid`` for a value read at another grid's nodes). The message
     names the file, the differing fields and the command that re-solves the value."""
     where = vf.path if vf.path is not None else f"value {name}"
     folder = vf.path.parent if vf.path is not None else "<grid_dir>"
@@ -228,7 +242,7 @@ def check_grid_value(problem: Problem, name: str, vf: GridValueFunction, solver:
     if not isinstance(stored, Mapping):
         raise ValueError(f"{where} has no fingerprint of what it was solved from (written before fingerprints were "
                          f"stored, or not by neural-ras-grid); {resolve}")
-    differences = fingerprint_differences(stored, value_fingerprint(problem, name, solver))
+    differences = fingerprint_differences(stored, value_fingerprint(problem, name, solver), ignore=ignore)
     if differences:
         raise ValueError(f"{where} was solved from other inputs than {problem.name}'s {name} now: "
                          + "; ".join(differences) + f"; {resolve}")

@@ -15,6 +15,7 @@ from omegaconf import DictConfig
 from neural_ras.configs import config_dir
 from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.ground_truth import value_fingerprint
 from neural_ras.problem import Problem
 from neural_ras.workflows.config_store import register
 
@@ -63,10 +64,14 @@ def stand_in_dependencies(folder: Path, problem: Problem) -> Path:
     grid = Grid(base.lo, base.hi, tuple(21 for _ in base.shape), base.periodic_dims)
     radius = torch.linalg.vector_norm(grid.states(torch.float64), dim=-1)
     meta = {"problem": problem.name}
-    rclvf_meta = {**meta, "name": "rclvf", "a": 0.0, "gamma": problem.gamma, "divergence_cap": 10.0}
+
+    def stamp(name: str) -> dict:  # what it stands in for: the problem's value of that name (on any grid)
+        return {**meta, "name": name, "fingerprint": value_fingerprint(problem, name, None)}
+
+    rclvf_meta = {**stamp("rclvf"), "a": 0.0, "gamma": problem.gamma, "divergence_cap": 10.0}
     GridValueFunction(grid, radius.unsqueeze(0), torch.zeros(1), "rclvf", rclvf_meta).save(folder / "rclvf.npz")
     times = torch.tensor([-10.0, 0.0])
     frames = (radius - 0.5).expand(2, *grid.shape)
     for name in ["finish", *(f"chain_{i}" for i in range(2, problem.num_targets + 1))]:
-        GridValueFunction(grid, frames, times, "reach_avoid", {**meta, "name": name}).save(folder / f"{name}.npz")
+        GridValueFunction(grid, frames, times, "reach_avoid", stamp(name)).save(folder / f"{name}.npz")
     return folder

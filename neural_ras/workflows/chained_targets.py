@@ -4,7 +4,10 @@ chained to: a grid file or a trained run (:func:`chained_target`).
 ``value_settings.chained_to`` names a folder holding the dependency
 (:func:`neural_ras.chaining.dependency`): ``<folder>/<dependency>.npz`` written by ``neural-ras-grid``
 (its values solved on any grid; read at the problem grid's nodes) or ``<folder>/<dependency>/``, a
-``neural-ras-train`` run. The target field is :func:`neural_ras.chaining.target_field`'s, the one the
+``neural-ras-train`` run. Either is checked as ``neural-ras-ras`` checks its values: the file's
+fingerprint (:func:`neural_ras.ground_truth.check_grid_value`), or the run's problem, against what the
+current problem gives for the dependency (its sets, windows, dynamics, chained values), in everything
+but the grid. The target field is :func:`neural_ras.chaining.target_field`'s, the one the
 grid solver chains with, so a chained network and the chained grid value solve the same problem.
 """
 
@@ -17,10 +20,14 @@ from torch import Tensor
 from neural_ras.chaining import dependency, target_field
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.ground_truth import check_grid_value, fingerprint_differences, value_fingerprint
 from neural_ras.neural.options import ValueSettings
-from neural_ras.neural.runs import load_value_run
+from neural_ras.neural.runs import load_run
 from neural_ras.problem import Problem
 from neural_ras.value import ValueFunction
+
+ANY_GRID = ("grid",)
+"""What a dependency's fingerprint may differ in: its grid (it is read at the problem grid's nodes)."""
 
 
 def chain_margin_cells(settings: ValueSettings) -> float:
@@ -41,9 +48,20 @@ def dependency_value(problem: Problem, name: str, folder: str | Path) -> ValueFu
         if found != (needed, problem.name):
             raise ValueError(f"{grid_file} holds value {found[0]!r} of problem {found[1]!r}; {name} is chained to "
                              f"{needed!r} of {problem.name!r}")
+        check_grid_value(problem, str(needed), value, None, ignore=ANY_GRID)
         return value
     if (run_dir / "config.yaml").is_file():
-        return load_value_run(run_dir, problem, str(needed))
+        cfg, value = load_run(run_dir)
+        if str(cfg.value) != str(needed):
+            raise ValueError(f"{run_dir} holds value {cfg.value!r}; {name} is chained to {needed!r}")
+        trained = Problem.from_config(cfg.problem)
+        differences = fingerprint_differences(value_fingerprint(trained, needed, None),
+                                              value_fingerprint(problem, needed, None), ignore=ANY_GRID)
+        if differences:
+            raise ValueError(f"{run_dir} was trained on other inputs than {problem.name}'s {needed} now: "
+                             + "; ".join(d.replace(": file ", ": run ") for d in differences)
+                             + f"; train it again with this run's problem.* overrides (value={needed})")
+        return value
     raise ValueError(f"{name} is chained to {needed!r}: value_settings.chained_to={str(folder)!r} holds neither "
                      f"{grid_file.name} (neural-ras-grid problem={problem.name} values=[{needed}]) nor a run "
                      f"{run_dir.name}/ (neural-ras-train value={needed})")
