@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 import torch
@@ -123,6 +123,20 @@ class Grid:
     def states(self, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None) -> Tensor:
         """Every node as a state: ``(*shape, n)``."""
         return torch.stack(torch.meshgrid(*self.axes(dtype, device), indexing="ij"), dim=-1)
+
+    def node_chunks(self, nodes: int = 1 << 20, step: int = 1, dtype: torch.dtype = torch.float64) -> Iterator[Tensor]:
+        """The nodes as states ``(k, n)``, at most ``nodes`` at a time in row-major order, so that a grid too large
+        to hold is never held; ``step``: every ``step``-th node along each dimension only."""
+        axes = [self.axis(d, dtype)[::step] for d in range(self.ndim)]
+        shape = [a.numel() for a in axes]
+        total = math.prod(shape)
+        for start in range(0, total, nodes):
+            rest = torch.arange(start, min(start + nodes, total))
+            index = []
+            for size in reversed(shape):
+                index.append(rest % size)
+                rest = rest // size
+            yield torch.stack([axes[d][i] for d, i in enumerate(reversed(index))], dim=-1)
 
     def contains(self, states: Tensor) -> Tensor:
         """``(..., n)`` -> ``(...)`` bool: inside ``[lo, hi]`` on every non-periodic dim."""

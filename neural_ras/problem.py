@@ -56,6 +56,10 @@ def _time_series(values: Sequence[float], count: int, name: str, what: str) -> t
     return series
 
 
+CHECK_NODES = 1 << 20
+"""Nodes a set is first checked on (evenly strided) before the whole grid is scanned in chunks."""
+
+
 @dataclass(frozen=True)
 class Problem:
     """A RAS problem. Build it with :meth:`from_config` (YAML) or directly; everything is checked.
@@ -173,8 +177,16 @@ class Problem:
         n = self.dynamics.state_dim
         if any(not 0 <= d < n for d in s.dims()):
             raise ValueError(f"{label} {s!r} uses dims {list(s.dims())}, the state has dims 0..{n - 1}")
-        if not bool(s.contains(self.grid.states()).any()):
+        if not self._holds_a_node(s):
             raise ValueError(f"{label} {s!r} contains no node of the grid [{list(self.grid.lo)}, {list(self.grid.hi)}]")
+
+    def _holds_a_node(self, s: ImplicitSet) -> bool:
+        """Whether ``s`` contains a node of the grid: first among at most :data:`CHECK_NODES` evenly strided nodes,
+        then chunk by chunk, so that even a grid too large to hold is checked without holding it."""
+        grid = self.grid
+        step = max(1, math.ceil((grid.num_nodes / CHECK_NODES) ** (1 / grid.ndim)))
+        strides = (1,) if step == 1 else (step, 1)
+        return any(bool(s.contains(chunk).any()) for k in strides for chunk in grid.node_chunks(step=k))
 
     # ---- derived quantities -------------------------------------------------------------------
 

@@ -1,11 +1,11 @@
 """How the library's work runs on this machine, as opposed to what it computes: intra-op threads, the
-compile policy and the compile cache folder (:class:`Runtime`).
+compile policy, the compile cache folder and the memory a run may take (:class:`Runtime`).
 
 The library takes a runtime and never picks one: it reads no load average and sets no environment
 variable, and a call runs the same whatever else the machine is doing. Results never depend on a
 runtime (compiled and eager grid stages give the same bits), so a runtime is not part of any value's
 fingerprint. The command-line tools build one per process (``cli/runtime.py``: a thread count from
-the cores other processes leave free, a persistent cache folder).
+the cores other processes leave free, a persistent cache folder, the memory available when it starts).
 """
 
 from __future__ import annotations
@@ -31,11 +31,14 @@ class Runtime:
             (compile where the modelled time saved exceeds the compile time, :mod:`neural_ras.grid.compilation`).
         cache_dir: the folder of inductor's compile cache and of the index of graphs compiled there; None:
             inductor's own (``TORCHINDUCTOR_CACHE_DIR``, else its default under the temporary folder).
+        memory_limit: the bytes a tool's run may take: a run whose estimate (:mod:`neural_ras.budgets`)
+            exceeds it is refused before it allocates; None: no bound.
     """
 
     threads: int | None = None
     compile: bool | str = "auto"
     cache_dir: str | None = None
+    memory_limit: int | None = None
 
     def __post_init__(self) -> None:
         check_number("runtime.threads", self.threads, minimum=1, integer=True, allow_none=True)
@@ -43,6 +46,7 @@ class Runtime:
             raise ValueError(f"runtime.compile must be true, false or 'auto', got {self.compile!r}")
         if self.cache_dir is not None and not (isinstance(self.cache_dir, str) and self.cache_dir):
             raise ValueError(f"runtime.cache_dir must be a folder path or null, got {self.cache_dir!r}")
+        check_number("runtime.memory_limit", self.memory_limit, minimum=1, integer=True, allow_none=True)
 
     @contextlib.contextmanager
     def in_effect(self) -> Iterator[int]:

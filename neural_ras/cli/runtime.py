@@ -14,6 +14,10 @@ load average (``os.getloadavg``) less this process's own use of the CPU since th
 (or since this module was imported), and the tasks running right now besides this one (Linux'
 ``/proc/loadavg``, the least of a few samples: the load average lags a process that just started).
 
+The memory limit is ``runtime.memory_limit`` when given, else the memory the machine has available when the
+tool starts (Linux' ``MemAvailable`` in ``/proc/meminfo``, else ``os.sysconf``'s available pages; no limit where
+neither says): a run whose estimate exceeds it is refused before it allocates (:mod:`neural_ras.budgets`).
+
 The compile cache is ``TORCHINDUCTOR_CACHE_DIR`` when the user sets it, else ``runtime.cache_dir``, else
 ``$NEURAL_RAS_CACHE/inductor``, ``$XDG_CACHE_HOME/neural_ras/inductor`` or ``~/.cache/neural_ras/inductor``
 (not inductor's default under the temporary folder, which a reboot clears), so a second run on the same
@@ -102,15 +106,32 @@ def default_cache_dir() -> Path:
     return Path(base) / "neural_ras" / "inductor"
 
 
+def available_memory() -> int | None:
+    """The bytes of memory available now (``MemAvailable`` of ``/proc/meminfo``, else ``os.sysconf``'s available
+    pages times the page size); None where neither is known."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
 def build_runtime(node: Mapping[str, Any], work: int | None) -> Runtime:
-    """The process's runtime from a tool's ``runtime`` config node (``threads``, ``compile``, ``cache_dir``):
-    ``threads`` null chooses from the free cores for ``work`` (:func:`choose_threads`; None: leave torch's
-    count); the cache folder as the module docstring says, which inductor is pointed at (the process's
-    ``TORCHINDUCTOR_CACHE_DIR``)."""
+    """The process's runtime from a tool's ``runtime`` config node (``threads``, ``compile``, ``cache_dir``,
+    ``memory_limit``): ``threads`` null chooses from the free cores for ``work`` (:func:`choose_threads`; None:
+    leave torch's count); the cache folder as the module docstring says, which inductor is pointed at (the
+    process's ``TORCHINDUCTOR_CACHE_DIR``); ``memory_limit`` null: :func:`available_memory`."""
     requested = node.get("threads")
     threads = requested if requested is not None or work is None else choose_threads(None, work=work,
                                                                                       parallel_work=PARALLEL_WORK)
     cache = os.environ.get("TORCHINDUCTOR_CACHE_DIR") or node.get("cache_dir") or str(default_cache_dir())
-    runtime = Runtime(threads=threads, compile=node["compile"], cache_dir=str(cache))
+    limit = node.get("memory_limit")
+    runtime = Runtime(threads=threads, compile=node["compile"], cache_dir=str(cache),
+                      memory_limit=available_memory() if limit is None else limit)
     os.environ["TORCHINDUCTOR_CACHE_DIR"] = runtime.cache_dir
     return runtime

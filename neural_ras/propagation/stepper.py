@@ -28,6 +28,7 @@ from neural_ras.acs import (
     tightened,
     value_halfspace,
 )
+from neural_ras.budgets import check_steps
 from neural_ras.domain import StencilCache
 from neural_ras.dtypes import torch_dtype
 from neural_ras.grid.value_function import GridValueFunction
@@ -88,6 +89,8 @@ class RASStepper:
         self.reach_steps = _steps(problem.reach_times, self.delta, "reach_times")
         self.avoid_steps = _steps(problem.avoid_times, self.delta, "avoid_times")
         self.budget_steps = math.ceil(self.mode.stabilize_budget(settings.stabilize_budget) / self.delta - 1e-9)
+        check_steps(self.reach_steps[-1] + self.budget_steps, "Algorithm 1",
+                    f"raise the step delta={self.delta:g} (PropagationSettings.delta; null: the mode's)")
         like = torch.zeros(1, dtype=self.dtype, device=self.device)
         self.u_lo, self.u_hi = self.dynamics.box("control", like)
         self.d_lo, self.d_hi = self.dynamics.box("disturbance", like)
