@@ -14,8 +14,9 @@
 #   runtime  how the work runs (neural_ras.runtime.Runtime; no result depends on it): threads (null: one below
 #            50000 grid nodes, else the cores other processes leave free, chosen once at start), compile
 #            (true | false | auto: compile the stages and gradient packers where the modelled time saved beats
-#            the compile) and cache_dir (null: TORCHINDUCTOR_CACHE_DIR, else ~/.cache/neural_ras/inductor, so
-#            a second run on this machine starts warm)
+#            the compile), cache_dir (null: TORCHINDUCTOR_CACHE_DIR, else ~/.cache/neural_ras/inductor, so
+#            a second run on this machine starts warm) and memory_limit (bytes; null: the memory available at
+#            start; values whose estimate exceeds it are refused before the first solve, neural_ras.budgets)
 # Renamed: mode -> value_set, threads -> runtime.threads, solver.compile -> runtime.compile.
 defaults:
   - grid_schema
@@ -24,6 +25,7 @@ defaults:
   - grid_overrides@grid: none
   - paths: default
   - hydra: default
+  - override hydra/job_logging: console   # the log file opens once the checks pass
   - _self_
 
 # Deterministic folder so that neural-ras-ras finds the values: <output_root>/grid/<problem>.
@@ -36,3 +38,26 @@ value_set: auto
 reach_avoid: false         # also compute the classic reach-avoid value (target 1, forever obstacle)
 plot: true
 progress: true
+
+# Hydra's own settings; --help lists this tool's config groups only (neural_ras.configs.TOOL_GROUPS).
+hydra:
+  run:
+    dir: .   # Hydra creates its run folder before any check; the tool makes output_dir itself once they pass
+  help:
+    app_name: neural-ras-grid
+    header: |
+      neural-ras-grid: compute the grid value functions a problem's Algorithm 1 needs (values=[...]: only those).
+        neural-ras-grid problem=paper_di1 grid.shape=[101,101] solver.accuracy=high
+        neural-ras-grid problem=paper_dubins_pi values=[reach_2]
+        neural-ras-grid problem=paper_di3 value_set=both
+    footer: |
+      Exit codes: 0 success, 2 bad input (one line on stderr naming the key or file), 3 an internal error.
+      conf/grid.yaml documents every key; `--cfg job` prints the composed config; --hydra-help: Hydra's options.
+    template: |
+      ${hydra.help.header}
+      == Config groups (group=option) ==
+      ${tool_groups:grid}
+
+      == Config (override any key: key=value) ==
+      $CONFIG
+      ${hydra.help.footer}

@@ -41,8 +41,10 @@
 #   robustness     re-run the accepted states under random disturbances: seeds (0: skip) of each of policies
 #   runtime        how the work runs (neural_ras.runtime.Runtime; no result depends on it): threads (null: one
 #                  below 50000 candidates / grid nodes, else the cores other processes leave free, chosen once
-#                  at start), compile (of any solve of a missing value: true | false | auto) and cache_dir
-#                  (null: TORCHINDUCTOR_CACHE_DIR, else ~/.cache/neural_ras/inductor)
+#                  at start), compile (of any solve of a missing value: true | false | auto), cache_dir
+#                  (null: TORCHINDUCTOR_CACHE_DIR, else ~/.cache/neural_ras/inductor) and memory_limit (bytes;
+#                  null: the memory available at start; a run whose values, candidates, batch or gate would
+#                  exceed it is refused before it starts, as is one of over 1e6 steps: neural_ras.budgets)
 # Renamed: values -> source, ras.acs.held_step -> ras.acs.held_step_margins, threads -> runtime.threads,
 # solver.compile -> runtime.compile, neural_margin.{factor,band} -> neural.margin_{factor,band},
 # neural_stabilize_rate -> neural.stabilize_rate.
@@ -54,6 +56,7 @@ defaults:
   - grid_overrides@candidates: none   # null entries keep problem.candidate_grid()
   - paths: default
   - hydra: default
+  - override hydra/job_logging: console   # the log file opens once the checks pass
   - _self_
 
 output_dir: ${paths.output_root}/ras/${file_name:${problem.name},problem.name}
@@ -68,3 +71,26 @@ runs: null                  # source=neural: the folder of training runs
 checkpoint: best            # source=neural: best (falls back to last) | last
 compare_grid: true          # source=neural: also run the grid-only Algorithm 1 (IoU against it)
 plot: true
+
+# Hydra's own settings; --help lists this tool's config groups only (neural_ras.configs.TOOL_GROUPS).
+hydra:
+  run:
+    dir: .   # Hydra creates its run folder before any check; the tool makes output_dir itself once they pass
+  help:
+    app_name: neural-ras-ras
+    header: |
+      neural-ras-ras: Algorithm 1 on a problem's candidate states from its value functions.
+        neural-ras-ras problem=paper_di1
+        neural-ras-ras problem=paper_di3 ras.mode=paper
+        neural-ras-ras problem=cart1d grid.shape=[81] grid_dir=/tmp/cart output_dir=/tmp/cart_ras
+    footer: |
+      Exit codes: 0 success, 2 bad input (one line on stderr naming the key or file), 3 an internal error.
+      conf/ras.yaml documents every key; `--cfg job` prints the composed config; --hydra-help: Hydra's options.
+    template: |
+      ${hydra.help.header}
+      == Config groups (group=option) ==
+      ${tool_groups:ras}
+
+      == Config (override any key: key=value) ==
+      $CONFIG
+      ${hydra.help.footer}

@@ -1,8 +1,8 @@
 # neural-ras-train: train SIREN value functions on their HJI-VI residuals.
 #   neural-ras-train problem=paper_di1 value=reach_1
 #   neural-ras-train experiment=paper_di1_reach_1 trainer=gpu
-#   neural-ras-train problem=paper_di1 value=paper        # every value Algorithm 1 needs
-#   neural-ras-train problem=paper_di3 value=robust value_settings.chained_to=<grid_dir>   # robust mode's values
+#   neural-ras-train problem=paper_di1 value=paper value_settings.horizon=20   # every value Algorithm 1 needs
+#   neural-ras-train problem=paper_di3 value=robust value_settings.chained_to=<grid_dir> value_settings.horizon=20
 #   neural-ras-train ... ckpt_path=<run>/checkpoints/last.ckpt   # resume exactly
 #   neural-ras-train ... --cfg job                        # print the composed config, defaults included
 #
@@ -11,7 +11,8 @@
 # sampler_options.py, reference_options.py; the schemas: neural_ras/workflows/config_store.py). This file and
 # the experiments set only what differs; an unknown key or a value of the wrong type is refused.
 #   model           width, depth, omega_0, first_omega_0, output_scale (conf/model/siren.yaml)
-#   value_settings  horizon (converged values: avoid_forever, rclvf; null for reach/avoid), rclvf_offset (a of
+#   value_settings  horizon (converged values: avoid_forever, rclvf; null for reach/avoid; with value=paper or
+#                   robust the converged values' horizon, the tubes keeping the problem's), rclvf_offset (a of
 #                   h = ||x - p|| - a; null: the problem's, else the grid reference's), divergence_cap (the
 #                   R-CLVF's cap, > max h), boundary (exact: V = l + (tau/T) NN; soft: a terminal loss),
 #                   one_sided (V <= r for reach, V >= c, h otherwise, by construction); robust mode's chain_i
@@ -37,7 +38,9 @@
 #                   |V_grid - level| < band), level (auto: 0, the I_M level for rclvf; or a number); the best
 #                   checkpoint's monitor (val/iou; train/loss without a reference) and monitor_mode
 #   runtime         threads (torch intra-op threads; null: torch's default; on small CPU machines 1 is often
-#                   fastest), compile and cache_dir (of any grid solve of a reference), neural_ras.runtime.Runtime
+#                   fastest), compile and cache_dir (of any grid solve of a reference), memory_limit (bytes; null:
+#                   the memory available at start; a batch whose estimate exceeds it is refused, as is a run of
+#                   over 1e10 points, max_steps x batch_size: neural_ras.budgets), neural_ras.runtime.Runtime
 defaults:
   - train_schema
   - problem: paper_di1
@@ -51,6 +54,7 @@ defaults:
   - init: none               # coarse_grid: warm start from a coarse grid value
   - _self_
   - experiment: null
+  - override hydra/job_logging: console   # the log file opens once the checks pass
 
 value: reach_1               # a value name of the problem, `paper` (the paper's values) or `robust` (chain_i, finish, ...)
 seed: 0
@@ -65,3 +69,24 @@ sampler:
   seed: ${seed}
 
 plot: true
+
+# Hydra's own settings; --help lists this tool's config groups only (neural_ras.configs.TOOL_GROUPS).
+hydra:
+  help:
+    app_name: neural-ras-train
+    header: |
+      neural-ras-train: train SIREN value functions on their HJI-VI residuals.
+        neural-ras-train problem=paper_di1 value=reach_1
+        neural-ras-train experiment=paper_di1_reach_1
+        neural-ras-train problem=paper_di1 value=paper value_settings.horizon=20
+    footer: |
+      Exit codes: 0 trained, 1 training diverged, 2 bad input (one line on stderr naming the key or file), 3 an internal error.
+      conf/train.yaml documents every key; `--cfg job` prints the composed config; --hydra-help: Hydra's options.
+    template: |
+      ${hydra.help.header}
+      == Config groups (group=option) ==
+      ${tool_groups:train}
+
+      == Config (override any key: key=value) ==
+      $CONFIG
+      ${hydra.help.footer}

@@ -3,7 +3,8 @@ plain Python containers, and the config schemas of settings dataclasses (:func:`
 
 Output paths name a part by ``${file_name:${problem.name},problem.name}``: the resolver returns the name
 when it is a plain file name and otherwise fails naming the key, so a name such as ``../../escape``
-stops Hydra before it creates any folder (:func:`neural_ras.validation.check_file_name`).
+stops Hydra before it creates any folder (:func:`neural_ras.validation.check_file_name`). A tool's
+``--help`` lists its own config groups (:data:`TOOL_GROUPS`) through ``${tool_groups:<tool>}``.
 """
 
 from __future__ import annotations
@@ -22,6 +23,13 @@ from typing import Any, TypeVar
 from neural_ras.validation import check_file_name
 
 T = TypeVar("T")
+TOOL_GROUPS: dict[str, tuple[str, ...]] = {
+    "grid": ("problem", "solver", "grid_overrides", "paths"),
+    "ras": ("problem", "solver", "grid_overrides", "paths"),
+    "train": ("problem", "experiment", "model", "trainer", "callbacks", "logger", "supervision", "init", "paths"),
+}
+"""The config groups (``conf/<group>/``) each Hydra tool composes from (``hydra/...`` besides); the others
+are another tool's."""
 
 
 def config_dir() -> Path:
@@ -57,12 +65,28 @@ def section(cls: type[T], name: str, cfg: Mapping[str, Any] | None) -> T:
     return cls(**checked(name, cfg, [f.name for f in dataclasses.fields(cls)]))
 
 
+def group_options(group: str) -> list[str]:
+    """The options of config group ``group``: its ``conf/<group>/*.yaml`` files (sub-folders as ``sub/name``; the
+    ``base/`` configs other options start from are left out)."""
+    folder = config_dir() / group
+    names = (p.relative_to(folder).with_suffix("") for p in folder.rglob("*.yaml"))
+    return sorted(str(name) for name in names if name.parts[0] != "base")
+
+
+def tool_groups(tool: str) -> str:
+    """``--help``'s list of ``tool``'s config groups (:data:`TOOL_GROUPS`), one line each with its options."""
+    return "\n".join(f"{group}: {', '.join(group_options(group))}" for group in TOOL_GROUPS[str(tool)])
+
+
 def register_resolvers() -> None:
-    """Register the ``file_name`` resolver (``${file_name:<value>,<key>}``) once per process."""
+    """Register the ``file_name`` resolver (``${file_name:<value>,<key>}``) and ``tool_groups``
+    (``${tool_groups:<tool>}``, :func:`tool_groups`) once per process."""
     from omegaconf import OmegaConf
 
     if not OmegaConf.has_resolver("file_name"):
         OmegaConf.register_new_resolver("file_name", lambda value, key="name": check_file_name(str(key), str(value)))
+    if not OmegaConf.has_resolver("tool_groups"):
+        OmegaConf.register_new_resolver("tool_groups", tool_groups)
 
 
 _PLAIN = (int, float, str, bool)

@@ -145,6 +145,21 @@ def check_writable(folder: str | Path, label: str) -> Path:
     return folder
 
 
+def check_creatable(folder: str | Path, label: str) -> Path:
+    """Check that ``folder`` can be written, or created and written, without creating it (a run refused later
+    leaves no empty folder): it is a writable folder, or its nearest existing ancestor is; an OSError names
+    ``label`` and the folder otherwise."""
+    folder = Path(folder)
+    probe = folder
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise NotADirectoryError(f"{label} {folder} is not a writable folder: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise PermissionError(f"{label} {folder} is not a writable folder: {probe} is not writable")
+    return folder
+
+
 def json_ready(obj: Any) -> Any:
     """``obj`` as plain JSON data: mappings, lists and tuples recursively, NumPy scalars and arrays as
     Python numbers and lists, paths as strings, and NaN / infinite floats as None."""

@@ -193,7 +193,8 @@ def test_per_value_takes_both_override_forms(form, tmp_path):
     cfg = compose_train([*TINY, "value=paper", "value_settings.horizon=1", "value_settings.rclvf_offset=0",
                          f"output_dir={tmp_path}", *form])
     assert value_settings_for(cfg, "rclvf").horizon == 20 and value_settings_for(cfg, "rclvf").divergence_cap == 4
-    assert value_settings_for(cfg, "reach_1").horizon == 1 and value_settings_for(cfg, "reach_1").divergence_cap is None
+    reach = value_settings_for(cfg, "reach_1")  # a value set's shared horizon is the converged values'
+    assert reach.horizon is None and reach.divergence_cap is None
     assert check_config(cfg) == ["reach_1", "rclvf"]
 
 

@@ -169,7 +169,8 @@ def test_console_module_exit_code(run_dir: Path, tmp_path: Path) -> None:
 def test_without_arguments_run_dir_is_required(capsys) -> None:
     assert verify([]) == 2
     err = capsys.readouterr().err
-    assert "the following arguments are required: RUN_DIR\n" in err and "key=value" not in err.splitlines()[-1]
+    assert err.splitlines() == ["neural-ras-verify: error: the following arguments are required: RUN_DIR (usage: "
+                                "neural-ras-verify [-h] RUN_DIR [key=value ...])"]  # one line; the options optional
 
 
 def test_options_are_composed_by_hydra_and_a_renamed_key_is_refused(run_dir: Path, tmp_path: Path, capsys) -> None:

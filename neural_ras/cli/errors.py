@@ -12,10 +12,12 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import traceback
 from collections.abc import Callable
+from typing import Any
 
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
@@ -38,18 +40,43 @@ def one_line(err: BaseException) -> str:
     return "; ".join([line.removesuffix(".") for line in lines[:-1]] + lines[-1:]) or type(err).__name__
 
 
+_TASK_ERRORS: list[BaseException] = []
+"""The error a :func:`hydra_task` raised, kept for :func:`run_hydra_tool`."""
+
+
+def hydra_task(task: Callable[[Any], None]) -> Callable[[Any], None]:
+    """A ``@hydra.main`` task (decorate it under ``@hydra.main``) whose error is kept for :func:`run_hydra_tool`
+    instead of raised into Hydra, which would print ``Error executing job with overrides: [...]`` on stderr
+    before the tool's one line."""
+
+    @functools.wraps(task)
+    def kept(cfg: Any) -> None:
+        try:
+            task(cfg)
+        except Exception as err:
+            _TASK_ERRORS.append(err)
+
+    return kept
+
+
 def run_hydra_tool(
     tool: str, task: Callable[[], None], failures: tuple[type[BaseException], ...] = ()
 ) -> None:
-    """:func:`run_tool` of a ``@hydra.main`` ``task`` of ``neural-ras-<name>``: its renamed keys are refused
-    before Hydra composes (naming the new ones) and the config schemas are registered first
+    """:func:`run_tool` of a ``@hydra.main`` ``task`` of ``neural-ras-<name>`` (its function under
+    :func:`hydra_task`): its renamed keys and foreign config groups are refused before Hydra composes (naming
+    the new ones or the tool's groups) and the config schemas are registered first
     (:mod:`neural_ras.workflows.config_store`)."""
-    from neural_ras.workflows.config_store import check_renamed, register
+    from neural_ras.workflows.config_store import check_groups, check_renamed, register
 
     def body() -> None:
-        check_renamed(tool.removeprefix("neural-ras-"), sys.argv[1:])
+        name = tool.removeprefix("neural-ras-")
+        check_renamed(name, sys.argv[1:])
+        check_groups(name, sys.argv[1:])
         register()
+        _TASK_ERRORS.clear()
         task()
+        if _TASK_ERRORS:
+            raise _TASK_ERRORS.pop()
 
     run_tool(tool, body, failures=failures)
 

@@ -14,18 +14,20 @@ import hydra
 import matplotlib
 from omegaconf import DictConfig
 
-from neural_ras.cli.errors import run_hydra_tool
+from neural_ras.cli.errors import hydra_task, run_hydra_tool
 from neural_ras.configs import config_dir
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="ras")
+@hydra_task
 def _task(cfg: DictConfig) -> None:
     matplotlib.use("Agg")
+    from neural_ras.cli.outputs import run_outputs
     from neural_ras.cli.runtime import build_runtime
     from neural_ras.workflows.common import work_size
     from neural_ras.workflows.ras import run_ras
 
-    run_ras(cfg, build_runtime(cfg.runtime, work_size(cfg)))
+    run_ras(cfg, build_runtime(cfg.runtime, work_size(cfg)), run_outputs(cfg))
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 
     neural-ras-train problem=paper_di1 value=reach_1
     neural-ras-train experiment=paper_di1_reach_1
-    neural-ras-train problem=paper_di1 value=paper             # every value Algorithm 1 needs
+    neural-ras-train problem=paper_di1 value=paper value_settings.horizon=20   # every value Algorithm 1 needs
     neural-ras-train ... ckpt_path=<run>/checkpoints/last.ckpt  # resume exactly where it stopped
     neural-ras-train ... trainer=ddp trainer.devices=4          # each rank samples its own points
 
@@ -20,17 +20,19 @@ import hydra
 import matplotlib
 from omegaconf import DictConfig
 
-from neural_ras.cli.errors import run_hydra_tool
+from neural_ras.cli.errors import hydra_task, run_hydra_tool
 from neural_ras.configs import config_dir
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="train")
+@hydra_task
 def _task(cfg: DictConfig) -> None:
     matplotlib.use("Agg")
+    from neural_ras.cli.outputs import run_outputs
     from neural_ras.cli.runtime import build_runtime
     from neural_ras.workflows.train import train
 
-    train(cfg, build_runtime(cfg.runtime, None))
+    train(cfg, build_runtime(cfg.runtime, None), run_outputs(cfg))
 
 
 def main() -> None:

@@ -26,11 +26,11 @@ import dataclasses
 import json
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 import matplotlib
 
-from neural_ras.cli.errors import EXIT_FAILED, EXIT_OK, run_tool
+from neural_ras.cli.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, run_tool
 from neural_ras.configs import config_dir
 
 if TYPE_CHECKING:
@@ -72,13 +72,21 @@ def _verify(run_dir: str, overrides: Sequence[str]) -> int:
     return EXIT_FAILED if result.failures else EXIT_OK
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the tools' one-line errors: ``neural-ras-verify: error: ... (usage: ...)``, exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        usage = " ".join(self.format_usage().split()).removeprefix("usage: ")
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (usage: {usage})\n")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point: exits with 0 (passed), 1 (a gate failed), 2 (bad input) or 3 (an internal
     error; :mod:`neural_ras.cli.errors`)."""
     from neural_ras.workflows.verify import VerifySettings
 
     options = ", ".join(f.name for f in dataclasses.fields(VerifySettings))
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="neural-ras-verify",
         description="Compare a trained neural-ras-train run with its grid ground truth; gate on the metrics.",
         epilog=f"Options (key=value, conf/verify.yaml): {options}. Exit codes: 0 passed, 1 a gate failed, "

@@ -1,10 +1,13 @@
 """What several workflows share: settings objects built from their config nodes, grid overrides, the size of
-a tool's work (for the command line's choice of threads)."""
+a tool's work (for the command line's choice of threads), and what the command line adds to a run's
+outputs once its checks pass (:class:`RunOutputs`)."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import hydra
@@ -12,6 +15,37 @@ from hydra.errors import InstantiationException
 from omegaconf import DictConfig
 
 from neural_ras.configs import to_plain
+from neural_ras.io import atomic_path
+
+
+@dataclass
+class RunOutputs:
+    """What a tool's run adds to its outputs once every check has passed and its output folder is held, so
+    that a refused run writes nothing at all: ``files`` (paths relative to the run folder -> text: the
+    command line's Hydra config, ``.hydra/{config,hydra,overrides}.yaml``) and ``on_start`` (called with the
+    run folder: the command line's log file). :meth:`start` does both at most once."""
+
+    files: Mapping[str, str] = field(default_factory=dict)
+    on_start: Callable[[Path], None] | None = None
+    started: bool = False
+
+    def start(self, folder: Path, write_files: bool = True) -> None:
+        """Call ``on_start`` and (``write_files``) write ``files`` into ``folder``, the first time only; a
+        run that writes its files with its other outputs (:class:`~neural_ras.run_folder.RunUnit`) passes
+        ``write_files=False``."""
+        if self.started:
+            return
+        self.started = True
+        if self.on_start is not None:
+            self.on_start(folder)
+        if write_files:
+            self.write(folder)
+
+    def write(self, folder: Path) -> None:
+        """Write ``files`` into ``folder``, each through a temporary file."""
+        for name, text in self.files.items():
+            with atomic_path(Path(folder) / name) as tmp:
+                tmp.write_text(text)
 
 
 def instantiate_settings(node: DictConfig, key: str) -> Any:

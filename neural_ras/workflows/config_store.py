@@ -30,7 +30,7 @@ from omegaconf import MISSING
 
 from neural_ras.certification.gate import GateSettings
 from neural_ras.certification.settings import CertificationSettings, NeuralRunSettings, RobustnessSettings
-from neural_ras.configs import structured
+from neural_ras.configs import TOOL_GROUPS, config_dir, structured
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.neural.options import (
     InitOptions,
@@ -184,3 +184,22 @@ def check_renamed(tool: str, overrides: Sequence[str]) -> None:
             raise ValueError(f"{old} was renamed: use {keys[old]}")
         if (key, value) in values:
             raise ValueError(f"{key}={value} was renamed: use {values[key, value]}")
+
+
+def check_groups(tool: str, overrides: Sequence[str]) -> None:
+    """A ValueError naming ``tool``'s config groups when ``overrides`` choose an option of another tool's group
+    (``neural-ras-grid +experiment=...``: a group of ``neural-ras-train``); keys inside a section
+    (``model.width``) are left to the schema."""
+    own = TOOL_GROUPS.get(tool)
+    if own is None:
+        return
+    groups = {p.name for p in config_dir().iterdir() if p.is_dir() and not p.name.startswith(("_", "."))}
+    for override in overrides:
+        key, value = _override_key_value(override)
+        group = key.split("@")[0].split("/")[0]
+        if (value is None and not override.startswith("~")) or "." in key.split("@")[0] or group == "hydra":
+            continue
+        if group in groups and group not in own:
+            users = [f"neural-ras-{name}" for name, listed in TOOL_GROUPS.items() if group in listed]
+            raise ValueError(f"{override}: neural-ras-{tool} has no config group {group!r} (a group of "
+                             f"{', '.join(users) or 'no tool'}); its groups: {', '.join(own)}")

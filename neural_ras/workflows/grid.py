@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -26,8 +27,10 @@ from neural_ras.ground_truth import check_grid_value, selected_names, solve_valu
 from neural_ras.io import check_writable, write_json_atomic
 from neural_ras.problem import Problem
 from neural_ras.propagation.modes import value_names_of
+from neural_ras.run_folder import output_lock
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
-from neural_ras.workflows.common import grid_overrides, instantiate_settings
+from neural_ras.workflows.budgets import check_grid_budget
+from neural_ras.workflows.common import RunOutputs, grid_overrides, instantiate_settings
 
 log = logging.getLogger("neural_ras.grid")
 SUMMARY_KEYS = ("kind", "seconds", "compile_seconds", "step_seconds", "pack_seconds", "compiled", "threads",
@@ -63,23 +66,62 @@ def reusable(
     return vf
 
 
-def run_grid(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME) -> dict[str, Path]:
-    """Solve and save the values of ``cfg.problem`` named by ``cfg.values`` (null: those of ``cfg.value_set``)
-    on ``runtime``; returns name -> npz path.
-
-    All inputs (problem, value names, grid overrides, solver settings, output folder) are validated
-    before the first solve starts.
-    """
-    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid, "grid"))
-    settings = instantiate_settings(cfg.solver, "solver")
+def _requested(cfg: DictConfig, problem: Problem) -> list[str]:
+    """The value names ``cfg.values`` asks (null: those of ``cfg.value_set``); an empty or malformed list is
+    refused."""
     requested = to_plain(cfg["values"])
     if requested is not None and not (isinstance(requested, list) and all(isinstance(n, str) for n in requested)):
         raise ValueError(f"values must be a list of value names such as [reach_1] or null, got {requested!r}")
-    if requested is None:
-        requested = value_set_names(problem, str(cfg.value_set))
+    if requested == []:
+        raise ValueError("values=[] names no value to solve; name some (values=[reach_1]) or leave values null "
+                         "for those of value_set")
+    return value_set_names(problem, str(cfg.value_set)) if requested is None else requested
+
+
+@dataclass(frozen=True)
+class GridPlan:
+    """A grid run's checked inputs: the problem, solver settings, the values in solve order and those asked."""
+
+    problem: Problem
+    settings: SolverSettings
+    names: list[str]
+    asked: set[str]
+
+
+def plan_grid(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME) -> GridPlan:
+    """Every input of a grid run checked, nothing solved or written: the problem, value names, grid overrides,
+    solver settings and the memory the values need against ``runtime.memory_limit``."""
+    problem = Problem.from_config(cfg.problem, grid_overrides(cfg.grid, "grid"))
+    settings = instantiate_settings(cfg.solver, "solver")
+    requested = _requested(cfg, problem)
     names = selected_names(problem, requested, bool(cfg.reach_avoid))
     asked = set(requested) | ({"reach_avoid"} if cfg.reach_avoid else set())
+    check_grid_budget(problem, names, runtime.memory_limit)
+    return GridPlan(problem, settings, names, asked)
+
+
+def run_grid(
+    cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME, outputs: RunOutputs | None = None
+) -> dict[str, Path]:
+    """Solve and save the values of ``cfg.problem`` named by ``cfg.values`` (null: those of ``cfg.value_set``)
+    on ``runtime``; returns name -> npz path.
+
+    All inputs are validated before the first solve starts (:func:`plan_grid`), then the output folder is
+    checked and held (:func:`~neural_ras.run_folder.output_lock`) while the values are written; ``outputs``'
+    files and log start then (:class:`~neural_ras.workflows.common.RunOutputs`).
+    """
+    plan = plan_grid(cfg, runtime)
     out = check_writable(cfg.output_dir, "output_dir")
+    with output_lock(out, "neural-ras-grid"):
+        (outputs or RunOutputs()).start(out)
+        return _solve_all(cfg, plan.problem, plan.settings, plan.names, plan.asked, out, runtime)
+
+
+def _solve_all(
+    cfg: DictConfig, problem: Problem, settings: SolverSettings, names: list[str], asked: set[str], out: Path,
+    runtime: Runtime,
+) -> dict[str, Path]:
+    """Solve (or reuse) every value of ``names`` into ``out``, with a figure each and ``summary.json``."""
     log.info("problem %s on grid %s: solving %s", problem.name, list(problem.grid.shape), names)
     paths: dict[str, Path] = {}
     solved: dict[str, GridValueFunction] = {}

@@ -3,18 +3,27 @@ networks certified by the grid values; writes the RAS set, a report and a figure
 
 Reads the grid value functions ``<grid_dir>/<name>.npz`` written by ``neural-ras-grid`` (computing
 and saving the missing ones with ``solver``), runs :func:`neural_ras.propagation.propagate` on the
-candidates (default ``problem.candidate_grid()``) and writes, each through a temporary file:
+candidates (default ``problem.candidate_grid()``) and writes, as one unit (:mod:`neural_ras.run_folder`:
+the run holds ``output_dir``'s lock from its first output to its last, and its files are staged, then
+moved into place with ``manifest.json``, the run's identity and each file's SHA-256 digest, last):
 
 * ``ras.npz``: ``states (N, n)``, ``accepted (N,)`` bool, ``reason (N,)`` int, ``reason_names``,
   ``removal_time (N,)``, ``candidate_shape``, ``draw (N,)`` (each accepted state's certified control
-  draw, -1 for the others) and ``draw_key (N,)`` (its random-stream key);
+  draw, -1 for the others), ``draw_key (N,)`` (its random-stream key) and ``run_id``;
 * ``report.json``: mode, candidates, accepted, accepted_area (count x candidate cell volume),
   iterations, propagation_seconds, reasons (name -> count), settings, trajectories (outcome and reason
   of each named state, next to the paper's expectation), the falsification gate (robust mode) and the
   robustness re-runs when asked;
 * ``controller.json``: what :meth:`neural_ras.controller.ACSController.from_ras_run` rebuilds the
   certified controller from (:mod:`neural_ras.controller_spec`);
-* ``ras.png``: the paper-style figure.
+* ``ras.png``: the paper-style figure;
+* ``.hydra/{config,hydra,overrides}.yaml`` (the command line's composed config) and ``manifest.json``.
+
+``report.json``, ``controller.json`` and ``ras.npz`` carry the run's identity (``run_id``), and every reader
+checks them against the manifest and each other (:func:`neural_ras.controller_spec.load_run_files`). Every
+input is checked before the lock is taken and before any value is solved: the settings, the gate
+(``gate.adversaries=[]`` checks nothing and is refused), and the run's memory and steps
+(:mod:`neural_ras.workflows.budgets`, against ``runtime.memory_limit``).
 
 Robust mode (``ras.mode``: ``auto`` is robust for a problem with a disturbance input) reads the chained
 values (:mod:`neural_ras.chaining`; missing ones are solved) and runs every accepted state through the
@@ -37,7 +46,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +60,7 @@ from neural_ras.certification import (
     certified_robustness_reruns,
     robustness_reruns,
 )
+from neural_ras.certification.gate import adversary_suite, check_gate
 from neural_ras.certification.runs import RASRun, gate_run, grid_run
 from neural_ras.certification.settings import CertificationSettings, RobustnessSettings
 from neural_ras.configs import section, to_plain
@@ -63,9 +73,11 @@ from neural_ras.neural.runs import load_neural_values
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, Reason
 from neural_ras.propagation.modes import AUTO, Mode, PaperMode, RobustMode, resolve_mode
+from neural_ras.run_folder import RunUnit, output_lock
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import ValueFunction
-from neural_ras.workflows.common import grid_overrides, instantiate_settings
+from neural_ras.workflows.budgets import check_gate_budget, check_ras_budget
+from neural_ras.workflows.common import RunOutputs, grid_overrides, instantiate_settings
 from neural_ras.workflows.ras_neural import certified_from_config
 
 log = logging.getLogger("neural_ras.ras")
@@ -120,16 +132,16 @@ def _robustness(
 
 def _write(
     cfg: DictConfig,
-    out: Path,
+    unit: RunUnit,
     problem: Problem,
     result: RASResult,
     candidates: Grid,
     values: Mapping[str, ValueFunction],
     report: dict[str, Any],
 ) -> None:
-    """``ras.npz``, ``report.json`` and (with ``cfg.plot``) ``ras.png`` in ``out``."""
+    """``ras.npz``, ``report.json`` and (with ``cfg.plot``) ``ras.png`` into the run's ``unit``."""
     save_npz_atomic(
-        out / "ras.npz",
+        unit.path("ras.npz"),
         states=result.states.numpy(),
         accepted=result.accepted.numpy(),
         reason=result.reasons.numpy(),
@@ -138,16 +150,17 @@ def _write(
         candidate_shape=np.array(candidates.shape),
         draw=torch.where(result.accepted, result.draw, torch.full_like(result.draw, -1)).numpy(),
         draw_key=result.certified_keys().numpy(),
+        run_id=np.array(unit.run_id),
     )
-    write_json_atomic(out / "report.json", report)
+    write_json_atomic(unit.path("report.json"), report)
     if cfg.plot:
         from neural_ras.plotting.figures import save_figure
         from neural_ras.plotting.ras import ras_figure
 
-        save_figure(ras_figure(problem, result, candidates, values), out / "ras.png")
+        save_figure(ras_figure(problem, result, candidates, values), unit.path("ras.png"))
 
 
-def _spec(cfg: DictConfig, problem: Problem, run: RASRun, mode: Mode) -> ControllerSpec:
+def _spec(cfg: DictConfig, problem: Problem, run: RASRun, mode: Mode, run_id: str) -> ControllerSpec:
     """The controller spec of a finished run (see :mod:`neural_ras.controller_spec`)."""
     neural = cfg.source == "neural"
     return ControllerSpec(
@@ -161,6 +174,7 @@ def _spec(cfg: DictConfig, problem: Problem, run: RASRun, mode: Mode) -> Control
         hat_gamma=run.problem.hat_gamma if neural else None,
         runs=str(Path(cfg.runs).resolve()) if neural else None,
         checkpoint=str(cfg.checkpoint),
+        run_id=run_id,
     )
 
 
@@ -180,14 +194,22 @@ def _neural_mode(settings: PropagationSettings, source: str, problem: Problem, r
     return replace(settings, mode=PaperMode.name)
 
 
-def run_ras(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME) -> dict[str, Any]:
-    """Run Algorithm 1 as configured, on ``runtime`` (its threads, and the compile policy of any solve of a
-    missing value); returns the report (also written to ``output_dir``)."""
-    with runtime.in_effect():
-        return _run_ras(cfg, runtime)
+@dataclass(frozen=True)
+class RASPlan:
+    """A RAS run's inputs, every one checked before the run holds its folder or solves anything."""
+
+    problem: Problem
+    settings: PropagationSettings
+    mode: Mode
+    candidates: Grid
+    robustness: RobustnessSettings
+    gate: GateSettings | None
 
 
-def _run_ras(cfg: DictConfig, runtime: Runtime) -> dict[str, Any]:
+def plan_ras(cfg: DictConfig, runtime: Runtime) -> RASPlan:
+    """Every input of the run checked, nothing solved or written: the source, problem, settings and mode, the
+    candidates, the gate, the checkpoint name, and the run's memory and steps
+    (:func:`~neural_ras.workflows.budgets.check_ras_budget`)."""
     source = cfg.source
     if source not in VALUE_SOURCES:
         raise ValueError(f"source={source!r} is not available; expected one of {list(VALUE_SOURCES)}")
@@ -197,34 +219,71 @@ def _run_ras(cfg: DictConfig, runtime: Runtime) -> dict[str, Any]:
     mode = resolve_mode(settings.mode, problem)
     settings = replace(settings, mode=mode.name)
     settings.checked_sampling(mode.sampling(settings.sampling))  # draws > 1 with a deterministic one fails here
-    solver = instantiate_settings(cfg.solver, "solver")
+    instantiate_settings(cfg.solver, "solver")
     candidates = candidate_grid(problem, grid_overrides(cfg.candidates, "candidates"))
     robustness = section(RobustnessSettings, "robustness", cfg.robustness)
+    gate: GateSettings = instantiate_settings(cfg.gate, "gate")
+    check_gate(gate, problem)
     check_checkpoint_name(cfg.checkpoint)
+    gated = mode.gated or (source == "neural" and problem.dynamics.disturbance_dim > 0)
+    check_ras_budget(problem, mode.value_names(), candidates, settings, mode, gate if gated else None,
+                     runtime.memory_limit)
+    return RASPlan(problem, settings, mode, candidates, robustness, gate if gated else None)
+
+
+def run_ras(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME, outputs: RunOutputs | None = None) -> dict[str, Any]:
+    """Run Algorithm 1 as configured, on ``runtime`` (its threads, the compile policy of any solve of a missing
+    value, its memory limit); returns the report (also written to ``output_dir`` with ``outputs``' files,
+    :class:`~neural_ras.workflows.common.RunOutputs`, whose ``on_start`` runs once the folder is held)."""
+    with runtime.in_effect():
+        return _run_ras(cfg, runtime, outputs or RunOutputs())
+
+
+def _run_ras(cfg: DictConfig, runtime: Runtime, outputs: RunOutputs) -> dict[str, Any]:
+    plan = plan_ras(cfg, runtime)
+    problem, mode = plan.problem, plan.mode
     names = mode.value_names()
-    neural = load_neural_values(problem, cfg.runs, cfg.checkpoint, names=names) if source == "neural" else None
+    neural = load_neural_values(problem, cfg.runs, cfg.checkpoint, names=names) if cfg.source == "neural" else None
     out = check_writable(cfg.output_dir, "output_dir")
-    grid_values = load_grid_values(problem, Path(cfg.grid_dir), names, solver, runtime)
-    states = candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
-    log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode.name, states.shape[0])
-    track = {ns.name: ns.state for ns in problem.named_states}
-    if neural is None:
-        run = grid_run(problem, grid_values, states, settings, track)
-    else:
-        run = certified_from_config(cfg, problem, neural, grid_values, states, settings, track)
+    with output_lock(out, "neural-ras-ras"):
+        outputs.start(out, write_files=False)
+        solver = instantiate_settings(cfg.solver, "solver")
+        grid_values = load_grid_values(problem, Path(cfg.grid_dir), names, solver, runtime)
+        states = plan.candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
+        log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode.name, states.shape[0])
+        track = {ns.name: ns.state for ns in problem.named_states}
+        if neural is None:
+            run = grid_run(problem, grid_values, states, plan.settings, track)
+        else:
+            run = certified_from_config(cfg, problem, neural, grid_values, states, plan.settings, track)
+        report = _finished(cfg, plan, run, states, runtime)
+        with RunUnit(out) as unit:
+            report["run_id"] = unit.run_id
+            _write(cfg, unit, problem, run.result, plan.candidates, run.values, report)
+            _spec(cfg, problem, run, mode, unit.run_id).save(unit.staging)
+            for name, text in outputs.files.items():
+                unit.path(name).write_text(text)
+    log.info(
+        "%s: %d of %d accepted in %d iterations (%.2f s); run %s",
+        problem.name, report["accepted"], report["candidates"], report["iterations"], report["propagation_seconds"],
+        report["run_id"],
+    )
+    return report
+
+
+def _finished(cfg: DictConfig, plan: RASPlan, run: RASRun, states: Tensor, runtime: Runtime) -> dict[str, Any]:
+    """The run through the gate (where it is gated) and the robustness re-runs; returns the report."""
     extra = {}
     if run.gated:
-        gate: GateSettings = instantiate_settings(cfg.gate, "gate")
+        gate = plan.gate or instantiate_settings(cfg.gate, "gate")
+        suite = len(gate.adversaries) if gate.adversaries is not None else len(
+            adversary_suite(run.problem, plan.mode.value_names()))
+        check_gate_budget(run.problem, plan.mode.value_names(), run.result.settings, int(run.result.accepted.sum()),
+                          suite, gate, runtime.memory_limit)
         gate_run(run, gate)
         extra = {"gate": run.gate.to_json(), "gate_settings": gate.to_json(), "certificate": run.certificate()}
-    report = {**ras_report(problem, run.result, candidates), **run.extra, **extra}
-    if robustness.seeds > 0:
+    report = {**ras_report(plan.problem, run.result, plan.candidates), **run.extra, **extra}
+    if plan.robustness.seeds > 0:
         certification = instantiate_settings(cfg.certification, "certification")
-        report["robustness"] = _robustness(run, states, robustness, certification)
-    _write(cfg, out, problem, run.result, candidates, run.values, report)
-    _spec(cfg, problem, run, mode).save(out)
-    log.info(
-        "%s: %d of %d accepted in %d iterations (%.2f s)",
-        problem.name, report["accepted"], report["candidates"], report["iterations"], report["propagation_seconds"],
-    )
+        report["robustness"] = _robustness(run, states, plan.robustness, certification)
     return report

@@ -39,9 +39,16 @@ from neural_ras.neural.residuals import make_chained_terminal, value_spec
 from neural_ras.problem import Problem
 from neural_ras.propagation import EmptyIMError, compute_im_level
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
-from neural_ras.value import ValueFunction
+from neural_ras.value import STATIONARY_KINDS, ValueFunction
 
 VALUE_SETTINGS_KEYS = tuple(f.name for f in dataclasses.fields(ValueSettings))
+VALUE_SET_NAMES = ("paper", "robust")
+"""``neural-ras-train``'s value sets (several values, one run each)."""
+
+
+def value_spec_kind(cfg: DictConfig, name: str) -> str:
+    """The kind of value ``name`` of ``cfg.problem`` (``reach``, ``rclvf``, ...)."""
+    return Problem.from_config(cfg.problem).value_kind(name)
 
 
 def check_per_value(problem: Problem, per_value: Mapping[str, Any] | None) -> None:
@@ -68,11 +75,16 @@ def _checked_overrides(value: str, overrides: Any) -> dict[str, Any]:
 
 def value_settings_for(cfg: DictConfig, name: str) -> ValueSettings:
     """The :class:`ValueSettings` of value ``name``: ``value_settings`` with ``per_value[name]`` on top (a
-    ValueError names the value)."""
+    ValueError names the value). Training a value set (``value=paper``, ``value=robust``), the shared
+    ``value_settings.horizon`` is the converged values' training horizon: a tube (whose horizon is the
+    problem's) leaves it out."""
     per_value = to_plain(cfg.per_value) if "per_value" in cfg else {}
     overrides = _checked_overrides(name, (per_value or {})[name]) if name in (per_value or {}) else {}
+    shared = dict(to_plain(cfg.value_settings))
+    if str(cfg.get("value")) in VALUE_SET_NAMES and value_spec_kind(cfg, name) not in STATIONARY_KINDS:
+        shared["horizon"] = None
     try:
-        return section(ValueSettings, "value_settings", {**to_plain(cfg.value_settings), **overrides})
+        return section(ValueSettings, "value_settings", {**shared, **overrides})
     except ValueError as err:
         raise ValueError(f"value {name}: {err}") from err
 
@@ -161,14 +173,16 @@ def build_reference(
     level = reference.level
     mask = None
     if spec.kind == "rclvf":
-        caps = [c for c in (ref_vf.meta.get("divergence_cap"), spec.cap) if c is not None]
+        ref_cap, net_cap = ref_vf.meta.get("divergence_cap"), spec.cap
+        caps = [c for c in (ref_cap, net_cap) if c is not None]
         mask = frames.values[0] < 0.95 * min(caps) if caps else torch.isfinite(frames.values[0])
         if not bool(mask.any()):
             raise ValueError(
-                f"the grid reference of {name} ({reference.source}, grid {list(grid.shape)}) is at or near its "
-                f"divergence cap {min(caps) if caps else 'inf'} on every node (D_gamma is empty on it), so no node "
-                "can be compared and the check would pass vacuously; use a finer grid or a higher accuracy for the "
-                "reference"
+                f"the grid reference of {name} ({reference.source}, grid {list(grid.shape)}) is at or near the "
+                f"divergence cap {min(caps) if caps else 'inf'} on every node (the smaller of the reference's "
+                f"divergence_cap {ref_cap} and the network's value_settings.divergence_cap {net_cap}; D_gamma is "
+                "empty below it), so no node can be compared and the check would pass vacuously; use a finer grid "
+                "or a higher accuracy for the reference"
             )
         if level == "auto":
             level = _rclvf_level(problem, grid, ref_vf, frames.values[0][mask], name, reference)

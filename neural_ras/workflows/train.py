@@ -16,11 +16,12 @@ included), every value's validation reference, the writability of every run fold
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,9 +37,12 @@ from neural_ras.metrics import GridReference, VerificationReport, compare_on_ref
 from neural_ras.neural.checkpoints import check_resume
 from neural_ras.neural.csv_history import segment_version
 from neural_ras.neural.module import ValueFunctionModule
-from neural_ras.neural.options import ValueSettings
+from neural_ras.neural.options import ModelOptions, ValueSettings
+from neural_ras.neural.sampler_options import SamplerOptions
 from neural_ras.problem import Problem
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
+from neural_ras.workflows.budgets import check_training_budget
+from neural_ras.workflows.common import RunOutputs
 from neural_ras.workflows.config_store import register
 from neural_ras.workflows.references import (
     build_reference,
@@ -151,16 +155,20 @@ def train_value(
     reference: GridReference | None,
     target: Target = None,
     runtime: Runtime = DEFAULT_RUNTIME,
+    started: Callable[[], None] | None = None,
 ) -> TrainResult:
     """Train value ``name`` into ``run_dir`` (resolved config, checkpoints, logs, metrics, figure) from its
     prepared config (:func:`_prepared`), reference and (a chained value) target; a resume is checked before
-    anything is written. A warm start's coarse grid value is solved on ``runtime``."""
+    anything is written, and ``started`` called then (the command line's config files and log). A warm
+    start's coarse grid value is solved on ``runtime``."""
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     settings = section(ValueSettings, "value_settings", cfg.value_settings)
     warm = warm_start_value(cfg, name, settings, runtime)
     module = value_module(cfg, name, settings, reference, target, warm_start=warm)
     resume_step = check_resume(cfg.ckpt_path, dict(module.hparams), module, run_dir) if cfg.ckpt_path else None
     run_dir.mkdir(parents=True, exist_ok=True)
+    if started is not None:
+        started()
     if _is_rank_zero():
         with atomic_path(run_dir / "config.yaml") as tmp:
             tmp.write_text(OmegaConf.to_yaml(cfg, resolve=True))
@@ -199,18 +207,33 @@ def run_dir_of(cfg: DictConfig) -> Path:
     return Path(cfg.output_dir)
 
 
-def train(cfg: DictConfig, runtime: Runtime | None = None) -> list[TrainResult]:
+def train(cfg: DictConfig, runtime: Runtime | None = None, outputs: RunOutputs | None = None) -> list[TrainResult]:
     """Train ``cfg.value`` (or every value of ``value=paper`` / ``value=robust``, one subfolder each; a
     ``value=robust`` run with ``value_settings.chained_to`` null chains each value to the run of its
     dependency trained before it in the same folder) on ``runtime`` (None: ``cfg.runtime`` as given, whose
-    null threads leave torch's count)."""
-    names, targets = checked_config(cfg)
+    null threads leave torch's count; its ``memory_limit`` bounds a training batch). ``outputs``' files and log
+    (:class:`~neural_ras.workflows.common.RunOutputs`) start in the run folder once every check has passed, a
+    resume's included, so a refused run writes nothing."""
     runtime = runtime or section(Runtime, "runtime", cfg.runtime)
+    names, targets = plan_train(cfg, runtime)
     with runtime.in_effect():
-        return _train(cfg, names, targets, runtime)
+        return _train(cfg, names, targets, runtime, outputs or RunOutputs())
 
 
-def _train(cfg: DictConfig, names: list[str], targets: dict[str, Target], runtime: Runtime) -> list[TrainResult]:
+def plan_train(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME) -> tuple[list[str], dict[str, Target]]:
+    """Every input of a training checked, nothing trained or written (:func:`~neural_ras.workflows.train_checks.
+    checked_config`, and the batch's memory and the points against their bounds); the value names and targets."""
+    names, targets = checked_config(cfg)
+    model = section(ModelOptions, "model", cfg.model)
+    check_training_budget(section(SamplerOptions, "sampler", cfg.sampler).batch_size, model.width, model.depth,
+                          Problem.from_config(cfg.problem).dynamics.state_dim, int(cfg.trainer.max_steps),
+                          runtime.memory_limit)
+    return names, targets
+
+
+def _train(
+    cfg: DictConfig, names: list[str], targets: dict[str, Target], runtime: Runtime, outputs: RunOutputs
+) -> list[TrainResult]:
     """:func:`train` after its checks, on ``runtime``'s threads."""
     root = run_dir_of(cfg)
     problem = Problem.from_config(cfg.problem)
@@ -231,7 +254,8 @@ def _train(cfg: DictConfig, names: list[str], targets: dict[str, Target], runtim
         run_cfg, reference = prepared[name]
         settings = section(ValueSettings, "value_settings", run_cfg.value_settings)
         target = value_target(problem, name, settings) if later[name] else targets[name]
-        results.append(train_value(run_cfg, name, run_dirs[name], reference, target, runtime))
+        started = functools.partial(outputs.start, root) if _is_rank_zero() else None
+        results.append(train_value(run_cfg, name, run_dirs[name], reference, target, runtime, started))
     return results
 
 

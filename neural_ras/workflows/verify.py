@@ -33,7 +33,7 @@ from omegaconf import DictConfig
 from neural_ras.configs import section
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import fingerprint_differences, value_fingerprint
-from neural_ras.io import check_writable, json_ready, write_json_atomic
+from neural_ras.io import check_creatable, json_ready, write_json_atomic
 from neural_ras.metrics import GridReference, VerificationReport, compare_on_reference
 from neural_ras.neural.checkpoints import check_checkpoint_name
 from neural_ras.neural.options import check_flag
@@ -223,7 +223,7 @@ def verify_run(run_dir: str | Path, settings: VerifySettings | None = None) -> R
 def _verified(run_dir: str | Path, settings: VerifySettings) -> RunVerification:
     """:func:`verify_run` on its runtime's threads."""
     cfg, neural = load_run(run_dir, settings.checkpoint)
-    check_writable(settings.output_folder(run_dir), "output_dir")
+    check_creatable(settings.output_folder(run_dir), "output_dir")  # made only when the outputs are written
     name = str(cfg.value)
     if settings.reference == "file":
         path = reference_file(settings.path, name)
