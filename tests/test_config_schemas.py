@@ -187,6 +187,22 @@ def test_the_train_tool_refuses_value_all_with_exit_2(monkeypatch, capsys):
                    "value=robust: robust mode's)"]
 
 
+def test_a_renamed_key_in_a_config_file_is_named_with_its_replacement(monkeypatch, capsys, tmp_path):
+    from neural_ras.cli import grid as grid_cli
+
+    (tmp_path / "solver").mkdir()
+    (tmp_path / "solver" / "mine.yaml").write_text("num_threads: 2\n")
+    monkeypatch.setattr("sys.argv", ["neural-ras-grid", "--config-dir", str(tmp_path), "solver=mine",
+                                     "problem=cart1d", f"output_dir={tmp_path / 'out'}"])
+    with pytest.raises(SystemExit) as exc:
+        grid_cli.main()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("neural-ras-grid: error: In 'solver/mine'")
+    assert err[0].endswith("; solver.num_threads was renamed: use runtime.threads")
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("form", [["per_value={rclvf: {horizon: 20, divergence_cap: 4}}"],
                                   ["+per_value.rclvf.horizon=20", "+per_value.rclvf.divergence_cap=4"]])
 def test_per_value_takes_both_override_forms(form, tmp_path):

@@ -64,9 +64,10 @@ def run_hydra_tool(
 ) -> None:
     """:func:`run_tool` of a ``@hydra.main`` ``task`` of ``neural-ras-<name>`` (its function under
     :func:`hydra_task`): its renamed keys and foreign config groups are refused before Hydra composes (naming
-    the new ones or the tool's groups) and the config schemas are registered first
+    the new ones or the tool's groups), a renamed key in a config file is named with what replaces it, and
+    the config schemas are registered first
     (:mod:`neural_ras.workflows.config_store`)."""
-    from neural_ras.workflows.config_store import check_groups, check_renamed, register
+    from neural_ras.workflows.config_store import check_groups, check_renamed, register, renamed_key_in
 
     def body() -> None:
         name = tool.removeprefix("neural-ras-")
@@ -74,7 +75,13 @@ def run_hydra_tool(
         check_groups(name, sys.argv[1:])
         register()
         _TASK_ERRORS.clear()
-        task()
+        try:
+            task()
+        except (OmegaConfBaseException, HydraException) as err:
+            hint = renamed_key_in(name, one_line(err))
+            if hint is None:
+                raise
+            raise ValueError(f"{one_line(err)}; {hint}") from err
         if _TASK_ERRORS:
             raise _TASK_ERRORS.pop()
 

@@ -3,7 +3,7 @@ from the cores other processes leave free when ``runtime.threads`` is null, its 
 persistent compile cache folder.
 
 torch's default is one intra-op thread per core. On a machine whose cores other processes keep busy,
-every OpenMP barrier then waits for a descheduled thread (BENCHMARKS.md, "Threads"), so a tool takes the
+every OpenMP barrier then waits for a descheduled thread (BENCHMARKS.md, "Compilation and threads"), so a tool takes the
 free cores only for work large enough to split (:data:`PARALLEL_WORK` grid nodes or candidate states),
 one thread otherwise or when no core is free. The count is chosen once, when the tool starts, and holds
 for the whole process: the library never chooses one.

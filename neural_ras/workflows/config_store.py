@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -184,6 +185,17 @@ def check_renamed(tool: str, overrides: Sequence[str]) -> None:
             raise ValueError(f"{old} was renamed: use {keys[old]}")
         if (key, value) in values:
             raise ValueError(f"{key}={value} was renamed: use {values[key, value]}")
+
+
+def renamed_key_in(tool: str, message: str) -> str | None:
+    """What replaces the renamed key an OmegaConf composition error names (``full_key: solver.num_threads``,
+    from a user's YAML file rather than an override), or None when it names none of ``tool``'s
+    :data:`RENAMED_KEYS`."""
+    match = re.search(r"full_key: ([\w.]+)", message)
+    keys = RENAMED_KEYS.get(tool, {})
+    if match is None or match.group(1) not in keys:
+        return None
+    return f"{match.group(1)} was renamed: use {keys[match.group(1)]}"
 
 
 def check_groups(tool: str, overrides: Sequence[str]) -> None:
