@@ -8,7 +8,7 @@ Each call is ``solve_value(paper_di1, "reach_1")`` (401 x 401 nodes, 1 s, the de
 TVD-RK3, ``compile="auto"``) in this one fresh process; ``--threads`` gives each call
 ``Runtime(threads=n)`` (``auto``: ``Runtime()``, torch's count as it is). A row is the call's wall seconds
 and what its value's ``meta`` says it spent compiling and stepping; the table says whether every call after
-the first took at most ``1.5x`` the fastest of them. Writes ``bench_results/repeat.json`` (``--out``).
+the first took at most ``1.5x`` the fastest later call on the same thread count. Writes ``bench_results/repeat.json`` (``--out``).
 """
 
 from __future__ import annotations
@@ -29,6 +29,18 @@ ROOT = Path(__file__).resolve().parents[1]
 def _commit() -> str:
     done = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
     return done.stdout.strip() or "unknown"
+
+
+def later_ratio(rows: list[dict]) -> float:
+    """The largest slowest / fastest wall time among the calls after the first that ran on the same thread
+    count (a count's own first call may compile for it; one that later calls pay again is a hidden
+    recompile)."""
+    ratios = [1.0]
+    for threads in {row["threads"] for row in rows}:
+        walls = [row["wall_s"] for row in rows[1:] if row["threads"] == threads]
+        if len(walls) > 1:
+            ratios.append(max(walls) / min(walls))
+    return max(ratios)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -55,13 +67,12 @@ def main(argv: list[str] | None = None) -> None:
         rows.append({"threads_asked": asked, "threads": meta["threads"], "wall_s": time.perf_counter() - t,
                      "compile_s": meta["compile_seconds"], "step_s": meta["step_seconds"],
                      "compiled": meta["compiled"]})
-    later = [row["wall_s"] for row in rows[1:]]
-    ratio = max(later) / min(later) if later else 1.0
+    ratio = later_ratio(rows)
     print("| call | threads | wall s | compile s | step s | compiled |\n|---|---|---|---|---|---|")
     for k, row in enumerate(rows, start=1):
         print(f"| {k} | {row['threads']} ({row['threads_asked']}) | {row['wall_s']:.2f} | {row['compile_s']:.2f} | "
               f"{row['step_s']:.2f} | {row['compiled']} |")
-    print(f"slowest / fastest call after the first: {ratio:.2f} ({'ok' if ratio <= 1.5 else 'over 1.5'})")
+    print(f"slowest / fastest later call on one thread count: {ratio:.2f} ({'ok' if ratio <= 1.5 else 'over 1.5'})")
     record = {"date": datetime.now(timezone.utc).isoformat(timespec="minutes"), "commit": _commit(),
               "machine": platform.processor() or platform.machine(), "cores": os.cpu_count(),
               "load_before": load, "cold": args.cold, "shape": args.shape, "rows": rows,

@@ -15,8 +15,9 @@ from neural_ras.runtime import Runtime
 
 @pytest.fixture()
 def four_cores(monkeypatch):
-    """Four usable cores, no CPU use of this process; the test sets the load average."""
+    """Four usable cores, no CPU use of this process and no ``/proc/stat``; the test sets the load average."""
     monkeypatch.setattr(threads, "usable_cores", lambda: 4)
+    monkeypatch.setattr(threads, "busy_cores", lambda: None)
     monkeypatch.setattr(threads, "_own_cpu_use", lambda: 0.0)
     monkeypatch.setattr(threads, "running_now", lambda: 0)
 
@@ -42,6 +43,32 @@ def test_a_process_that_just_started_counts_before_the_load_average_shows_it(fou
     four_cores(0.1)
     monkeypatch.setattr(threads, "running_now", lambda: 2)
     assert threads.free_cores() == 2
+
+
+def test_the_cpu_use_now_wins_over_a_load_average_that_still_counts_a_finished_process(four_cores, monkeypatch):
+    four_cores(1.6)  # a process that ended a moment ago
+    monkeypatch.setattr(threads, "busy_cores", lambda: 0.1)
+    assert threads.free_cores() == 4
+    monkeypatch.setattr(threads, "busy_cores", lambda: 2.2)
+    assert threads.free_cores() == 2
+
+
+def test_busy_cores_reads_the_ticks_of_this_process_s_cores(monkeypatch):
+    ticks = iter([(100, 400), (100 + 30, 400 + 60)])  # half of 60 ticks busy on the usable cores
+    monkeypatch.setattr(threads, "_usable_cpu_ticks", lambda: next(ticks))
+    monkeypatch.setattr(threads, "usable_cores", lambda: 2)
+    assert threads.busy_cores(window=0.05) == pytest.approx(1.0, abs=0.3)  # less this process's own (tiny) use
+
+
+def test_usable_cpu_ticks_sum_only_the_cores_this_process_may_use(monkeypatch, tmp_path):
+    stat = "cpu  9 0 9 9 0 0 0 0 0 0\ncpu0 10 0 0 30 0 0 0 0 0 0\ncpu1 50 0 10 0 0 0 0 0 0 0\nintr 5\n"
+    original = threads.Path
+    monkeypatch.setattr(threads, "Path", lambda name: tmp_path / "stat" if name == "/proc/stat" else original(name))
+    (tmp_path / "stat").write_text(stat)
+    monkeypatch.setattr(threads.os, "sched_getaffinity", lambda _: {0}, raising=False)
+    assert threads._usable_cpu_ticks() == (10, 40)
+    monkeypatch.setattr(threads.os, "sched_getaffinity", lambda _: {0, 1}, raising=False)
+    assert threads._usable_cpu_ticks() == (70, 100)
 
 
 def test_choose_threads_small_work_gets_one_and_a_request_wins(four_cores):

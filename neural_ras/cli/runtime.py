@@ -9,10 +9,12 @@ one thread otherwise or when no core is free. The count is chosen once, when the
 for the whole process: the library never chooses one.
 
 A core is free when no other process is running on it: the cores this process may use
-(``os.sched_getaffinity``) minus the other processes' load. That load is the larger of the 1-minute
-load average (``os.getloadavg``) less this process's own use of the CPU since the previous estimate
-(or since this module was imported), and the tasks running right now besides this one (Linux'
-``/proc/loadavg``, the least of a few samples: the load average lags a process that just started).
+(``os.sched_getaffinity``) minus the other processes' load. That load is the larger of their CPU use on
+those cores over a short window (Linux' ``/proc/stat``, :func:`busy_cores`: what runs now, where the
+1-minute load average still counts, for a minute, a process that has just ended) and the tasks running right
+now besides this one (``/proc/loadavg``, the least of a few samples). Where ``/proc/stat`` is not there,
+the load average less this process's own use of the CPU since the previous estimate (or since this module
+was imported) stands for the CPU use.
 
 The memory limit is ``runtime.memory_limit`` when given, else the memory the machine has available when the
 tool starts (Linux' ``MemAvailable`` in ``/proc/meminfo``, else ``os.sysconf``'s available pages; no limit where
@@ -76,15 +78,53 @@ def running_now(samples: int = 3, pause: float = 0.01) -> int | None:
     return max(0, min(counts))
 
 
+def _usable_cpu_ticks() -> tuple[int, int] | None:
+    """(busy, all) CPU ticks so far, summed over the cores this process may run on (``/proc/stat``'s per-core
+    lines; idle and iowait are not busy); None where there is no ``/proc/stat``."""
+    usable = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    busy = total = 0
+    try:
+        lines = Path("/proc/stat").read_text().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        name, *fields = line.split()
+        if not (name.startswith("cpu") and name[3:].isdigit()) or (usable is not None and int(name[3:]) not in usable):
+            continue
+        ticks = [int(f) for f in fields[:8]]
+        total += sum(ticks)
+        busy += sum(ticks) - ticks[3] - ticks[4]
+    return (busy, total) if total else None
+
+
+def busy_cores(window: float = 0.3) -> float | None:
+    """Cores' worth of CPU that other processes use on this process's cores, measured over ``window``
+    seconds (the busy share of ``/proc/stat``'s ticks times the cores, less this process's own use); None
+    where ``/proc/stat`` is not there."""
+    before, cpu = _usable_cpu_ticks(), time.process_time()
+    start = time.monotonic()
+    time.sleep(window)
+    after, wall = _usable_cpu_ticks(), time.monotonic() - start
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    cores = usable_cores()
+    used = (after[0] - before[0]) / (after[1] - before[1]) * cores
+    return max(0.0, used - (time.process_time() - cpu) / wall)
+
+
 def free_cores() -> int:
     """Usable cores not kept busy by other processes (at least 1): ``round(cores - others)`` with ``others``
-    the larger of the load average less this process's own use and the tasks running now."""
+    the larger of their CPU use now (:func:`busy_cores`; where it is unknown, the load average less this
+    process's own use) and the tasks running now."""
     cores = usable_cores()
-    try:
-        load = os.getloadavg()[0]
-    except (AttributeError, OSError):
-        load = 0.0
-    others = max(0.0, load - _own_cpu_use(), float(running_now() or 0))
+    used = busy_cores()
+    if used is None:
+        try:
+            load = os.getloadavg()[0]
+        except (AttributeError, OSError):
+            load = 0.0
+        used = load - _own_cpu_use()
+    others = max(0.0, used, float(running_now() or 0))
     return max(1, min(cores, round(cores - others)))
 
 
