@@ -8,7 +8,8 @@ Each call is ``solve_value(paper_di1, "reach_1")`` (401 x 401 nodes, 1 s, the de
 TVD-RK3, ``compile="auto"``) in this one fresh process; ``--threads`` gives each call
 ``Runtime(threads=n)`` (``auto``: ``Runtime()``, torch's count as it is). A row is the call's wall seconds
 and what its value's ``meta`` says it spent compiling and stepping; the table says whether every call after
-the first took at most ``1.5x`` the fastest later call on the same thread count. Writes ``bench_results/repeat.json`` (``--out``).
+the first took at most ``1.5x`` the fastest later call on the same thread count. Writes
+``bench_results/repeat.json`` (``--out``).
 """
 
 from __future__ import annotations
