@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import pytest
 import torch
@@ -12,6 +13,7 @@ from neural_ras.dynamics import (
     ControlAffineDynamics,
     DoubleIntegrator,
     Dubins3D,
+    Dubins4D,
     make_dynamics,
     register_system,
 )
@@ -22,6 +24,8 @@ ALL = [
     make_dynamics("double_integrator", disturbance_bound=0.2),
     make_dynamics("double_integrator"),
     make_dynamics("dubins3d", speed=1.3, control_bound=0.5, disturbance_bound=0.2),
+    make_dynamics("dubins4d"),
+    make_dynamics("dubins4d", turn_rate_bound=0.6, acceleration_bound=1.5, disturbance_bound=0.0),
 ]
 
 
@@ -103,6 +107,50 @@ def test_dubins_uses_the_heading_in_the_drift() -> None:
     expected = torch.stack([2 * torch.cos(heading), 2 * torch.sin(heading), torch.zeros_like(heading)])
     torch.testing.assert_close(f, expected.reshape(1, 3))
     assert dyn.periodic_dims == (2,)
+
+
+def test_dubins4d_equations_shapes_and_boxes() -> None:
+    dyn = Dubins4D()
+    assert (dyn.state_dim, dyn.control_dim, dyn.disturbance_dim, dyn.periodic_dims) == (4, 2, 1, (2,))
+    assert dyn.control_lo == (-1.0, -1.0) and dyn.control_hi == (1.0, 1.0)
+    assert dyn.disturbance_lo == (-0.25,) and dyn.disturbance_hi == (0.25,)
+    x = torch.tensor([[0.5, -1.0, 0.3, 1.5]], dtype=torch.float64)
+    u = torch.tensor([[-0.4, 0.7]], dtype=torch.float64)
+    d = torch.tensor([[0.2]], dtype=torch.float64)
+    heading = torch.tensor(0.3, dtype=torch.float64)
+    expected = torch.stack([1.5 * torch.cos(heading), 1.5 * torch.sin(heading), torch.tensor(-0.4, dtype=torch.float64),
+                            torch.tensor(0.9, dtype=torch.float64)])
+    torch.testing.assert_close(dyn.dynamics(x, u, d), expected.reshape(1, 4))
+    torch.testing.assert_close(dyn.dynamics(x, u)[0, 3], torch.tensor(0.7, dtype=torch.float64))
+    states = torch.randn(3, 5, 4)
+    assert dyn.drift(states).shape == (3, 5, 4)
+    assert dyn.control_matrix(states).shape == (3, 5, 4, 2)
+    assert dyn.disturbance_matrix(states).shape == (3, 5, 4, 1)
+    assert dyn.hamiltonian(states, torch.randn(3, 5, 4)).shape == (3, 5)
+    assert Dubins4D(disturbance_bound=0.0).disturbance_matrix(states).shape == (3, 5, 4, 0)
+    for key in ("turn_rate_bound", "acceleration_bound"):
+        with pytest.raises(ValueError, match=f"{key} must be a finite number > 0"):
+            Dubins4D(**{key: 0.0})
+    with pytest.raises(ValueError, match=r"disturbance_bound must be a finite number >= 0, got -0\.1"):
+        Dubins4D(disturbance_bound=-0.1)
+
+
+def test_dubins4d_max_speed_bounds_the_velocity_on_a_grid_of_states() -> None:
+    """Over the nodes of a grid in (x, y, heading, speed) and every box corner, ``|x'_i| <= alpha_i(x)``, with
+    equality in the heading and speed rows (``u1 = 1``; ``u2 = 1`` with ``d = 0.25``)."""
+    dyn = Dubins4D()
+    axes = [torch.linspace(-2, 2, 3), torch.linspace(-2, 2, 3), torch.linspace(-math.pi, math.pi, 13),
+            torch.linspace(-1, 2, 7)]
+    states = torch.cartesian_prod(*axes).to(torch.float64)
+    speed = dyn.max_speed(states)
+    worst = torch.zeros_like(states)
+    for u in _vertices(dyn.control_lo, dyn.control_hi):
+        for d in _vertices(dyn.disturbance_lo, dyn.disturbance_hi):
+            v = dyn.dynamics(states, u.expand(len(states), -1), d.expand(len(states), -1)).abs()
+            assert bool((v <= speed + 1e-12).all())
+            worst = torch.maximum(worst, v)
+    torch.testing.assert_close(worst, speed)
+    assert float(speed[:, :2].max()) == pytest.approx(2.0)
 
 
 class Pendulum(ControlAffineDynamics):

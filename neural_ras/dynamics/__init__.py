@@ -10,13 +10,14 @@ from neural_ras.dynamics.base import (
     resolved_control_reserve,
     with_control_reserve,
 )
-from neural_ras.dynamics.systems import Cart1D, DoubleIntegrator, Dubins3D, SingleIntegrator
+from neural_ras.dynamics.systems import Cart1D, DoubleIntegrator, Dubins3D, Dubins4D, SingleIntegrator
 
 SYSTEMS: dict[str, type[ControlAffineDynamics]] = {
     "cart1d": Cart1D,
     "single_integrator": SingleIntegrator,
     "double_integrator": DoubleIntegrator,
     "dubins3d": Dubins3D,
+    "dubins4d": Dubins4D,
 }
 
 
@@ -44,6 +45,7 @@ __all__ = [
     "ControlAffineDynamics",
     "DoubleIntegrator",
     "Dubins3D",
+    "Dubins4D",
     "SingleIntegrator",
     "make_dynamics",
     "register_system",
