@@ -3,8 +3,9 @@ black, ...) and obstacles (red) as solid outlines, each target's reach set and t
 dashed contours, ``I_M`` (magenta), the SRCIS ``{V_gamma <= 0}`` when ``a > 0`` (black dotted) and
 the named trajectories (black stars for success, red for failure, pentagram at the start).
 
-1-D: candidates along the axis. 2-D: the plane. 3-D: a 3-D scatter of the RAS set and the x1-x2
-projection (a point of the projection is in the set for some x3). Every function takes
+1-D: candidates along the axis. 2-D: the plane. 3-D and more: a 3-D scatter of the RAS set over x1-x3
+(4-D and more: projected over the dims beyond) and the x1-x2 projection (a point of the projection is in
+the set for some x3, x4, ...). Every function takes
 ``ax=None`` and returns what it drew; nothing calls ``plt.show()``.
 """
 
@@ -18,7 +19,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from neural_ras.domain import Grid
-from neural_ras.plotting.values import OBSTACLE_COLOR, draw_set_outline, plane_states
+from neural_ras.plotting.values import OBSTACLE_COLOR, draw_set_outline, plane_states, project_plane
 from neural_ras.problem import Problem
 from neural_ras.propagation import RASResult, Reason
 from neural_ras.value import ValueFunction
@@ -29,11 +30,11 @@ IM_COLOR = "magenta"
 
 
 def _value_plane(vf: ValueFunction, t: float, grid: Grid, project: bool) -> np.ndarray:
-    """Values on the x1-x2 nodes of ``grid`` (min over x3 when ``project``)."""
-    if grid.ndim == 3 and project:
-        states = grid.states().reshape(-1, 3)
-        v = vf.value(states, t).reshape(grid.shape).numpy()
-        return np.nanmin(v, axis=2)
+    """Values on the x1-x2 nodes of ``grid`` (min over x3, x4, ... when ``project``; else the plane with the
+    other dims at 0, :func:`~neural_ras.plotting.values.plane_states`)."""
+    if grid.ndim >= 3 and project:
+        states = grid.states().reshape(-1, grid.ndim)
+        return project_plane(vf.value(states, t).reshape(grid.shape).numpy())
     _, _, states = plane_states(grid, None)
     return vf.value(states.reshape(-1, grid.ndim), t).reshape(grid.shape[:2]).numpy()
 
@@ -43,7 +44,7 @@ def draw_value_contours(
 ) -> list:
     """Reach sets (dashed, target colours), the forever avoid set (red dashed), ``I_M`` and the SRCIS."""
     xx, yy, _ = plane_states(grid, None)
-    project = grid.ndim == 3
+    project = grid.ndim >= 3
     artists = []
     for i in range(1, problem.num_targets + 1):
         vf = values.get(f"reach_{i}")
@@ -90,11 +91,11 @@ def plot_ras_plane(
     values: Mapping[str, ValueFunction] | None = None,
     ax: Axes | None = None,
 ) -> Axes:
-    """The RAS set in the x1-x2 plane (for 3-D, the projection over x3)."""
+    """The RAS set in the x1-x2 plane (for 3-D and more, the projection over x3, x4, ...)."""
     ax = ax or plt.figure(figsize=(5.5, 5)).add_subplot()
     accepted = result.accepted.reshape(candidates.shape).numpy()
-    if candidates.ndim == 3:
-        accepted = accepted.any(axis=2)
+    if candidates.ndim >= 3:
+        accepted = accepted.any(axis=tuple(range(2, candidates.ndim)))
     xx, yy, _ = plane_states(candidates, None)
     if accepted.any():
         ax.contourf(xx, yy, accepted.astype(float), levels=[0.5, 1.5], colors=[RAS_COLOR], alpha=0.45)
@@ -139,7 +140,8 @@ def ras_figure(
     values: Mapping[str, ValueFunction] | None = None,
     title: str | None = None,
 ) -> Figure:
-    """The paper-style figure of a RAS result (1-D, 2-D, or 3-D with its x1-x2 projection)."""
+    """The paper-style figure of a RAS result (1-D, 2-D, or 3-D and more: a scatter over x1-x3 and the x1-x2
+    projection)."""
     if candidates.num_nodes != result.accepted.numel():
         raise ValueError(f"the result has {result.accepted.numel()} candidates, the grid {candidates.num_nodes}")
     if candidates.ndim == 1:
@@ -148,7 +150,7 @@ def ras_figure(
     elif candidates.ndim == 2:
         fig = plt.figure(figsize=(5.5, 5.2))
         plot_ras_plane(problem, result, candidates, values, fig.add_subplot())
-    elif candidates.ndim == 3:
+    else:
         fig = plt.figure(figsize=(11, 5))
         ax3 = fig.add_subplot(1, 2, 1, projection="3d")
         pts = result.states[result.accepted].numpy()
@@ -159,9 +161,9 @@ def ras_figure(
         ax3.set_xlabel("x1")
         ax3.set_ylabel("x2")
         ax3.set_zlabel("x3")
+        if candidates.ndim > 3:
+            ax3.set_title(f"projected over {', '.join(f'x{d + 1}' for d in range(3, candidates.ndim))}", fontsize=9)
         plot_ras_plane(problem, result, candidates, values, fig.add_subplot(1, 2, 2))
-    else:
-        raise ValueError(f"cannot draw a {candidates.ndim}-D RAS set; expected 1, 2 or 3 dimensions")
     counts = result.reason_counts()
     fig.suptitle(
         title

@@ -93,19 +93,20 @@ def plot_ras_overlap(candidates: Grid, grid_accepted: Tensor, certified: Tensor,
     """The certified (neural + grid check) RAS set against the grid-only one on the candidate grid.
 
     ``grid_accepted``, ``certified``: ``(N,)`` bool masks in ``candidates.states()`` order. Colours:
-    green both, orange grid only, blue certified only. 3-D candidates are projected onto the first
-    two dims (a cell is coloured when *some* heading is accepted). Returns the axes.
+    green both, orange grid only, blue certified only. 3-D and larger candidate grids are projected onto the
+    first two dims (a cell is coloured when *some* heading, speed, ... is accepted). Returns the axes.
     """
     from matplotlib.colors import ListedColormap
 
-    if candidates.ndim not in (2, 3):
-        raise ValueError(f"plot_ras_overlap draws 2-D or 3-D candidate grids, got {candidates.ndim}-D")
+    if candidates.ndim < 2:
+        raise ValueError(f"plot_ras_overlap draws candidate grids of 2 or more dims, got {candidates.ndim}-D")
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 4.5))
     g = grid_accepted.bool().cpu().reshape(candidates.shape)
     c = certified.bool().cpu().reshape(candidates.shape)
-    if candidates.ndim == 3:
-        g, c = g.any(-1), c.any(-1)
+    if candidates.ndim >= 3:
+        beyond = tuple(range(2, candidates.ndim))
+        g, c = g.any(dim=beyond), c.any(dim=beyond)
     category = np.where((g & c).numpy(), 3, np.where(g.numpy(), 1, np.where(c.numpy(), 2, 0))).astype(float)
     colors = ListedColormap(["white", "tab:orange", "tab:blue", "tab:green"])
     x, y = (candidates.axis(d).numpy() for d in (0, 1))
