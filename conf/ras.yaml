@@ -39,6 +39,12 @@
 #                  neural stabilize ACS demands dV/ds < -rate * hat_gamma * V: a rate < 1 absorbs the network's
 #                  gradient error; acceptance needs the grid's I_M and every check on the way)
 #   robustness     re-run the accepted states under random disturbances: seeds (0: skip) of each of policies
+#   storage        how the grid values are kept in memory (neural_ras.grid.storage.ValueStorage): dtype
+#                  (float64 | float32: node values rounded to single precision, an error of at most
+#                  max |V| * 2^-24 that robust mode adds to each value's level margin and to I_M's level;
+#                  refused above max_error), gradients (per_frame: computed from the node values when a frame
+#                  is read, the frame_cache last ones kept | stored: every frame's, 1 + n times the memory),
+#                  frame_cache, max_error
 #   runtime        how the work runs (neural_ras.runtime.Runtime; no result depends on it): threads (null: one
 #                  below 50000 candidates / grid nodes, else the cores other processes leave free, chosen once
 #                  at start), compile (of any solve of a missing value: true | false | auto), cache_dir

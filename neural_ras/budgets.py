@@ -54,16 +54,21 @@ def value_frames(problem: Problem, name: str) -> int:
     return max(1, math.ceil(horizon / step - 1e-9)) + 1
 
 
-def value_bytes(frames: int, nodes: int, n: int) -> int:
-    """A grid value held in memory: its frames packed with their gradients, ``F x N x (n + 1) x 8``."""
-    return frames * nodes * (n + 1) * WORD
+def value_bytes(frames: int, nodes: int, n: int, word: int = WORD, gradients: bool = False,
+                cached_frames: int = 0) -> int:
+    """A grid value held in memory: ``F x N x word`` node values (``word`` bytes each), or with every frame's
+    gradients stored ``F x N x (n + 1) x 8``; plus ``cached_frames x N x (n + 1) x 8`` of frames packed when
+    read (:class:`~neural_ras.grid.storage.ValueStorage`)."""
+    kept = frames * nodes * (n + 1) * WORD if gradients else frames * nodes * word
+    return kept + cached_frames * nodes * (n + 1) * WORD
 
 
-def solve_bytes(frames: int, nodes: int, n: int) -> int:
-    """The peak of a grid solve or of reading a value file, while its frames are packed:
-    ``F x N x (2n + 3) x 8`` (the frames, their stacked copy, ``n`` gradients and the packed result) plus
+def solve_bytes(frames: int, nodes: int, n: int, gradients: bool = False) -> int:
+    """The peak of a grid solve or of reading a value file: ``F x N x 2 x 8`` (the frames and their stacked
+    copy), with gradients stored ``F x N x (2n + 3) x 8`` (``n`` gradients and the packed result too), plus
     :data:`SOLVER_WORK` ``x N x (n + 1) x 8`` of working fields."""
-    return frames * nodes * (2 * n + 3) * WORD + SOLVER_WORK * nodes * (n + 1) * WORD
+    per_node = 2 * n + 3 if gradients else 2
+    return frames * nodes * per_node * WORD + SOLVER_WORK * nodes * (n + 1) * WORD
 
 
 def row_bytes(n: int, m: int, k: int, values: int, substeps: int) -> int:

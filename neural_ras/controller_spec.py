@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from neural_ras.grid.storage import ValueStorage
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import load_grid_values
 from neural_ras.io import json_ready, write_json_atomic
@@ -45,7 +46,7 @@ RAS_FILE = "ras.npz"
 REPORT_FILE = "report.json"
 RUN_FILES = (SPEC_FILE, RAS_FILE, REPORT_FILE)
 """The files a controller is rebuilt from, each checked against the run's manifest."""
-FORMAT = 1
+FORMAT = 2
 SOURCES = ("grid", "neural")
 CHECKPOINTS = ("best", "last")
 RAS_ARRAYS = ("states", "accepted", "reason", "reason_names", "removal_time", "draw", "draw_key", "run_id")
@@ -79,6 +80,8 @@ class ControllerSpec:
         hat_gamma: the stabilize rate the run's ACSs used (a neural run's ``neural_stabilize_rate`` times
             the problem's); None: the problem's.
         runs, checkpoint: a neural run's training runs and checkpoint choice.
+        storage: how the run kept its grid values (``ValueStorage.to_json``): the controller keeps them so, so
+            that it acts on the very numbers the run certified with.
         run_id: the identity of the run that wrote it (its manifest's).
     """
 
@@ -92,6 +95,7 @@ class ControllerSpec:
     hat_gamma: float | None = None
     runs: str | None = None
     checkpoint: str = "best"
+    storage: Mapping[str, Any] = field(default_factory=lambda: ValueStorage().to_json())
     extra: Mapping[str, Any] = field(default_factory=dict)
     run_id: str | None = None
 
@@ -124,7 +128,7 @@ class ControllerSpec:
         unknown = sorted(set(data) - set(names))
         if unknown:
             raise _bad(path, unknown[0], "is not a field of a controller spec")
-        for key in ("problem", "grid", "settings", "extra"):
+        for key in ("problem", "grid", "settings", "storage", "extra"):
             if not isinstance(data[key], Mapping):
                 raise _bad(path, key, f"must be a mapping, got {data[key]!r}")
         if data["mode"] not in MODES:
@@ -144,6 +148,10 @@ class ControllerSpec:
             settings = PropagationSettings.from_json(data["settings"], strict=True)
         except (TypeError, ValueError) as err:
             raise _bad(path, "settings", f"do not parse: {err}") from err
+        try:
+            ValueStorage(**data["storage"])
+        except (TypeError, ValueError) as err:
+            raise _bad(path, "storage", f"does not parse: {err}") from err
         if settings.mode != data["mode"]:
             raise _bad(path, "settings.mode", f"is {settings.mode!r}, the spec's mode {data['mode']!r}")
         try:
@@ -171,7 +179,7 @@ class ControllerSpec:
         if self.hat_gamma is not None:
             problem = dataclasses.replace(problem, hat_gamma=float(self.hat_gamma))
         names = resolve_mode(self.mode, problem).value_names()
-        grid_values = load_grid_values(problem, self.grid_dir, names)
+        grid_values = load_grid_values(problem, self.grid_dir, names, storage=ValueStorage(**self.storage))
         settings = PropagationSettings.from_json({**self.settings, "mode": self.mode}, strict=True)
         if self.source == "grid":
             return problem, dict(grid_values), settings, grid_values
@@ -216,7 +224,8 @@ def _ras_arrays(path: Path, run_id: str) -> dict[str, np.ndarray]:
 
 
 def _check_report(path: Path, spec: ControllerSpec, arrays: Mapping[str, np.ndarray]) -> None:
-    """``report.json`` against the spec and the arrays: run, mode, counts, reasons, ``I_M`` level, settings."""
+    """``report.json`` against the spec and the arrays: run, mode, counts, reasons, ``I_M`` level, settings and
+    storage."""
     try:
         report = json.loads(path.read_text())
     except (OSError, ValueError) as err:
@@ -226,7 +235,8 @@ def _check_report(path: Path, spec: ControllerSpec, arrays: Mapping[str, np.ndar
     counts = np.bincount(arrays["reason"].astype(np.int64), minlength=len(Reason))
     expected = {"run_id": spec.run_id, "mode": spec.mode, "candidates": int(arrays["accepted"].size),
                 "accepted": int(arrays["accepted"].sum()), "im_level": spec.im_level,
-                "reasons": {r.name: int(counts[r]) for r in Reason}, "settings": json_ready(dict(spec.settings))}
+                "reasons": {r.name: int(counts[r]) for r in Reason}, "settings": json_ready(dict(spec.settings)),
+                "storage": json_ready(dict(spec.storage))}
     for key, want in expected.items():
         if report.get(key) != want:
             raise _bad(path, key, f"is {report.get(key)!r}, where {SPEC_FILE} and {RAS_FILE} give {want!r}")

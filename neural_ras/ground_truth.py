@@ -30,6 +30,7 @@ from neural_ras.grid.boundary import warn_if_touches_edge
 from neural_ras.grid.rclvf import solve_rclvf
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_avoid, solve_avoid_forever, solve_reach_avoid, solve_reach_tube
+from neural_ras.grid.storage import DEFAULT_STORAGE, ValueStorage
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import check_writable, json_ready
 from neural_ras.problem import EDGE_CELLS, Problem
@@ -254,11 +255,13 @@ def load_grid_values(
     names: Sequence[str],
     solver: SolverSettings | None = None,
     runtime: Runtime = DEFAULT_RUNTIME,
+    storage: ValueStorage = DEFAULT_STORAGE,
 ) -> dict[str, GridValueFunction]:
     """Load ``<grid_dir>/<name>.npz`` for every value of ``names`` (e.g. a mode's ``value_names()``), each
     checked by its fingerprint (:func:`check_grid_value`); missing ones are solved with ``solver`` (chained
     ones from the values they are chained to, loaded or solved first) and saved there (a ValueError if
-    ``solver`` is None). Every file is checked, and ``grid_dir`` checked writable, before the first solve."""
+    ``solver`` is None). Every file is checked, and ``grid_dir`` checked writable, before the first solve.
+    The values returned are kept as ``storage`` says (a solved one is saved as solved, then kept so)."""
     grid_dir = Path(grid_dir)
     wanted = list(names)
     names = solve_order(problem, wanted)
@@ -269,7 +272,7 @@ def load_grid_values(
         if not path.is_file():
             missing.append(name)
             continue
-        vf = GridValueFunction.load(path, runtime=runtime)
+        vf = GridValueFunction.load(path, runtime=runtime, storage=storage)
         check_grid_value(problem, name, vf, solver)
         out[name] = vf
     if missing and solver is None:
@@ -282,4 +285,13 @@ def load_grid_values(
         vf = solve_value(problem, name, solver, dependencies=out, runtime=runtime)
         vf.save(grid_dir / f"{name}.npz")
         out[name] = vf
-    return {name: out[name] for name in wanted}
+    return {name: _kept(out[name], storage) for name in wanted}
+
+
+def _kept(vf: GridValueFunction, storage: ValueStorage) -> GridValueFunction:
+    """``vf`` kept as ``storage`` says (itself when it already is)."""
+    if vf.storage == storage:
+        return vf
+    kept = GridValueFunction(vf.grid, vf.values, vf.times, vf.kind, vf.meta, vf.dtype, vf.device, storage=storage)
+    kept.path = vf.path
+    return kept

@@ -167,6 +167,13 @@ def value_at(value_function: ValueFunction, states: Tensor, t: float, stencils: 
     return value_function.value(states, t, stencils)
 
 
+def storage_error(value_function: ValueFunction) -> float:
+    """The most ``value_function`` answers differ from the value it was given, by the way it is kept: a grid
+    value stored rounded (:attr:`~neural_ras.grid.value_function.GridValueFunction.storage_error`); 0 for one
+    that keeps no rounded copy (a network, a closed form)."""
+    return float(getattr(value_function, "storage_error", 0.0))
+
+
 class UnconvergedValueWarning(UserWarning):
     """A converged kind (avoid_forever, rclvf) that did not converge is being used."""
 

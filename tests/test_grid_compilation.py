@@ -108,8 +108,9 @@ def test_the_shared_stage_equals_the_per_kind_steps_bit_for_bit(case, accuracy):
 @pytest.mark.filterwarnings("ignore:R-CLVF offset pass")
 def test_one_stage_is_built_for_every_kind_of_a_problem(monkeypatch, tmp_path):
     """Reach, avoid-forever, the R-CLVF (both passes) and reach-avoid of one problem share one stage: with
-    ``compile=True`` it is compiled once, and so is the grid's gradient packer (a stand-in for torch.compile
-    counts the calls)."""
+    ``compile=True`` it is compiled once; the solved values pack no gradient until a frame is read, and then
+    the grid's gradient packer is compiled once for all of them (a stand-in for torch.compile counts the
+    calls)."""
     compiled: list[str] = []
 
     def fake_compile(fn, **kwargs):
@@ -123,11 +124,14 @@ def test_one_stage_is_built_for_every_kind_of_a_problem(monkeypatch, tmp_path):
     settings = SolverSettings(accuracy="low", convergence_tol=1e-2, max_horizon=3.0)
     runtime = Runtime(compile=True, cache_dir=str(tmp_path))
     values = compute_problem_values(problem, settings, reach_avoid=True, runtime=runtime)
-    assert sorted(compiled) == ["<lambda>", "stage"]
+    assert compiled == ["stage"]
     assert list(values) == ["reach_1", "avoid_forever", "rclvf", "reach_avoid"]
+    for vf in values.values():
+        vf.packed_at(0)
+    assert sorted(compiled) == ["<lambda>", "stage"]
     for name, vf in values.items():
         meta = vf.meta
-        assert meta["compiled"] is True and meta["pack_compiled"] is True, name
+        assert meta["compiled"] is True and meta["pack_compiled"] is False, name
         assert meta["step_seconds"] > 0 and meta["compile_seconds"] >= 0, name
         assert meta["seconds"] >= meta["step_seconds"] + meta["compile_seconds"] + meta["pack_seconds"] - 1e-9
     assert values["reach_1"].meta["compile_decision"]["compiled_at_step"] == 0

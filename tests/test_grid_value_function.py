@@ -10,6 +10,7 @@ import torch
 
 from neural_ras.domain import Grid
 from neural_ras.grid.packing import central_gradient
+from neural_ras.grid.storage import ValueStorage
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.value import ValueFunction
 
@@ -241,3 +242,63 @@ def test_shared_stencil_follows_in_place_changes_and_the_grid():
     first.evaluate(states, 0.0)
     states.mul_(0.5)  # same tensor, new contents
     torch.testing.assert_close(first.value(states, 0.0), halved, rtol=0, atol=0, equal_nan=True)
+
+
+def _smooth_frames(grid: Grid, times: torch.Tensor) -> torch.Tensor:
+    """Frames of a non-polynomial function (so interpolation and differences are not exact), up to |V| ~ 30."""
+    x = grid.states()
+    return torch.stack([30 * torch.sin(1.3 * x[..., 0] + t) * torch.cos(0.7 * x[..., 1] - 2 * t) + 3 * x[..., -1]
+                        for t in times])
+
+
+@pytest.mark.parametrize("grid", [GRID_2D, GRID_3D], ids=["2d", "3d"])
+def test_per_frame_gradients_answer_bit_for_bit_as_stored_ones(grid):
+    """Gradients packed when a frame is read give the very numbers of gradients stored at construction, in any
+    order of reads, and the cache keeps no more than ``frame_cache`` packed frames."""
+    times = torch.linspace(-1.0, 0.0, 7, dtype=torch.float64)
+    frames = _smooth_frames(grid, times)
+    stored = GridValueFunction(grid, frames, times, "reach", storage=ValueStorage(gradients="stored"))
+    lazy = GridValueFunction(grid, frames, times, "reach", storage=ValueStorage(gradients="per_frame", frame_cache=2))
+    assert lazy.values.shape == frames.shape and lazy.pack_report["seconds"] == 0.0
+    states = _random_states(grid, 300, seed=3)
+    for t in (-0.95, 0.0, -0.5, -1.0, -0.13, -0.95):
+        for a, b in zip(stored.evaluate(states, t), lazy.evaluate(states, t)):
+            assert torch.equal(a.isnan(), b.isnan()) and torch.equal(a.nan_to_num(), b.nan_to_num())
+        assert len(lazy._recent) <= 2
+    for k in range(len(times)):
+        assert torch.equal(stored.packed_at(k), lazy.packed_at(k))
+
+
+def test_float32_storage_error_bounds_every_interpolated_value():
+    """float32 node values differ from the float64 ones by at most ``storage_error`` (``max |V| 2**-24``), at the
+    nodes and at any interpolated state and time; gradients are packed from the stored values."""
+    times = torch.linspace(-1.0, 0.0, 5, dtype=torch.float64)
+    frames = _smooth_frames(GRID_3D, times)
+    full = GridValueFunction(GRID_3D, frames, times, "reach")
+    lean = GridValueFunction(GRID_3D, frames, times, "reach", storage=ValueStorage(dtype="float32"))
+    assert full.storage_error == 0.0 and lean.values.dtype == torch.float32 and lean.dtype == torch.float64
+    assert lean.storage_error == pytest.approx(float(frames.abs().max()) * 2.0**-24)
+    assert 0 < float((lean.values.double() - frames).abs().max()) <= lean.storage_error
+    states = _random_states(GRID_3D, 2000, seed=5)
+    for t in (-0.9, -0.37, 0.0):
+        gap = (lean.value(states, t) - full.value(states, t)).abs()
+        assert float(gap.max()) <= lean.storage_error
+    rounded = GridValueFunction(GRID_3D, frames.float().double(), times, "reach")
+    assert torch.equal(lean.packed_at(2), rounded.packed_at(2))
+
+
+def test_value_storage_refuses_bad_settings():
+    with pytest.raises(ValueError, match=r"ValueStorage\.dtype must be one of"):
+        ValueStorage(dtype="float16")
+    with pytest.raises(ValueError, match=r"ValueStorage\.gradients must be one of"):
+        ValueStorage(gradients="never")
+    with pytest.raises(ValueError, match=r"ValueStorage\.frame_cache"):
+        ValueStorage(frame_cache=0)
+
+
+def test_float32_storage_is_refused_beyond_the_error_the_margins_absorb():
+    times = torch.linspace(-1.0, 0.0, 3, dtype=torch.float64)
+    frames = _smooth_frames(GRID_2D, times)
+    with pytest.raises(ValueError, match=r"off by up to .* more than storage.max_error=1e-07"):
+        GridValueFunction(GRID_2D, frames, times, "reach", storage=ValueStorage(dtype="float32", max_error=1e-7))
+    GridValueFunction(GRID_2D, frames, times, "reach", storage=ValueStorage(dtype="float64", max_error=1e-7))

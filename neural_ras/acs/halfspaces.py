@@ -19,7 +19,7 @@ from neural_ras.acs.settings import BANDED_KINDS, ACSSettings
 from neural_ras.domain import StencilCache
 from neural_ras.dynamics import ControlAffineDynamics
 from neural_ras.dynamics.base import apply_transpose
-from neural_ras.value import ValueFunction, below_cap, evaluate_at
+from neural_ras.value import ValueFunction, below_cap, evaluate_at, storage_error
 
 
 @dataclass
@@ -159,6 +159,9 @@ def value_halfspace(
             ``b`` is lowered by ``kappa``, so the level form's ``V(end) <= -level_margin`` holds under every
             disturbance signal, and the half-space is inactive only below ``-band_lower * max(w, w_sup) -
             kappa delta`` (a state entering it has the slack its margin needs).
+
+    A value kept rounded (:func:`~neural_ras.value.storage_error` ``e > 0``, float32 storage) aims at
+    ``V <= -(level_margin + e)`` instead, so that the value it was solved as is at most ``-level_margin``.
         stencils: the caller's stencil cache for the states (:func:`~neural_ras.value.evaluate_at`).
     """
     if value_function.kind not in BANDED_KINDS:
@@ -168,8 +171,9 @@ def value_halfspace(
     a, drift_term, d_star = _coefficients(terms, grad_x)
     b = -grad_t - drift_term
     width = step_change_bound(terms, grad_x, grad_t, delta)
+    margin = settings.level_margin + storage_error(value_function)
     if settings.halfspace == "level":
-        b = b - (values + settings.level_margin) / delta
+        b = b - (values + margin) / delta
     b = b + settings.closed_tol
     lower = settings.band_lower * width
     if step_variation is not None:
@@ -178,7 +182,7 @@ def value_halfspace(
         lower = settings.band_lower * torch.maximum(width, step_variation.w_sup) + kappa * delta
     finite = torch.isfinite(values) & torch.isfinite(b) & torch.isfinite(a).all(-1)
     empty = ~finite | (values > settings.band_upper * width)
-    active = finite & (values >= -lower - settings.level_margin) & ~empty
+    active = finite & (values >= -lower - margin) & ~empty
     return HalfSpace(name, a, b, active, empty, values, d_star, settings.sample_margin * width / delta)
 
 

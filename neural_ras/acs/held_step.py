@@ -208,7 +208,7 @@ class HeldStepBound:
         ``second`` the second-order part, ``extra`` ``(2, *shape)``: the largest rise of ``T`` into the next
         interval and ``sum_i |D_i V| alpha_i + |T|`` (for ``w_sup``)."""
         value, grid = self.value, self.value.grid
-        frame = value.packed[k]
+        frame = value.packed_at(k)
         values, grad = frame[..., 0], frame[..., 1:].movedim(-1, 0)
         alpha = self._alpha
         times = value.frame_times
@@ -217,10 +217,11 @@ class HeldStepBound:
         grad_rate = torch.zeros_like(grad)
         if k + 1 < len(times):
             dt = times[k + 1] - times[k]
-            rate = (value.packed[k + 1][..., 0] - values) / dt
-            grad_rate = (value.packed[k + 1][..., 1:].movedim(-1, 0) - grad).abs() / dt
+            following = value.packed_at(k + 1)
+            rate = (following[..., 0] - values) / dt
+            grad_rate = (following[..., 1:].movedim(-1, 0) - grad).abs() / dt
             if k + 2 < len(times):
-                rate_next = (value.packed[k + 2][..., 0] - value.packed[k + 1][..., 0]) / (times[k + 2] - times[k + 1])
+                rate_next = (value.packed_at(k + 2)[..., 0] - following[..., 0]) / (times[k + 2] - times[k + 1])
         convex, slope = [], []
         for d in range(grid.ndim):
             ahead, behind = _shift(values, d, 1, grid.is_periodic(d)), _shift(values, d, -1, grid.is_periodic(d))

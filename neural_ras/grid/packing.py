@@ -108,6 +108,35 @@ def _pays_back(packer: _Packer, grid: Grid, frames: int, runtime: Runtime) -> bo
     return compilation.pays_back(costs, frames)
 
 
+class FramePacker:
+    """Packs one frame at a time: node values ``(*shape)`` -> ``(*shape, 1 + n)`` (:func:`pack_with_gradient`'s
+    channels), with the process's packer for the grid compiled first where ``runtime.compile`` asks for it (True,
+    or ``"auto"`` when compiling pays back over ``frames`` frames at torch's current thread count).
+
+    Attributes:
+        report: ``compiled`` and ``compile_seconds`` (the compile done here, 0 when none).
+    """
+
+    def __init__(self, grid: Grid, like: Tensor, frames: int, runtime: Runtime = NO_COMPILE) -> None:
+        self.grid = grid
+        policy, compile_seconds = runtime.compile, 0.0
+        packer = _packer(grid, like) if policy is not False else None
+        wanted = packer is not None and not packer.failed and not packer.ready()
+        if wanted and (policy is True or _pays_back(packer, grid, frames, runtime)):
+            compile_seconds = packer.compile(like, runtime)
+        self._packer = packer
+        self.report: dict[str, Any] = {"compiled": self._compiled(), "compile_seconds": compile_seconds}
+
+    def _compiled(self) -> bool:
+        """Whether the compiled packer serves torch's current thread count (else the eager one does: a packer
+        compiled for another count would compile again inside the call, unrecorded)."""
+        return self._packer is not None and self._packer.ready()
+
+    def __call__(self, frame: Tensor) -> Tensor:
+        """``frame`` ``(*shape)`` packed with its gradient ``(*shape, 1 + n)``."""
+        return self._packer.fn(frame) if self._compiled() else _with_gradient(frame, self.grid)
+
+
 def pack_with_gradient(
     values: Tensor, grid: Grid, *, runtime: Runtime = NO_COMPILE
 ) -> tuple[Tensor, dict[str, Any]]:
@@ -116,25 +145,16 @@ def pack_with_gradient(
     Channel 0 is ``V``, channel ``1 + d`` is ``dV/dx_d``: second-order central differences inside,
     second-order one-sided differences at non-periodic edges (first order when a dimension has only
     two nodes), wrapped central differences on periodic dims. Leading dims are batch (frames), packed
-    one at a time (a whole batch at once is slower: its temporaries leave the caches). ``runtime``'s
-    ``compile``: True, False or ``"auto"`` (compile the per-frame packer for torch's current thread count
-    when that pays back for these frames). The report holds ``compiled``, ``compile_seconds`` and ``seconds``
-    (both included).
+    one at a time by a :class:`FramePacker` (a whole batch at once is slower: its temporaries leave the
+    caches). The report holds ``compiled``, ``compile_seconds`` and ``seconds`` (both included).
     """
     start = time.perf_counter()
     frames = values.reshape(-1, *grid.shape)
-    policy, compile_seconds = runtime.compile, 0.0
-    packer = _packer(grid, frames[0]) if policy is not False else None
-    wanted = packer is not None and not packer.failed and not packer.ready()
-    if wanted and (policy is True or _pays_back(packer, grid, frames.shape[0], runtime)):
-        compile_seconds = packer.compile(frames[0], runtime)
-    ready = packer is not None and packer.ready()
-    pack = packer.fn if ready else (lambda frame: _with_gradient(frame, grid))
+    pack = FramePacker(grid, frames[0], frames.shape[0], runtime)
     packed = values.new_empty(frames.shape[0], *grid.shape, 1 + grid.ndim)
     for k in range(frames.shape[0]):
         packed[k] = pack(frames[k])
-    report = {"compiled": ready, "compile_seconds": compile_seconds,
-              "seconds": time.perf_counter() - start}
+    report = {**pack.report, "seconds": time.perf_counter() - start}
     return packed.reshape(*values.shape, 1 + grid.ndim), report
 
 

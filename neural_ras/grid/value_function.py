@@ -5,9 +5,10 @@ A :class:`GridValueFunction` holds ``F`` frames ``values (F, *shape)`` at ascend
 has ``times[0] = -T``). Stationary kinds (``avoid_forever``, ``rclvf``) have one frame and
 ``horizon = inf``. Signs: ``V <= 0`` is good for every kind.
 
-Spatial gradients of every frame are computed once at construction (second-order central
-differences; second-order one-sided at non-periodic edges; wrapped on periodic dims) and
-interpolated multilinearly, like the values (NaN off the grid). Time is linear between frames;
+Spatial gradients (second-order central differences; second-order one-sided at non-periodic edges;
+wrapped on periodic dims) are interpolated multilinearly, like the values (NaN off the grid); they are
+computed per frame when a query first reads it, or for every frame at construction, as the
+:class:`~neural_ras.grid.storage.ValueStorage` says (the same numbers either way). Time is linear between frames;
 ``dV/dt`` is the difference quotient of the two neighbouring frames. A query at a value time outside
 ``[times[0], 0]`` (beyond :data:`TIME_TOL`), or at NaN, is a ValueError; a stationary value answers
 every ``t <= 0``.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import OrderedDict
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -26,7 +28,8 @@ import torch
 from torch import Tensor
 
 from neural_ras.domain import Grid, StencilCache
-from neural_ras.grid.packing import pack_with_gradient
+from neural_ras.grid.packing import FramePacker, pack_with_gradient
+from neural_ras.grid.storage import DEFAULT_STORAGE, FLOAT32_ROUNDING, ValueStorage
 from neural_ras.io import atomic_path, strict_json
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import STATIONARY_KINDS, VALUE_KINDS
@@ -34,8 +37,6 @@ from neural_ras.value import STATIONARY_KINDS, VALUE_KINDS
 NPZ_KEYS = ("values", "times", "meta", "lo", "hi", "shape", "periodic_dims")
 TIME_TOL = 1e-9
 """Value times this far outside ``[times[0], 0]`` count as round-off and are clamped."""
-
-
 
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
@@ -71,12 +72,17 @@ class GridValueFunction:
         times: ``(F,)`` strictly ascending value times ending at 0.
         kind: one of :data:`neural_ras.value.VALUE_KINDS`.
         meta: solver metadata (JSON-serialisable; see :func:`neural_ras.grid.runs.run_meta`).
-        dtype, device: storage (float64 by default).
-        runtime: the gradient packer's compile policy and cache folder (:func:`pack_with_gradient`; its
-            report is :attr:`pack_report`).
+        dtype, device: what queries compute in (float64 by default).
+        storage: how the frames are kept (:class:`~neural_ras.grid.storage.ValueStorage`: the stored node values'
+            dtype, no smaller than ``dtype`` is never stored; gradients per frame or stored).
+        runtime: the gradient packer's compile policy and cache folder (:class:`FramePacker`).
 
     Attributes:
         path: the file :meth:`load` read it from or :meth:`save` last wrote (None when only in memory).
+        storage_error: the most a stored node value differs from the one given (0 unless stored in a smaller
+            dtype than given: ``max |V| * 2**-24`` for float32).
+        pack_report: how the gradients stored at construction were packed (``compiled``, ``compile_seconds``,
+            ``seconds``; zeros with per-frame gradients, which are packed when read).
     """
 
     def __init__(
@@ -89,6 +95,7 @@ class GridValueFunction:
         dtype: torch.dtype = torch.float64,
         device: torch.device | str = "cpu",
         *,
+        storage: ValueStorage = DEFAULT_STORAGE,
         runtime: Runtime = DEFAULT_RUNTIME,
     ) -> None:
         if kind not in VALUE_KINDS:
@@ -110,19 +117,51 @@ class GridValueFunction:
         self.times = times
         self._time_list = [float(t) for t in times]
         self.horizon = math.inf if kind in STATIONARY_KINDS else -self._time_list[0]
-        self._packed, self.pack_report = pack_with_gradient(values, grid, runtime=runtime)
+        self.storage = storage
+        self._dtype = dtype
+        self._runtime = runtime
+        stored = storage.torch_dtype if storage.torch_dtype.itemsize < dtype.itemsize else dtype
+        self.storage_error = 0.0 if stored == dtype else float(values.abs().max()) * FLOAT32_ROUNDING
+        if self.storage_error > storage.max_error:
+            raise ValueError(
+                f"value {self.meta.get('name', kind)} reaches |V| = {float(values.abs().max()):g}: stored as "
+                f"{storage.dtype} it would be off by up to {self.storage_error:.3g}, more than storage.max_error="
+                f"{storage.max_error:g} the margins absorb; keep it in float64 (storage.dtype=float64) or raise "
+                "storage.max_error")
+        values = values.to(stored)
+        self._recent: OrderedDict[int, Tensor] = OrderedDict()
+        self._packer: FramePacker | None = None
+        if storage.gradients == "stored":
+            self._values = None
+            self._packed, self.pack_report = pack_with_gradient(values.to(dtype), grid, runtime=runtime)
+        else:
+            self._values, self._packed = values, None
+            self.pack_report = {"compiled": False, "compile_seconds": 0.0, "seconds": 0.0}
 
     # ---- data ---------------------------------------------------------------------------------
 
     @property
     def values(self) -> Tensor:
-        """``(F, *shape)`` node values (a view)."""
-        return self._packed[..., 0]
+        """``(F, *shape)`` node values as stored (a view; float32 where :attr:`storage` says so)."""
+        return self._values if self._packed is None else self._packed[..., 0]
 
-    @property
-    def packed(self) -> Tensor:
-        """``(F, *shape, 1 + n)``: every frame's node values (channel 0) and gradients (channels ``1 + d``)."""
-        return self._packed
+    def packed_at(self, k: int) -> Tensor:
+        """Frame ``k``'s node values (channel 0) and gradients (channels ``1 + d``), ``(*shape, 1 + n)`` in the
+        compute dtype: stored, or packed now and kept among the :attr:`storage`'s ``frame_cache`` last read."""
+        if self._packed is not None:
+            return self._packed[k]
+        packed = self._recent.get(k)
+        if packed is not None:
+            self._recent.move_to_end(k)
+            return packed
+        if self._packer is None:
+            like = self._values[0].to(self._dtype)
+            self._packer = FramePacker(self.grid, like, self._values.shape[0], self._runtime)
+        packed = self._packer(self._values[k].to(self._dtype))
+        self._recent[k] = packed
+        while len(self._recent) > self.storage.frame_cache:
+            self._recent.popitem(last=False)
+        return packed
 
     @property
     def frame_times(self) -> list[float]:
@@ -130,24 +169,26 @@ class GridValueFunction:
         return self._time_list
 
     @property
-    def grad_values(self) -> Tensor:
-        """``(F, *shape, n)`` precomputed node gradients (a view)."""
-        return self._packed[..., 1:]
-
-    @property
     def dtype(self) -> torch.dtype:
-        return self._packed.dtype
+        """What queries compute in."""
+        return self._dtype
 
     @property
     def device(self) -> torch.device:
-        return self._packed.device
+        return (self._values if self._packed is None else self._packed).device
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> GridValueFunction:
-        """A copy on another device / dtype (gradients are moved, not recomputed)."""
+        """A copy on another device / compute dtype (stored gradients are moved, not recomputed)."""
         out = object.__new__(GridValueFunction)
         out.__dict__.update(self.__dict__)
         out.meta = dict(self.meta)
-        out._packed = self._packed.to(device=device or self.device, dtype=dtype or self.dtype)
+        out._dtype = dtype or self._dtype
+        device = device or self.device
+        out._recent, out._packer = OrderedDict(), None
+        if self._packed is not None:
+            out._packed = self._packed.to(device=device, dtype=out._dtype)
+        else:
+            out._values = self._values.to(device=device)
         return out
 
     # ---- time lookup --------------------------------------------------------------------------
@@ -181,15 +222,16 @@ class GridValueFunction:
         ``1 + d`` ``dV/dx_d``; linear between frames)."""
         k0, k1, w = self.bracket(t)
         if w == 0.0:
-            return self._packed[k0]
-        return (1 - w) * self._packed[k0] + w * self._packed[k1]
+            return self.packed_at(k0)
+        return (1 - w) * self.packed_at(k0) + w * self.packed_at(k1)
 
     def frame(self, t: float) -> Tensor:
-        """Node values ``(*shape)`` at value time ``t`` (linear between frames)."""
+        """Node values ``(*shape)`` at value time ``t`` in the compute dtype (linear between frames)."""
         k0, k1, w = self.bracket(t)
+        values = self.values
         if w == 0.0:
-            return self.values[k0]
-        return (1 - w) * self.values[k0] + w * self.values[k1]
+            return values[k0].to(self._dtype)
+        return (1 - w) * values[k0].to(self._dtype) + w * values[k1].to(self._dtype)
 
     def _check_states(self, states: Tensor) -> Tensor:
         if states.ndim != 2 or states.shape[-1] != self.grid.ndim:
@@ -206,8 +248,8 @@ class GridValueFunction:
             stencil = self.grid.stencil(states, self.dtype)
         else:
             stencil = stencils.stencil(self.grid, states, self.dtype)
-        rows = self._packed.reshape(self._packed.shape[0], self.grid.num_nodes, 1 + self.grid.ndim)
-        return [self.grid.gather(rows[k], stencil) for k in frames]
+        width = 1 + self.grid.ndim
+        return [self.grid.gather(self.packed_at(k).reshape(self.grid.num_nodes, width), stencil) for k in frames]
 
     def value(self, states: Tensor, t: float, stencils: StencilCache | None = None) -> Tensor:
         """``V(x, t)``: ``(N, n)`` -> ``(N,)``; NaN off the grid (``stencils``: see :meth:`evaluate`)."""
@@ -265,11 +307,11 @@ class GridValueFunction:
     @classmethod
     def load(
         cls, path: str | Path, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu",
-        runtime: Runtime = DEFAULT_RUNTIME,
+        runtime: Runtime = DEFAULT_RUNTIME, storage: ValueStorage = DEFAULT_STORAGE,
     ) -> GridValueFunction:
-        """Read a file written by :meth:`save`. A missing file is a FileNotFoundError; an unreadable one
-        (empty, truncated, not an npz), missing keys, inconsistent shapes or values and times that are not all
-        finite (the format has no NaN) a ValueError naming the file."""
+        """Read a file written by :meth:`save`, kept as ``storage`` says. A missing file is a FileNotFoundError;
+        an unreadable one (empty, truncated, not an npz), missing keys, inconsistent shapes or values and times
+        that are not all finite (the format has no NaN) a ValueError naming the file."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no value file {path}")
@@ -305,7 +347,7 @@ class GridValueFunction:
                 raise ValueError(f"{path}: {key} does not match lo/hi/shape of dimension {d}")
         try:
             out = cls(grid, torch.from_numpy(values), torch.from_numpy(times), kind, meta, dtype, device,
-                      runtime=runtime)
+                      storage=storage, runtime=runtime)
         except (ValueError, TypeError) as err:
             raise ValueError(f"{path}: {err}") from err
         out.path = path

@@ -38,7 +38,7 @@ from neural_ras.propagation.modes import Mode, resolve_mode
 from neural_ras.propagation.settings import PropagationSettings
 from neural_ras.propagation.streams import hash_uniform
 from neural_ras.sets import ImplicitSet
-from neural_ras.value import ValueFunction, value_at
+from neural_ras.value import ValueFunction, storage_error, value_at
 
 
 def _steps(times: Sequence[float], delta: float, name: str) -> list[int]:
@@ -96,8 +96,10 @@ class RASStepper:
         self.d_lo, self.d_hi = self.dynamics.box("disturbance", like)
         if im_level is None:
             im_level = self.mode.known_im_level(self.values)
-        if im_level is None:
-            im_level = compute_im_level(problem, self.values["rclvf"], settings.im_refine, self.dtype)
+            if im_level is None:
+                im_level = compute_im_level(problem, self.values["rclvf"], settings.im_refine, self.dtype)
+            # a value kept rounded (ValueStorage float32) accepts a state inside I_M of the solved value only
+            im_level = float(im_level) - storage_error(self.values["rclvf"])
         self.im_level = float(im_level)
         self.held_step_sources = dict(held_step_values or {})
         self.held_step_cache = held_step_cache or HeldStepCache(budget_bytes=0)

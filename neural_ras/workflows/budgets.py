@@ -24,23 +24,30 @@ from neural_ras.budgets import (
 )
 from neural_ras.certification.gate import SCENARIO_OVERDRAW, GateSettings
 from neural_ras.domain import Grid
+from neural_ras.grid.storage import DEFAULT_STORAGE, ValueStorage
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings
 from neural_ras.propagation.modes import Mode
 
 
-def value_needs(problem: Problem, names: Sequence[str], setting: str) -> list[Need]:
-    """The values ``names`` held at once (:func:`~neural_ras.budgets.value_bytes` each) and the peak of solving
-    or reading the largest (:func:`~neural_ras.budgets.solve_bytes`); ``setting`` shrinks them."""
+def value_needs(problem: Problem, names: Sequence[str], setting: str,
+                storage: ValueStorage = DEFAULT_STORAGE) -> list[Need]:
+    """The values ``names`` held at once as ``storage`` keeps them (:func:`~neural_ras.budgets.value_bytes`
+    each) and the peak of solving or reading the largest (:func:`~neural_ras.budgets.solve_bytes`); ``setting``
+    shrinks them."""
     nodes, n = problem.grid.num_nodes, problem.dynamics.state_dim
     frames = [value_frames(problem, name) for name in names]
-    held = sum(value_bytes(f, nodes, n) for f in frames)
-    peak = solve_bytes(max(frames, default=1), nodes, n)
-    return [Need("values", held, setting), Need("solving one", peak, setting)]
+    stored = storage.gradients == "stored"
+    held = sum(value_bytes(f, nodes, n, storage.torch_dtype.itemsize, stored, 0 if stored else storage.frame_cache)
+               for f in frames)
+    peak = solve_bytes(max(frames, default=1), nodes, n, stored)
+    return [Need("values", held, setting if stored else f"{setting} or storage.dtype=float32"),
+            Need("solving one", peak, setting)]
 
 
 def check_grid_budget(problem: Problem, names: Sequence[str], limit: int | None) -> None:
-    """``neural-ras-grid``'s values ``names`` against ``limit`` bytes (before the first solve)."""
+    """``neural-ras-grid``'s values ``names`` against ``limit`` bytes (before the first solve; the solved values
+    are held as a default :class:`~neural_ras.grid.storage.ValueStorage` keeps them)."""
     check_memory(value_needs(problem, names, "grid.shape"), limit, f"solving {problem.name}'s {list(names)}")
 
 
@@ -64,14 +71,16 @@ def check_ras_budget(
     mode: Mode,
     gate: GateSettings | None,
     limit: int | None,
+    storage: ValueStorage = DEFAULT_STORAGE,
 ) -> None:
-    """A RAS run on ``candidates`` before anything is allocated: the values, the candidate states, the batch
+    """A RAS run on ``candidates`` before anything is allocated: the values (kept as ``storage`` says), the
+    candidate states, the batch
     (candidates x draws rows), robust mode's held-step frames and the gate's scenario rows against ``limit``
     bytes; then Algorithm 1's steps against :data:`~neural_ras.budgets.MAX_STEPS` (the step's default is
     computed only once the memory is known to fit)."""
     n, nodes = problem.dynamics.state_dim, problem.grid.num_nodes
     count = candidates.num_nodes
-    needs = [*value_needs(problem, names, "grid.shape"),
+    needs = [*value_needs(problem, names, "grid.shape", storage),
              Need("candidate states", count * n * 8 * 2, "candidates.shape"),
              Need("propagation batch", _rows(problem, names, settings, count * settings.draws),
                   "candidates.shape" if settings.draws == 1 else "candidates.shape or ras.draws")]

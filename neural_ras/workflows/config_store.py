@@ -33,6 +33,7 @@ from neural_ras.certification.gate import GateSettings
 from neural_ras.certification.settings import CertificationSettings, NeuralRunSettings, RobustnessSettings
 from neural_ras.configs import TOOL_GROUPS, config_dir, structured
 from neural_ras.grid.settings import SolverSettings
+from neural_ras.grid.storage import ValueStorage
 from neural_ras.neural.options import (
     InitOptions,
     LossOptions,
@@ -78,7 +79,7 @@ GRID_TOP: tuple[tuple[str, Any], ...] = (
 """``conf/grid.yaml``'s other top-level keys (values in the YAML)."""
 RAS_SECTIONS: dict[str, type] = {
     "solver": SolverSettings, "ras": PropagationSettings, "gate": GateSettings, "certification": CertificationSettings,
-    "neural": NeuralRunSettings, "robustness": RobustnessSettings, "runtime": Runtime,
+    "neural": NeuralRunSettings, "robustness": RobustnessSettings, "storage": ValueStorage, "runtime": Runtime,
 }
 """``neural-ras-ras``'s schema-backed sections."""
 RAS_TOP: tuple[tuple[str, Any], ...] = (

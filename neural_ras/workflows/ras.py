@@ -66,6 +66,7 @@ from neural_ras.certification.settings import CertificationSettings, RobustnessS
 from neural_ras.configs import section, to_plain
 from neural_ras.controller_spec import ControllerSpec
 from neural_ras.domain import Grid
+from neural_ras.grid.storage import ValueStorage
 from neural_ras.ground_truth import load_grid_values
 from neural_ras.io import check_writable, save_npz_atomic, write_json_atomic
 from neural_ras.neural.checkpoints import check_checkpoint_name
@@ -160,13 +161,13 @@ def _write(
         save_figure(ras_figure(problem, result, candidates, values), unit.path("ras.png"))
 
 
-def _spec(cfg: DictConfig, problem: Problem, run: RASRun, mode: Mode, run_id: str) -> ControllerSpec:
+def _spec(cfg: DictConfig, plan: RASPlan, run: RASRun, run_id: str) -> ControllerSpec:
     """The controller spec of a finished run (see :mod:`neural_ras.controller_spec`)."""
-    neural = cfg.source == "neural"
+    neural, grid = cfg.source == "neural", plan.problem.grid
     return ControllerSpec(
         problem=to_plain(cfg.problem),
-        grid={"lo": list(problem.grid.lo), "hi": list(problem.grid.hi), "shape": list(problem.grid.shape)},
-        mode=mode.name,
+        grid={"lo": list(grid.lo), "hi": list(grid.hi), "shape": list(grid.shape)},
+        mode=plan.mode.name,
         source=str(cfg.source),
         grid_dir=str(Path(cfg.grid_dir).resolve()),
         settings=run.result.settings.to_json(),
@@ -174,6 +175,7 @@ def _spec(cfg: DictConfig, problem: Problem, run: RASRun, mode: Mode, run_id: st
         hat_gamma=run.problem.hat_gamma if neural else None,
         runs=str(Path(cfg.runs).resolve()) if neural else None,
         checkpoint=str(cfg.checkpoint),
+        storage=plan.storage.to_json(),
         run_id=run_id,
     )
 
@@ -204,6 +206,7 @@ class RASPlan:
     candidates: Grid
     robustness: RobustnessSettings
     gate: GateSettings | None
+    storage: ValueStorage
 
 
 def plan_ras(cfg: DictConfig, runtime: Runtime) -> RASPlan:
@@ -225,10 +228,11 @@ def plan_ras(cfg: DictConfig, runtime: Runtime) -> RASPlan:
     gate: GateSettings = instantiate_settings(cfg.gate, "gate")
     check_gate(gate, problem)
     check_checkpoint_name(cfg.checkpoint)
+    storage = section(ValueStorage, "storage", cfg.storage)
     gated = mode.gated or (source == "neural" and problem.dynamics.disturbance_dim > 0)
     check_ras_budget(problem, mode.value_names(), candidates, settings, mode, gate if gated else None,
-                     runtime.memory_limit)
-    return RASPlan(problem, settings, mode, candidates, robustness, gate if gated else None)
+                     runtime.memory_limit, storage)
+    return RASPlan(problem, settings, mode, candidates, robustness, gate if gated else None, storage)
 
 
 def run_ras(cfg: DictConfig, runtime: Runtime = DEFAULT_RUNTIME, outputs: RunOutputs | None = None) -> dict[str, Any]:
@@ -248,7 +252,7 @@ def _run_ras(cfg: DictConfig, runtime: Runtime, outputs: RunOutputs) -> dict[str
     with output_lock(out, "neural-ras-ras"):
         outputs.start(out, write_files=False)
         solver = instantiate_settings(cfg.solver, "solver")
-        grid_values = load_grid_values(problem, Path(cfg.grid_dir), names, solver, runtime)
+        grid_values = load_grid_values(problem, Path(cfg.grid_dir), names, solver, runtime, plan.storage)
         states = plan.candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
         log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode.name, states.shape[0])
         track = {ns.name: ns.state for ns in problem.named_states}
@@ -257,10 +261,11 @@ def _run_ras(cfg: DictConfig, runtime: Runtime, outputs: RunOutputs) -> dict[str
         else:
             run = certified_from_config(cfg, problem, neural, grid_values, states, plan.settings, track)
         report = _finished(cfg, plan, run, states, runtime)
+        report["storage"] = plan.storage.to_json()
         with RunUnit(out) as unit:
             report["run_id"] = unit.run_id
             _write(cfg, unit, problem, run.result, plan.candidates, run.values, report)
-            _spec(cfg, problem, run, mode, unit.run_id).save(unit.staging)
+            _spec(cfg, plan, run, unit.run_id).save(unit.staging)
             for name, text in outputs.files.items():
                 unit.path(name).write_text(text)
     log.info(
