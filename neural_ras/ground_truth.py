@@ -11,8 +11,9 @@ they are chained to (:mod:`neural_ras.chaining`). :func:`load_grid_values` reads
 Every solved value carries in ``meta["fingerprint"]`` a JSON record of everything it was solved from
 (:func:`value_fingerprint`: the problem and value names, the set's definition, the horizon, the
 dynamics, gamma and offset for the R-CLVF, ``frame_dt``, the grid and the solver settings that change
-its numbers). :func:`load_grid_values` refuses a file whose fingerprint differs from what the current
-problem and solver would produce, naming the differing fields and the command that re-solves it.
+its numbers, for the R-CLVF with the sets its convergence region is read from). :func:`load_grid_values`
+refuses a file whose fingerprint differs from what the current problem and solver would produce, naming the
+differing fields and the command that re-solves it.
 """
 
 from __future__ import annotations
@@ -22,12 +23,13 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import torch
 from torch import Tensor
 
 from neural_ras.chaining import dependency, solve_chained, solve_order
 from neural_ras.dynamics import resolved_control_reserve
 from neural_ras.grid.boundary import warn_if_touches_edge
-from neural_ras.grid.rclvf import solve_rclvf
+from neural_ras.grid.rclvf import READ_CELLS, ReadRegion, solve_rclvf
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.grid.solver import solve_avoid, solve_avoid_forever, solve_reach_avoid, solve_reach_tube
 from neural_ras.grid.storage import DEFAULT_STORAGE, ValueStorage
@@ -88,7 +90,8 @@ def _value_inputs(problem: Problem, name: ValueName) -> dict[str, Any]:
 
 def _solver_inputs(problem: Problem, name: ValueName, settings: SolverSettings) -> dict[str, Any]:
     """The solver settings that change value ``name``'s numbers (the preset by the scheme and order it
-    resolves to; the convergence test only for converged kinds; cap and offset margin only for the R-CLVF)."""
+    resolves to; the convergence test only for converged kinds; cap, offset margin and convergence region only
+    for the R-CLVF)."""
     out: dict[str, Any] = {"scheme": settings.resolved_scheme, "rk_order": settings.resolved_rk_order,
                            "dissipation": settings.dissipation, "cfl": settings.cfl, "dtype": settings.dtype}
     if name.family in STATIONARY_KINDS:
@@ -100,7 +103,39 @@ def _solver_inputs(problem: Problem, name: ValueName, settings: SolverSettings) 
         out["divergence_cap"] = settings.divergence_cap
         if problem.rclvf_offset is None:
             out["offset_margin"] = settings.offset_margin
+        out["rclvf_convergence"] = _convergence_inputs(problem, settings)
     return out
+
+
+def _convergence_inputs(problem: Problem, settings: SolverSettings) -> dict[str, Any]:
+    """Where the R-CLVF's convergence is tested: the rule, and for ``"read"`` what the region is built from
+    (:func:`read_region`)."""
+    if settings.rclvf_convergence == "grid":
+        return {"rule": "grid"}
+    last = repr(problem.targets[-1]) if problem.num_targets else None
+    return {"rule": settings.rclvf_convergence, "cells": READ_CELLS, "last_target": last,
+            "forever_obstacle": repr(problem.forever_obstacle)}
+
+
+def read_region(problem: Problem, states: Tensor) -> ReadRegion:
+    """Where a RAS run reads the problem's R-CLVF, at the grid nodes ``states (*shape, n)``
+    (:class:`~neural_ras.grid.rclvf.ReadRegion`): ``start``, the last target's nodes with one cell's allowance
+    (``r <= sum_d max |r(next node along d) - r|``, so every node of a cell that meets the target counts); and
+    ``binding``, the nodes in the forever obstacle (``c >= 0``) or on the grid's non-periodic edge, those that
+    bound ``I_M`` (:func:`~neural_ras.propagation.compute_im_level`)."""
+    grid = problem.grid
+    start = torch.zeros(grid.shape, dtype=torch.bool, device=states.device)
+    if problem.num_targets:
+        r = problem.targets[-1].target_function(states)
+        allowance = sum(float(torch.diff(r, dim=d).abs().max()) for d in range(grid.ndim) if grid.shape[d] > 1)
+        start = r <= allowance
+    binding = torch.zeros_like(start)
+    if problem.forever_obstacle is not None:
+        binding |= problem.forever_obstacle.obstacle_function(states) >= 0
+    for d in range(grid.ndim):
+        if not grid.is_periodic(d):
+            binding |= (states[..., d] <= grid.lo[d]) | (states[..., d] >= grid.hi[d])
+    return ReadRegion(start, binding)
 
 
 def value_fingerprint(
@@ -182,7 +217,9 @@ def solve_value(
         return solve_avoid_forever(dyn, grid, c, **common)
     if parsed.family == "rclvf":
         dist = problem.poi_distance(states)
-        return solve_rclvf(dyn, grid, dist, gamma=problem.gamma, offset=problem.rclvf_offset, **common)
+        region = read_region(problem, states) if settings.rclvf_convergence == "read" else None
+        return solve_rclvf(dyn, grid, dist, gamma=problem.gamma, offset=problem.rclvf_offset, region=region,
+                           **common)
     obstacle = _obstacle_of_reach_avoid(problem)
     r = _set_field(problem, ValueName("reach", 1), states, f"{problem.name} target 1")
     c = _set_field(problem, obstacle, states, f"{problem.name} {str(obstacle).replace('_', ' ')} obstacle")

@@ -144,8 +144,8 @@ def stationary_value(
 @dataclass
 class Converged:
     """The result of :func:`run_converged`: final values, whether and when (time-to-go) the run
-    converged, its steps, its integrator, the frozen nodes (or None), the check interval used and the
-    intra-op threads it ran on."""
+    converged, its steps, its integrator, the frozen nodes (or None), the check interval used, the
+    intra-op threads it ran on and the ``history`` of its checks: ``(time-to-go, rate of change)`` each."""
 
     values: Tensor
     converged: bool
@@ -155,6 +155,7 @@ class Converged:
     frozen: Tensor | None
     check_interval: float
     threads: int
+    history: list[tuple[float, float]]
 
 
 ChangeMeasure = Callable[[Tensor, Tensor, Tensor | None], float]
@@ -209,6 +210,7 @@ def run_converged(
     frozen = None
     bar = progress_bar(settings.max_horizon, progress, kind)
     rates: list[float] = []
+    intervals: list[float] = []
     with runtime.in_effect() as threads:
         while tau < settings.max_horizon - 1e-12:
             interval = min(check_dt, settings.max_horizon - tau)
@@ -221,6 +223,7 @@ def run_converged(
             if freezer is not None:
                 frozen = freezer.frozen
             rates.append(measure(new, values, frozen) / interval)
+            intervals.append(interval)
             values = new
             if bar is not None:
                 bar.update(interval)
@@ -229,7 +232,8 @@ def run_converged(
                 break
     if bar is not None:
         bar.close()
-    return Converged(values, converged, tau if converged else None, steps, integ, frozen, check_dt, threads)
+    history = list(zip(itertools.accumulate(intervals), rates, strict=True))
+    return Converged(values, converged, tau if converged else None, steps, integ, frozen, check_dt, threads, history)
 
 
 def expected_steps(rates: Sequence[float], tol: float, per_interval: int, done: int, left: int) -> float:

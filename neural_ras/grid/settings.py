@@ -21,6 +21,9 @@ ACCURACY_PRESETS: dict[str, tuple[str, int]] = {
     "very_high": ("weno5", 3),
 }
 
+RCLVF_CONVERGENCE: tuple[str, ...] = ("read", "grid")
+"""The R-CLVF's convergence regions (``SolverSettings.rclvf_convergence``)."""
+
 
 def _finite_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -42,6 +45,10 @@ class SolverSettings:
         convergence_tol: sup-norm change per unit time below which converged kinds stop.
         max_horizon: the longest time-to-go a converged kind may run.
         divergence_cap: R-CLVF values reaching it are frozen there (outside ``D_gamma``).
+        rclvf_convergence: where a problem's R-CLVF (:func:`neural_ras.ground_truth.solve_value`) is tested
+            for convergence: ``"read"`` (default) on the nodes the RAS run reads, the band of levels from the
+            ``I_M`` level to the largest value over the last target and the nodes within two cells of it
+            (:class:`neural_ras.grid.rclvf.ReadRegion`); ``"grid"`` on every node below the divergence cap.
         offset_margin: the numerical allowance added to a computed R-CLVF offset, ``a = min V_0 +
             offset_margin`` (see :func:`neural_ras.grid.rclvf.solve_rclvf`); None uses
             ``OFFSET_MARGIN_CELLS`` times the grid resolution of ``l``. Not used when the offset is given.
@@ -67,6 +74,7 @@ class SolverSettings:
     convergence_tol: float = 1e-4
     max_horizon: float = 100.0
     divergence_cap: float = 100.0
+    rclvf_convergence: str = "read"
     offset_margin: float | None = None
     chain_margin_cells: float = 1.0
     control_reserve: float | None = None
@@ -90,6 +98,9 @@ class SolverSettings:
             value = getattr(self, name)
             if not (_finite_number(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.rclvf_convergence not in RCLVF_CONVERGENCE:
+            raise ValueError(f"unknown rclvf_convergence {self.rclvf_convergence!r}; expected one of "
+                             f"{list(RCLVF_CONVERGENCE)}")
         margin = self.offset_margin
         if margin is not None and not (_finite_number(margin) and margin >= 0):
             raise ValueError(f"offset_margin must be a finite number >= 0 or None, got {margin!r}")
