@@ -9,8 +9,11 @@
 #            very_high: hj_reachability's presets, very_high = WENO5 + TVD-RK3), scheme and rk_order overrides,
 #            dissipation (global | local Lax-Friedrichs), cfl, dtype, device, convergence_tol and max_horizon
 #            of the converged kinds, divergence_cap (R-CLVF values reaching it are outside D_gamma),
-#            offset_margin (R-CLVF a = min V_0 + margin; null: 2 cells of ||x - p||), chain_margin_cells and
-#            control_reserve of robust mode's chained values (null: 0.1 with a disturbance input, else 0)
+#            offset_margin (R-CLVF a = min V_0 + margin; null: 2 cells of ||x - p||), rclvf_convergence (where
+#            the R-CLVF's convergence is tested: read = the levels a RAS run reads, from the I_M level to the
+#            largest over the last target, and the nodes within 2 cells; grid = every node below the cap),
+#            chain_margin_cells and control_reserve of robust mode's chained values (null: 0.1 with a
+#            disturbance input, else 0)
 #   runtime  how the work runs (neural_ras.runtime.Runtime; no result depends on it): threads (null: one below
 #            50000 grid nodes, else the cores other processes leave free, chosen once at start), compile
 #            (true | false | auto: compile the stages and gradient packers where the modelled time saved beats

@@ -80,6 +80,15 @@ class ReadRegion:
             reads values up to the largest one there.
         binding: the nodes ``I_M`` must not meet (the forever obstacle, the grid's non-periodic edge): ``I_M``'s
             level ``l*`` is the smallest value there (:func:`neural_ras.propagation.compute_im_level`).
+
+    With a region the values outside the band may still be moving when the run stops (``meta`` says how
+    many and how fast). ``I_M``'s level ``l*`` is the smallest value over ``binding``, inside the band,
+    so the node that sets it is tested, and so is every node of the levels from ``I_M``'s boundary
+    ``{V = l*}`` up to the largest over the last target: ``I_M`` and what a stabilize phase compares against
+    are converged to the tolerance. An untested node would have to move by its distance to the band to change
+    ``I_M``. Values above the band (far from the POI) and below it (inside the SRCIS) are the marching's state
+    at the stop; a use that reads them (a neural reference compared on every node) should take
+    ``region=None`` (``rclvf_convergence="grid"``).
     """
 
     start: Tensor
@@ -233,26 +242,13 @@ def solve_rclvf(
         offset: ``a`` exactly (no margin added); None computes it (module docstring, :func:`rclvf_offset`).
         region: where a RAS run reads the value: the run is converged once the change rate on the nodes within
             ``READ_CELLS`` of the read band (:func:`read_band`) is below ``settings.convergence_tol``; None: on
-            every node below the divergence cap.
-
-    With a ``region`` the values outside the band may still be moving when the run stops (``meta`` says how
-    many and how fast). ``I_M``'s level ``l*`` is the smallest value over ``region.binding``, inside the band,
-    so the node that sets it is tested, and so is every node of the levels from ``I_M``'s boundary
-    ``{V = l*}`` up to the largest over the last target: ``I_M`` and what a stabilize phase compares against
-    are converged to the tolerance. An untested node would have to move by its distance to the band to change
-    ``I_M``. Values above the band (far from the POI) and
-    below it (inside the SRCIS) are the marching's state at the stop; a use that reads them (a neural
-    reference compared on every node) should take ``region=None`` (``rclvf_convergence="grid"``).
+            every node below the divergence cap. What that leaves unconverged: :class:`ReadRegion`.
 
     Returns:
         One frame at ``t = 0``; values at ``settings.divergence_cap`` are outside ``D_gamma``. ``meta``
         holds ``gamma``, ``a``, ``a_raw`` and ``offset_margin`` (None when ``offset`` was given),
-        ``divergence_cap``, ``outside_count``, ``offset_pass`` (how ``a`` was found) and ``convergence``:
-        ``rule`` (``"read"`` with a region, else ``"grid"``), ``history`` (``[time-to-go, rate]`` of each
-        check, the rate on the tested nodes) and, for ``"read"``, ``band`` (``[lower, upper]`` at the last
-        check), ``cells``, ``nodes`` (tested), ``outside_nodes`` (unfrozen nodes not tested), ``outside_rate``
-        (their largest rate of change over the last interval) and ``grid_rate`` (the largest over every
-        unfrozen node).
+        ``divergence_cap``, ``outside_count``, ``offset_pass`` (how ``a`` was found) and ``convergence``
+        (:func:`_convergence_report`).
     """
     check_times(None, frame_dt)
     check_inputs(grid, dynamics, {"distance_values": distance_values})
@@ -316,7 +312,11 @@ def _region_on(region: ReadRegion, grid: Grid, settings: SolverSettings) -> Read
 
 
 def _convergence_report(run: Converged, measure: ReadBandChange | None) -> dict[str, Any]:
-    """``meta["convergence"]`` of an R-CLVF run (:func:`solve_rclvf`)."""
+    """``meta["convergence"]`` of an R-CLVF run (:func:`solve_rclvf`): ``rule`` (``"read"`` with a region, else
+    ``"grid"``), ``history`` (``[time-to-go, rate]`` of each check, the rate on the tested nodes) and, for
+    ``"read"``, ``band`` (``[lower, upper]`` at the last check), ``cells``, ``nodes`` (tested),
+    ``outside_nodes`` (unfrozen nodes not tested), ``outside_rate`` (their largest rate of change over the last
+    interval) and ``grid_rate`` (the largest over every unfrozen node)."""
     history = [[tau, rate] for tau, rate in run.history]
     if measure is None:
         return {"rule": "grid", "history": history}
