@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from neural_ras.acs import HeldStepBound
-from neural_ras.acs.held_step import _shift, _window_max
+from neural_ras.acs.held_step_fields import shift, window_max
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import solve_value
 from neural_ras.problem import load_problem
@@ -133,7 +133,7 @@ def test_window_max_and_shift_equal_a_gathered_brute_force(shape, periodic):
 
     for dim in range(len(shape)):
         for step in (1, -1):
-            assert torch.equal(_shift(x, dim, step, periodic), moved(dim, step))
+            assert torch.equal(shift(x, dim, step, periodic), moved(dim, step))
         for width in range(6):
             expected = torch.stack([moved(dim, o) for o in range(-width, width + 1)]).amax(0)
-            assert torch.equal(_window_max(x, dim, width, periodic), expected), (dim, width)
+            assert torch.equal(window_max(x, dim, width, periodic), expected), (dim, width)

@@ -42,7 +42,6 @@ frame on demand; a :class:`HeldStepCache` keeps them for the re-runs of the fals
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -50,45 +49,16 @@ from functools import lru_cache
 import torch
 from torch import Tensor
 
+from neural_ras.acs.held_step_fields import FrameFields, Geometry
 from neural_ras.domain import Grid, StencilCache
 from neural_ras.dynamics import ControlAffineDynamics
 from neural_ras.grid.value_function import GridValueFunction
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 
 FRAME_CACHE = 8
 """Pooled frames kept per value (Algorithm 1 reads the frames in time order)."""
 STORE_BYTES = 1 << 30
 """What a :class:`HeldStepCache` keeps of pooled frames for the runs after the first, at most (bytes)."""
-
-
-def _padded(field: Tensor, dim: int, width: int, periodic: bool) -> Tensor:
-    """``field`` with ``width`` nodes added at both ends of ``dim``: wrapped on a periodic dim, the edge
-    value repeated past a non-periodic edge (slices and one concatenation, no gather)."""
-    size = field.shape[dim]
-    if periodic:
-        reps, rest = divmod(width, size)
-        tail, head = field.narrow(dim, size - rest, rest), field.narrow(dim, 0, rest)
-        return torch.cat([tail, *[field] * (2 * reps + 1), head], dim)
-    shape = list(field.shape)
-    shape[dim] = width
-    first, last = field.narrow(dim, 0, 1).expand(shape), field.narrow(dim, size - 1, 1).expand(shape)
-    return torch.cat([first, field, last], dim)
-
-
-def _window_max(field: Tensor, dim: int, width: int, periodic: bool) -> Tensor:
-    """Max of ``field`` over ``[-width, width]`` nodes along tensor dim ``dim`` (wrapped on a periodic
-    dim, the edge value repeated past a non-periodic edge): windows of 1, 2, 4, ... nodes by doubling,
-    then two overlapping ones, so ``log2(2 width + 1) + 1`` maxima instead of ``2 width``."""
-    if width == 0:
-        return field
-    size = field.shape[dim]
-    windows, span, need = _padded(field, dim, width, periodic), 1, 2 * width + 1
-    while 2 * span <= need:
-        length = windows.shape[dim] - span
-        windows = torch.maximum(windows.narrow(dim, 0, length), windows.narrow(dim, span, length))
-        span *= 2
-    if span == need:
-        return windows.narrow(dim, 0, size)
-    return torch.maximum(windows.narrow(dim, 0, size), windows.narrow(dim, need - span, size))
 
 
 def step_cells(grid: Grid, speed: Tensor, delta: float) -> list[float]:
@@ -97,11 +67,6 @@ def step_cells(grid: Grid, speed: Tensor, delta: float) -> list[float]:
     over the spacing."""
     alpha = speed.reshape(-1, grid.ndim).amax(0)
     return [float(alpha[d]) * delta / grid.spacings[d] for d in range(grid.ndim)]
-
-
-def _shift(values: Tensor, dim: int, step: int, periodic: bool) -> Tensor:
-    """``values`` moved by ``step`` (+1 or -1) nodes along ``dim`` (the edge value repeated at an edge)."""
-    return _padded(values, dim, 1, periodic).narrow(dim, 1 + step, values.shape[dim])
 
 
 @dataclass
@@ -129,6 +94,7 @@ class HeldStepBound:
         dynamics: the system (its node fields ``f``, ``G_u``, ``G_d`` and speed bound).
         delta: the held step in seconds.
         cache: where pooled frames are kept for later runs (None: only the last ``FRAME_CACHE``).
+        runtime: the frame fields' compile policy and cache folder (:class:`FrameFields`).
     """
 
     def __init__(
@@ -137,6 +103,7 @@ class HeldStepBound:
         dynamics: ControlAffineDynamics,
         delta: float,
         cache: HeldStepCache | None = None,
+        runtime: Runtime = DEFAULT_RUNTIME,
     ) -> None:
         if not delta > 0:
             raise ValueError(f"delta must be > 0, got {delta}")
@@ -149,27 +116,13 @@ class HeldStepBound:
         nodes = grid.states(dtype=value.dtype, device=value.device)
         speed = dynamics.max_speed(nodes)
         self.widths = tuple(math.ceil(cells - 1e-9) + 1 for cells in step_cells(grid, speed, self.delta))
-        self._alpha = self._pool(speed.movedim(-1, 0))
+        self.geometry = Geometry(grid.spacings, tuple(grid.is_periodic(d) for d in range(grid.ndim)), self.widths)
+        self._runtime = runtime
+        self._fields: FrameFields | None = None
+        self._alpha = self.geometry.pool(speed.movedim(-1, 0))
         self._velocity = 0.5 * self._velocity_rate(dynamics, nodes)
         self._recent = lru_cache(maxsize=FRAME_CACHE)(self._computed)
         self._last: tuple[tuple[int, int, bool], Tensor] | None = None
-
-    def _pool(self, channels: Tensor) -> Tensor:
-        """Max-pool ``(c, *shape)`` node channels over the window."""
-        grid = self.value.grid
-        for d in range(grid.ndim):
-            channels = _window_max(channels, d + 1, self.widths[d], grid.is_periodic(d))
-        return channels
-
-    def _slopes(self, field: Tensor) -> Tensor:
-        """``(n, *shape)``: the largest ``|cell difference|`` of a node field along each dim, per node."""
-        grid = self.value.grid
-        out = []
-        for d in range(grid.ndim):
-            ahead = (_shift(field, d, 1, grid.is_periodic(d)) - field).abs() / grid.spacings[d]
-            behind = (field - _shift(field, d, -1, grid.is_periodic(d))).abs() / grid.spacings[d]
-            out.append(torch.maximum(ahead, behind))
-        return torch.stack(out)
 
     def _velocity_rate(self, dynamics: ControlAffineDynamics, nodes: Tensor) -> Tensor:
         """``(n, *shape)``: ``J_i``, how fast ``v_i`` can change along a held step: the slopes of ``f_i`` and of
@@ -187,7 +140,7 @@ class HeldStepBound:
         total = torch.zeros_like(nodes).movedim(-1, 0)
         for part in parts:
             for i in range(nodes.shape[-1]):
-                slopes = self._pool(self._slopes(part[..., i]))  # (n, *shape)
+                slopes = self.geometry.pool(self.geometry.slopes(part[..., i]))  # (n, *shape)
                 total[i] = total[i] + (slopes.movedim(0, -1) * alpha).sum(-1)
         return total
 
@@ -204,50 +157,27 @@ class HeldStepBound:
         return frame
 
     def _frame(self, k: int) -> tuple[Tensor, Tensor, Tensor]:
-        """Frame ``k``'s pooled ``(first, second, extra)`` node fields: ``first`` ``sum_i c_i alpha_i h_i / 2``,
-        ``second`` the second-order part, ``extra`` ``(2, *shape)``: the largest rise of ``T`` into the next
-        interval and ``sum_i |D_i V| alpha_i + |T|`` (for ``w_sup``)."""
-        value, grid = self.value, self.value.grid
-        frame = value.packed_at(k)
-        values, grad = frame[..., 0], frame[..., 1:].movedim(-1, 0)
-        alpha = self._alpha
+        """Frame ``k``'s pooled ``(first, second, extra)`` node fields (:func:`frame_fields`): ``first``
+        ``sum_i c_i alpha_i h_i / 2``, ``second`` the second-order part, ``extra`` ``(2, *shape)``: the largest
+        rise of ``T`` into the next interval and ``sum_i |D_i V| alpha_i + |T|`` (for ``w_sup``)."""
+        value = self.value
         times = value.frame_times
-        rate = torch.zeros_like(values)
-        rate_next = torch.zeros_like(values)
-        grad_rate = torch.zeros_like(grad)
+        current = value.packed_at(k)
+        following, after = current, current
+        dt, dt_next = current.new_ones(()), current.new_ones(())
         if k + 1 < len(times):
-            dt = times[k + 1] - times[k]
-            following = value.packed_at(k + 1)
-            rate = (following[..., 0] - values) / dt
-            grad_rate = (following[..., 1:].movedim(-1, 0) - grad).abs() / dt
+            following = after = value.packed_at(k + 1)
+            dt = current.new_tensor(times[k + 1] - times[k])
             if k + 2 < len(times):
-                rate_next = (value.packed_at(k + 2)[..., 0] - following[..., 0]) / (times[k + 2] - times[k + 1])
-        convex, slope = [], []
-        for d in range(grid.ndim):
-            ahead, behind = _shift(values, d, 1, grid.is_periodic(d)), _shift(values, d, -1, grid.is_periodic(d))
-            convex.append(((ahead - 2 * values + behind) / grid.spacings[d] ** 2).clamp_min(0))
-            slope.append(torch.maximum((ahead - values).abs(), (values - behind).abs()) / grid.spacings[d])
-        pairs = list(itertools.combinations(range(grid.ndim), 2))
-        speed = (torch.stack(slope) * alpha).sum(0) + rate.abs()
-        channels = [*convex, *self._slopes(rate), *grad_rate, *(self._mixed(values, i, j) for i, j in pairs),
-                    (rate_next - rate).clamp_min(0), speed]
-        pooled = self._pool(torch.stack(channels))  # one pass over every channel
-        n = grid.ndim
-        c, rate_slopes, grad_rates, mixed = pooled[:n], pooled[n:2 * n], pooled[2 * n:3 * n], pooled[3 * n:-2]
-        spacing = torch.tensor(grid.spacings, dtype=values.dtype, device=values.device).reshape(-1, *[1] * grid.ndim)
-        first = 0.5 * (c * alpha * spacing).sum(0)
-        second = 0.5 * (c * alpha**2).sum(0) + 0.5 * ((rate_slopes + grad_rates) * alpha).sum(0)
-        for (i, j), pooled_mixed in zip(pairs, mixed):
-            second = second + pooled_mixed * alpha[i] * alpha[j]
-        return first, second, pooled[-2:]
-
-    def _mixed(self, values: Tensor, i: int, j: int) -> Tensor:
-        """``|mixed central difference|`` of ``V`` along dims ``i``, ``j`` at every node."""
-        grid = self.value.grid
-        pi, pj = grid.is_periodic(i), grid.is_periodic(j)
-        plus, minus = _shift(values, i, 1, pi), _shift(values, i, -1, pi)
-        corners = _shift(plus, j, 1, pj) - _shift(plus, j, -1, pj) - _shift(minus, j, 1, pj) + _shift(minus, j, -1, pj)
-        return corners.abs() / (4 * grid.spacings[i] * grid.spacings[j])
+                after = value.packed_at(k + 2)
+                dt_next = current.new_tensor(times[k + 2] - times[k + 1])
+        if self._fields is None:
+            self._fields = FrameFields(self.geometry, current, self._alpha, len(times), self._runtime)
+        # three distinct tensors always (a compiled graph guards on which arguments alias)
+        following = following.clone() if following is current else following
+        after = after.clone() if after is following or after is current else after
+        fields = self._fields(current, following, after, dt, dt_next, self._alpha)
+        return fields[0], fields[1], fields[2:]
 
     def _rows(self, first_frame: int, last_frame: int, crossing: bool) -> Tensor:
         """Node rows ``(num_nodes, n + 3)`` over frames ``first_frame..last_frame``: first-order part (with the
