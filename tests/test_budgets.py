@@ -20,8 +20,11 @@ from train_configs import compose_train
 
 from neural_ras.budgets import MAX_STEPS, Need, check_memory
 from neural_ras.configs import config_dir
+from neural_ras.grid.storage import ValueStorage
+from neural_ras.problem import load_problem
 from neural_ras.propagation import PropagationSettings, propagate
 from neural_ras.runtime import Runtime
+from neural_ras.workflows.budgets import value_needs
 from neural_ras.workflows.grid import run_grid
 from neural_ras.workflows.ras import run_ras
 from neural_ras.workflows.train import train
@@ -146,3 +149,16 @@ def test_the_estimates_agree_with_the_peak_resident_size(case) -> None:
     sizes = json.loads(res.stdout.strip().splitlines()[-1])
     assert sizes["measured"] > 10 * 2**20, sizes  # large enough to measure
     assert sizes["measured"] / 2 <= sizes["estimate"] <= 3 * sizes["measured"], sizes
+
+
+def test_the_values_estimate_follows_their_storage():
+    """Node values alone (per-frame gradients, a few packed frames cached) against every frame packed with its
+    gradients: the stored estimate is (1 + n) times the node values, float32 halves them."""
+    problem = load_problem("paper_dubins_pi")
+    names = ["chain_1", "chain_2", "finish", "rclvf"]
+    need = {(d, g): value_needs(problem, names, "grid.shape", ValueStorage(dtype=d, gradients=g))[0].nbytes
+            for d, g in [("float64", "stored"), ("float64", "per_frame"), ("float32", "per_frame")]}
+    nodes, n = problem.grid.num_nodes, 3
+    cache = len(names) * ValueStorage().frame_cache * nodes * (n + 1) * 8
+    assert need[("float64", "stored")] == (n + 1) * (need[("float64", "per_frame")] - cache)
+    assert need[("float32", "per_frame")] - cache == (need[("float64", "per_frame")] - cache) // 2

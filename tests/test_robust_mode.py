@@ -31,6 +31,7 @@ from neural_ras.certification.gate import SCENARIO_OVERDRAW, _scenario_pairs
 from neural_ras.configs import config_dir
 from neural_ras.controller import ACSController
 from neural_ras.grid.settings import SolverSettings
+from neural_ras.grid.storage import ValueStorage
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.ground_truth import compute_problem_values, solve_value
 from neural_ras.problem import load_problem
@@ -355,3 +356,22 @@ def test_robust_acceptances_succeed_in_the_controllers_own_closed_loop(runs, car
     for policy in report.adversaries:
         failed = rollout_fails(controller, states[accepted], keys, policy)
         assert not bool(failed.any()), (policy, states[accepted][failed].tolist())
+
+
+def test_float32_values_certify_no_state_the_float64_values_reject(runs, cart):
+    """Values kept in float32 (their rounding folded into the level margins and I_M's level) accept a subset of
+    what the float64 values accept, on a finer set of candidates, and the gate falsifies none of them."""
+    problem, values, _ = cart
+    names = resolve_mode("robust", problem).value_names()
+    lean = {name: GridValueFunction(values[name].grid, values[name].values, values[name].times, values[name].kind,
+                                    values[name].meta, storage=ValueStorage(dtype="float32")) for name in names}
+    assert all(lean[name].storage_error > 0 for name in names)
+    states = torch.linspace(-1.0, 1.0, 401, dtype=torch.float64).unsqueeze(-1)
+    settings = PropagationSettings(mode="robust")
+    full = propagate(problem, values, states, settings=settings)
+    rounded = propagate(problem, lean, states, settings=settings)
+    assert rounded.im_level < full.im_level
+    assert int(rounded.accepted.sum()) > 0
+    assert not bool((rounded.accepted & ~full.accepted).any()), states[rounded.accepted & ~full.accepted].tolist()
+    gated, report = falsification_gate(problem, lean, rounded, gate=GateSettings(scenario_runs=300))
+    assert report.falsified_states == 0 and torch.equal(gated.accepted, rounded.accepted)

@@ -223,10 +223,12 @@ class HeldStepCache:
 
     Args:
         budget_bytes: the pooled frames kept, at most, over every bound of the cache.
+        runtime: the compile policy and cache folder of the bounds' frame fields.
     """
 
-    def __init__(self, budget_bytes: int = STORE_BYTES) -> None:
+    def __init__(self, budget_bytes: int = STORE_BYTES, runtime: Runtime = DEFAULT_RUNTIME) -> None:
         self.budget_bytes = int(budget_bytes)
+        self.runtime = runtime
         self.used_bytes = 0
         self._bounds: dict[tuple[int, int, float], HeldStepBound] = {}
 
@@ -235,7 +237,7 @@ class HeldStepCache:
         not reused while it is here)."""
         key = (id(value), id(dynamics), float(delta))
         if key not in self._bounds:
-            self._bounds[key] = HeldStepBound(value, dynamics, delta, cache=self)
+            self._bounds[key] = HeldStepBound(value, dynamics, delta, cache=self, runtime=self.runtime)
         return self._bounds[key]
 
     def reserve(self, nbytes: int) -> bool:

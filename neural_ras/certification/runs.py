@@ -21,6 +21,7 @@ from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 from neural_ras.propagation import PropagationSettings, RASResult, StepCheck, propagate
+from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import ValueFunction
 
 
@@ -80,9 +81,11 @@ def grid_run(
     states: Tensor,
     settings: PropagationSettings,
     track: Mapping[str, Sequence[float] | Tensor] | None = None,
+    runtime: Runtime = DEFAULT_RUNTIME,
 ) -> RASRun:
-    """Algorithm 1 on ``states`` ``(N, n)`` with the grid ``values`` (the mode's), ``track`` recorded."""
-    cache = HeldStepCache()
+    """Algorithm 1 on ``states`` ``(N, n)`` with the grid ``values`` (the mode's), ``track`` recorded; the
+    held-step bounds (kept for the gate) compile as ``runtime`` says."""
+    cache = HeldStepCache(runtime=runtime)
     result = propagate(problem, values, states, settings=settings, track=track, held_step_cache=cache)
     return RASRun(result, values, values, problem, held_step_cache=cache)
 

@@ -99,12 +99,14 @@ def _solved(
     problem_cfg: Mapping[str, Any], name: str, offset: float | None, shape: Any, accuracy: str, runtime: Runtime
 ) -> GridValueFunction:
     """Value ``name`` solved on ``shape`` (None: the problem's grid) on ``runtime``; the R-CLVF with ``offset``
-    when given."""
+    when given, converged on every node below its cap (a network is compared with it there, not only where a
+    RAS run reads it)."""
     overrides = {"shape": list(shape)} if shape else None
     if name == "rclvf" and offset is not None:
         problem_cfg = {**problem_cfg, "rclvf_offset": offset}
     problem = Problem.from_config(problem_cfg, overrides)
-    return solve_value(problem, name, SolverSettings(accuracy=str(accuracy)), runtime=runtime)
+    settings = SolverSettings(accuracy=str(accuracy), rclvf_convergence="grid")
+    return solve_value(problem, name, settings, runtime=runtime)
 
 
 def warm_start_value(
