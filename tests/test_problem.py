@@ -13,7 +13,7 @@ from neural_ras.domain import Grid
 from neural_ras.problem import Problem, load_problem
 from neural_ras.propagation.modes import PaperMode
 
-SHIPPED = ["cart1d", "paper_di1", "paper_di2", "paper_di3", "paper_dubins", "paper_dubins_pi"]
+SHIPPED = ["cart1d", "paper_di1", "paper_di2", "paper_di3", "paper_dubins", "paper_dubins_pi", "dubins4d"]
 
 
 @pytest.fixture()
