@@ -78,11 +78,12 @@ def row_bytes(n: int, m: int, k: int, values: int, substeps: int) -> int:
     return (16 + values * (2**n + 2 * (n + 1) + m + 4) + 4 * substeps * (n + k)) * WORD
 
 
-def held_step_bytes(frames_kept: int, nodes: int, n: int, values: int) -> int:
+def held_step_bytes(frames_kept: int, nodes: int, n: int, values: int, store: int = 0) -> int:
     """Robust mode's held-step bounds: ``frames_kept`` pooled frames per value, each of
-    ``3 + 2n + n(n - 1)/2`` node channels (the pooled second and mixed differences, slopes and rates):
-    ``V x frames_kept x N x (3 + 2n + n(n - 1)/2) x 8``."""
-    return values * frames_kept * nodes * (3 + 2 * n + n * (n - 1) // 2) * WORD
+    ``3 + 2n + n(n - 1)/2`` node channels while it is made (the second and mixed differences, slopes and rates
+    before pooling), and ``store`` bytes kept for the gate's re-runs:
+    ``V x frames_kept x N x (3 + 2n + n(n - 1)/2) x 8 + store``."""
+    return values * frames_kept * nodes * (3 + 2 * n + n * (n - 1) // 2) * WORD + store
 
 
 def training_bytes(batch: int, width: int, depth: int, n: int) -> int:

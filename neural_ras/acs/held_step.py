@@ -55,8 +55,8 @@ from neural_ras.dynamics import ControlAffineDynamics
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 
-FRAME_CACHE = 8
-"""Pooled frames kept per value (Algorithm 1 reads the frames in time order)."""
+FRAME_CACHE = 3
+"""Pooled frames kept per value: Algorithm 1 reads the frames in time order, a held step at most three."""
 STORE_BYTES = 1 << 30
 """What a :class:`HeldStepCache` keeps of pooled frames for the runs after the first, at most (bytes)."""
 
