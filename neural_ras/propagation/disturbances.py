@@ -113,6 +113,14 @@ def schedule_for(
 ) -> Schedule:
     """The disturbance schedule of ``policy`` for step ``step`` of the rows with disturbance ``keys``
     ``(N,)``, starting at ``x`` ``(N, n)``, given the step's half-spaces (primary first)."""
+    return _schedule(stepper, policy, lambda: _active_worst(halfspaces), keys, step, x)
+
+
+def _schedule(
+    stepper: RASStepper, policy: str, worst: Callable[[], Tensor], keys: Tensor, step: int, x: Tensor
+) -> Schedule:
+    """:func:`schedule_for` with the rows' active worst case ``worst()`` ``(N, k)`` asked only by the policies
+    that use it."""
     k = stepper.dynamics.disturbance_dim
     rows = keys.shape[0]
     if k == 0 or policy == "zero":
@@ -129,10 +137,19 @@ def schedule_for(
     if policy in ("uniform", "bang_bang"):
         drawn = _random(stepper, keys, step, 1000, policy == "bang_bang")
         return lambda _i, _x: drawn
-    chosen = _active_worst(halfspaces)
+    chosen = worst()
     if policy.startswith("worst_of_"):
         chosen = _worst_of(stepper, policy[len("worst_of_"):], x, step, chosen)
     return lambda _i, _x: chosen
+
+
+def _row_groups(index: Tensor, used: Sequence[int]) -> list[slice] | list[Tensor]:
+    """The rows of each policy of ``used``: slices where ``index`` is sorted (the gate's batch, one block per
+    adversary: views, no copies), else index tensors."""
+    if bool((index[1:] >= index[:-1]).all()):
+        bounds = torch.searchsorted(index, torch.tensor([*used, used[-1] + 1], device=index.device)).tolist()
+        return [slice(bounds[j], bounds[j + 1]) for j in range(len(used))]
+    return [(index == p).nonzero().flatten() for p in used]
 
 
 def mixed_schedule(
@@ -145,18 +162,27 @@ def mixed_schedule(
     x: Tensor,
 ) -> Schedule:
     """The schedule of rows that each follow their own policy, ``policies[index[r]]`` for row ``r``
-    (``index`` ``(N,)`` int64): each policy's :func:`schedule_for` on its own rows, so a row's disturbance
-    is the one a run of that policy alone would give it."""
+    (``index`` ``(N,)`` int64): each policy's schedule on its own rows, so a row's disturbance is the one a run
+    of that policy alone would give it (every operation is per row). The active worst case is computed once
+    for all rows, and only when a policy asks for it."""
     used = [0] if len(policies) == 1 else torch.unique(index).tolist()
     if len(used) == 1:
         return schedule_for(stepper, policies[used[0]], halfspaces, keys, step, x)
-    parts = []
-    for p in used:
-        rows = index == p
-        part = schedule_for(stepper, policies[p], [hs.select(rows) for hs in halfspaces], keys[rows], step, x[rows])
-        parts.append((rows, part))
+    groups = _row_groups(index, used)
+    everyone: list[Tensor] = []
+
+    def worst(rows: slice | Tensor) -> Tensor:
+        if not everyone:
+            everyone.append(_active_worst(halfspaces))
+        return everyone[0][rows]
+
+    parts = [(rows, _schedule(stepper, policies[p], lambda rows=rows: worst(rows), keys[rows], step, x[rows]))
+             for p, rows in zip(used, groups)]
+    contiguous = isinstance(groups[0], slice)
 
     def schedule(i: int, y: Tensor) -> Tensor:
+        if contiguous:
+            return torch.cat([part(i, y[rows]) for rows, part in parts])
         out = y.new_empty(y.shape[0], stepper.dynamics.disturbance_dim)
         for rows, part in parts:
             out[rows] = part(i, y[rows])
