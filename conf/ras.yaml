@@ -15,7 +15,8 @@
 #                  sampling (auto: uniform in paper mode, value_optimal in robust mode | uniform | center |
 #                  value_optimal), disturbance (worst_case: the active value's, the paper's | uniform |
 #                  bang_bang | zero), stabilize_budget (seconds of the stabilize-avoid block, paper mode), seed,
-#                  disturbance_seed, im_refine (I_M's level on the grid refined this many times), dtype, device
+#                  disturbance_seed, im_refine (I_M's level on the grid refined this many times), dtype, device,
+#                  batch_rows (the most rows a step handles at once, in blocks: no result depends on it)
 #   ras.acs        the admissible control sets (neural_ras.acs.settings.ACSSettings): band_lower / band_upper
 #                  (banded values: no constraint below -band_lower * w, empty above band_upper * w, w = the
 #                  most V changes in a step), halfspace (level: V + delta dV/ds <= -level_margin | paper:

@@ -375,3 +375,19 @@ def test_float32_values_certify_no_state_the_float64_values_reject(runs, cart):
     assert not bool((rounded.accepted & ~full.accepted).any()), states[rounded.accepted & ~full.accepted].tolist()
     gated, report = falsification_gate(problem, lean, rounded, gate=GateSettings(scenario_runs=300))
     assert report.falsified_states == 0 and torch.equal(gated.accepted, rounded.accepted)
+
+
+def test_a_batch_stepped_in_blocks_gives_every_row_the_same_run(runs, cart):
+    """Blocks of rows (``batch_rows``) step on their own: the outcome of every row, and so the gate's, is the one
+    of the whole batch at once."""
+    problem, values, states = cart
+    result, gated, report = runs["robust"]
+    blocked = dataclasses.replace(result.settings, batch_rows=7)
+    again = propagate(problem, values, states, settings=blocked)
+    assert torch.equal(again.reasons, result.reasons) and torch.equal(again.accepted, result.accepted)
+    assert torch.equal(again.removal_times.nan_to_num(-1.0), result.removal_times.nan_to_num(-1.0))
+    assert again.iterations == result.iterations
+    gated_blocks, report_blocks = falsification_gate(problem, values, again, gate=GateSettings(scenario_runs=300))
+    assert torch.equal(gated_blocks.accepted, gated.accepted)
+    assert report_blocks.falsified_pairs == report.falsified_pairs
+    assert report_blocks.scenario.failures == report.scenario.failures

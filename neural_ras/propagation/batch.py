@@ -121,6 +121,21 @@ class Candidates:
         """No row is left."""
         return self.index.numel() == 0
 
+    def blocks(self, rows: int) -> list[Candidates]:
+        """The rows in blocks of at most ``rows``, each stepping on its own; every block writes its reasons
+        and removal times into this object's."""
+        if self.index.numel() <= rows:
+            return [self]
+        out = []
+        for start in range(0, self.index.numel(), rows):
+            block = object.__new__(Candidates)
+            block.__dict__.update(self.__dict__)
+            part = slice(start, start + rows)
+            block.x, block.index, block.keys = self.x[part], self.index[part], self.keys[part]
+            block.disturbance_keys, block.policy_index = self.disturbance_keys[part], self.policy_index[part]
+            out.append(block)
+        return out
+
     def keep(self, keep: Tensor) -> None:
         """Keep the rows ``keep`` (a mask) only."""
         self.x, self.index = self.x[keep], self.index[keep]

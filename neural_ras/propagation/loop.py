@@ -98,12 +98,19 @@ def _step(problem: Problem, stepper: RASStepper, candidates: Candidates, tracks:
 def _run(
     problem: Problem, stepper: RASStepper, candidates: Candidates, tracks: Tracks, checks: Sequence[StepCheck]
 ) -> int:
-    """Step until no row is left (each step's checks first); returns the number of steps taken."""
+    """Step until no row is left (each step's checks first), the rows in blocks of at most
+    ``settings.batch_rows``; returns the number of steps taken."""
+    blocks = candidates.blocks(stepper.settings.batch_rows)
     step = 0
-    while not candidates.empty:
-        for check in checks:
-            candidates.remove(check.removals(stepper, candidates.x, step), check.reason, step * stepper.delta)
-        if candidates.empty or not _step(problem, stepper, candidates, tracks, step):
+    while blocks:
+        took = False
+        for block in blocks:
+            for check in checks:
+                block.remove(check.removals(stepper, block.x, step), check.reason, step * stepper.delta)
+            if not block.empty:
+                took |= _step(problem, stepper, block, tracks, step)
+        blocks = [block for block in blocks if not block.empty]
+        if not took:
             break
         step += 1
     return step

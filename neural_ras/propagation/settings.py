@@ -54,6 +54,8 @@ class PropagationSettings:
         disturbance_seed: seed of random disturbances (None: ``seed``).
         im_refine: ``I_M``'s level is computed on the problem grid refined by this factor per dim.
         dtype, device: where the propagation runs.
+        batch_rows: ``>= 1``, the most rows one step handles at once: a larger batch steps in blocks of this
+            many (each row's run is its own, so no result depends on it; it bounds the step's temporaries).
         acs: the band and tolerances of the ACS.
     """
 
@@ -69,6 +71,7 @@ class PropagationSettings:
     im_refine: int = IM_REFINE
     dtype: str = "float64"
     device: str = "cpu"
+    batch_rows: int = 1 << 18
     acs: ACSSettings = field(default_factory=ACSSettings)
 
     def __post_init__(self) -> None:
@@ -88,6 +91,7 @@ class PropagationSettings:
         check_number("PropagationSettings.seed", self.seed, integer=True)
         check_number("PropagationSettings.disturbance_seed", self.disturbance_seed, integer=True, allow_none=True)
         check_number("PropagationSettings.im_refine", self.im_refine, minimum=1, integer=True)
+        check_number("PropagationSettings.batch_rows", self.batch_rows, minimum=1, integer=True)
         torch_dtype(self.dtype)
         object.__setattr__(self, "device", check_device("PropagationSettings.device", self.device))
         if not isinstance(self.acs, ACSSettings):
