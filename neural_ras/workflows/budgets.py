@@ -58,9 +58,12 @@ def propagation_steps(problem: Problem, mode: Mode, settings: PropagationSetting
 
 
 def _rows(problem: Problem, names: Sequence[str], settings: PropagationSettings, rows: int) -> int:
+    """``rows`` of Algorithm 1's batch: what each row keeps for the whole run (``n + 6`` words: its point, index,
+    keys, policy, reason and removal time) and the step's temporaries of at most ``settings.batch_rows`` rows at
+    once (:func:`~neural_ras.budgets.row_bytes`)."""
     dyn = problem.dynamics
     per_row = row_bytes(dyn.state_dim, dyn.control_dim, dyn.disturbance_dim, len(names), settings.substeps)
-    return rows * per_row
+    return rows * (dyn.state_dim + 6) * 8 + min(rows, settings.batch_rows) * per_row
 
 
 def check_ras_budget(
