@@ -14,8 +14,7 @@ Cases:
   on 401 x 401 candidates in robust mode (run and gate) and in paper mode (the run alone): their ratio.
 * ``di_reach``: ``solve_value(paper_di1, "reach_1")`` (401^2, 1 s) in a fresh process with an empty cache;
   ``hj_di_reach``: hj_reachability's compile + run of the same solve (``pip install -e .[bench]``).
-* ``dubins4d``: ``neural-ras-grid problem=dubins4d``, then ``neural-ras-ras problem=dubins4d`` (when the
-  problem ships).
+* ``dubins4d``: ``neural-ras-grid problem=dubins4d``, then ``neural-ras-ras problem=dubins4d`` (robust, the gate).
 
 Peak RSS is the process's own (``resource.getrusage(RUSAGE_CHILDREN)`` after it, the largest resident set of
 the processes waited for so far, so each case's processes run in a fresh child of their own). Writes
@@ -131,7 +130,7 @@ def run_case(case: str, work: Path, small: bool) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--cases", nargs="+", default=list(CASES[:-1]), choices=CASES)
+    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     parser.add_argument("--small", action="store_true", help="small grids (a quick check of the script)")
     parser.add_argument("--work", type=Path, default=Path("bench_results/scale_work"))
     parser.add_argument("--out", type=Path, default=Path("bench_results/scale.json"))
