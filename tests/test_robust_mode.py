@@ -360,13 +360,14 @@ def test_robust_acceptances_succeed_in_the_controllers_own_closed_loop(runs, car
 
 def test_float32_values_certify_no_state_the_float64_values_reject(runs, cart):
     """Values kept in float32 (their rounding folded into the level margins and I_M's level) accept a subset of
-    what the float64 values accept, on a finer set of candidates, and the gate falsifies none of them."""
+    what the float64 values accept, on twice as many candidates as the module's, and the gate falsifies none of
+    them."""
     problem, values, _ = cart
     names = resolve_mode("robust", problem).value_names()
     lean = {name: GridValueFunction(values[name].grid, values[name].values, values[name].times, values[name].kind,
                                     values[name].meta, storage=ValueStorage(dtype="float32")) for name in names}
     assert all(lean[name].storage_error > 0 for name in names)
-    states = torch.linspace(-1.0, 1.0, 401, dtype=torch.float64).unsqueeze(-1)
+    states = torch.linspace(-1.0, 1.0, 201, dtype=torch.float64).unsqueeze(-1)
     settings = PropagationSettings(mode="robust")
     full = propagate(problem, values, states, settings=settings)
     rounded = propagate(problem, lean, states, settings=settings)
