@@ -45,7 +45,8 @@
 #                  max |V| * 2^-24 that robust mode adds to each value's level margin and to I_M's level;
 #                  refused above max_error), gradients (per_frame: computed from the node values when a frame
 #                  is read, the frame_cache last ones kept | stored: every frame's, 1 + n times the memory),
-#                  frame_cache, max_error
+#                  frame_cache, max_error, held_step_bytes (robust mode's pooled held-step frames kept for the
+#                  gate's re-runs; the others are made again)
 #   runtime        how the work runs (neural_ras.runtime.Runtime; no result depends on it): threads (null: one
 #                  below 50000 candidates / grid nodes, else the cores other processes leave free, chosen once
 #                  at start), compile (of any solve of a missing value: true | false | auto), cache_dir

@@ -52,12 +52,13 @@ from torch import Tensor
 from neural_ras.acs.held_step_fields import FrameFields, Geometry
 from neural_ras.domain import Grid, StencilCache
 from neural_ras.dynamics import ControlAffineDynamics
+from neural_ras.grid.storage import DEFAULT_STORAGE
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 
 FRAME_CACHE = 3
 """Pooled frames kept per value: Algorithm 1 reads the frames in time order, a held step at most three."""
-STORE_BYTES = 1 << 30
+STORE_BYTES = DEFAULT_STORAGE.held_step_bytes
 """What a :class:`HeldStepCache` keeps of pooled frames for the runs after the first, at most (bytes)."""
 
 

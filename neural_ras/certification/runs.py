@@ -13,6 +13,7 @@ from typing import Any
 from torch import Tensor
 
 from neural_ras.acs import HeldStepCache
+from neural_ras.acs.held_step import STORE_BYTES
 from neural_ras.certification.checks import grid_checks
 from neural_ras.certification.gate import GateReport, GateSettings, falsification_gate
 from neural_ras.certification.neural_runs import certified_run, margin_of, neural_problem
@@ -82,10 +83,11 @@ def grid_run(
     settings: PropagationSettings,
     track: Mapping[str, Sequence[float] | Tensor] | None = None,
     runtime: Runtime = DEFAULT_RUNTIME,
+    held_step_bytes: int = STORE_BYTES,
 ) -> RASRun:
     """Algorithm 1 on ``states`` ``(N, n)`` with the grid ``values`` (the mode's), ``track`` recorded; the
-    held-step bounds (kept for the gate) compile as ``runtime`` says."""
-    cache = HeldStepCache(runtime=runtime)
+    held-step bounds compile as ``runtime`` says and keep ``held_step_bytes`` of pooled frames for the gate."""
+    cache = HeldStepCache(held_step_bytes, runtime=runtime)
     result = propagate(problem, values, states, settings=settings, track=track, held_step_cache=cache)
     return RASRun(result, values, values, problem, held_step_cache=cache)
 

@@ -42,12 +42,15 @@ class ValueStorage:
         max_error: ``> 0``, the largest storage error the margins are asked to absorb: a value whose rounding
             error ``max |V| * 2**-24`` exceeds it is refused with ``float32`` (its values are too large for the
             margins to stay small beside them).
+        held_step_bytes: ``>= 0``, what robust mode keeps of its pooled held-step frames for the gate's re-runs
+            (the first frames in time order; the others are made again, each in a fraction of a second).
     """
 
     dtype: str = "float64"
     gradients: str = "per_frame"
     frame_cache: int = 4
     max_error: float = 1e-4
+    held_step_bytes: int = 1 << 28
 
     def __post_init__(self) -> None:
         if self.dtype not in STORAGE_DTYPES:
@@ -56,6 +59,7 @@ class ValueStorage:
             raise ValueError(f"ValueStorage.gradients must be one of {list(GRADIENT_STORAGE)}, got {self.gradients!r}")
         check_number("ValueStorage.frame_cache", self.frame_cache, minimum=1, integer=True)
         check_number("ValueStorage.max_error", self.max_error, minimum=0, strict_minimum=True)
+        check_number("ValueStorage.held_step_bytes", self.held_step_bytes, minimum=0, integer=True)
 
     @property
     def torch_dtype(self) -> torch.dtype:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from neural_ras.acs.held_step import FRAME_CACHE, STORE_BYTES
+from neural_ras.acs.held_step import FRAME_CACHE
 from neural_ras.budgets import (
     MAX_TRAINING_POINTS,
     Need,
@@ -88,8 +88,9 @@ def check_ras_budget(
              Need("propagation batch", _rows(problem, names, settings, count * settings.draws),
                   "candidates.shape" if settings.draws == 1 else "candidates.shape or ras.draws")]
     if mode.held_step_margins(settings.acs):
-        needs.append(Need("held-step frames", held_step_bytes(FRAME_CACHE, nodes, n, len(names), STORE_BYTES),
-                          "grid.shape"))
+        needs.append(Need("held-step frames",
+                          held_step_bytes(FRAME_CACHE, nodes, n, len(names), storage.held_step_bytes),
+                          "grid.shape or storage.held_step_bytes"))
     if gate is not None and problem.dynamics.disturbance_dim > 0:
         scenario = math.ceil(SCENARIO_OVERDRAW * gate.scenario_runs)
         needs.append(Need("gate scenario rows", _rows(problem, names, settings, scenario), "gate.scenario_runs"))

@@ -257,7 +257,7 @@ def _run_ras(cfg: DictConfig, runtime: Runtime, outputs: RunOutputs) -> dict[str
         log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode.name, states.shape[0])
         track = {ns.name: ns.state for ns in problem.named_states}
         if neural is None:
-            run = grid_run(problem, grid_values, states, plan.settings, track, runtime)
+            run = grid_run(problem, grid_values, states, plan.settings, track, runtime, plan.storage.held_step_bytes)
         else:
             run = certified_from_config(cfg, problem, neural, grid_values, states, plan.settings, track)
         report = _finished(cfg, plan, run, states, runtime)
