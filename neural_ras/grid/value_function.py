@@ -74,7 +74,7 @@ class GridValueFunction:
         meta: solver metadata (JSON-serialisable; see :func:`neural_ras.grid.runs.run_meta`).
         dtype, device: what queries compute in (float64 by default).
         storage: how the frames are kept (:class:`~neural_ras.grid.storage.ValueStorage`: the stored node values'
-            dtype, no smaller than ``dtype`` is never stored; gradients per frame or stored).
+            dtype, never wider than ``dtype``; gradients per frame or stored).
         runtime: the gradient packer's compile policy and cache folder (:class:`FramePacker`).
 
     Attributes:
