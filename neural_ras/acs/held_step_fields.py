@@ -9,7 +9,6 @@ and the pooling window (``widths[d]`` nodes either side along dim ``d``).
 from __future__ import annotations
 
 import itertools
-import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -135,9 +134,6 @@ class FrameFields:
     """:func:`frame_fields` of one geometry as one call, compiled first where ``runtime.compile`` asks for it
     (True, or ``"auto"`` when compiling pays back over ``frames`` frames of ``nodes`` nodes; a failed compile
     falls back to eager, which gives the same fields up to rounding).
-
-    Attributes:
-        report: ``compiled`` and ``compile_seconds``.
     """
 
     def __init__(self, geometry: Geometry, like: Tensor, alpha: Tensor, frames: int, runtime: Runtime) -> None:
@@ -148,7 +144,6 @@ class FrameFields:
         self._graph = compilation.graph_key("held_step_fields", geometry, tuple(like.shape), str(like.dtype),
                                             str(like.device))
         self._runtime = runtime
-        self.report = {"compiled": False, "compile_seconds": 0.0}
         if runtime.compile is True or (runtime.compile == "auto" and self._pays_back(nodes, frames)):
             self._compile(like, alpha)
 
@@ -159,24 +154,17 @@ class FrameFields:
         return compilation.pays_back(costs, frames)
 
     def _compile(self, like: Tensor, alpha: Tensor) -> None:
-        cache = compilation.cache_state(self._graph, self._runtime)
-        start = time.perf_counter()
-        geometry = self.geometry
-        try:
-            with compilation.one_shot_inductor(self._runtime):
-                fn = torch.compile(compilation.fresh_function(
-                    lambda *args: frame_fields(geometry, *args)), dynamic=False)
-                one = like.new_ones(())
-                fn(like, like.clone(), like.clone(), one, one.clone(), alpha)
-        except Exception as err:  # no compiler / unsupported backend: the eager fields serve
-            warnings.warn(f"compiling the held-step fields failed ({type(err).__name__}: {err}); using eager",
-                          stacklevel=3)
+        geometry, one = self.geometry, like.new_ones(())
+        done = compilation.compile_graph(
+            self._graph, lambda: torch.compile(compilation.fresh_function(
+                lambda *args: frame_fields(geometry, *args)), dynamic=False),
+            (like, like.clone(), like.clone(), one, one.clone(), alpha), self._runtime)
+        if done.fn is None:  # the eager fields serve
+            warnings.warn(f"compiling the held-step fields failed ({type(done.error).__name__}: {done.error}); "
+                          "using eager", stacklevel=3)
             return
-        seconds = time.perf_counter() - start
-        self._fn = fn
+        self._fn = done.fn
         self._threads.add(torch.get_num_threads())
-        compilation.record_compile(self._graph, seconds, cache, self._runtime)
-        self.report = {"compiled": True, "compile_seconds": seconds}
 
     def __call__(self, current: Tensor, following: Tensor, after: Tensor, dt: Tensor, dt_next: Tensor,
                  alpha: Tensor) -> Tensor:

@@ -28,8 +28,9 @@ import os
 import re
 import sys
 import tempfile
+import time
 import types
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -201,3 +202,33 @@ def one_shot_inductor(runtime: Runtime) -> Iterator[None]:
     own = runtime.cache_dir is not None and os.environ.get("TORCHINDUCTOR_CACHE_DIR") != runtime.cache_dir
     with config.patch(options), temporary_cache_dir(runtime.cache_dir) if own else contextlib.nullcontext():
         yield
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """What :func:`compile_graph` did: the compiled function (None when compiling failed, with the ``error``),
+    the seconds it took (the first run included) and the cache state it met."""
+
+    fn: Callable[..., Any] | None
+    seconds: float
+    cache: str
+    error: Exception | None = None
+
+
+def compile_graph(key: str, build: Callable[[], Callable[..., Any]], example: Sequence[Any],
+                  runtime: Runtime) -> Compiled:
+    """Compile graph ``key`` for torch's current thread count: ``build()`` gives the ``torch.compile``d function,
+    run once on ``example`` (no two arguments aliased where later calls have none) under
+    :func:`one_shot_inductor`; a success is recorded in the cache index (:func:`record_compile`), a failure of
+    any kind (no compiler, an unsupported op) is returned for the caller to fall back to eager."""
+    cache = cache_state(key, runtime)
+    start = time.perf_counter()
+    try:
+        with one_shot_inductor(runtime):
+            fn = build()
+            fn(*example)
+    except Exception as err:  # any backend failure: the caller's eager path serves
+        return Compiled(None, time.perf_counter() - start, cache, err)
+    seconds = time.perf_counter() - start
+    record_compile(key, seconds, cache, runtime)
+    return Compiled(fn, seconds, cache)

@@ -64,24 +64,19 @@ class _Packer:
 
     def compile(self, like: Tensor, runtime: Runtime) -> float:
         """Compile for the current thread count; the seconds it took (on a failure the packer stays eager)."""
-        cache = compilation.cache_state(self.graph, runtime)
-        start = time.perf_counter()
         grid = self.grid
-        try:
-            with compilation.one_shot_inductor(runtime):
-                fn = self.fn or torch.compile(
-                    compilation.fresh_function(lambda frame: _with_gradient(frame, grid)), dynamic=False)
-                fn(like.clone())
-        except Exception as err:  # no compiler / unsupported backend: the eager path gives the same numbers
-            warnings.warn(f"compiling the gradient packer failed ({type(err).__name__}: {err}); using eager",
-                          stacklevel=4)
+        done = compilation.compile_graph(
+            self.graph, lambda: self.fn or torch.compile(
+                compilation.fresh_function(lambda frame: _with_gradient(frame, grid)), dynamic=False),
+            (like.clone(),), runtime)
+        if done.fn is None:  # the eager path gives the same numbers
+            warnings.warn(f"compiling the gradient packer failed ({type(done.error).__name__}: {done.error}); "
+                          "using eager", stacklevel=4)
             self.failed = True
-            return time.perf_counter() - start
-        seconds = time.perf_counter() - start
-        self.fn = fn
+            return done.seconds
+        self.fn = done.fn
         self.threads.add(torch.get_num_threads())
-        compilation.record_compile(self.graph, seconds, cache, runtime)
-        return seconds
+        return done.seconds
 
 
 _PACKERS: OrderedDict[tuple[Grid, torch.dtype, str], _Packer] = OrderedDict()

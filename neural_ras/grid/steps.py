@@ -13,7 +13,6 @@ the cost model weighs and the run's ``compile_seconds`` records like any other) 
 
 from __future__ import annotations
 
-import time
 import warnings
 import weakref
 from collections.abc import Callable
@@ -119,24 +118,19 @@ class SharedStage:
         """Compile for torch's current thread count and run once on example inputs shaped like ``like`` (no two
         of them aliased, as in every later call). Returns ``(compiled, seconds, cache)``; on failure warns once
         and keeps eager stages."""
-        cache = compilation.cache_state(self.key, runtime)
         scalar = like.new_zeros(1)
         example = (like.new_zeros(like.shape), like.new_zeros(like.shape), scalar, scalar.clone(), scalar.clone(),
                    torch.full_like(like, -torch.inf), torch.full_like(like, torch.inf))
-        start = time.perf_counter()
-        try:
-            with compilation.one_shot_inductor(runtime):
-                fn = self.compiled or torch.compile(compilation.fresh_function(self.eager), dynamic=False)
-                fn(*example)
-        except Exception as err:  # any backend failure (no compiler, unsupported op, ...) -> eager
-            _warn_compile_once(err)
+        done = compilation.compile_graph(
+            self.key, lambda: self.compiled or torch.compile(compilation.fresh_function(self.eager), dynamic=False),
+            example, runtime)
+        if done.fn is None:
+            _warn_compile_once(done.error)
             self.failed = True
-            return False, time.perf_counter() - start, cache
-        seconds = time.perf_counter() - start
-        self.compiled = fn
+            return False, done.seconds, done.cache
+        self.compiled = done.fn
         self.threads.add(torch.get_num_threads())
-        compilation.record_compile(self.key, seconds, cache, runtime)
-        return True, seconds, cache
+        return True, done.seconds, done.cache
 
 
 _STAGES: weakref.WeakKeyDictionary[ControlAffineDynamics, dict[tuple[Any, ...], SharedStage]]
