@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -94,6 +95,10 @@ def _policy_rows(default: str, disturbances: Sequence[str] | None, count: int) -
     return tuple(policies), torch.tensor([position[str(p)] for p in disturbances], dtype=torch.int64)
 
 
+ROW_FIELDS = ("x", "index", "keys", "disturbance_keys", "policy_index")
+""":class:`Candidates`' per-row tensors (the reasons and removal times are every row's, kept whole)."""
+
+
 class Candidates:
     """The rows still propagating: their current points ``x``, rows in the batch (``index``), control
     and disturbance random-stream keys, disturbance policies (``policy_index`` into ``policies``), and
@@ -128,19 +133,15 @@ class Candidates:
             return [self]
         out = []
         for start in range(0, self.index.numel(), rows):
-            block = object.__new__(Candidates)
-            block.__dict__.update(self.__dict__)
-            part = slice(start, start + rows)
-            block.x, block.index, block.keys = self.x[part], self.index[part], self.keys[part]
-            block.disturbance_keys, block.policy_index = self.disturbance_keys[part], self.policy_index[part]
+            block = copy.copy(self)
+            block.keep(slice(start, start + rows))
             out.append(block)
         return out
 
-    def keep(self, keep: Tensor) -> None:
-        """Keep the rows ``keep`` (a mask) only."""
-        self.x, self.index = self.x[keep], self.index[keep]
-        self.keys, self.disturbance_keys = self.keys[keep], self.disturbance_keys[keep]
-        self.policy_index = self.policy_index[keep]
+    def keep(self, keep: Tensor | slice) -> None:
+        """Keep the rows ``keep`` (a mask or a slice) only."""
+        for name in ROW_FIELDS:
+            setattr(self, name, getattr(self, name)[keep])
 
     def remove(self, mask: Tensor, reason: Reason, when: float) -> None:
         """Remove the states ``mask`` flags with ``reason`` at forward time ``when``."""

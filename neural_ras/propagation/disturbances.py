@@ -24,6 +24,7 @@ disturbance keys, so a run is reproducible and independent of the batch.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 
 import torch
@@ -169,14 +170,8 @@ def mixed_schedule(
     if len(used) == 1:
         return schedule_for(stepper, policies[used[0]], halfspaces, keys, step, x)
     groups = _row_groups(index, used)
-    everyone: list[Tensor] = []
-
-    def worst(rows: slice | Tensor) -> Tensor:
-        if not everyone:
-            everyone.append(_active_worst(halfspaces))
-        return everyone[0][rows]
-
-    parts = [(rows, _schedule(stepper, policies[p], lambda rows=rows: worst(rows), keys[rows], step, x[rows]))
+    everyone = functools.cache(lambda: _active_worst(halfspaces))
+    parts = [(rows, _schedule(stepper, policies[p], lambda rows=rows: everyone()[rows], keys[rows], step, x[rows]))
              for p, rows in zip(used, groups)]
     contiguous = isinstance(groups[0], slice)
 
