@@ -66,13 +66,6 @@ class ValueStorage:
         """The stored node values' torch dtype."""
         return STORAGE_DTYPES[self.dtype]
 
-    def bytes_per_frame(self, num_nodes: int, ndim: int, compute_bytes: int = 8) -> tuple[int, int]:
-        """``(kept, cached)``: the bytes one frame of ``num_nodes`` nodes keeps for the whole run, and those of
-        one packed frame in the cache (``compute_bytes`` per number; none with stored gradients)."""
-        if self.gradients == "stored":
-            return num_nodes * (1 + ndim) * compute_bytes, 0
-        return num_nodes * self.torch_dtype.itemsize, num_nodes * (1 + ndim) * compute_bytes
-
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON-ready dict."""
         return asdict(self)
