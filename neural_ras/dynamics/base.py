@@ -115,6 +115,17 @@ class ControlAffineDynamics(abc.ABC):
         """``G_d(x)``: ``(..., n)`` -> ``(..., n, k)``; zero columns by default."""
         return states.new_zeros(*states.shape, self.disturbance_dim)
 
+    constant_input_matrices: bool = False
+    """Whether ``G_u`` and ``G_d`` are the same at every state (what a proof's enclosure needs,
+    :mod:`neural_ras.dynamics.enclosure`)."""
+
+    def drift_enclosure(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """``(flo, fhi)`` ``(..., n)`` with ``flo <= f(x) <= fhi`` for every ``x`` in the box ``[lo, hi]``
+        ``(..., n)`` (rigorous up to float64 rounding; what ``ras.mode=sound`` proves with). A system
+        without one cannot be proven."""
+        raise NotImplementedError(f"{type(self).__name__} has no drift enclosure, so ras.mode=sound cannot prove "
+                                  "its sets (implement drift_enclosure(lo, hi))")
+
     def box(self, kind: str, like: Tensor) -> tuple[Tensor, Tensor]:
         """The ``control`` or ``disturbance`` box as tensors ``(m,)``/``(k,)`` on ``like``'s device."""
         lo, hi = {

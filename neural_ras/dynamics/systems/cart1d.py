@@ -23,6 +23,12 @@ class Cart1D(ControlAffineDynamics):
     def drift(self, states: Tensor) -> Tensor:
         return states.clone()
 
+    constant_input_matrices = True
+
+    def drift_enclosure(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """``f(x) = x`` is increasing: ``[lo, hi]``."""
+        return lo.clone(), hi.clone()
+
     def control_matrix(self, states: Tensor) -> Tensor:
         return states.new_ones(*states.shape, 1)
 

@@ -23,6 +23,13 @@ class DoubleIntegrator(ControlAffineDynamics):
     def drift(self, states: Tensor) -> Tensor:
         return torch.stack([states[..., 1], torch.zeros_like(states[..., 0])], dim=-1)
 
+    constant_input_matrices = True
+
+    def drift_enclosure(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """``f(x) = (x2, 0)``: ``([lo2, hi2], [0, 0])``."""
+        zero = torch.zeros_like(lo[..., 0])
+        return torch.stack([lo[..., 1], zero], -1), torch.stack([hi[..., 1], zero], -1)
+
     def control_matrix(self, states: Tensor) -> Tensor:
         g = states.new_zeros(*states.shape, 1)
         g[..., 1, 0] = 1.0

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.dynamics.base import ControlAffineDynamics
+from neural_ras.dynamics.enclosure import interval_cos, interval_sin
 from neural_ras.validation import check_number
 
 
@@ -24,6 +25,17 @@ class Dubins3D(ControlAffineDynamics):
         return torch.stack(
             [self.speed * torch.cos(heading), self.speed * torch.sin(heading), torch.zeros_like(heading)], dim=-1
         )
+
+    constant_input_matrices = True
+
+    def drift_enclosure(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """``(v cos x3, v sin x3, 0)`` over the heading interval (:func:`interval_cos`, :func:`interval_sin`;
+        ``v >= 0`` scales both ends)."""
+        clo, chi = interval_cos(lo[..., 2], hi[..., 2])
+        slo, shi = interval_sin(lo[..., 2], hi[..., 2])
+        zero = torch.zeros_like(clo)
+        return (torch.stack([self.speed * clo, self.speed * slo, zero], -1),
+                torch.stack([self.speed * chi, self.speed * shi, zero], -1))
 
     def control_matrix(self, states: Tensor) -> Tensor:
         g = states.new_zeros(*states.shape, 1)

@@ -7,6 +7,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.dynamics.base import ControlAffineDynamics
+from neural_ras.dynamics.enclosure import interval_cos, interval_product, interval_sin
 from neural_ras.validation import check_number
 
 
@@ -34,6 +35,17 @@ class Dubins4D(ControlAffineDynamics):
         heading, speed = states[..., 2], states[..., 3]
         zero = torch.zeros_like(heading)
         return torch.stack([speed * torch.cos(heading), speed * torch.sin(heading), zero, zero], dim=-1)
+
+    constant_input_matrices = True
+
+    def drift_enclosure(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """``(v cos theta, v sin theta, 0, 0)``: interval products of the speed's and the heading's ranges."""
+        clo, chi = interval_cos(lo[..., 2], hi[..., 2])
+        slo, shi = interval_sin(lo[..., 2], hi[..., 2])
+        xlo, xhi = interval_product(lo[..., 3], hi[..., 3], clo, chi)
+        ylo, yhi = interval_product(lo[..., 3], hi[..., 3], slo, shi)
+        zero = torch.zeros_like(clo)
+        return torch.stack([xlo, ylo, zero, zero], -1), torch.stack([xhi, yhi, zero, zero], -1)
 
     def control_matrix(self, states: Tensor) -> Tensor:
         g = states.new_zeros(*states.shape, 2)

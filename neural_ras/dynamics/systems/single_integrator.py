@@ -21,6 +21,12 @@ class SingleIntegrator(ControlAffineDynamics):
     def drift(self, states: Tensor) -> Tensor:
         return torch.zeros_like(states)
 
+    constant_input_matrices = True
+
+    def drift_enclosure(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """``f = 0``."""
+        return torch.zeros_like(lo), torch.zeros_like(hi)
+
     def control_matrix(self, states: Tensor) -> Tensor:
         eye = torch.eye(self.state_dim, dtype=states.dtype, device=states.device)
         return eye.expand(*states.shape[:-1], self.state_dim, self.state_dim)
