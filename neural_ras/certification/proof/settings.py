@@ -1,0 +1,45 @@
+"""What ``ras.mode=sound``'s proof is run with (:class:`ProofSettings`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from neural_ras.validation import check_number
+
+
+@dataclass(frozen=True)
+class ProofSettings:
+    """The proof's settings.
+
+    Attributes:
+        control_levels: evenly spaced values per control dimension the held control is chosen from (the box
+            ends included; ``control_levels ** m`` candidates, at most 255).
+        float_margin: every bound is compared with ``float_margin * (1 + max |V|)`` to spare, which dominates
+            the float64 rounding of the bounds' arithmetic (a few dozen operations of relative error
+            ``2**-53`` each).
+        refine: the proof's cells split each grid cell into ``refine`` along every dim (the values' interpolant
+            is the same function on them); the bounds' looseness shrinks with the cell, the work grows as
+            ``refine ** n``.
+        held_cells: the most grid cells a held step moves a state along any dim (the held step, with the
+            frame spacing and the dynamics' speed bound over the grid); the work grows as its inverse.
+        im_refine: the same as ``refine`` for ``I_M``'s proof (one step, stationary; the same held step).
+    """
+
+    control_levels: int = 5
+    float_margin: float = 1e-9
+    refine: int = 1
+    held_cells: float = 1.0
+    im_refine: int = 1
+
+    def __post_init__(self) -> None:
+        check_number("proof.control_levels", self.control_levels, minimum=2, integer=True)
+        check_number("proof.float_margin", self.float_margin, minimum=0, strict_minimum=True, maximum=1e-3)
+        check_number("proof.refine", self.refine, minimum=1, integer=True)
+        check_number("proof.held_cells", self.held_cells, minimum=0, strict_minimum=True, maximum=8)
+        check_number("proof.im_refine", self.im_refine, minimum=1, integer=True)
+
+    def to_json(self) -> dict[str, Any]:
+        """The settings as a JSON-ready dict."""
+        return dataclasses.asdict(self)
