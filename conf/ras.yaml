@@ -7,8 +7,9 @@
 # The sections' defaults live in Python, each written once (the schema: neural_ras/workflows/config_store.py):
 #   ras            Algorithm 1 (neural_ras.propagation.settings.PropagationSettings): mode (robust: chained
 #                  values, held-step margins and the falsification gate, so an accepted state's controller
-#                  completes the task under every disturbance signal; paper: Algorithm 1 as written; auto:
-#                  robust for a problem with a disturbance input, paper otherwise; neural_ras.propagation.modes),
+#                  completes the task under every disturbance signal; paper: Algorithm 1 as written; sound:
+#                  robust mode's values proven instead, a table controller, exit 1 when nothing is proven;
+#                  auto: robust for a problem with a disturbance input, paper otherwise; neural_ras.propagation.modes),
 #                  draws (control signals per candidate, accepted when any succeeds), delta (the
 #                  sample-and-hold step; null: problem.frame_dt, robust mode frame_dt / k with at most 2 grid
 #                  cells of motion per step), substeps (RK4 sub-steps per held step, obstacles checked at each),
@@ -39,6 +40,10 @@
 #                  the nodes with |V_grid| < margin_band; null: ras.acs.* as given) and stabilize_rate (the
 #                  neural stabilize ACS demands dV/ds < -rate * hat_gamma * V: a rate < 1 absorbs the network's
 #                  gradient error; acceptance needs the grid's I_M and every check on the way)
+#   proof          ras.mode=sound (neural_ras.certification.proof.settings.ProofSettings): control_levels (held
+#                  controls per control dim the table picks from), float_margin (of every comparison, times
+#                  1 + max |V|), refine (proof cells per grid cell along each dim: tighter bounds, refine^n the
+#                  work), held_cells (the most grid cells a held step moves), im_refine (refine of I_M's proof)
 #   robustness     re-run the accepted states under random disturbances: seeds (0: skip) of each of policies
 #   storage        how the grid values are kept in memory (neural_ras.grid.storage.ValueStorage): dtype
 #                  (float64 | float32: node values rounded to single precision, an error of at most

@@ -21,10 +21,10 @@ __version__ = "0.1.0"
 
 FRONT_DOOR = (
     "Ball", "Box", "CertificationSettings", "ControlAffineDynamics", "EmptyIMError", "GateSettings", "Grid",
-    "NeuralRunSettings",
-    "Problem", "PropagationSettings", "RASRun", "Runtime", "SolverSettings", "at_network_offset", "certify", "compare",
-    "define_problem", "load_networks", "load_problem", "make_dynamics", "overlap_figure", "ras_figure", "ras_set",
-    "register_system", "solve", "train", "verification_figure",
+    "NeuralRunSettings", "Problem", "ProofSettings", "PropagationSettings", "RASRun", "Runtime", "SolverSettings",
+    "at_network_offset", "certify", "compare", "define_problem", "load_controller", "load_networks", "load_problem",
+    "make_dynamics", "overlap_figure", "prove", "ras_figure", "ras_set", "register_system", "solve", "train",
+    "verification_figure",
 )
 """The names :mod:`neural_ras.api` lends the package."""
 

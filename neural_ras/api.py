@@ -28,8 +28,11 @@ from torch import Tensor
 
 from neural_ras.certification.gate import GateSettings
 from neural_ras.certification.neural_runs import rclvf_at_network_offset
+from neural_ras.certification.proof import ProofRun, ProofSettings, ProvenController, prove_run
 from neural_ras.certification.runs import RASRun, gate_run, grid_run, neural_run
 from neural_ras.certification.settings import CertificationSettings, NeuralRunSettings
+from neural_ras.controller import ACSController
+from neural_ras.controller_spec import ControllerSpec
 from neural_ras.domain import Grid
 from neural_ras.dynamics import ControlAffineDynamics, make_dynamics, register_system
 from neural_ras.grid.settings import SolverSettings
@@ -170,6 +173,28 @@ def ras_set(
     return _finished(grid_run(problem, values, states, _settings(settings, mode), named), grid, gate)
 
 
+def prove(
+    problem: Problem,
+    values: Mapping[str, GridValueFunction],
+    *,
+    candidates: Grid | Sequence[int] | Tensor | None = None,
+    settings: ProofSettings | None = None,
+) -> ProofRun:
+    """Sound mode: prove robust mode's grid ``values`` (``nr.solve(problem, "sound")``) for every disturbance
+    signal and keep the candidates proven (default: the problem's candidate grid; a shape, a Grid or states).
+    :meth:`ProofRun.certificate` says what the proof rests on."""
+    states, _ = _candidates(problem, candidates)
+    return prove_run(problem, values, states, settings or ProofSettings())
+
+
+def load_controller(run_dir: str | Path) -> ACSController | ProvenController:
+    """The controller a ``neural-ras-ras`` run in ``run_dir`` certified: the proven table of a sound run
+    (:class:`~neural_ras.certification.proof.ProvenController`), else the ACS controller."""
+    if ControllerSpec.load(run_dir).mode == "sound":
+        return ProvenController.from_ras_run(run_dir)
+    return ACSController.from_ras_run(run_dir)
+
+
 def load_networks(
     problem: Problem, folder: str | Path, mode: str = AUTO, *, checkpoint: str = "best"
 ) -> dict[str, NeuralValueFunction]:
@@ -284,6 +309,7 @@ __all__ = [
     "Grid",
     "NeuralRunSettings",
     "Problem",
+    "ProofSettings",
     "PropagationSettings",
     "RASRun",
     "Runtime",
@@ -292,10 +318,12 @@ __all__ = [
     "certify",
     "compare",
     "define_problem",
+    "load_controller",
     "load_networks",
     "load_problem",
     "make_dynamics",
     "overlap_figure",
+    "prove",
     "ras_figure",
     "ras_set",
     "register_system",

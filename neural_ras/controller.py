@@ -100,6 +100,9 @@ class ACSController:
         field, the files against each other); a ValueError names the file and field that fail."""
         files = load_run_files(output_dir)
         spec = files.spec
+        if spec.mode == "sound":
+            raise ValueError(f"{output_dir} holds a sound run, whose controller is the proven table: "
+                             "neural_ras.certification.proof.ProvenController.from_ras_run")
         problem, values, settings, grid_values = spec.build()
         controller = cls(problem, values, settings, spec.im_level, grid_values)
         states, keys = accepted_draws(files.arrays)

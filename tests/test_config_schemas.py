@@ -244,7 +244,8 @@ def test_a_section_refuses_an_unknown_key_and_a_bad_type_while_composing(tmp_pat
 READERS = {
     "train": ["workflows/train.py", "workflows/train_checks.py", "workflows/references.py"],
     "grid": ["workflows/grid.py", "workflows/common.py", "cli/grid.py"],
-    "ras": ["workflows/ras.py", "workflows/ras_neural.py", "workflows/common.py", "cli/ras.py"],
+    "ras": ["workflows/ras.py", "workflows/ras_neural.py", "workflows/ras_sound.py", "workflows/common.py",
+            "cli/ras.py"],
 }
 """The modules that read each tool's config."""
 INTERPOLATED = {"paths", "problem"}

@@ -31,9 +31,12 @@ def _task(cfg: DictConfig) -> None:
 
 
 def main() -> None:
-    """Console entry point: exit code 0 on success, 2 on bad input (one line on stderr), 3 on an internal
-    error (:mod:`neural_ras.cli.errors`)."""
-    run_hydra_tool("neural-ras-ras", _task)
+    """Console entry point: exit code 0 on success, 1 when ``ras.mode=sound`` proves no candidate (the reason on
+    stderr; the run is written), 2 on bad input (one line on stderr), 3 on an internal error
+    (:mod:`neural_ras.cli.errors`)."""
+    from neural_ras.workflows.ras_sound import NothingProvenError
+
+    run_hydra_tool("neural-ras-ras", _task, failures=(NothingProvenError,))
 
 
 if __name__ == "__main__":

@@ -19,6 +19,10 @@ budget is spent.
   margin (:mod:`neural_ras.acs.held_step`); step ``frame_dt / k`` (:func:`held_step_divisions`); the
   value-optimal control (deterministic, so the set does not depend on a seed), and always in the
   finish window; the falsification gate re-runs the accepted set.
+- **sound**: robust mode's values, proven instead of propagated and gated: a sublevel-set certificate swept
+  backwards over held steps proves every accepted state's controller (a table of held controls per cell and
+  step) for every disturbance signal in the box (:mod:`neural_ras.certification.proof`); Algorithm 1 does
+  not run (:attr:`Mode.proves`).
 """
 
 from __future__ import annotations
@@ -60,6 +64,7 @@ class Mode(Protocol):
         reads_forever_avoid: whether the avoid-forever value's half-space is intersected at every step (a
             mode whose leading values avoid the forever obstacle themselves does not read it).
         gated: whether the falsification gate re-runs the accepted set (:mod:`neural_ras.certification.gate`).
+        proves: whether the set is proven (:mod:`neural_ras.certification.proof`) instead of propagated.
         guarantee: what an accepted state's run passed, in words (for the certificate).
     """
 
@@ -68,6 +73,7 @@ class Mode(Protocol):
     finish_value: ClassVar[str | None]
     reads_forever_avoid: ClassVar[bool]
     gated: ClassVar[bool]
+    proves: ClassVar[bool]
     guarantee: ClassVar[str]
 
     def value_names(self) -> list[str]:
@@ -121,6 +127,7 @@ class PaperMode:
     finish_value: ClassVar[str | None] = None
     reads_forever_avoid: ClassVar[bool] = True
     gated: ClassVar[bool] = False
+    proves: ClassVar[bool] = False
     guarantee: ClassVar[str] = ("Algorithm 1 as in the paper (one trajectory under the worst case of the value "
                                 "in charge)")
 
@@ -168,6 +175,7 @@ class RobustMode:
     finish_value: ClassVar[str | None] = "finish"
     reads_forever_avoid: ClassVar[bool] = False
     gated: ClassVar[bool] = True
+    proves: ClassVar[bool] = False
     guarantee: ClassVar[str] = "Algorithm 1 with the chained and finish values (neural_ras.chaining)"
 
     def value_names(self) -> list[str]:
@@ -211,7 +219,19 @@ class RobustMode:
         return None if finish is None else finish.meta.get("im_level")
 
 
-MODES: dict[str, type[PaperMode] | type[RobustMode]] = {"paper": PaperMode, "robust": RobustMode}
+@dataclass(frozen=True)
+class SoundMode(RobustMode):
+    """Robust mode's values proven for every disturbance signal (see the module docstring): the values and
+    windows are robust mode's, the set and its controller come from the proof."""
+
+    name: ClassVar[str] = "sound"
+    gated: ClassVar[bool] = False
+    proves: ClassVar[bool] = True
+    guarantee: ClassVar[str] = ("a proof: a sublevel-set certificate of the chained and finish values and of I_M, "
+                                "swept backwards over held steps (neural_ras.certification.proof)")
+
+
+MODES: dict[str, type[PaperMode] | type[RobustMode]] = {"paper": PaperMode, "robust": RobustMode, "sound": SoundMode}
 """The modes by name."""
 MODE_NAMES: tuple[str, ...] = (AUTO, *MODES)
 """What a mode setting may say."""

@@ -28,6 +28,7 @@ class Reason(IntEnum):
     GRID_AVOID = 7
     GRID_STABILIZE = 8
     FALSIFIED = 9  # robust mode: accepted, then failed a re-run under an adversary (neural_ras.certification.gate)
+    NOT_PROVEN = 10  # sound mode: outside the proven set (neural_ras.certification.proof)
 
 
 @dataclass

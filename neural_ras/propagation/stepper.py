@@ -80,6 +80,9 @@ class RASStepper:
         self.problem = problem
         self.settings = settings
         self.mode: Mode = resolve_mode(settings.mode, problem)
+        if self.mode.proves:
+            raise ValueError(f"ras.mode={self.mode.name} is proven, not propagated: its set and controller come from "
+                             "neural_ras.certification.proof.prove_run (neural-ras-ras ras.mode=sound)")
         self.policy = settings.checked_sampling(self.mode.sampling(settings.sampling))
         self.dynamics = problem.dynamics
         self.dtype = torch_dtype(settings.dtype)

@@ -23,6 +23,9 @@ from neural_ras.budgets import (
     value_frames,
 )
 from neural_ras.certification.gate import SCENARIO_OVERDRAW, GateSettings
+from neural_ras.certification.proof.bounds import candidate_controls
+from neural_ras.certification.proof.settings import ProofSettings
+from neural_ras.certification.proof.sweep import proof_step
 from neural_ras.domain import Grid
 from neural_ras.grid.storage import DEFAULT_STORAGE, ValueStorage
 from neural_ras.problem import Problem
@@ -120,3 +123,29 @@ def check_training_budget(
                  f"a training step of {batch} points")
     check_steps(steps * batch, "the training", "shrink trainer.max_steps or sampler.batch_size",
                 bound=MAX_TRAINING_POINTS, unit="collocation points")
+
+
+def check_proof_budget(problem: Problem, names: Sequence[str], candidates: Grid, settings: ProofSettings,
+                       limit: int | None, storage: ValueStorage = DEFAULT_STORAGE) -> None:
+    """A sound run before anything is allocated: the values, the candidates, the proof's per-cell bounds on its
+    grid and ``I_M``'s (four ``(cells, controls, n)`` float64 arrays each), a step's working arrays and the
+    controller tables (a byte per cell and held step) against ``limit`` bytes, and the held steps against
+    :data:`~neural_ras.budgets.MAX_STEPS`."""
+    n, m = problem.dynamics.state_dim, problem.dynamics.control_dim
+    controls = settings.control_levels ** m
+    delta = proof_step(problem, candidate_controls(problem.dynamics, settings.control_levels), settings.held_cells)
+    steps = math.ceil((problem.reach_times[-1] + problem.finish_horizon) / delta - 1e-9)
+    check_steps(steps, "the proof", "raise proof.held_cells")
+
+    def cells(factor: int) -> int:
+        return math.prod(s * factor if problem.grid.is_periodic(d) else (s - 1) * factor
+                         for d, s in enumerate(problem.grid.shape))
+
+    fine, im = cells(settings.refine), cells(settings.im_refine)
+    needs = [*value_needs(problem, names, "grid.shape", storage),
+             Need("candidate states", candidates.num_nodes * n * 8 * 2, "candidates.shape"),
+             Need("proof bounds", (fine + im) * controls * (4 * n * 8 + 1), "proof.refine, proof.im_refine or "
+                  "proof.control_levels"),
+             Need("proof step", fine * (16 * n + 8 * controls) * 8, "proof.refine"),
+             Need("controller tables", steps * fine, "proof.refine or proof.held_cells")]
+    check_memory(needs, limit, f"the proof of {problem.name} on {fine} cells")

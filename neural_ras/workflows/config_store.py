@@ -30,6 +30,7 @@ from typing import Any
 from omegaconf import MISSING
 
 from neural_ras.certification.gate import GateSettings
+from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.certification.settings import CertificationSettings, NeuralRunSettings, RobustnessSettings
 from neural_ras.configs import TOOL_GROUPS, config_dir, structured
 from neural_ras.grid.settings import SolverSettings
@@ -80,6 +81,7 @@ GRID_TOP: tuple[tuple[str, Any], ...] = (
 RAS_SECTIONS: dict[str, type] = {
     "solver": SolverSettings, "ras": PropagationSettings, "gate": GateSettings, "certification": CertificationSettings,
     "neural": NeuralRunSettings, "robustness": RobustnessSettings, "storage": ValueStorage, "runtime": Runtime,
+    "proof": ProofSettings,
 }
 """``neural-ras-ras``'s schema-backed sections."""
 RAS_TOP: tuple[tuple[str, Any], ...] = (

@@ -77,9 +77,10 @@ from neural_ras.propagation.modes import AUTO, Mode, PaperMode, RobustMode, reso
 from neural_ras.run_folder import RunUnit, output_lock
 from neural_ras.runtime import DEFAULT_RUNTIME, Runtime
 from neural_ras.value import ValueFunction
-from neural_ras.workflows.budgets import check_gate_budget, check_ras_budget
+from neural_ras.workflows.budgets import check_gate_budget, check_proof_budget, check_ras_budget
 from neural_ras.workflows.common import RunOutputs, grid_overrides, instantiate_settings
 from neural_ras.workflows.ras_neural import certified_from_config
+from neural_ras.workflows.ras_sound import check_proven, proof_settings, write_sound_run
 
 log = logging.getLogger("neural_ras.ras")
 VALUE_SOURCES = ("grid", "neural")
@@ -230,8 +231,14 @@ def plan_ras(cfg: DictConfig, runtime: Runtime) -> RASPlan:
     check_checkpoint_name(cfg.checkpoint)
     storage = section(ValueStorage, "storage", cfg.storage)
     gated = mode.gated or (source == "neural" and problem.dynamics.disturbance_dim > 0)
-    check_ras_budget(problem, mode.value_names(), candidates, settings, mode, gate if gated else None,
-                     runtime.memory_limit, storage)
+    if mode.proves:
+        if source != "grid":
+            raise ValueError(f"ras.mode=sound proves grid values; source={source!r} is not one (use source=grid)")
+        check_proof_budget(problem, mode.value_names(), candidates, proof_settings(cfg), runtime.memory_limit,
+                           storage)
+    else:
+        check_ras_budget(problem, mode.value_names(), candidates, settings, mode, gate if gated else None,
+                         runtime.memory_limit, storage)
     return RASPlan(problem, settings, mode, candidates, robustness, gate if gated else None, storage)
 
 
@@ -254,7 +261,15 @@ def _run_ras(cfg: DictConfig, runtime: Runtime, outputs: RunOutputs) -> dict[str
         solver = instantiate_settings(cfg.solver, "solver")
         grid_values = load_grid_values(problem, Path(cfg.grid_dir), names, solver, runtime, plan.storage)
         states = plan.candidates.states(dtype=torch.float64).reshape(-1, problem.dynamics.state_dim)
-        log.info("%s: Algorithm 1 (%s mode) on %d candidates", problem.name, mode.name, states.shape[0])
+        log.info("%s: %s (%s mode) on %d candidates", problem.name, "the proof" if mode.proves else "Algorithm 1",
+                 mode.name, states.shape[0])
+        if mode.proves:
+            with RunUnit(out) as unit:
+                report = write_sound_run(cfg, plan, grid_values, states, unit, outputs.files)
+            log.info("%s: %d of %d proven (%.2f s); run %s", problem.name, report["accepted"], report["candidates"],
+                     report["propagation_seconds"], report["run_id"])
+            check_proven(report)
+            return report
         track = {ns.name: ns.state for ns in problem.named_states}
         if neural is None:
             run = grid_run(problem, grid_values, states, plan.settings, track, runtime, plan.storage.held_step_bytes)

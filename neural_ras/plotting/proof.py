@@ -1,0 +1,63 @@
+"""Where a sound run's proof holds and where it fails: the proven candidates against a reference set (robust
+mode's gated set, or none), and the cells that bound the certificate's level (:func:`proof_figure`).
+
+The x1-x2 plane (a point is drawn where some state over the other dims is; 1-D: the axis). Binding cells are
+the cells whose bound set a step's level (:attr:`~neural_ras.certification.proof.sweep.Proof.binding`),
+coloured by cause: ``unsafe`` (a sweep meets an obstacle or leaves the grid), ``rise`` (the rise bound),
+``handover``.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from matplotlib.figure import Figure
+
+from neural_ras.certification.proof import ProofRun
+from neural_ras.certification.proof.cells import refined_grid
+from neural_ras.certification.proof.sweep import BINDING_NAMES
+from neural_ras.domain import Grid
+from neural_ras.plotting.values import OBSTACLE_COLOR, draw_set_outline
+from neural_ras.problem import Problem
+
+CAUSE_COLORS = ("tab:red", "tab:orange", "tab:purple")
+
+
+def _cell_centres(problem: Problem, run: ProofRun) -> tuple[np.ndarray, np.ndarray]:
+    """``(centres (B, n), causes (B,))`` of the binding cells of every step."""
+    grid = refined_grid(problem.grid, run.proof.settings.refine)
+    shape = [s if grid.is_periodic(d) else s - 1 for d, s in enumerate(grid.shape)]
+    chosen = run.proof.binding >= 0
+    flat = run.proof.binding[chosen].numpy()
+    index = np.stack(np.unravel_index(flat, shape), -1) if flat.size else np.zeros((0, grid.ndim), dtype=int)
+    centres = np.asarray(grid.lo) + (index + 0.5) * np.asarray(grid.spacings)
+    return centres, run.proof.binding_reason[chosen].numpy()
+
+
+def proof_figure(problem: Problem, candidates: Grid, run: ProofRun, reference: torch.Tensor | None = None,
+                 title: str | None = None) -> Figure:
+    """The proven candidates (green), the reference set's states left unproven (grey, when ``reference``
+    ``(N,)`` bool over the candidates is given) and the binding cells (module docstring)."""
+    states = run.states.numpy()
+    proven = run.proven.numpy()
+    fig, ax = plt.subplots(figsize=(6.4, 5.2))
+    plane = states.shape[1] >= 2
+    ys = states[:, 1] if plane else np.zeros(len(states))
+    if reference is not None:
+        missed = reference.numpy() & ~proven
+        ax.scatter(states[missed, 0], ys[missed], s=4, c="0.7", label=f"gated, not proven ({int(missed.sum())})")
+    ax.scatter(states[proven, 0], ys[proven], s=4, c="tab:green", label=f"proven ({int(proven.sum())})")
+    centres, causes = _cell_centres(problem, run)
+    for code, name in enumerate(BINDING_NAMES):
+        picked = centres[causes == code]
+        if len(picked):
+            ax.scatter(picked[:, 0], picked[:, 1] if plane else np.zeros(len(picked)), marker="x", s=18,
+                       c=CAUSE_COLORS[code], label=f"binding: {name} ({len(picked)} steps)")
+    if plane and problem.forever_obstacle is not None:
+        draw_set_outline(problem.forever_obstacle, candidates, ax, OBSTACLE_COLOR)
+    ax.set_xlabel("x1")
+    ax.set_ylabel("x2" if plane else "")
+    ax.set_title(title or f"{problem.name}: sound mode")
+    ax.legend(fontsize=7, loc="best")
+    return fig
