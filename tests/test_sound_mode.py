@@ -1,0 +1,267 @@
+"""Sound mode (``ras.mode=sound``): the proof against closed forms, brute force and an independent simulation.
+
+``cart1d_disturbed`` (``x' = x + u + d``, ``|u| <= 1``, ``|d| <= 0.3``; see tests/test_robust_mode.py): with the
+values solved for the full control box (no reserve) and without chain margins, the true RAS set is
+``CHAIN_1 = tube(0.15, min(0.45, CHAIN_2 hi), 0.5 s)`` with ``CHAIN_2 = tube(-0.35, -0.05, 1 s)`` at
+``c = u_max - d_max = 0.7``; the proven set must lie inside it and within two grid cells of it. The rebuilt
+controller is driven by the cart's exact flow (no code shared with the proof) under bang-bang, corner and
+sine disturbance signals from every proven state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from neural_ras.certification.proof import ProofSettings, ProvenController, prove_run
+from neural_ras.certification.proof.bounds import StepBounds, candidate_controls
+from neural_ras.certification.proof.cells import CellGrid
+from neural_ras.certification.proof.invariance import largest_level
+from neural_ras.certification.proof.sweep import _level, proof_step
+from neural_ras.configs import config_dir
+from neural_ras.dynamics import Cart1D, DoubleIntegrator, Dubins3D, Dubins4D, SingleIntegrator
+from neural_ras.dynamics.enclosure import interval_cos, velocity_enclosure
+from neural_ras.grid.settings import SolverSettings
+from neural_ras.ground_truth import solve_value
+from neural_ras.problem import load_problem
+from neural_ras.workflows.ras import run_ras
+
+SHAPE = 101
+H = 4.0 / (SHAPE - 1)
+C = 0.7
+PROOF = ProofSettings(refine=8, held_cells=0.25)
+
+
+def tube(a: float, b: float, tau: float, c: float = C) -> tuple[float, float]:
+    """The closed-form robust reach tube of ``[a, b]`` over ``tau`` seconds."""
+    return (a + c) * math.exp(-tau) - c, (b - c) * math.exp(-tau) + c
+
+
+CHAIN_2 = tube(-0.35, -0.05, 1.0)
+RAS = tube(0.15, min(0.45, CHAIN_2[1]), 0.5)
+STATES = torch.linspace(-1.0, 1.0, 2001, dtype=torch.float64).unsqueeze(-1)
+
+
+@pytest.fixture(scope="module")
+def cart():
+    problem = load_problem("cart1d_disturbed", {"shape": [SHAPE]})
+    settings = SolverSettings(control_reserve=0.0, chain_margin_cells=0.0)
+    values = {}
+    with torch.inference_mode(False):
+        for name in ("rclvf", "finish", "chain_2", "chain_1"):
+            values[name] = solve_value(problem, name, settings, dependencies=values)
+    return problem, values, prove_run(problem, values, STATES, PROOF)
+
+
+def _interval(proven: torch.Tensor) -> tuple[float, float]:
+    inside = STATES[proven, 0]
+    assert inside.numel() > 0
+    assert inside.numel() == int(((STATES[:, 0] >= inside.min()) & (STATES[:, 0] <= inside.max())).sum())
+    return float(inside.min()), float(inside.max())
+
+
+def test_the_cart_proven_set_lies_inside_the_closed_form_and_within_two_cells(cart):
+    _, _, run = cart
+    lo, hi = _interval(run.proven)
+    assert RAS[0] <= lo <= RAS[0] + 2 * H, (lo, RAS)
+    assert RAS[1] - 2 * H <= hi <= RAS[1], (hi, RAS)
+    assert run.certificate()["kind"] == "proof"
+    assert run.proof.im.level is not None and run.proof.im.level <= run.proof.im.l_star
+
+
+def test_a_wider_disturbance_box_makes_the_proof_refuse_states_it_accepted(cart):
+    problem, values, run = cart
+    wider = dataclasses.replace(problem, dynamics=Cart1D(control_bound=1.0, disturbance_bound=0.35))
+    mutated = prove_run(wider, values, STATES, PROOF)
+    assert bool((mutated.proven <= run.proven).all())
+    assert int(mutated.proven.sum()) < int(run.proven.sum())
+
+
+class _NoDisturbanceTerm(Cart1D):
+    """The cart with its disturbance term ``G_d d`` dropped from the dynamics the proof encloses (a bug the
+    closed-form test must catch)."""
+
+    def disturbance_matrix(self, states):
+        return torch.zeros(*states.shape, self.disturbance_dim, dtype=states.dtype)
+
+
+def test_a_dropped_dynamics_term_is_caught_by_the_closed_form(cart):
+    problem, values, _ = cart
+    mutant = dataclasses.replace(problem, dynamics=_NoDisturbanceTerm(control_bound=1.0, disturbance_bound=0.3))
+    lo, hi = _interval(prove_run(mutant, values, STATES, PROOF).proven)
+    assert lo < RAS[0] or hi > RAS[1], "the mutation went unnoticed"
+
+
+def _cart_flow(x: np.ndarray, u: np.ndarray, d: np.ndarray, tau: float) -> np.ndarray:
+    """The cart's exact flow with ``u`` and ``d`` held for ``tau``: ``(x + u + d) e^tau - (u + d)``."""
+    return (x + u + d) * math.exp(tau) - (u + d)
+
+
+def _signals(count: int, seed: int):
+    """Disturbance signals ``(name, d(t) (count,))`` within ``|d| <= 0.3``."""
+    rng = np.random.default_rng(seed)
+    signs = rng.choice([-1.0, 1.0], size=(count, 4096))
+    phases, rates = rng.uniform(0, 2 * np.pi, count), rng.uniform(1.0, 20.0, count)
+    yield "corner +", lambda t, i: 0.3 * np.ones(count)
+    yield "corner -", lambda t, i: -0.3 * np.ones(count)
+    yield "bang-bang", lambda t, i: 0.3 * signs[:, i % 4096]
+    yield "sine", lambda t, i: 0.3 * np.sin(rates * t + phases)
+
+
+def _sound_cfg(tmp_path, *overrides):
+    with initialize_config_dir(version_base="1.3", config_dir=str(config_dir())):
+        return compose(config_name="ras", overrides=[
+            "problem=cart1d_disturbed", f"grid.shape=[{SHAPE}]", "ras.mode=sound", "proof.refine=4",
+            "candidates.shape=[81]", f"grid_dir={tmp_path}/grid", f"output_dir={tmp_path}/ras", "plot=false",
+            "runtime.threads=1", *overrides])
+
+
+def test_the_rebuilt_controller_never_fails_from_a_proven_state_under_independent_signals(tmp_path):
+    report = run_ras(_sound_cfg(tmp_path))
+    assert report["certificate"]["kind"] == "proof" and report["accepted"] > 0
+    controller = ProvenController.from_ras_run(tmp_path / "ras")
+    problem = controller.problem
+    data = np.load(tmp_path / "ras" / "ras.npz")
+    x0 = data["states"][data["accepted"]][:, 0]
+    sub, delta = 8, controller.delta
+    deadlines = {round(t / delta): target for t, target in zip(problem.reach_times[1:], problem.targets)}
+    for name, signal in _signals(x0.size, seed=0):
+        x, handed = x0.copy(), torch.zeros(x0.size, dtype=torch.bool)
+        for k in range(controller.steps + round(2.0 / delta)):
+            if k in deadlines:
+                miss = deadlines[k].target_function(torch.from_numpy(x).unsqueeze(-1)) > 0
+                assert not bool(miss.any()), f"{name}: missed the target at step {k} from {x0[miss.numpy()][:3]}"
+            u, handed = controller.control(torch.from_numpy(x).unsqueeze(-1), k, handed)
+            for j in range(sub):
+                x = _cart_flow(x, u[:, 0].numpy(), signal((k + j / sub) * delta, k * sub + j), delta / sub)
+        assert bool(handed.all()) and bool(controller.in_im(torch.from_numpy(x).unsqueeze(-1)).all()), name
+
+
+def test_a_proof_that_proves_nothing_exits_1_with_the_reason(tmp_path):
+    env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1"}
+    env.pop("HYDRA_FULL_ERROR", None)
+    res = subprocess.run([sys.executable, "-m", "neural_ras.cli.ras", "problem=cart1d_disturbed", "grid.shape=[41]",
+                          "ras.mode=sound", "plot=false", "runtime.threads=1", f"grid_dir={tmp_path}/grid",
+                          f"output_dir={tmp_path}/ras"], capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 1, res.stderr[-2000:]
+    assert "the proof certifies none of 41 candidates" in res.stderr
+    assert (tmp_path / "ras" / "report.json").is_file()
+
+
+def test_sound_mode_refuses_networks_and_too_many_controls(tmp_path):
+    with pytest.raises(ValueError, match="proves grid values"):
+        run_ras(_sound_cfg(tmp_path, "source=neural", f"runs={tmp_path}/runs"))
+    with pytest.raises(ValueError, match=r"proof.control_levels=16 gives 256"):
+        run_ras(_sound_cfg(tmp_path, "problem=dubins4d", "grid.shape=[9,9,8,5]", "candidates.shape=[3,3,3,3]",
+                           "proof.control_levels=16"))
+
+
+SYSTEMS = [Cart1D(1.0, 0.3), DoubleIntegrator(1.0, 0.2), Dubins3D(1.0, math.pi, 0.2), SingleIntegrator(2, 1.0),
+           Dubins4D()]
+
+
+@pytest.mark.parametrize("dynamics", SYSTEMS, ids=lambda d: type(d).__name__)
+def test_velocity_enclosures_hold_every_sampled_velocity(dynamics):
+    gen = torch.Generator().manual_seed(1)
+    n, m, k = dynamics.state_dim, dynamics.control_dim, dynamics.disturbance_dim
+    lo = torch.rand(50, n, generator=gen, dtype=torch.float64) * 6 - 3
+    hi = lo + torch.rand(50, n, generator=gen, dtype=torch.float64) * 2
+    ulo, uhi = dynamics.box("control", lo)
+    for u in candidate_controls(dynamics, 3):
+        vlo, vhi = velocity_enclosure(dynamics, lo, hi, u)
+        w = torch.rand(50, 400, n, generator=gen, dtype=torch.float64)
+        x = lo.unsqueeze(1) + w * (hi - lo).unsqueeze(1)
+        d = None
+        if k:
+            dlo, dhi = dynamics.box("disturbance", lo)
+            d = dlo + torch.randint(0, 2, (50, 400, k), generator=gen).to(torch.float64) * (dhi - dlo)
+        v = dynamics.dynamics(x, u.expand(50, 400, m), d)
+        assert bool((v >= vlo.unsqueeze(1)).all() and (v <= vhi.unsqueeze(1)).all())
+    assert bool((ulo <= uhi).all())
+
+
+def test_interval_cos_is_the_range_of_cos_on_each_interval():
+    lo = torch.linspace(-10, 10, 301, dtype=torch.float64)
+    hi = lo + torch.linspace(0, 7, 301, dtype=torch.float64)
+    clo, chi = interval_cos(lo, hi)
+    dense = torch.cos(lo.unsqueeze(-1) + torch.linspace(0, 1, 20001, dtype=torch.float64) * (hi - lo).unsqueeze(-1))
+    assert torch.allclose(clo, dense.min(-1).values, atol=1e-7) and torch.allclose(chi, dense.max(-1).values, atol=1e-7)
+    assert bool((clo <= dense.min(-1).values).all() and (chi >= dense.max(-1).values).all())
+
+
+def test_the_level_is_the_greatest_one_every_relevant_cell_passes():
+    gen = torch.Generator().manual_seed(2)
+    for _ in range(20):
+        least = torch.rand(40, generator=gen, dtype=torch.float64)
+        tau = torch.where(torch.rand(40, generator=gen) < 0.3, -torch.inf,
+                          torch.rand(40, generator=gen, dtype=torch.float64) * 1.5)
+        level, _, _ = _level(tau, least, torch.tensor(2.0, dtype=torch.float64))
+        candidates = torch.cat([least, tau[torch.isfinite(tau)], torch.tensor([2.0], dtype=torch.float64),
+                                torch.nextafter(least, torch.full_like(least, -1.0))])
+        passes = [float(c) for c in candidates if bool(((least > c) | (c <= tau)).all())]
+        assert level == max(passes)
+
+
+def test_the_invariant_level_avoids_every_forbidden_interval():
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(20):
+        starts = torch.rand(15, generator=gen, dtype=torch.float64)
+        ends = starts + torch.rand(15, generator=gen, dtype=torch.float64) * 0.2
+        unsafe = torch.rand(2, generator=gen, dtype=torch.float64) + 0.5
+        level = largest_level(1.2, unsafe, starts, ends)
+        grid = torch.linspace(-0.5, 1.2, 20001, dtype=torch.float64)
+        free = (grid < unsafe.min()) & ~((starts <= grid.unsqueeze(-1)) & (grid.unsqueeze(-1) < ends)).any(-1)
+        assert level < unsafe.min() and not bool(((starts <= level) & (level < ends)).any())
+        assert level >= float(grid[free].max()) - 1e-12
+
+
+def _rk4(dynamics, x: torch.Tensor, u: torch.Tensor, d: torch.Tensor, seconds: float, steps: int = 64) -> torch.Tensor:
+    """``x`` ``(N, n)`` moved ``seconds`` with ``u`` and ``d`` held, by ``steps`` RK4 steps."""
+    controls, disturbances = u.expand(x.shape[0], -1), d.expand(x.shape[0], -1)
+    step = seconds / steps
+    for _ in range(steps):
+        k1 = dynamics.dynamics(x, controls, disturbances)
+        k2 = dynamics.dynamics(x + 0.5 * step * k1, controls, disturbances)
+        k3 = dynamics.dynamics(x + 0.5 * step * k2, controls, disturbances)
+        k4 = dynamics.dynamics(x + step * k3, controls, disturbances)
+        x = x + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+@pytest.mark.parametrize("name", ["paper_di3", "paper_dubins_pi"])
+def test_the_rise_bound_holds_for_sampled_states_controls_and_disturbances(name):
+    """``beta`` bounds ``V'(y) - V(x)`` for a random node field on a small grid, for states sampled in each
+    cell, every candidate control and constant corner disturbances, the end ``y`` from a fine RK4 path."""
+    problem = load_problem(name, {"shape": [13, 13] if name == "paper_di3" else [9, 9, 8]})
+    grid, dynamics = problem.grid, problem.dynamics
+    gen = torch.Generator().manual_seed(4)
+    start = torch.rand(grid.shape, generator=gen, dtype=torch.float64)
+    end = start + 0.05 * torch.rand(grid.shape, generator=gen, dtype=torch.float64)
+    controls = candidate_controls(problem.dynamics, 3)
+    bounds = StepBounds.build(problem, CellGrid(grid), proof_step(problem, controls, 1.0), controls)
+    cells = bounds.cells
+    flat = torch.arange(math.prod(cells.shape))
+    beta = bounds.rise(start, end, flat)
+    lo, _ = cells.boxes((0,) * grid.ndim)
+    lo = lo.reshape(-1, grid.ndim)
+    x = lo.unsqueeze(1) + torch.rand(lo.shape[0], 16, grid.ndim, generator=gen, dtype=torch.float64) * torch.tensor(
+        grid.spacings, dtype=torch.float64)
+    x = x.reshape(-1, grid.ndim)
+    rows = flat.repeat_interleave(16)
+    dlo, dhi = dynamics.box("disturbance", x)
+    corners = torch.cartesian_prod(*[torch.stack([a, b]) for a, b in zip(dlo, dhi)])
+    corners = corners.reshape(-1, dynamics.disturbance_dim)
+    for j, u in enumerate(controls):
+        ok = torch.isfinite(beta[rows, j])
+        for d in corners:
+            y = _rk4(dynamics, x, u, d, bounds.delta)
+            change = grid.interpolate(end, grid.wrap(y)) - grid.interpolate(start, x)
+            assert bool((change[ok] <= beta[rows, j][ok] + 1e-9).all()), float((change - beta[rows, j])[ok].max())
