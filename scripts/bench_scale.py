@@ -48,8 +48,9 @@ def _commit() -> str:
     return done.stdout.strip() or "unknown"
 
 
-def _measured(cmd: list[str], work: Path) -> dict[str, Any]:
-    """Run ``cmd`` in a child that reports its own child's wall seconds and peak RSS (MiB)."""
+def _measured(cmd: list[str], work: Path, codes: tuple[int, ...] = (0,)) -> dict[str, Any]:
+    """Run ``cmd`` in a child that reports its own child's wall seconds and peak RSS (MiB); an exit code outside
+    ``codes`` stops the benchmark."""
     probe = ("import json, resource, subprocess, sys, time; t = time.perf_counter(); "
              "done = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
              "print(json.dumps({'rc': done.returncode, 'wall_s': time.perf_counter() - t, "
@@ -58,7 +59,7 @@ def _measured(cmd: list[str], work: Path) -> dict[str, Any]:
     env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": str(work / "inductor"), "MPLBACKEND": "Agg"}
     done = subprocess.run([sys.executable, "-c", probe, *cmd], cwd=work, env=env, capture_output=True, text=True)
     row = json.loads(done.stdout.strip().splitlines()[-1])
-    if row["rc"] != 0:
+    if row["rc"] not in codes:
         raise SystemExit(f"{' '.join(cmd)} failed ({row['rc']}):\n{row['stderr']}")
     row.pop("stderr")
     return row
