@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import matplotlib.pyplot as plt
 import numpy as np
-import torch
 from matplotlib.figure import Figure
 
-from neural_ras.certification.proof import ProofRun
 from neural_ras.certification.proof.cells import refined_grid
 from neural_ras.certification.proof.sweep import BINDING_NAMES
 from neural_ras.domain import Grid
@@ -24,31 +22,30 @@ from neural_ras.problem import Problem
 CAUSE_COLORS = ("tab:red", "tab:orange", "tab:purple")
 
 
-def _cell_centres(problem: Problem, run: ProofRun) -> tuple[np.ndarray, np.ndarray]:
-    """``(centres (B, n), causes (B,))`` of the binding cells of every step."""
-    grid = refined_grid(problem.grid, run.proof.settings.refine)
+def binding_cells(problem: Problem, refine: int, binding: np.ndarray, reason: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(centres (B, n), causes (B,))`` of the binding cells (flat indices on the proof's grid of ``refine``,
+    -1 for none) and their causes."""
+    grid = refined_grid(problem.grid, refine)
     shape = [s if grid.is_periodic(d) else s - 1 for d, s in enumerate(grid.shape)]
-    chosen = run.proof.binding >= 0
-    flat = run.proof.binding[chosen].numpy()
-    index = np.stack(np.unravel_index(flat, shape), -1) if flat.size else np.zeros((0, grid.ndim), dtype=int)
-    centres = np.asarray(grid.lo) + (index + 0.5) * np.asarray(grid.spacings)
-    return centres, run.proof.binding_reason[chosen].numpy()
+    chosen = binding >= 0
+    index = np.stack(np.unravel_index(binding[chosen], shape), -1) if chosen.any() else np.zeros((0, grid.ndim), int)
+    return np.asarray(grid.lo) + (index + 0.5) * np.asarray(grid.spacings), reason[chosen]
 
 
-def proof_figure(problem: Problem, candidates: Grid, run: ProofRun, reference: torch.Tensor | None = None,
+def proof_figure(problem: Problem, candidates: Grid, states: np.ndarray, proven: np.ndarray,
+                 binding: tuple[np.ndarray, np.ndarray], reference: np.ndarray | None = None,
                  title: str | None = None) -> Figure:
-    """The proven candidates (green), the reference set's states left unproven (grey, when ``reference``
-    ``(N,)`` bool over the candidates is given) and the binding cells (module docstring)."""
-    states = run.states.numpy()
-    proven = run.proven.numpy()
+    """The proven candidates (green) among ``states`` ``(N, n)``, the reference set's states left unproven
+    (grey, when ``reference`` ``(N,)`` bool is given) and the binding cells (``binding``, :func:`binding_cells`)."""
     fig, ax = plt.subplots(figsize=(6.4, 5.2))
     plane = states.shape[1] >= 2
     ys = states[:, 1] if plane else np.zeros(len(states))
     if reference is not None:
-        missed = reference.numpy() & ~proven
+        missed = reference & ~proven
         ax.scatter(states[missed, 0], ys[missed], s=4, c="0.7", label=f"gated, not proven ({int(missed.sum())})")
     ax.scatter(states[proven, 0], ys[proven], s=4, c="tab:green", label=f"proven ({int(proven.sum())})")
-    centres, causes = _cell_centres(problem, run)
+    centres, causes = binding
     for code, name in enumerate(BINDING_NAMES):
         picked = centres[causes == code]
         if len(picked):

@@ -77,9 +77,12 @@ def write_sound_run(cfg: DictConfig, plan, grid_values: dict[str, GridValueFunct
     ).save(unit.staging)
     if cfg.plot:
         from neural_ras.plotting.figures import save_figure
-        from neural_ras.plotting.proof import proof_figure
+        from neural_ras.plotting.proof import binding_cells, proof_figure
 
-        save_figure(proof_figure(plan.problem, plan.candidates, run), unit.path("ras.png"))
+        binding = binding_cells(plan.problem, run.proof.settings.refine, run.proof.binding.numpy(),
+                                run.proof.binding_reason.numpy())
+        figure = proof_figure(plan.problem, plan.candidates, states.numpy(), accepted, binding)
+        save_figure(figure, unit.path("ras.png"))
     for name, text in files.items():
         unit.path(name).write_text(text)
     return report

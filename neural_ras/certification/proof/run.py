@@ -107,7 +107,7 @@ class ProofRun:
             step_values=np.array(proof.step_values), step_times=proof.step_times.numpy(), tables=proof.tables.numpy(),
             im_table=proof.im.table.numpy(), im_level=np.array(np.nan if proof.im.level is None else proof.im.level),
             refine=np.array(proof.settings.refine), im_refine=np.array(proof.settings.im_refine),
-            margin=np.array(proof.margin),
+            margin=np.array(proof.margin), binding=proof.binding.numpy(), binding_reason=proof.binding_reason.numpy(),
         )
 
 
