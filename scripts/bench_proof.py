@@ -28,8 +28,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 
+from neural_ras.domain import Grid
+from neural_ras.plotting.figures import save_figure
+from neural_ras.plotting.proof import binding_cells, proof_figure
+from neural_ras.problem import load_problem
+
+matplotlib.use("Agg")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_scale import _commit, _measured
 
@@ -83,6 +90,25 @@ def _closed_form_gap(sound: Path) -> dict[str, Any]:
             "gap_cells": [(float(x.min()) - lo) / h, (hi - float(x.max())) / h] if x.size else None}
 
 
+PROBLEMS = {"cart": ("cart1d_disturbed", None), "di3": ("paper_di3", [201, 201]), "dubins": ("paper_dubins_pi", None)}
+
+
+def figure(name: str, sound: Path, robust: Path) -> Path:
+    """``<sound>/compare.png``: the proven set against the gated one and the cells that bound the certificate."""
+    problem_name, shape = PROBLEMS[name]
+    problem = load_problem(problem_name, {"shape": shape} if shape else None)
+    ras, gated = np.load(sound / "ras.npz"), np.load(robust / "ras.npz")["accepted"]
+    proof = np.load(sound / "proof.npz")
+    shape = [int(s) for s in ras["candidate_shape"]]
+    base = problem.candidate_grid()
+    candidates = Grid(base.lo, base.hi, shape, base.periodic_dims)
+    binding = binding_cells(problem, int(proof["refine"]), proof["binding"], proof["binding_reason"])
+    path = sound / "compare.png"
+    save_figure(proof_figure(problem, candidates, ras["states"], ras["accepted"], binding, reference=gated,
+                             title=f"{problem_name}: proven against robust mode's gated set"), path)
+    return path
+
+
 def case(name: str, work: Path, dubins_values: Path | None, dubins_robust: Path | None) -> dict[str, Any]:
     """One case's row (module docstring)."""
     folder = work / name
@@ -111,6 +137,7 @@ def case(name: str, work: Path, dubins_values: Path | None, dubins_robust: Path 
         sound = _sound("paper_dubins_pi", grid_dir, folder / "sound", [], work)
         extra = {}
     robust_dir = dubins_robust if name == "dubins" and dubins_robust is not None else folder / "robust"
+    extra["figure"] = str(figure(name, folder / "sound", robust_dir))
     return {"case": name, "grid_s": grid.get("wall_s"), **robust, **sound, **_compare(folder / "sound", robust_dir),
             **extra}
 

@@ -120,29 +120,30 @@ def _sound_cfg(tmp_path, *overrides):
     with initialize_config_dir(version_base="1.3", config_dir=str(config_dir())):
         return compose(config_name="ras", overrides=[
             "problem=cart1d_disturbed", f"grid.shape=[{SHAPE}]", "ras.mode=sound", "proof.refine=4",
-            "candidates.shape=[81]", f"grid_dir={tmp_path}/grid", f"output_dir={tmp_path}/ras", "plot=false",
-            "runtime.threads=1", *overrides])
+            "proof.im_refine=2", "candidates.shape=[81]", f"grid_dir={tmp_path}/grid", f"output_dir={tmp_path}/ras",
+            "plot=false", "runtime.threads=1", *overrides])
 
 
 def test_the_rebuilt_controller_never_fails_from_a_proven_state_under_independent_signals(tmp_path):
     report = run_ras(_sound_cfg(tmp_path))
     assert report["certificate"]["kind"] == "proof" and report["accepted"] > 0
     controller = ProvenController.from_ras_run(tmp_path / "ras")
+    assert controller.substeps == 2  # I_M's cells are twice as fine: its controls are held half as long
     problem = controller.problem
     data = np.load(tmp_path / "ras" / "ras.npz")
     x0 = data["states"][data["accepted"]][:, 0]
-    sub, delta = 8, controller.delta
+    delta, pieces = controller.im_delta, 4
     deadlines = {round(t / delta): target for t, target in zip(problem.reach_times[1:], problem.targets)}
     for name, signal in _signals(x0.size, seed=0):
-        x, handed = x0.copy(), torch.zeros(x0.size, dtype=torch.bool)
-        for k in range(controller.steps + round(2.0 / delta)):
+        x, loop = x0.copy(), controller.start(torch.from_numpy(x0).unsqueeze(-1))
+        for k in range(round((problem.reach_times[-1] + problem.finish_horizon + 2.0) / delta)):
             if k in deadlines:
                 miss = deadlines[k].target_function(torch.from_numpy(x).unsqueeze(-1)) > 0
-                assert not bool(miss.any()), f"{name}: missed the target at step {k} from {x0[miss.numpy()][:3]}"
-            u, handed = controller.control(torch.from_numpy(x).unsqueeze(-1), k, handed)
-            for j in range(sub):
-                x = _cart_flow(x, u[:, 0].numpy(), signal((k + j / sub) * delta, k * sub + j), delta / sub)
-        assert bool(handed.all()) and bool(controller.in_im(torch.from_numpy(x).unsqueeze(-1)).all()), name
+                assert not bool(miss.any()), f"{name}: missed the target at {k * delta} s from {x0[miss.numpy()][:3]}"
+            u = loop.control(torch.from_numpy(x).unsqueeze(-1))[:, 0].numpy()
+            for j in range(pieces):
+                x = _cart_flow(x, u, signal((k + j / pieces) * delta, k * pieces + j), delta / pieces)
+        assert bool(loop.handed.all()) and bool(controller.in_im(torch.from_numpy(x).unsqueeze(-1)).all()), name
 
 
 def test_a_proof_that_proves_nothing_exits_1_with_the_reason(tmp_path):

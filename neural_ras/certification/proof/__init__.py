@@ -5,8 +5,8 @@ bounds in :mod:`.bounds` on the cells of :mod:`.cells`) and keeps the candidates
 :class:`ProvenController` rebuilds the controller a run proved.
 """
 
-from neural_ras.certification.proof.controller import ProvenController
+from neural_ras.certification.proof.controller import ProvenController, ProvenLoop
 from neural_ras.certification.proof.run import PROOF_FILE, ProofRun, prove_run
 from neural_ras.certification.proof.settings import ProofSettings
 
-__all__ = ["PROOF_FILE", "ProofRun", "ProofSettings", "ProvenController", "prove_run"]
+__all__ = ["PROOF_FILE", "ProofRun", "ProofSettings", "ProvenController", "ProvenLoop", "prove_run"]

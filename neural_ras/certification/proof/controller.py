@@ -3,8 +3,9 @@
 It is a table, not an ACS: at step ``k`` (forward time ``k delta``) the state's cell on the proof's grid
 gives the candidate control held for ``delta``; from the first step start at or after the last deadline at
 which the state lies in ``I_M = {V_gamma <= l}`` (the interpolant on the proof's ``I_M`` grid) it follows
-``I_M``'s table for ever. A state outside the proven set has no proven control, and asking for one is an
-error that names it.
+``I_M``'s table for ever, a control per ``im_delta`` (``delta / substeps``). A closed loop asks a
+:class:`ProvenLoop` (:meth:`ProvenController.start`) for the controls every ``im_delta`` seconds. A state
+outside the proven set has no proven control, and asking for one is an error that names it.
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ class ProvenController:
     def __init__(self, problem: Problem, rclvf: GridValueFunction, tables: dict[str, np.ndarray]) -> None:
         self.problem = problem
         self.delta = float(tables["delta"])
+        self.im_delta = float(tables["im_delta"])
+        self.substeps = round(self.delta / self.im_delta)
         self.controls = torch.from_numpy(tables["controls"])
         self.tables = torch.from_numpy(tables["tables"])
         self.im_table = torch.from_numpy(tables["im_table"])
@@ -65,14 +68,10 @@ class ProvenController:
         """``(N,)`` bool: the states ``(N, n)`` in ``I_M``."""
         return self.im_cells.grid.interpolate(self._im_nodes, states.to(torch.float64)) <= self.im_level
 
-    def control(self, states: Tensor, step: int, handed: Tensor) -> tuple[Tensor, Tensor]:
-        """``(controls (N, m), handed (N,))``: the controls to hold for ``delta`` from step ``step``'s start at
-        ``states`` ``(N, n)``, and which states follow ``I_M``'s table from now on (``handed``: which did
-        before; a state hands over at a step start at or after the last deadline inside ``I_M``)."""
+    def codes(self, states: Tensor, step: int, handed: Tensor) -> Tensor:
+        """``(N,)`` each state's candidate index at step ``step`` (``I_M``'s table where ``handed``), an error
+        naming a state outside the proven set."""
         x = states.to(torch.float64)
-        handed = handed.clone()
-        if step >= self.finish_step:
-            handed |= self.in_im(x)
         codes = torch.full((x.shape[0],), NOT_PROVEN, dtype=torch.int64)
         cell = self.im_cells.cell_of(x)
         im = handed & (cell >= 0)
@@ -86,4 +85,32 @@ class ProvenController:
             raise ValueError(f"{bad.numel()} of {x.shape[0]} states are outside the proven set at step {step} "
                              f"(e.g. {x[bad[0]].tolist()}{', in I_M' if bool(handed[bad[0]]) else ''}): the proof "
                              "gives them no control")
-        return self.controls[codes], handed
+        return codes
+
+    def start(self, states: Tensor) -> ProvenLoop:
+        """A closed loop from ``states`` ``(N, n)`` at forward time 0."""
+        return ProvenLoop(self, states.shape[0])
+
+
+class ProvenLoop:
+    """One closed loop of a :class:`ProvenController`: :meth:`control` is asked every ``im_delta`` seconds from
+    forward time 0 on."""
+
+    def __init__(self, controller: ProvenController, count: int) -> None:
+        self.controller = controller
+        self.calls = 0
+        self.handed = torch.zeros(count, dtype=torch.bool)
+        self.held = torch.zeros(count, dtype=torch.int64)
+
+    def control(self, states: Tensor) -> Tensor:
+        """``(N, m)``: the controls to hold for the next ``im_delta`` seconds at ``states`` ``(N, n)``."""
+        ctrl = self.controller
+        step, sub = divmod(self.calls, ctrl.substeps)
+        self.calls += 1
+        if sub == 0:
+            if step >= ctrl.finish_step:
+                self.handed |= ctrl.in_im(states)
+            self.held = ctrl.codes(states, step, self.handed)
+        elif bool(self.handed.any()):
+            self.held[self.handed] = ctrl.codes(states[self.handed], step, self.handed[self.handed])
+        return ctrl.controls[self.held]

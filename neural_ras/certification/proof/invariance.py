@@ -34,6 +34,7 @@ class ImProof:
     Attributes:
         level: ``l``, the proven invariant level (None: no sublevel set that meets a cell is).
         l_star: the level it started from.
+        delta: its held step.
         stabilize_level: the level every state of ``I_M`` is driven below and kept.
         table: ``(*cells)`` uint8: each cell's candidate control index (:data:`NOT_PROVEN` outside ``I_M``).
         failing: ``(*cells)`` bool: the cells that meet ``{V <= l*}`` and pass neither test (where it fails).
@@ -41,6 +42,7 @@ class ImProof:
 
     level: float | None
     l_star: float
+    delta: float
     stabilize_level: float | None
     table: Tensor
     failing: Tensor
@@ -86,7 +88,7 @@ def prove_im(bounds: StepBounds, nodes: Tensor, safe: Tensor, l_star: float, mar
     level = level_up_to(l_star)
     failing = ((least <= l_star) & (~safe | (can_rise & (window > l_star - margin)))).reshape(cells.shape)
     if not bool((least <= level).any()):
-        return ImProof(None, l_star, None, torch.full(cells.shape, NOT_PROVEN, dtype=torch.uint8),
+        return ImProof(None, l_star, bounds.delta, None, torch.full(cells.shape, NOT_PROVEN, dtype=torch.uint8),
                        failing)
     meets = least <= level
     decreasing = rise <= -margin - bounds.delta * hat_gamma * least.clamp(min=0)
@@ -94,4 +96,4 @@ def prove_im(bounds: StepBounds, nodes: Tensor, safe: Tensor, l_star: float, mar
     stabilize = float(greatest[stuck].max()) if bool(stuck.any()) else float(least[meets].min())
     stabilize = level if level_up_to(stabilize) < stabilize else min(stabilize, level)
     table = torch.where(meets, choice.to(torch.uint8), torch.full_like(choice, NOT_PROVEN, dtype=torch.uint8))
-    return ImProof(level, l_star, stabilize, table.reshape(cells.shape), failing)
+    return ImProof(level, l_star, bounds.delta, stabilize, table.reshape(cells.shape), failing)

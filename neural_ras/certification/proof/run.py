@@ -78,7 +78,8 @@ class ProofRun:
             "assumes": [
                 "the dynamics and the disturbance box as given (rigorous interval enclosures of the system's drift, "
                 "constant input matrices)",
-                f"the control held for delta = {proof.delta:.6g} s from each step start (sample and hold)",
+                f"the control held for delta = {proof.delta:.6g} s from each step start (sample and hold), in I_M for "
+                f"{proof.im.delta:.6g} s",
                 "obstacle functions are 1-Lipschitz signed distances and target functions convex (balls, boxes)",
                 f"a float margin of {proof.margin:.3g} on every comparison, which dominates the float64 rounding of "
                 "the bounds",
@@ -90,7 +91,8 @@ class ProofRun:
         """The report's ``proof`` section."""
         proof = self.proof
         return {
-            "delta": proof.delta, "seconds": proof.seconds, "steps": int(proof.levels.numel()),
+            "delta": proof.delta, "im_delta": proof.im.delta, "seconds": proof.seconds,
+            "steps": int(proof.levels.numel()),
             "start_level": float(proof.levels[0]) if proof.levels.numel() else None,
             "deadline_levels": proof.deadline_levels.tolist(), "end_level": proof.end_level,
             "im_level": proof.im.level, "l_star": proof.im.l_star, "stabilize_level": proof.im.stabilize_level,
@@ -103,7 +105,8 @@ class ProofRun:
         acts from."""
         proof = self.proof
         save_npz_atomic(
-            path, delta=np.array(proof.delta), controls=proof.controls.numpy(), levels=proof.levels.numpy(),
+            path, delta=np.array(proof.delta), im_delta=np.array(proof.im.delta), controls=proof.controls.numpy(),
+            levels=proof.levels.numpy(),
             step_values=np.array(proof.step_values), step_times=proof.step_times.numpy(), tables=proof.tables.numpy(),
             im_table=proof.im.table.numpy(), im_level=np.array(np.nan if proof.im.level is None else proof.im.level),
             refine=np.array(proof.settings.refine), im_refine=np.array(proof.settings.im_refine),

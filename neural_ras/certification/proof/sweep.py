@@ -20,7 +20,8 @@ max_corners(r_i - end)`` (``r_i`` lies below its interpolant); at the end of the
 ``finish <= L`` implies ``V_gamma <= L + max_corners(V_gamma - finish)``, so ``C_K`` lies in ``I_M``.
 
 The controller proven is the table: at ``s_k``, the state's cell's control, held for ``delta``; from the
-first step start in the finish window or after at which the state is in ``I_M``, ``I_M``'s table forever.
+first step start in the finish window or after at which the state is in ``I_M``, ``I_M``'s table for ever,
+each control held for ``delta / im_substeps`` (:func:`im_substeps`: ``I_M``'s cells may be finer).
 """
 
 from __future__ import annotations
@@ -99,6 +100,14 @@ def proof_step(problem: Problem, controls: Tensor, held_cells: float) -> float:
         raise ValueError(f"ras.mode=sound needs every deadline, window and frame spacing to be a multiple of "
                          f"{base} s (the smaller frame spacing); {off} are not")
     return base / max(1, math.ceil(base * speed * (1 + 1e-9)))
+
+
+def im_substeps(problem: Problem, controls: Tensor, delta: float, settings: ProofSettings) -> int:
+    """How many of ``I_M``'s held steps make one of the sweep's: the least count with which one moves a state at
+    most ``held_cells / im_refine`` grid cells (``I_M``'s cells are ``im_refine`` times finer)."""
+    h = torch.tensor(problem.grid.spacings, dtype=torch.float64)
+    speed = float((grid_speed(problem, controls) / h).max())
+    return max(1, math.ceil(delta * speed * settings.im_refine / settings.held_cells - 1e-9))
 
 
 def _level(tau: Tensor, least: Tensor, ceiling: Tensor) -> tuple[float, int, int]:
@@ -198,7 +207,7 @@ def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: 
         raise ValueError("the finish value carries no I_M level (meta['im_level']); solve it again")
     rclvf = values["rclvf"].frame(0.0)
     delta = proof_step(problem, controls, settings.held_cells)
-    im_bounds = _bounds(problem, settings.im_refine, controls, delta)
+    im_bounds = _bounds(problem, settings.im_refine, controls, delta / im_substeps(problem, controls, delta, settings))
     im = prove_im(im_bounds, refined_nodes(problem.grid, rclvf, settings.im_refine), _forever_safe(problem, im_bounds),
                   float(l_star), margin, problem.hat_gamma)
     bounds = _bounds(problem, settings.refine, controls, delta)
