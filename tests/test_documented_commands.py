@@ -81,8 +81,9 @@ def _grid(command: Command, tmp_path: Path) -> None:
 
 def _ras(command: Command, tmp_path: Path, grid_cache: Path) -> None:
     name = _problem_of("ras", list(command.args))
-    args = _with_paths(command.args, {"output_dir": str(tmp_path / "ras"), "grid_dir": str(grid_cache / name),
-                                      "plot": "false"})
+    solver = sorted(a for a in command.args if a.startswith("solver."))  # other values: another folder
+    folder = grid_cache / "_".join([name, *(a.replace("=", "-") for a in solver)])
+    args = _with_paths(command.args, {"output_dir": str(tmp_path / "ras"), "grid_dir": str(folder), "plot": "false"})
     cfg = _compose("ras", args)
     plan_ras(cfg, Runtime())
     if name in TINY and cfg.source == "grid":

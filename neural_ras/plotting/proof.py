@@ -3,8 +3,7 @@ mode's gated set, or none), and the cells that bound the certificate's level (:f
 
 The x1-x2 plane (a point is drawn where some state over the other dims is; 1-D: the axis). Binding cells are
 the cells whose bound set a step's level (:attr:`~neural_ras.certification.proof.sweep.Proof.binding`),
-coloured by cause: ``unsafe`` (a sweep meets an obstacle or leaves the grid), ``rise`` (the rise bound),
-``handover``.
+coloured by cause: ``unsafe`` (every sweep meets an obstacle or leaves the grid), ``rise`` (the rise bound).
 """
 
 from __future__ import annotations
@@ -19,7 +18,7 @@ from neural_ras.domain import Grid
 from neural_ras.plotting.values import OBSTACLE_COLOR, draw_set_outline
 from neural_ras.problem import Problem
 
-CAUSE_COLORS = ("tab:red", "tab:orange", "tab:purple")
+CAUSE_COLORS = ("tab:red", "tab:orange")
 
 
 def binding_cells(problem: Problem, refine: int, binding: np.ndarray, reason: np.ndarray

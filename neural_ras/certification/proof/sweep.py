@@ -6,11 +6,11 @@ Held steps of ``delta`` seconds start at ``s_k = k delta``; step ``k`` is led by
 ``L_k`` per step: the proven set at ``s_k`` is ``C_k = {x : V_k(x) <= L_k}`` (``V_k`` the leading value's
 interpolant at ``s_k``). Step ``k`` is proven when every cell that meets ``C_k`` (least corner ``<= L_k``) has
 a candidate control (:func:`~neural_ras.certification.proof.bounds.candidate_controls`) with which every
-state of the cell, under every disturbance signal, stays in the cell's window (inside the grid, clear of
-the forever obstacle and of every obstacle whose window the step meets) and ends in ``C_{k+1}``: the window's
-nodes of ``V_{k+1}`` are all ``<= L_{k+1}``, or ``L_k + beta <= L_{k+1}`` (:meth:`StepBounds.rise`), or
-(finish window) the window's R-CLVF nodes are all ``<= l`` (``I_M``, :mod:`.invariance`). Each cell gets a
-threshold ``tau`` (the greatest ``L_k`` it passes at) and ``L_k = min_c max(tau_c, least_c^-)``: the
+state of the cell, under every disturbance signal, stays in the cell's sweep (inside the grid, clear of
+the forever obstacle and of every obstacle whose window the step meets) and ends in ``C_{k+1}``: the cell's
+window's nodes of ``V_{k+1}`` are all ``<= L_{k+1}``, or ``L_k + beta <= L_{k+1}`` (:meth:`StepBounds.rise`),
+or (finish window) the cell lies in ``I_M`` or the window's R-CLVF nodes are all ``<= l`` (:mod:`.invariance`).
+Each cell gets a threshold ``tau`` (the greatest ``L_k`` it passes at) and ``L_k = min_c max(tau_c, least_c^-)``: the
 greatest level whose every relevant cell passes (every smaller level passes too, so backwards from the
 end the greedy level is the best of this form).
 
@@ -41,10 +41,10 @@ from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 
-UNSAFE, RISE, HANDOVER = 0, 1, 2
-"""Why a step's level is what it is: its binding cell is unsafe (window off the grid, in an obstacle, or
-too fast), its rise bound binds, or (a deadline) the hand-over or the target binds."""
-BINDING_NAMES = ("unsafe", "rise", "handover")
+UNSAFE, RISE = 0, 1
+"""Why a step's level is what it is: its binding cell is unsafe (every control's sweep leaves the grid or meets
+an obstacle), or its rise bound binds."""
+BINDING_NAMES = ("unsafe", "rise")
 
 
 @dataclass(frozen=True)
@@ -171,19 +171,15 @@ class _Sweep:
         table = torch.where(meets, choice.to(torch.uint8), torch.full_like(choice, NOT_PROVEN, dtype=torch.uint8))
         return level, table.reshape(bounds.cells.shape), binding, reason, int(meets.sum())
 
-    def handover(self, end: Tensor, after: Tensor, after_level: float, target) -> tuple[float, int]:
+    def handover(self, end: Tensor, after: Tensor, after_level: float, target) -> float:
         """The level of a value whose end nodes ``end`` hand over to nodes ``after`` proven at ``after_level``
-        (and, with a target set, must lie in it): ``(L, binding cell)``."""
+        (and, with a target set, must lie in it)."""
         cells = self.bounds.cells
         tau = after_level - self.margin - cells.corner_max(after - end).reshape(-1)
         if target is not None:
             states = cells.grid.states(dtype=torch.float64)
-            if not is_convex(target):
-                raise ValueError(f"ras.mode=sound proves targets whose function is convex (balls, boxes, their "
-                                 f"intersections); {target!r} is not")
             tau = torch.minimum(tau, -self.margin - cells.corner_max(target.target_function(states) - end).reshape(-1))
-        level, binding, _ = _level(tau, cells.corner_min(end).reshape(-1), end.max() + 1)
-        return level, binding
+        return _level(tau, cells.corner_min(end).reshape(-1), end.max() + 1)[0]
 
 
 def _forever_safe(problem: Problem, bounds: StepBounds) -> Tensor:
@@ -200,6 +196,10 @@ def _bounds(problem: Problem, factor: int, controls: Tensor, delta: float) -> St
 
 def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: ProofSettings) -> _Sweep:
     controls = candidate_controls(problem.dynamics, settings.control_levels)
+    concave = [i + 1 for i, target in enumerate(problem.targets) if not is_convex(target)]
+    if concave:
+        raise ValueError(f"ras.mode=sound proves targets whose function is convex (balls, boxes, their "
+                         f"intersections); target(s) {concave} of {problem.name} are not")
     largest = max(float(v.values.abs().max()) for v in values.values())
     margin = settings.float_margin * (1 + largest) + 4 * max(v.storage_error for v in values.values())
     l_star = values["finish"].meta.get("im_level")
@@ -236,7 +236,7 @@ def prove(problem: Problem, values: Mapping[str, GridValueFunction], settings: P
         return Proof(delta, sweep.bounds.controls, tuple(names), times, levels, deadline_levels, -math.inf, tables,
                      sweep.im, sweep.margin, binding, reason, relevant, settings, time.perf_counter() - began)
     finish = values["finish"]
-    end_level, _ = sweep.handover(sweep.nodes(finish, 0.0), sweep.im_nodes, sweep.im.level, None)
+    end_level = sweep.handover(sweep.nodes(finish, 0.0), sweep.im_nodes, sweep.im.level, None)
     next_level = end_level
     for phase in range(q + 1, 0, -1):
         name = "finish" if phase == q + 1 else f"chain_{phase}"
@@ -251,7 +251,7 @@ def prove(problem: Problem, values: Mapping[str, GridValueFunction], settings: P
             next_level = level
         if phase > 1:
             before = values[f"chain_{phase - 1}"]
-            next_level, _ = sweep.handover(sweep.nodes(before, 0.0), sweep.nodes(value, start - deadline), next_level,
+            next_level = sweep.handover(sweep.nodes(before, 0.0), sweep.nodes(value, start - deadline), next_level,
                                            problem.targets[phase - 2])
             deadline_levels[phase - 2] = next_level
     return Proof(delta, sweep.bounds.controls, tuple(names), times, levels, deadline_levels, end_level, tables,
