@@ -1,6 +1,7 @@
 """What a mode of Algorithm 1 is: the values it reads, the value that leads each phase and its budget,
-the default step and sampling, whether held-step margins apply (:class:`Mode`, :class:`PaperMode`,
-:class:`RobustMode`), and :func:`resolve_mode`, the one place a mode's name is read.
+the default step and sampling, whether held-step margins apply, whether it is proven instead (:class:`Mode`,
+:class:`PaperMode`, :class:`RobustMode`, :class:`SoundMode`), and :func:`resolve_mode`, the one place a mode's
+name is read.
 
 Phases: target ``i``'s window ``[t_{r,i-1}, t_{r,i})`` is led by :meth:`Mode.target_value` ``(i)``; the
 stabilize-avoid block after the last deadline by the mode's :attr:`Mode.finish_value` for the first
