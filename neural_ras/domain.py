@@ -111,6 +111,11 @@ class Grid:
         """Product of the spacings (area per node in 2-D)."""
         return math.prod(self.spacings)
 
+    def refined(self, factor: int) -> Grid:
+        """This grid with every cell split into ``factor`` along each dim (the same bounds and periodic dims)."""
+        shape = tuple(s * factor if self.is_periodic(d) else (s - 1) * factor + 1 for d, s in enumerate(self.shape))
+        return Grid(self.lo, self.hi, shape, self.periodic_dims)
+
     def axis(self, dim: int, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None) -> Tensor:
         """Node coordinates along ``dim``: ``(shape[dim],)``."""
         idx = torch.arange(self.shape[dim], dtype=dtype, device=device)

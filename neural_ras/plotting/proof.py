@@ -12,7 +12,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from neural_ras.certification.proof.cells import refined_grid
 from neural_ras.certification.proof.sweep import BINDING_NAMES
 from neural_ras.domain import Grid
 from neural_ras.plotting.values import OBSTACLE_COLOR, draw_set_outline
@@ -25,7 +24,7 @@ def binding_cells(problem: Problem, refine: int, binding: np.ndarray, reason: np
                   ) -> tuple[np.ndarray, np.ndarray]:
     """``(centres (B, n), causes (B,))`` of the binding cells (flat indices on the proof's grid of ``refine``,
     -1 for none) and their causes."""
-    grid = refined_grid(problem.grid, refine)
+    grid = problem.grid.refined(refine)
     shape = [s if grid.is_periodic(d) else s - 1 for d, s in enumerate(grid.shape)]
     chosen = binding >= 0
     index = np.stack(np.unravel_index(binding[chosen], shape), -1) if chosen.any() else np.zeros((0, grid.ndim), int)

@@ -7,7 +7,6 @@ import math
 
 import torch
 
-from neural_ras.domain import Grid
 from neural_ras.problem import Problem
 from neural_ras.value import ValueFunction, below_cap
 
@@ -41,12 +40,7 @@ def compute_im_level(
             coarse grid) is the usual cause.
     """
     grid = problem.grid
-    fine = Grid(
-        grid.lo,
-        grid.hi,
-        tuple(s * refine if grid.is_periodic(d) else (s - 1) * refine + 1 for d, s in enumerate(grid.shape)),
-        grid.periodic_dims,
-    )
+    fine = grid.refined(refine)
     nodes = fine.states(dtype).reshape(-1, grid.ndim)
     cap = float(rclvf.meta.get("divergence_cap", float("inf")))
     binding_min = math.inf

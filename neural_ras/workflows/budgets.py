@@ -24,6 +24,7 @@ from neural_ras.budgets import (
 )
 from neural_ras.certification.gate import SCENARIO_OVERDRAW, GateSettings
 from neural_ras.certification.proof.bounds import candidate_controls
+from neural_ras.certification.proof.cells import CellGrid
 from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.certification.proof.sweep import proof_step
 from neural_ras.domain import Grid
@@ -137,11 +138,7 @@ def check_proof_budget(problem: Problem, names: Sequence[str], candidates: Grid,
     steps = math.ceil((problem.reach_times[-1] + problem.finish_horizon) / delta - 1e-9)
     check_steps(steps, "the proof", "raise proof.held_cells")
 
-    def cells(factor: int) -> int:
-        return math.prod(s * factor if problem.grid.is_periodic(d) else (s - 1) * factor
-                         for d, s in enumerate(problem.grid.shape))
-
-    fine, im = cells(settings.refine), cells(settings.im_refine)
+    fine, im = (math.prod(CellGrid(problem.grid.refined(f)).shape) for f in (settings.refine, settings.im_refine))
     needs = [*value_needs(problem, names, "grid.shape", storage),
              Need("candidate states", candidates.num_nodes * n * 8 * 2, "candidates.shape"),
              Need("proof bounds", (fine + im) * controls * (4 * n * 8 + 1), "proof.refine, proof.im_refine or "

@@ -135,14 +135,8 @@ def clear_of(shape: ImplicitSet, lo: Tensor, hi: Tensor) -> Tensor:
     return shape.signed_distance(centre) - torch.linalg.vector_norm(half, dim=-1) > 0
 
 
-def refined_grid(grid: Grid, factor: int) -> Grid:
-    """``grid`` with every cell split into ``factor`` along each dim (the same bounds and periodic dims)."""
-    shape = tuple(s * factor if grid.is_periodic(d) else (s - 1) * factor + 1 for d, s in enumerate(grid.shape))
-    return Grid(grid.lo, grid.hi, shape, grid.periodic_dims)
-
-
 def refined_nodes(grid: Grid, nodes: Tensor, factor: int) -> Tensor:
-    """``nodes`` ``(*grid.shape)`` at the nodes of :func:`refined_grid`: the multilinear interpolant restricted to
+    """``nodes`` ``(*grid.shape)`` at the nodes of ``grid.refined(factor)``: the multilinear interpolant restricted to
     a sub-cell is multilinear, so the refined nodes' interpolant is the same function (up to rounding)."""
     if factor == 1:
         return nodes

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from neural_ras.certification.proof.cells import CellGrid, refined_grid, refined_nodes
+from neural_ras.certification.proof.cells import CellGrid, refined_nodes
 from neural_ras.certification.proof.invariance import NOT_PROVEN
 from neural_ras.certification.proof.run import PROOF_FILE
 from neural_ras.controller_spec import RERUN, load_run_files
@@ -44,8 +44,8 @@ class ProvenController:
         self.im_table = torch.from_numpy(tables["im_table"])
         self.im_level = float(tables["im_level"])
         refine, im_refine = int(tables["refine"]), int(tables["im_refine"])
-        self.cells = CellGrid(refined_grid(problem.grid, refine))
-        self.im_cells = CellGrid(refined_grid(problem.grid, im_refine))
+        self.cells = CellGrid(problem.grid.refined(refine))
+        self.im_cells = CellGrid(problem.grid.refined(im_refine))
         self._im_nodes = refined_nodes(problem.grid, rclvf.frame(0.0), im_refine)
         self.steps = int(self.tables.shape[0])
         self.finish_step = round(problem.reach_times[-1] / self.delta)

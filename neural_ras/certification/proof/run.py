@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from neural_ras.certification.proof.cells import refined_grid, refined_nodes
+from neural_ras.certification.proof.cells import refined_nodes
 from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.certification.proof.sweep import BINDING_NAMES, Proof, prove
 from neural_ras.grid.value_function import GridValueFunction
@@ -118,7 +118,7 @@ def proven_states(problem: Problem, values: Mapping[str, GridValueFunction], pro
     """``(N,)`` bool: the states of ``states`` ``(N, n)`` in ``C_0`` (module docstring)."""
     if proof.im.level is None or not proof.levels.numel():
         return torch.zeros(states.shape[0], dtype=torch.bool)
-    fine = refined_grid(problem.grid, proof.settings.refine)
+    fine = problem.grid.refined(proof.settings.refine)
     nodes = refined_nodes(problem.grid, values[proof.step_values[0]].frame(float(proof.step_times[0])),
                           proof.settings.refine)
     return fine.interpolate(nodes, states.to(torch.float64)) <= proof.levels[0]  # NaN off the grid: False

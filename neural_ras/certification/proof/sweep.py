@@ -35,7 +35,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.certification.proof.bounds import StepBounds, candidate_controls, grid_speed
-from neural_ras.certification.proof.cells import CellGrid, is_convex, refined_grid, refined_nodes
+from neural_ras.certification.proof.cells import CellGrid, is_convex, refined_nodes
 from neural_ras.certification.proof.invariance import NOT_PROVEN, ImProof, prove_im
 from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.grid.value_function import GridValueFunction
@@ -191,7 +191,7 @@ def _forever_safe(problem: Problem, bounds: StepBounds) -> Tensor:
 
 
 def _bounds(problem: Problem, factor: int, controls: Tensor, delta: float) -> StepBounds:
-    return StepBounds.build(problem, CellGrid(refined_grid(problem.grid, factor)), delta, controls)
+    return StepBounds.build(problem, CellGrid(problem.grid.refined(factor)), delta, controls)
 
 
 def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: ProofSettings) -> _Sweep:
