@@ -250,7 +250,7 @@ def test_the_rise_bound_holds_for_sampled_states_controls_and_disturbances(name)
     bounds = StepBounds.build(problem, CellGrid(grid), proof_step(problem, controls, 1.0), controls)
     cells = bounds.cells
     flat = torch.arange(math.prod(cells.shape))
-    beta = bounds.rise(start, end, flat)
+    beta = bounds.rise(start, end, cells.gradient_ranges(end), flat)
     lo, _ = cells.boxes((0,) * grid.ndim)
     lo = lo.reshape(-1, grid.ndim)
     x = lo.unsqueeze(1) + torch.rand(lo.shape[0], 16, grid.ndim, generator=gen, dtype=torch.float64) * torch.tensor(

@@ -138,23 +138,25 @@ class StepBounds:
         upper bound of the interpolant anywhere a held step from the cell can end."""
         return self.cells.window(self.cells.corner_max(nodes), torch.maximum, torch.inf, self.radius).reshape(-1)
 
-    def least_rise(self, start: Tensor, end: Tensor) -> Tensor:
+    def least_rise(self, start: Tensor, end: Tensor, gradients: tuple[Tensor, Tensor]) -> Tensor:
         """``(C,)``: a lower bound of every ``beta`` of a cell (its corners' least change less the most the
         gradient over its window can move ``V'`` under any control): a cell whose least corner is above
-        ``L' - least_rise`` fails at every level it meets, however tight its ``beta``."""
+        ``L' - least_rise`` fails at every level it meets, however tight its ``beta``. ``gradients``:
+        ``end``'s :meth:`CellGrid.gradient_ranges`."""
         time_part = self.cells.corner_min(end - start).reshape(-1)
-        glo, ghi = self.cells.gradient_ranges(end)
+        glo, ghi = gradients
         slope = self.cells.window(torch.maximum(glo.abs(), ghi.abs()), torch.maximum, 0.0, self.radius)
         slope = slope.reshape(-1, self.cells.ndim)
         move = torch.maximum(self.move_lo.abs(), self.move_hi.abs()).max(1).values
         return time_part - (slope * move).sum(-1)
 
-    def rise(self, start: Tensor, end: Tensor, flat: Tensor) -> Tensor:
+    def rise(self, start: Tensor, end: Tensor, gradients: tuple[Tensor, Tensor], flat: Tensor) -> Tensor:
         """``beta`` ``(S, U)`` on the cells ``flat`` ``(S,)`` for node values ``start`` ``V`` and ``end`` ``V'``
-        ``(*grid.shape)`` (module docstring); ``inf`` where the cell and control are not :attr:`valid`."""
+        ``(*grid.shape)`` (module docstring; ``gradients``: ``end``'s :meth:`CellGrid.gradient_ranges`); ``inf``
+        where the cell and control are not :attr:`valid`."""
         cells = self.cells
         time_part = cells.corner_max(end - start).reshape(-1)[flat]
-        glo, ghi = cells.gradient_ranges(end)
+        glo, ghi = gradients
         pad = torch.zeros(1, cells.ndim, dtype=glo.dtype)
         glo, ghi = torch.cat([glo.reshape(-1, cells.ndim), pad]), torch.cat([ghi.reshape(-1, cells.ndim), pad])
         dlo, dhi = self.move_lo[flat], self.move_hi[flat]
@@ -171,9 +173,10 @@ class StepBounds:
         beta = time_part.unsqueeze(-1) + best
         return torch.where(self.valid[flat], beta, torch.full_like(beta, torch.inf))
 
-    def descent(self, end: Tensor) -> Tensor:
+    def descent(self, gradients: tuple[Tensor, Tensor]) -> Tensor:
         """``(C,)`` each cell's candidate that lowers ``V'`` fastest by the midpoint of its gradient ranges
-        (``min_u p . G_u u``): the control of a cell from which every control is proven."""
-        glo, ghi = self.cells.gradient_ranges(end)
+        (``gradients``, :meth:`CellGrid.gradient_ranges`; ``min_u p . G_u u``): the control of a cell from which
+        every control is proven."""
+        glo, ghi = gradients
         slope = (0.5 * (glo + ghi)).reshape(-1, self.cells.ndim)
         return (slope @ self.input_matrix @ self.controls.T).argmin(-1)

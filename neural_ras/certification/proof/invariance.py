@@ -74,10 +74,11 @@ def prove_im(bounds: StepBounds, nodes: Tensor, safe: Tensor, l_star: float, mar
     least, greatest = cells.corner_min(nodes).reshape(-1), cells.corner_max(nodes).reshape(-1)
     window = bounds.window_max(nodes)
     rise = torch.full_like(least, torch.inf)
-    choice = bounds.descent(nodes)
+    gradients = cells.gradient_ranges(nodes)
+    choice = bounds.descent(gradients)
     flat = (safe.any(-1) & (least <= l_star)).nonzero().squeeze(-1)
     if flat.numel():
-        beta = bounds.rise(nodes, nodes, flat)
+        beta = bounds.rise(nodes, nodes, gradients, flat)
         rise[flat], choice[flat] = torch.where(safe[flat], beta, torch.full_like(beta, torch.inf)).min(-1)
     safe = torch.isfinite(rise)
     can_rise = safe & (rise > -margin)

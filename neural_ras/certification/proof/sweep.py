@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
@@ -134,24 +134,31 @@ class _Sweep:
     im_nodes: Tensor
     margin: float
     factor: int
+    recent: dict[tuple[int, float], Tensor] = field(default_factory=dict)
 
     def nodes(self, value: GridValueFunction, t: float) -> Tensor:
-        """``value``'s node values at value time ``t`` on the proof's grid."""
-        return refined_nodes(self.problem.grid, value.frame(t), self.factor)
+        """``value``'s node values at value time ``t`` on the proof's grid (the last two asked are kept: the
+        backward sweep's step ends where the next one it takes starts)."""
+        key = (id(value), t)
+        if key not in self.recent:
+            self.recent = {**dict(list(self.recent.items())[-1:]),
+                           key: refined_nodes(self.problem.grid, value.frame(t), self.factor)}
+        return self.recent[key]
 
-    def step(self, value: GridValueFunction, t: float, s: float, next_level: float, finish: bool
+    def step(self, value: GridValueFunction, t: float, t_end: float, s: float, next_level: float, finish: bool
              ) -> tuple[float, Tensor, int, int, int]:
-        """Step from value time ``t`` (forward time ``s``) to ``t + delta``: ``(L, table, binding, reason,
-        relevant)``. Only the cells near the level get a ``beta`` (:meth:`StepBounds.least_rise`); the others
-        pass whatever the control or fail at every level they meet."""
+        """Step from value time ``t`` (forward time ``s``) to ``t_end`` (``t + delta``, the next step's start):
+        ``(L, table, binding, reason, relevant)``. Only the cells near the level get a ``beta``
+        (:meth:`StepBounds.least_rise`); the others pass whatever the control or fail at every level they meet."""
         bounds, margin = self.bounds, self.margin
-        start, end = self.nodes(value, t), self.nodes(value, min(t + bounds.delta, 0.0))
+        start, end = self.nodes(value, t), self.nodes(value, t_end)
         safe = self.safe
         for j, clear in enumerate(self.clear):
             if s < self.problem.avoid_times[j + 1] and s + bounds.delta > self.problem.avoid_times[j]:
                 safe = safe & clear
         least = bounds.cells.corner_min(start).reshape(-1)
-        choice = bounds.descent(end)
+        gradients = bounds.cells.gradient_ranges(end)
+        choice = bounds.descent(gradients)
         inside = bounds.window_max(end) <= next_level - margin
         handed = torch.zeros_like(inside)
         if finish:  # in I_M at the step's end: I_M's table from the next step; at its start: from this one
@@ -160,10 +167,10 @@ class _Sweep:
         rows = torch.arange(choice.numel())
         inside &= safe[rows, choice]
         tau = torch.where(inside | handed, torch.inf, -torch.inf).to(least.dtype)
-        near = ~inside & ~handed & safe.any(-1) & (least <= next_level - bounds.least_rise(start, end))
+        near = ~inside & ~handed & safe.any(-1) & (least <= next_level - bounds.least_rise(start, end, gradients))
         flat = near.nonzero().squeeze(-1)
         if flat.numel():
-            beta = bounds.rise(start, end, flat)
+            beta = bounds.rise(start, end, gradients, flat)
             rise, choice[flat] = torch.where(safe[flat], beta, torch.full_like(beta, torch.inf)).min(-1)
             tau[flat] = next_level - margin - rise
         level, binding, reason = _level(tau, least, start.max() + 1)
@@ -245,7 +252,8 @@ def prove(problem: Problem, values: Mapping[str, GridValueFunction], settings: P
         first, last = round(start / delta), round(deadline / delta)
         for k in range(last - 1, first - 1, -1):
             t = k * delta - deadline
-            level, table, binding[k], reason[k], relevant[k] = sweep.step(value, t, k * delta, next_level,
+            t_end = min((k + 1) * delta - deadline, 0.0)
+            level, table, binding[k], reason[k], relevant[k] = sweep.step(value, t, t_end, k * delta, next_level,
                                                                            phase == q + 1)
             levels[k], times[k], tables[k], names[k] = level, t, table, name
             next_level = level
