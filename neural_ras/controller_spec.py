@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -172,13 +172,15 @@ class ControllerSpec:
             raise ValueError(f"{path} is not JSON: {err}") from err
         return cls.from_json(data, path)
 
-    def build(self) -> tuple[Problem, dict[str, ValueFunction], PropagationSettings, dict[str, GridValueFunction]]:
+    def build(self, names: Sequence[str] | None = None
+              ) -> tuple[Problem, dict[str, ValueFunction], PropagationSettings, dict[str, GridValueFunction]]:
         """``(problem, values, settings, grid_values)``: the run's problem (its ACS rate applied), the
-        values its ACSs used, its settings and the grid values (the held-step margins of neural values)."""
+        values its ACSs used (``names`` of them; None: all its mode reads), its settings and the grid values
+        (the held-step margins of neural values)."""
         problem = Problem.from_config(self.problem, self.grid)
         if self.hat_gamma is not None:
             problem = dataclasses.replace(problem, hat_gamma=float(self.hat_gamma))
-        names = resolve_mode(self.mode, problem).value_names()
+        names = list(names) if names is not None else resolve_mode(self.mode, problem).value_names()
         grid_values = load_grid_values(problem, self.grid_dir, names, storage=ValueStorage(**self.storage))
         settings = PropagationSettings.from_json({**self.settings, "mode": self.mode}, strict=True)
         if self.source == "grid":

@@ -37,7 +37,7 @@ def proof_settings(cfg: DictConfig) -> ProofSettings:
     return section(ProofSettings, "proof", cfg.proof)
 
 
-def _report(cfg: DictConfig, plan, run: ProofRun, candidates: Grid, level: float) -> dict[str, Any]:
+def _report(plan, run: ProofRun, candidates: Grid, level: float) -> dict[str, Any]:
     proven = int(run.proven.sum())
     count = int(run.proven.numel())
     reasons = {r.name: 0 for r in Reason}
@@ -58,7 +58,7 @@ def write_sound_run(cfg: DictConfig, plan, grid_values: dict[str, GridValueFunct
     (``files``: the tool's extra files by name); returns the report."""
     run = prove_run(plan.problem, grid_values, states, proof_settings(cfg))
     level = run.proof.im.level if run.proof.im.level is not None else run.proof.im.l_star
-    report = {**_report(cfg, plan, run, plan.candidates, float(level)), "run_id": unit.run_id}
+    report = {**_report(plan, run, plan.candidates, float(level)), "run_id": unit.run_id}
     accepted = run.proven.numpy()
     save_npz_atomic(
         unit.path("ras.npz"), states=states.numpy(), accepted=accepted,

@@ -59,7 +59,7 @@ class ProvenController:
             raise ValueError(f"{output_dir} holds a {files.spec.mode} run; its controller is "
                              "neural_ras.controller.ACSController.from_ras_run's")
         read_manifest(output_dir, (PROOF_FILE,), RERUN)
-        problem, values, _, _ = files.spec.build()
+        problem, values, _, _ = files.spec.build(["rclvf"])  # the table acts; only I_M's membership reads a value
         with np.load(Path(output_dir) / PROOF_FILE, allow_pickle=False) as data:
             tables = {key: data[key] for key in data.files}
         return cls(problem, values["rclvf"], tables)

@@ -86,12 +86,16 @@ class Proof:
     seconds: float
 
 
+def cell_speed(problem: Problem, controls: Tensor) -> float:
+    """The most grid cells per second any state moves along any dim under ``controls`` (:func:`grid_speed`)."""
+    return float((grid_speed(problem, controls) / torch.tensor(problem.grid.spacings, dtype=torch.float64)).max())
+
+
 def proof_step(problem: Problem, controls: Tensor, held_cells: float) -> float:
     """The held step: the smaller frame spacing over the least ``k`` with which no candidate control moves any
     state more than ``held_cells`` of the problem grid's cells along any dim (the velocity enclosure over the
     whole grid), checked to divide every window."""
-    h = torch.tensor(problem.grid.spacings, dtype=torch.float64)
-    speed = float((grid_speed(problem, controls) / h).max()) / held_cells
+    speed = cell_speed(problem, controls) / held_cells
     base = min(problem.frame_dt, problem.finish_frame_step)
     spans = [*problem.reach_times, problem.finish_horizon, problem.frame_dt, problem.finish_frame_step,
              *problem.avoid_times]
@@ -105,9 +109,7 @@ def proof_step(problem: Problem, controls: Tensor, held_cells: float) -> float:
 def im_substeps(problem: Problem, controls: Tensor, delta: float, settings: ProofSettings) -> int:
     """How many of ``I_M``'s held steps make one of the sweep's: the least count with which one moves a state at
     most ``held_cells / im_refine`` grid cells (``I_M``'s cells are ``im_refine`` times finer)."""
-    h = torch.tensor(problem.grid.spacings, dtype=torch.float64)
-    speed = float((grid_speed(problem, controls) / h).max())
-    return max(1, math.ceil(delta * speed * settings.im_refine / settings.held_cells - 1e-9))
+    return max(1, math.ceil(delta * cell_speed(problem, controls) * settings.im_refine / settings.held_cells - 1e-9))
 
 
 def _level(tau: Tensor, least: Tensor, ceiling: Tensor) -> tuple[float, int, int]:
