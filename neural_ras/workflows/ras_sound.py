@@ -21,7 +21,6 @@ from omegaconf import DictConfig
 from neural_ras.certification.proof import PROOF_FILE, ProofRun, ProofSettings, prove_run
 from neural_ras.configs import section, to_plain
 from neural_ras.controller_spec import ControllerSpec
-from neural_ras.domain import Grid
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import json_ready, save_npz_atomic, write_json_atomic
 from neural_ras.propagation import Reason
@@ -37,7 +36,8 @@ def proof_settings(cfg: DictConfig) -> ProofSettings:
     return section(ProofSettings, "proof", cfg.proof)
 
 
-def _report(plan, run: ProofRun, candidates: Grid, level: float) -> dict[str, Any]:
+def _report(plan, run: ProofRun, level: float) -> dict[str, Any]:
+    candidates = plan.candidates
     proven = int(run.proven.sum())
     count = int(run.proven.numel())
     reasons = {r.name: 0 for r in Reason}
@@ -58,7 +58,7 @@ def write_sound_run(cfg: DictConfig, plan, grid_values: dict[str, GridValueFunct
     (``files``: the tool's extra files by name); returns the report."""
     run = prove_run(plan.problem, grid_values, states, proof_settings(cfg))
     level = run.proof.im.level if run.proof.im.level is not None else run.proof.im.l_star
-    report = {**_report(plan, run, plan.candidates, float(level)), "run_id": unit.run_id}
+    report = {**_report(plan, run, float(level)), "run_id": unit.run_id}
     accepted = run.proven.numpy()
     save_npz_atomic(
         unit.path("ras.npz"), states=states.numpy(), accepted=accepted,
