@@ -11,6 +11,7 @@ sine disturbance signals from every proven state.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import os
 import subprocess
@@ -37,7 +38,7 @@ from neural_ras.workflows.ras import run_ras
 SHAPE = 101
 H = 4.0 / (SHAPE - 1)
 C = 0.7
-PROOF = ProofSettings(refine=8, held_cells=0.25)
+PROOF = ProofSettings(refine=2, held_cells=4.0)
 
 
 def tube(a: float, b: float, tau: float, c: float = C) -> tuple[float, float]:
@@ -120,15 +121,15 @@ def _sound_cfg(tmp_path, *overrides):
     with initialize_config_dir(version_base="1.3", config_dir=str(config_dir())):
         return compose(config_name="ras", overrides=[
             "problem=cart1d_disturbed", f"grid.shape=[{SHAPE}]", "ras.mode=sound", "proof.refine=4",
-            "proof.im_refine=2", "candidates.shape=[81]", f"grid_dir={tmp_path}/grid", f"output_dir={tmp_path}/ras",
-            "plot=false", "runtime.threads=1", *overrides])
+            "proof.held_cells=4", "proof.im_refine=8", "candidates.shape=[81]", f"grid_dir={tmp_path}/grid",
+            f"output_dir={tmp_path}/ras", "plot=false", "runtime.threads=1", *overrides])
 
 
 def test_the_rebuilt_controller_never_fails_from_a_proven_state_under_independent_signals(tmp_path):
     report = run_ras(_sound_cfg(tmp_path))
     assert report["certificate"]["kind"] == "proof" and report["accepted"] > 0
     controller = ProvenController.from_ras_run(tmp_path / "ras")
-    assert controller.substeps == 2  # I_M's cells are twice as fine: its controls are held half as long
+    assert controller.substeps == 2  # I_M's cells are 8 times as fine: its controls are held half as long
     problem = controller.problem
     data = np.load(tmp_path / "ras" / "ras.npz")
     x0 = data["states"][data["accepted"]][:, 0]
@@ -238,9 +239,10 @@ def _rk4(dynamics, x: torch.Tensor, u: torch.Tensor, d: torch.Tensor, seconds: f
 
 
 @pytest.mark.parametrize("name", ["paper_di3", "paper_dubins_pi"])
-def test_the_rise_bound_holds_for_sampled_states_controls_and_disturbances(name):
-    """``beta`` bounds ``V'(y) - V(x)`` for a random node field on a small grid, for states sampled in each
-    cell, every candidate control and constant corner disturbances, the end ``y`` from a fine RK4 path."""
+def test_the_landing_bound_holds_for_sampled_states_controls_disturbances_and_multipliers(name):
+    """``M(lambda)`` bounds ``V'(y) - lambda V(x)`` for random node fields on a small grid, for states sampled in
+    each cell, every candidate control, constant corner disturbances and every multiplier, the end ``y`` from a
+    fine RK4 path."""
     problem = load_problem(name, {"shape": [13, 13] if name == "paper_di3" else [9, 9, 8]})
     grid, dynamics = problem.grid, problem.dynamics
     gen = torch.Generator().manual_seed(4)
@@ -250,19 +252,84 @@ def test_the_rise_bound_holds_for_sampled_states_controls_and_disturbances(name)
     bounds = StepBounds.build(problem, CellGrid(grid), proof_step(problem, controls, 1.0), controls)
     cells = bounds.cells
     flat = torch.arange(math.prod(cells.shape))
-    beta = bounds.rise(start, end, cells.gradient_ranges(end), flat)
+    multipliers = ProofSettings().multiplier_values()
+    bound = bounds.landing_bound(start, end, flat, multipliers)
     lo, _ = cells.boxes((0,) * grid.ndim)
     lo = lo.reshape(-1, grid.ndim)
-    x = lo.unsqueeze(1) + torch.rand(lo.shape[0], 16, grid.ndim, generator=gen, dtype=torch.float64) * torch.tensor(
-        grid.spacings, dtype=torch.float64)
+    samples = 16
+    offsets = torch.rand(lo.shape[0], samples, grid.ndim, generator=gen, dtype=torch.float64)
+    x = lo.unsqueeze(1) + offsets * torch.tensor(grid.spacings, dtype=torch.float64)
     x = x.reshape(-1, grid.ndim)
-    rows = flat.repeat_interleave(16)
+    rows = flat.repeat_interleave(samples)
     dlo, dhi = dynamics.box("disturbance", x)
     corners = torch.cartesian_prod(*[torch.stack([a, b]) for a, b in zip(dlo, dhi)])
     corners = corners.reshape(-1, dynamics.disturbance_dim)
+    before = grid.interpolate(start, x)
     for j, u in enumerate(controls):
-        ok = torch.isfinite(beta[rows, j])
+        ok = torch.isfinite(bound[rows, j, 0])
+        assert bool(ok.any())
+        worst = torch.full((rows.numel(), multipliers.numel()), -torch.inf, dtype=torch.float64)
         for d in corners:
-            y = _rk4(dynamics, x, u, d, bounds.delta)
-            change = grid.interpolate(end, grid.wrap(y)) - grid.interpolate(start, x)
-            assert bool((change[ok] <= beta[rows, j][ok] + 1e-9).all()), float((change - beta[rows, j])[ok].max())
+            after = grid.interpolate(end, grid.wrap(_rk4(dynamics, x, u, d, bounds.delta)))
+            worst = torch.maximum(worst, after.unsqueeze(-1) - multipliers * before.unsqueeze(-1))
+        assert bool((worst[ok] <= bound[rows, j][ok] + 1e-9).all()), float((worst - bound[rows, j])[ok].max())
+
+
+@pytest.mark.parametrize("name", ["paper_di3", "paper_dubins_pi"])
+def test_the_landing_bound_is_exact_for_affine_values(name):
+    """For affine ``V = q . x + c`` and ``V' = p . x + c'`` every cell's polynomial is the same plane, so ``M(lambda)``
+    is the exact greatest ``p . (x + D) - lambda q . x`` over the cell and the displacement box (no first-order
+    slack, no state left out of a landing sub-box)."""
+    problem = load_problem(name, {"shape": [13, 13] if name == "paper_di3" else [9, 9, 8]})
+    grid = problem.grid
+    states = grid.states(dtype=torch.float64)
+    p, q = torch.tensor([0.7, -1.3, 0.4][:grid.ndim], dtype=torch.float64), torch.tensor([-0.2, 0.9, 1.1][:grid.ndim],
+                                                                                       dtype=torch.float64)
+    if grid.periodic_dims:  # a plane cannot wrap: keep it flat along the periodic dim
+        p[list(grid.periodic_dims)], q[list(grid.periodic_dims)] = 0.0, 0.0
+    start, end = (states @ q + 0.3).reshape(grid.shape), (states @ p - 0.1).reshape(grid.shape)
+    controls = candidate_controls(problem.dynamics, 3)
+    bounds = StepBounds.build(problem, CellGrid(grid), proof_step(problem, controls, 1.0), controls)
+    flat = torch.arange(math.prod(bounds.cells.shape))
+    multipliers = ProofSettings().multiplier_values()
+    bound = bounds.landing_bound(start, end, flat, multipliers)
+    lo, hi = bounds.cells.boxes((0,) * grid.ndim)
+    lo, hi = lo.reshape(-1, 1, 1, grid.ndim), hi.reshape(-1, 1, 1, grid.ndim)
+    slope = p - multipliers.view(1, 1, -1, 1) * q
+    cell_part = torch.maximum(slope * lo, slope * hi).sum(-1)
+    move = torch.maximum(p * bounds.move_lo, p * bounds.move_hi).sum(-1).unsqueeze(-1)
+    exact = cell_part + move - 0.1 - multipliers * 0.3
+    finite = torch.isfinite(bound)
+    assert bool(finite.any())
+    assert torch.allclose(bound[finite], exact[finite], atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("name,points", [("paper_di3", 11), ("paper_dubins_pi", 5)])
+def test_the_landing_bound_covers_every_state_and_displacement_of_the_box(name, points):
+    """``M(lambda)`` is at least ``V'(x + D) - lambda V(x)`` for random node fields at a lattice of states of each
+    cell (faces included) and every corner ``D`` of the cell's displacement box: the pairs the bound is exact on,
+    whichever cell ``x + D`` lies in."""
+    problem = load_problem(name, {"shape": [13, 13] if name == "paper_di3" else [9, 9, 8]})
+    grid = problem.grid
+    gen = torch.Generator().manual_seed(5)
+    start = torch.rand(grid.shape, generator=gen, dtype=torch.float64)
+    end = start + 0.05 * torch.rand(grid.shape, generator=gen, dtype=torch.float64)
+    controls = candidate_controls(problem.dynamics, 3)
+    bounds = StepBounds.build(problem, CellGrid(grid), proof_step(problem, controls, 1.0), controls)
+    flat = torch.arange(math.prod(bounds.cells.shape))
+    multipliers = ProofSettings().multiplier_values()
+    bound = bounds.landing_bound(start, end, flat, multipliers)
+    lo, hi = bounds.cells.boxes((0,) * grid.ndim)
+    lo, hi = lo.reshape(-1, 1, grid.ndim), hi.reshape(-1, 1, grid.ndim)
+    axis = torch.linspace(0, 1, points, dtype=torch.float64)
+    lattice = torch.cartesian_prod(*[axis] * grid.ndim).reshape(1, -1, grid.ndim)
+    x = lo + lattice * (hi - lo)
+    before = grid.interpolate(start, x.reshape(-1, grid.ndim)).reshape(x.shape[:2])
+    for j in range(controls.shape[0]):
+        ok = torch.isfinite(bound[:, j, 0])
+        dlo, dhi = bounds.move_lo[:, j], bounds.move_hi[:, j]
+        for corner in itertools.product((False, True), repeat=grid.ndim):
+            disp = torch.where(torch.tensor(corner), dhi, dlo).unsqueeze(1)
+            after = grid.interpolate(end, grid.wrap((x + disp).reshape(-1, grid.ndim))).reshape(x.shape[:2])
+            worst = (after.unsqueeze(-1) - multipliers * before.unsqueeze(-1)).max(1).values
+            assert bool((worst[ok] <= bound[ok, j] + 1e-9).all()), float((worst - bound[:, j])[ok].max())

@@ -23,7 +23,7 @@ from neural_ras.budgets import (
     value_frames,
 )
 from neural_ras.certification.gate import SCENARIO_OVERDRAW, GateSettings
-from neural_ras.certification.proof.bounds import candidate_controls
+from neural_ras.certification.proof.bounds import CHUNK_ELEMENTS, candidate_controls
 from neural_ras.certification.proof.cells import CellGrid
 from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.certification.proof.sweep import proof_step
@@ -129,8 +129,9 @@ def check_training_budget(
 def check_proof_budget(problem: Problem, names: Sequence[str], candidates: Grid, settings: ProofSettings,
                        limit: int | None, storage: ValueStorage = DEFAULT_STORAGE) -> None:
     """A sound run before anything is allocated: the values, the candidates, the proof's per-cell bounds on its
-    grid and ``I_M``'s (four ``(cells, controls, n)`` float64 arrays each), a step's working arrays and the
-    controller tables (a byte per cell and held step) against ``limit`` bytes, and the held steps against
+    grid and ``I_M``'s (four ``(cells, controls, n)`` float64 arrays each), a step's working arrays (a bound per
+    cell, control and multiplier, and the chunks of ``StepBounds.landing_bound``) and the controller tables (a
+    byte per cell and held step) against ``limit`` bytes, and the held steps against
     :data:`~neural_ras.budgets.MAX_STEPS`."""
     n, m = problem.dynamics.state_dim, problem.dynamics.control_dim
     controls = settings.control_levels ** m
@@ -143,6 +144,7 @@ def check_proof_budget(problem: Problem, names: Sequence[str], candidates: Grid,
              Need("candidate states", candidates.num_nodes * n * 8 * 2, "candidates.shape"),
              Need("proof bounds", (fine + im) * controls * (4 * n * 8 + 1), "proof.refine, proof.im_refine or "
                   "proof.control_levels"),
-             Need("proof step", fine * (16 * n + 8 * controls) * 8, "proof.refine"),
+             Need("proof step", fine * (16 * n + 8 * controls * (settings.multipliers + 2)) * 8
+                  + 8 * CHUNK_ELEMENTS * 8, "proof.refine or proof.multipliers"),
              Need("controller tables", steps * fine, "proof.refine or proof.held_cells")]
     check_memory(needs, limit, f"the proof of {problem.name} on {fine} cells")

@@ -1,4 +1,4 @@
-"""One held step's bounds on the cells: how far a state can move, and how much a value can rise.
+"""One held step's bounds on the cells: how far a state can move, and where a value can end.
 
 Over a held step of ``delta`` seconds from a state ``x`` in cell ``c`` with the control ``u`` held, the state
 stays in ``c``'s window ``W(c)`` (``c`` grown by ``r_d`` cells along each dim, :attr:`StepBounds.radius`)
@@ -9,18 +9,15 @@ enclosure over ``E`` (:func:`neural_ras.dynamics.enclosure.velocity_enclosure`),
 signal. A step is safe when ``E`` lies inside the grid and clear of the obstacles (:meth:`StepBounds.clear`).
 
 For node values ``V`` (step start) and ``V'`` (step end) with multilinear interpolants, a state ``x`` in ``c``
-and its end ``y = x + D``:
-
-``V'(y) - V(x) = [V'(x) - V(x)] + [V'(y) - V'(x)] <= max_corners(V' - V) + max_c' sum_d max(P_d(c') * D_d)``
-
-(:meth:`StepBounds.rise`, ``beta``): ``P_d(c')`` the range of ``dV'/dx_d`` on cell ``c'`` (between its least
-and greatest edge difference over ``h_d``), ``P_d * D_d`` an interval product, and ``c'`` every cell the
-segment ``x -> y`` can meet (along ``d``, the cell ``o`` ahead only where ``D_d`` can exceed ``o - 1``
-cells, and the same behind). Taking each cell's own ranges, where the gradient drops across a face in the
-direction of motion (a ``min``-type kink) the bound is the start cell's. And ``V'(y) <= max`` of ``V'``'s
-nodes over ``W(c)`` whatever the control (:meth:`StepBounds.window_max`). Cells finer than the held step's
-motion (``r_d > 1``, :attr:`ProofSettings.refine`) keep the bound's terms apart less: the corners of a small
-cell see little of the time change's variation, and a state far from a face meets only its own cell.
+and its end ``y = x + D``, the proof needs ``V'(y) <= L'`` for the states with ``V(x) <= L``. For any
+multiplier ``lambda >= 0`` that holds when ``V'(y) - lambda V(x) <= L' - lambda L`` for every ``x`` of ``c`` (an
+S-procedure: on those states ``lambda (L - V(x)) >= 0``); :meth:`StepBounds.landing_bound` bounds the left side,
+``M(lambda)``. ``lambda = 1`` asks that ``V`` rise by at most ``L' - L`` anywhere in the cell, ``lambda = 0``
+that every end lie below ``L'``; between them, the states far below ``L`` lend their slack to those near it.
+``M`` is exact for the multilinear pieces: the ends in a cell ``c'`` come from a sub-box of ``c``, on which
+``V'(x + D) - lambda V(x)`` is multilinear in ``x`` and in ``D``, so its greatest value is at a pair of vertices
+(the change over time and the motion stay correlated state by state). And ``V'(y) <= max`` of ``V'``'s nodes
+over ``W(c)`` whatever the control (:meth:`StepBounds.window_max`).
 """
 
 from __future__ import annotations
@@ -32,7 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from neural_ras.certification.proof.cells import CellGrid, clear_of
+from neural_ras.certification.proof.cells import CellGrid, clear_of, corner_bits, multilinear
 from neural_ras.dynamics.enclosure import velocity_enclosure
 from neural_ras.problem import Problem
 
@@ -57,9 +54,13 @@ def grid_speed(problem: Problem, controls: Tensor) -> Tensor:
     return torch.stack(speeds).max(0).values
 
 
-def _products(plo: Tensor, phi: Tensor, dlo: Tensor, dhi: Tensor) -> Tensor:
-    """``sum_d max([plo, phi]_d * [dlo, dhi]_d)`` over the last dim."""
-    return torch.stack([plo * dlo, plo * dhi, phi * dlo, phi * dhi]).max(0).values.sum(-1)
+CHUNK_ELEMENTS = 1 << 22
+"""About how many float64 a chunk of :meth:`StepBounds.landing_bound`'s work arrays holds (32 MiB each)."""
+
+
+def multiplied(multipliers: Tensor, values: Tensor) -> Tensor:
+    """``(R, K, P)``: ``values`` ``(R, P)`` times each of ``multipliers`` ``(K,)``."""
+    return multipliers.view(1, -1, 1) * values.unsqueeze(1)
 
 
 def neighbours(cells: CellGrid, flat: Tensor, offset: tuple[int, ...]) -> Tensor:
@@ -138,40 +139,56 @@ class StepBounds:
         upper bound of the interpolant anywhere a held step from the cell can end."""
         return self.cells.window(self.cells.corner_max(nodes), torch.maximum, torch.inf, self.radius).reshape(-1)
 
-    def least_rise(self, start: Tensor, end: Tensor, gradients: tuple[Tensor, Tensor]) -> Tensor:
-        """``(C,)``: a lower bound of every ``beta`` of a cell (its corners' least change less the most the
-        gradient over its window can move ``V'`` under any control): a cell whose least corner is above
-        ``L' - least_rise`` fails at every level it meets, however tight its ``beta``. ``gradients``:
-        ``end``'s :meth:`CellGrid.gradient_ranges`."""
-        time_part = self.cells.corner_min(end - start).reshape(-1)
-        glo, ghi = gradients
-        slope = self.cells.window(torch.maximum(glo.abs(), ghi.abs()), torch.maximum, 0.0, self.radius)
-        slope = slope.reshape(-1, self.cells.ndim)
-        move = torch.maximum(self.move_lo.abs(), self.move_hi.abs()).max(1).values
-        return time_part - (slope * move).sum(-1)
+    def landing_bound(self, start: Tensor, end: Tensor, flat: Tensor, multipliers: Tensor) -> Tensor:
+        """:meth:`_landing_bound` on chunks of ``flat`` that keep its work arrays near :data:`CHUNK_ELEMENTS`."""
+        per_cell = self.controls.shape[0] * 4 ** self.cells.ndim * self.cells.ndim
+        size = max(1, CHUNK_ELEMENTS // per_cell)
+        parts = [self._landing_bound(start, end, flat[i:i + size], multipliers) for i in range(0, flat.numel(), size)]
+        return torch.cat(parts) if parts else torch.empty(0, self.controls.shape[0], multipliers.numel(),
+                                                           dtype=torch.float64)
 
-    def rise(self, start: Tensor, end: Tensor, gradients: tuple[Tensor, Tensor], flat: Tensor) -> Tensor:
-        """``beta`` ``(S, U)`` on the cells ``flat`` ``(S,)`` for node values ``start`` ``V`` and ``end`` ``V'``
-        ``(*grid.shape)`` (module docstring; ``gradients``: ``end``'s :meth:`CellGrid.gradient_ranges`); ``inf``
-        where the cell and control are not :attr:`valid`."""
-        cells = self.cells
-        time_part = cells.corner_max(end - start).reshape(-1)[flat]
-        glo, ghi = gradients
-        pad = torch.zeros(1, cells.ndim, dtype=glo.dtype)
-        glo, ghi = torch.cat([glo.reshape(-1, cells.ndim), pad]), torch.cat([ghi.reshape(-1, cells.ndim), pad])
+    def _landing_bound(self, start: Tensor, end: Tensor, flat: Tensor, multipliers: Tensor) -> Tensor:
+        """``M`` ``(S, U, K)``: for the cells ``flat`` ``(S,)``, every control and each multiplier ``lambda`` of
+        ``multipliers`` ``(K,)``, an upper bound of ``V'(y) - lambda V(x)`` over the states ``x`` of the cell and
+        every disturbance signal (``y`` the step's end; ``start`` ``V`` and ``end`` ``V'`` node values); ``inf``
+        where the cell and control are not :attr:`valid`.
+
+        Per cell ``c'`` the end can lie in (at ``o`` cells from ``c``): the ends in ``c'`` come from the sub-box
+        of ``c`` that ``c' - D`` meets, with ``D`` in the displacement box cut to ``c' - c``; there ``V'(x + D)``
+        is ``c'``'s multilinear polynomial, so ``V'(x + D) - lambda V(x)`` is multilinear in ``x`` for a fixed
+        ``D`` and in ``D`` for a fixed ``x``, and its greatest value is at a vertex of the sub-box and one of the
+        cut box (exact, not first order: the change over time and the motion stay correlated state by state).
+        With ``lambda = 0`` it is also at most the greatest corner of the cells the end can lie in."""
+        cells, n = self.cells, self.cells.ndim
+        h = torch.tensor(cells.spacings, dtype=torch.float64)
+        bits = corner_bits(n)
+        before_all = cells.corner_values(start)[flat]
+        after_all = cells.corner_values(end)
+        greatest = after_all.max(-1).values
         dlo, dhi = self.move_lo[flat], self.move_hi[flat]
-        best = torch.full(dlo.shape[:-1], -torch.inf, dtype=dlo.dtype)
-        h = cells.spacings
+        out = torch.full((*dlo.shape[:-1], multipliers.numel()), -torch.inf, dtype=torch.float64)
+        land = torch.full(dlo.shape[:-1], -torch.inf, dtype=torch.float64)
         for offset in itertools.product(*(range(-r, r + 1) for r in self.radius)):
-            reach = torch.ones_like(best, dtype=torch.bool)
-            for d, o in enumerate(offset):
-                if o:
-                    reach &= dhi[..., d] > (o - 1) * h[d] if o > 0 else dlo[..., d] < (o + 1) * h[d]
-            near = neighbours(cells, flat, offset)
-            value = _products(glo[near].unsqueeze(1), ghi[near].unsqueeze(1), dlo, dhi)
-            best = torch.where(reach, torch.maximum(best, value), best)
-        beta = time_part.unsqueeze(-1) + best
-        return torch.where(self.valid[flat], beta, torch.full_like(beta, torch.inf))
+            o = torch.tensor(offset, dtype=torch.float64)
+            a, b = torch.maximum(dlo, (o - 1) * h), torch.minimum(dhi, (o + 1) * h)
+            rows, cols = ((a <= b).all(-1) & self.valid[flat]).nonzero(as_tuple=True)
+            near = neighbours(cells, flat[rows], offset)
+            inside = near < greatest.numel()  # a valid sweep ends beyond a face only on it, in the cell itself
+            rows, cols, near = rows[inside], cols[inside], near[inside]
+            if not rows.numel():
+                continue
+            a, b = a[rows, cols] / h, b[rows, cols] / h
+            corner = torch.where(bits.bool(), (o + 1 - a).clamp(max=1).unsqueeze(1), (o - b).clamp(min=0).unsqueeze(1))
+            before = multiplied(multipliers, multilinear(corner, before_all[rows]))
+            after_corners = after_all[near]
+            best = torch.full((rows.numel(), multipliers.numel()), -torch.inf, dtype=torch.float64)
+            for disp in bits.bool():
+                after = multilinear(corner - o + torch.where(disp, b, a).unsqueeze(1), after_corners)
+                best = torch.maximum(best, (after.unsqueeze(1) - before).max(-1).values)
+            out[rows, cols] = torch.maximum(out[rows, cols], best)
+            land[rows, cols] = torch.maximum(land[rows, cols], greatest[near])
+        out[..., multipliers == 0] = torch.minimum(out[..., multipliers == 0], land.unsqueeze(-1))
+        return torch.where(self.valid[flat].unsqueeze(-1), out, torch.full_like(out, torch.inf))
 
     def descent(self, gradients: tuple[Tensor, Tensor]) -> Tensor:
         """``(C,)`` each cell's candidate that lowers ``V'`` fastest by the midpoint of its gradient ranges

@@ -13,6 +13,7 @@ with ``fill`` beyond a non-periodic face.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 
 import torch
@@ -53,6 +54,18 @@ class CellGrid:
     def corner_max(self, nodes: Tensor) -> Tensor:
         """The greatest corner value of every cell: ``(*shape)``."""
         return self._corners(nodes, torch.maximum)
+
+    def corner_values(self, nodes: Tensor) -> Tensor:
+        """Every cell's ``2^n`` corner values ``(C, 2^n)`` (``C`` cells, flat), corner ``b`` the one at ``lo + b h``
+        with ``b`` the bits of :func:`corner_bits`, in order."""
+        padded = self.padded(nodes)
+        columns = []
+        for bits in corner_bits(self.ndim).to(torch.int64).tolist():
+            part = padded
+            for d, bit in enumerate(bits):
+                part = part.narrow(d, bit, self.shape[d])
+            columns.append(part.reshape(-1))
+        return torch.stack(columns, -1)
 
     def gradient_ranges(self, nodes: Tensor) -> tuple[Tensor, Tensor]:
         """``(lo, hi)`` ``(*shape, n)``: bounds of the interpolant's ``dV/dx_d`` on every cell (the least and
@@ -112,6 +125,20 @@ class CellGrid:
                 idx = torch.floor(pos).clamp(0, self.shape[d] - 1).to(torch.int64)
             flat = flat * self.shape[d] + idx
         return torch.where(off, torch.full_like(flat, -1), flat)
+
+
+def corner_bits(ndim: int) -> Tensor:
+    """``(2^n, n)`` float64: the corners of the unit cube, the last dim's bit the fastest."""
+    return torch.tensor(list(itertools.product((0, 1), repeat=ndim)), dtype=torch.float64).reshape(-1, ndim)
+
+
+def multilinear(local: Tensor, corners: Tensor) -> Tensor:
+    """The multilinear polynomial with ``corners`` ``(R, 2^n)`` (:func:`corner_bits` order) at the unit cube's
+    vertices, at the points ``local`` ``(R, P, n)`` in the cube's coordinates (outside it: the same polynomial
+    extended): ``(R, P)``."""
+    on = corner_bits(local.shape[-1]).bool()
+    weights = torch.where(on, local.unsqueeze(-2), 1 - local.unsqueeze(-2)).prod(-1)
+    return (weights * corners.unsqueeze(1)).sum(-1)
 
 
 def is_convex(shape: ImplicitSet) -> bool:

@@ -6,6 +6,9 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+import torch
+from torch import Tensor
+
 from neural_ras.validation import check_number
 
 
@@ -25,6 +28,9 @@ class ProofSettings:
         held_cells: the most grid cells a held step moves a state along any dim (the held step, with the
             frame spacing and the dynamics' speed bound over the grid); the work grows as its inverse.
         im_refine: the same as ``refine`` for ``I_M``'s proof (one step, stationary; the same held step).
+        multipliers: how many multipliers ``lambda``, evenly spaced in ``[0, 1]`` (both ends included), each
+            cell's step is tried with (:mod:`~neural_ras.certification.proof.bounds`); the work grows with them a
+            little.
     """
 
     control_levels: int = 5
@@ -32,6 +38,7 @@ class ProofSettings:
     refine: int = 1
     held_cells: float = 1.0
     im_refine: int = 1
+    multipliers: int = 5
 
     def __post_init__(self) -> None:
         check_number("proof.control_levels", self.control_levels, minimum=2, integer=True)
@@ -39,6 +46,11 @@ class ProofSettings:
         check_number("proof.refine", self.refine, minimum=1, integer=True)
         check_number("proof.held_cells", self.held_cells, minimum=0, strict_minimum=True, maximum=8)
         check_number("proof.im_refine", self.im_refine, minimum=1, integer=True)
+        check_number("proof.multipliers", self.multipliers, minimum=2, integer=True, maximum=64)
+
+    def multiplier_values(self) -> Tensor:
+        """``(multipliers,)`` float64: the multipliers, ``0`` to ``1``."""
+        return torch.linspace(0.0, 1.0, self.multipliers, dtype=torch.float64)
 
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON-ready dict."""

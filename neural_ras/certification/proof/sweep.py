@@ -8,7 +8,8 @@ interpolant at ``s_k``). Step ``k`` is proven when every cell that meets ``C_k``
 a candidate control (:func:`~neural_ras.certification.proof.bounds.candidate_controls`) with which every
 state of the cell, under every disturbance signal, stays in the cell's sweep (inside the grid, clear of
 the forever obstacle and of every obstacle whose window the step meets) and ends in ``C_{k+1}``: the cell's
-window's nodes of ``V_{k+1}`` are all ``<= L_{k+1}``, or ``L_k + beta <= L_{k+1}`` (:meth:`StepBounds.rise`),
+window's nodes of ``V_{k+1}`` are all ``<= L_{k+1}``, or ``M(lambda) + lambda L_k <= L_{k+1}`` for a multiplier
+``lambda`` (:meth:`StepBounds.landing_bound`: the states of the cell below ``L_k`` end below ``L_{k+1}``),
 or (finish window) the cell lies in ``I_M`` or the window's R-CLVF nodes are all ``<= l`` (:mod:`.invariance`).
 Each cell gets a threshold ``tau`` (the greatest ``L_k`` it passes at) and ``L_k = min_c max(tau_c, least_c^-)``: the
 greatest level whose every relevant cell passes (every smaller level passes too, so backwards from the
@@ -136,6 +137,7 @@ class _Sweep:
     im_nodes: Tensor
     margin: float
     factor: int
+    multipliers: Tensor
     recent: dict[tuple[int, float], Tensor] = field(default_factory=dict)
 
     def nodes(self, value: GridValueFunction, t: float) -> Tensor:
@@ -150,8 +152,10 @@ class _Sweep:
     def step(self, value: GridValueFunction, t: float, t_end: float, s: float, next_level: float, finish: bool
              ) -> tuple[float, Tensor, int, int, int]:
         """Step from value time ``t`` (forward time ``s``) to ``t_end`` (``t + delta``, the next step's start):
-        ``(L, table, binding, reason, relevant)``. Only the cells near the level get a ``beta``
-        (:meth:`StepBounds.least_rise`); the others pass whatever the control or fail at every level they meet."""
+        ``(L, table, binding, reason, relevant)``. The cells that neither pass whatever the control nor are
+        handed to ``I_M`` get their bound (:meth:`StepBounds.landing_bound`) in the order of their least
+        corner, until the level lies below the least corner of every cell still without one (those fail at
+        every level they meet, so they could only have lowered it)."""
         bounds, margin = self.bounds, self.margin
         start, end = self.nodes(value, t), self.nodes(value, t_end)
         safe = self.safe
@@ -159,8 +163,7 @@ class _Sweep:
             if s < self.problem.avoid_times[j + 1] and s + bounds.delta > self.problem.avoid_times[j]:
                 safe = safe & clear
         least = bounds.cells.corner_min(start).reshape(-1)
-        gradients = bounds.cells.gradient_ranges(end)
-        choice = bounds.descent(gradients)
+        choice = bounds.descent(bounds.cells.gradient_ranges(end))
         inside = bounds.window_max(end) <= next_level - margin
         handed = torch.zeros_like(inside)
         if finish:  # in I_M at the step's end: I_M's table from the next step; at its start: from this one
@@ -169,16 +172,34 @@ class _Sweep:
         rows = torch.arange(choice.numel())
         inside &= safe[rows, choice]
         tau = torch.where(inside | handed, torch.inf, -torch.inf).to(least.dtype)
-        near = ~inside & ~handed & safe.any(-1) & (least <= next_level - bounds.least_rise(start, end, gradients))
-        flat = near.nonzero().squeeze(-1)
-        if flat.numel():
-            beta = bounds.rise(start, end, gradients, flat)
-            rise, choice[flat] = torch.where(safe[flat], beta, torch.full_like(beta, torch.inf)).min(-1)
-            tau[flat] = next_level - margin - rise
-        level, binding, reason = _level(tau, least, start.max() + 1)
+        open_cells = (~inside & ~handed & safe.any(-1)).nonzero().squeeze(-1)
+        order = open_cells[least[open_cells].argsort()]
+        below = torch.nextafter(least, torch.full_like(least, -torch.inf))
+        done, count = 0, max(1, int((least[order] <= next_level).sum()))
+        while True:  # a cell without a bound caps the level just below its least corner: bound more if it binds
+            flat = order[done:count]
+            if flat.numel():
+                tau[flat], choice[flat] = self.thresholds(start, end, flat, safe[flat], next_level)
+            done = count
+            level, binding, reason = _level(tau, least, start.max() + 1)
+            if done >= order.numel() or level < float(below[order[done]]):
+                break
+            count = min(order.numel(), 2 * count)
         meets = least <= level
         table = torch.where(meets, choice.to(torch.uint8), torch.full_like(choice, NOT_PROVEN, dtype=torch.uint8))
         return level, table.reshape(bounds.cells.shape), binding, reason, int(meets.sum())
+
+    def thresholds(self, start: Tensor, end: Tensor, flat: Tensor, safe: Tensor, next_level: float
+                   ) -> tuple[Tensor, Tensor]:
+        """``(tau, control)`` ``(S,)`` for the cells ``flat`` whose safe controls are ``safe`` ``(S, U)``: with
+        ``M`` of :meth:`StepBounds.landing_bound`, a cell passes at ``L`` with ``(u, lambda)`` when ``M + lambda L
+        <= L' - margin``, so ``tau = max (L' - margin - M) / lambda`` (``lambda = 0``: every level, or none)."""
+        multipliers = self.multipliers
+        bound = self.bounds.landing_bound(start, end, flat, multipliers)
+        room = next_level - self.margin - torch.where(safe.unsqueeze(-1), bound, torch.full_like(bound, torch.inf))
+        any_level = torch.where(room >= 0, torch.inf, -torch.inf)
+        per_multiplier = torch.where(multipliers > 0, room / multipliers.clamp(min=1e-300), any_level)
+        return per_multiplier.max(-1).values.max(-1)
 
     def handover(self, end: Tensor, after: Tensor, after_level: float, target) -> float:
         """The level of a value whose end nodes ``end`` hand over to nodes ``after`` proven at ``after_level``
@@ -218,13 +239,13 @@ def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: 
     delta = proof_step(problem, controls, settings.held_cells)
     im_bounds = _bounds(problem, settings.im_refine, controls, delta / im_substeps(problem, controls, delta, settings))
     im = prove_im(im_bounds, refined_nodes(problem.grid, rclvf, settings.im_refine), _forever_safe(problem, im_bounds),
-                  float(l_star), margin, problem.hat_gamma)
+                  float(l_star), margin, problem.hat_gamma, settings.multiplier_values())
     bounds = _bounds(problem, settings.refine, controls, delta)
     clear = [bounds.clear(obstacle) for obstacle in problem.obstacles]
     im_nodes = refined_nodes(problem.grid, rclvf, settings.refine)
     return _Sweep(problem, values, bounds, _forever_safe(problem, bounds), clear, im,
                   bounds.window_max(im_nodes), bounds.cells.corner_max(im_nodes).reshape(-1), im_nodes, margin,
-                  settings.refine)
+                  settings.refine, settings.multiplier_values())
 
 
 def prove(problem: Problem, values: Mapping[str, GridValueFunction], settings: ProofSettings) -> Proof:
