@@ -7,7 +7,7 @@ Each case runs the tools as a user would, in fresh processes (wall seconds and p
 
 * ``cart``: ``neural-ras-grid problem=cart1d_disturbed value_set=robust solver.control_reserve=0
   solver.chain_margin_cells=0`` (the values of the full control box, whose RAS set has a closed form), then
-  ``neural-ras-ras`` in robust mode and in sound mode (``proof.refine=8 proof.held_cells=0.25``); the proven
+  ``neural-ras-ras`` in robust mode and in sound mode (``proof.refine=4 proof.held_cells=4``); the proven
   interval against the closed form, in grid cells;
 * ``di3``: ``neural-ras-grid problem=paper_di3 value_set=robust grid.shape=[201,201]``, then both modes on
   ``candidates.shape=[101,101]`` (sound: ``proof.im_refine=4``);
@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_scale import _commit, _measured
 
 CART_VALUES = ["solver.control_reserve=0", "solver.chain_margin_cells=0"]
-CART_PROOF = ["proof.refine=8", "proof.held_cells=0.25"]
+CART_PROOF = ["proof.refine=4", "proof.held_cells=4"]
 
 
 def _tool(tool: str, args: list[str], work: Path, codes: tuple[int, ...] = (0,)) -> dict[str, Any]:
