@@ -238,23 +238,38 @@ def _rk4(dynamics, x: torch.Tensor, u: torch.Tensor, d: torch.Tensor, seconds: f
     return x
 
 
+def _small_problem(name: str):
+    return load_problem(name, {"shape": [13, 13] if name == "paper_di3" else [9, 9, 8]})
+
+
+def _random_fields(grid, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    start = torch.rand(grid.shape, generator=gen, dtype=torch.float64)
+    return start, start + 0.05 * torch.rand(grid.shape, generator=gen, dtype=torch.float64)
+
+
+def _landing(problem, start: torch.Tensor, end: torch.Tensor):
+    """``(bounds, multipliers, M)``: the landing bound of every cell of ``problem``'s grid, three controls per
+    dim, one-cell held steps."""
+    controls = candidate_controls(problem.dynamics, 3)
+    bounds = StepBounds.build(problem, CellGrid(problem.grid), proof_step(problem, controls, 1.0), controls)
+    multipliers = ProofSettings().multiplier_values()
+    flat = torch.arange(math.prod(bounds.cells.shape))
+    return bounds, multipliers, bounds.landing_bound(start, end, flat, multipliers)
+
+
 @pytest.mark.parametrize("name", ["paper_di3", "paper_dubins_pi"])
 def test_the_landing_bound_holds_for_sampled_states_controls_disturbances_and_multipliers(name):
     """``M(lambda)`` bounds ``V'(y) - lambda V(x)`` for random node fields on a small grid, for states sampled in
     each cell, every candidate control, constant corner disturbances and every multiplier, the end ``y`` from a
     fine RK4 path."""
-    problem = load_problem(name, {"shape": [13, 13] if name == "paper_di3" else [9, 9, 8]})
+    problem = _small_problem(name)
     grid, dynamics = problem.grid, problem.dynamics
-    gen = torch.Generator().manual_seed(4)
-    start = torch.rand(grid.shape, generator=gen, dtype=torch.float64)
-    end = start + 0.05 * torch.rand(grid.shape, generator=gen, dtype=torch.float64)
-    controls = candidate_controls(problem.dynamics, 3)
-    bounds = StepBounds.build(problem, CellGrid(grid), proof_step(problem, controls, 1.0), controls)
-    cells = bounds.cells
-    flat = torch.arange(math.prod(cells.shape))
-    multipliers = ProofSettings().multiplier_values()
-    bound = bounds.landing_bound(start, end, flat, multipliers)
-    lo, _ = cells.boxes((0,) * grid.ndim)
+    start, end = _random_fields(grid, 4)
+    bounds, multipliers, bound = _landing(problem, start, end)
+    controls, flat = bounds.controls, torch.arange(bound.shape[0])
+    gen = torch.Generator().manual_seed(6)
+    lo, _ = bounds.cells.boxes((0,) * grid.ndim)
     lo = lo.reshape(-1, grid.ndim)
     samples = 16
     offsets = torch.rand(lo.shape[0], samples, grid.ndim, generator=gen, dtype=torch.float64)
@@ -280,7 +295,7 @@ def test_the_landing_bound_is_exact_for_affine_values(name):
     """For affine ``V = q . x + c`` and ``V' = p . x + c'`` every cell's polynomial is the same plane, so ``M(lambda)``
     is the exact greatest ``p . (x + D) - lambda q . x`` over the cell and the displacement box (no first-order
     slack, no state left out of a landing sub-box)."""
-    problem = load_problem(name, {"shape": [13, 13] if name == "paper_di3" else [9, 9, 8]})
+    problem = _small_problem(name)
     grid = problem.grid
     states = grid.states(dtype=torch.float64)
     p, q = torch.tensor([0.7, -1.3, 0.4][:grid.ndim], dtype=torch.float64), torch.tensor([-0.2, 0.9, 1.1][:grid.ndim],
@@ -288,11 +303,7 @@ def test_the_landing_bound_is_exact_for_affine_values(name):
     if grid.periodic_dims:  # a plane cannot wrap: keep it flat along the periodic dim
         p[list(grid.periodic_dims)], q[list(grid.periodic_dims)] = 0.0, 0.0
     start, end = (states @ q + 0.3).reshape(grid.shape), (states @ p - 0.1).reshape(grid.shape)
-    controls = candidate_controls(problem.dynamics, 3)
-    bounds = StepBounds.build(problem, CellGrid(grid), proof_step(problem, controls, 1.0), controls)
-    flat = torch.arange(math.prod(bounds.cells.shape))
-    multipliers = ProofSettings().multiplier_values()
-    bound = bounds.landing_bound(start, end, flat, multipliers)
+    bounds, multipliers, bound = _landing(problem, start, end)
     lo, hi = bounds.cells.boxes((0,) * grid.ndim)
     lo, hi = lo.reshape(-1, 1, 1, grid.ndim), hi.reshape(-1, 1, 1, grid.ndim)
     slope = p - multipliers.view(1, 1, -1, 1) * q
@@ -309,23 +320,17 @@ def test_the_landing_bound_covers_every_state_and_displacement_of_the_box(name, 
     """``M(lambda)`` is at least ``V'(x + D) - lambda V(x)`` for random node fields at a lattice of states of each
     cell (faces included) and every corner ``D`` of the cell's displacement box: the pairs the bound is exact on,
     whichever cell ``x + D`` lies in."""
-    problem = load_problem(name, {"shape": [13, 13] if name == "paper_di3" else [9, 9, 8]})
+    problem = _small_problem(name)
     grid = problem.grid
-    gen = torch.Generator().manual_seed(5)
-    start = torch.rand(grid.shape, generator=gen, dtype=torch.float64)
-    end = start + 0.05 * torch.rand(grid.shape, generator=gen, dtype=torch.float64)
-    controls = candidate_controls(problem.dynamics, 3)
-    bounds = StepBounds.build(problem, CellGrid(grid), proof_step(problem, controls, 1.0), controls)
-    flat = torch.arange(math.prod(bounds.cells.shape))
-    multipliers = ProofSettings().multiplier_values()
-    bound = bounds.landing_bound(start, end, flat, multipliers)
+    start, end = _random_fields(grid, 5)
+    bounds, multipliers, bound = _landing(problem, start, end)
     lo, hi = bounds.cells.boxes((0,) * grid.ndim)
     lo, hi = lo.reshape(-1, 1, grid.ndim), hi.reshape(-1, 1, grid.ndim)
     axis = torch.linspace(0, 1, points, dtype=torch.float64)
     lattice = torch.cartesian_prod(*[axis] * grid.ndim).reshape(1, -1, grid.ndim)
     x = lo + lattice * (hi - lo)
     before = grid.interpolate(start, x.reshape(-1, grid.ndim)).reshape(x.shape[:2])
-    for j in range(controls.shape[0]):
+    for j in range(bounds.controls.shape[0]):
         ok = torch.isfinite(bound[:, j, 0])
         dlo, dhi = bounds.move_lo[:, j], bounds.move_hi[:, j]
         for corner in itertools.product((False, True), repeat=grid.ndim):
