@@ -140,18 +140,22 @@ class StepBounds:
         return self.cells.window(self.cells.corner_max(nodes), torch.maximum, torch.inf, self.radius).reshape(-1)
 
     def landing_bound(self, start: Tensor, end: Tensor, flat: Tensor, multipliers: Tensor) -> Tensor:
-        """:meth:`_landing_bound` on chunks of ``flat`` that keep its work arrays near :data:`CHUNK_ELEMENTS`."""
-        per_cell = self.controls.shape[0] * 4 ** self.cells.ndim * self.cells.ndim
-        size = max(1, CHUNK_ELEMENTS // per_cell)
-        parts = [self._landing_bound(start, end, flat[i:i + size], multipliers) for i in range(0, flat.numel(), size)]
-        return torch.cat(parts) if parts else torch.empty(0, self.controls.shape[0], multipliers.numel(),
-                                                           dtype=torch.float64)
-
-    def _landing_bound(self, start: Tensor, end: Tensor, flat: Tensor, multipliers: Tensor) -> Tensor:
         """``M`` ``(S, U, K)``: for the cells ``flat`` ``(S,)``, every control and each multiplier ``lambda`` of
         ``multipliers`` ``(K,)``, an upper bound of ``V'(y) - lambda V(x)`` over the states ``x`` of the cell and
         every disturbance signal (``y`` the step's end; ``start`` ``V`` and ``end`` ``V'`` node values); ``inf``
-        where the cell and control are not :attr:`valid`.
+        where the cell and control are not :attr:`valid` (:meth:`_landing_bound`, on chunks of ``flat`` that keep
+        its work arrays near :data:`CHUNK_ELEMENTS`)."""
+        before_all, after_all = self.cells.corner_values(start), self.cells.corner_values(end)
+        per_cell = self.controls.shape[0] * 4 ** self.cells.ndim * self.cells.ndim
+        size = max(1, CHUNK_ELEMENTS // per_cell)
+        parts = [self._landing_bound(before_all, after_all, flat[i:i + size], multipliers)
+                 for i in range(0, flat.numel(), size)]
+        return torch.cat(parts) if parts else torch.empty(0, self.controls.shape[0], multipliers.numel(),
+                                                           dtype=torch.float64)
+
+    def _landing_bound(self, before_all: Tensor, after_all: Tensor, flat: Tensor, multipliers: Tensor) -> Tensor:
+        """:meth:`landing_bound` on the cells ``flat``, from every cell's corner values of ``V`` and ``V'``
+        (``before_all``, ``after_all``: :meth:`CellGrid.corner_values`).
 
         Per cell ``c'`` the end can lie in (at ``o`` cells from ``c``): the ends in ``c'`` come from the sub-box
         of ``c`` that ``c' - D`` meets, with ``D`` in the displacement box cut to ``c' - c``; there ``V'(x + D)``
@@ -162,8 +166,7 @@ class StepBounds:
         cells, n = self.cells, self.cells.ndim
         h = torch.tensor(cells.spacings, dtype=torch.float64)
         bits = corner_bits(n)
-        before_all = cells.corner_values(start)[flat]
-        after_all = cells.corner_values(end)
+        before_all = before_all[flat]
         greatest = after_all.max(-1).values
         dlo, dhi = self.move_lo[flat], self.move_hi[flat]
         out = torch.full((*dlo.shape[:-1], multipliers.numel()), -torch.inf, dtype=torch.float64)

@@ -13,6 +13,7 @@ with ``fill`` beyond a non-periodic face.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Callable
 
@@ -127,8 +128,10 @@ class CellGrid:
         return torch.where(off, torch.full_like(flat, -1), flat)
 
 
+@functools.cache
 def corner_bits(ndim: int) -> Tensor:
-    """``(2^n, n)`` float64: the corners of the unit cube, the last dim's bit the fastest."""
+    """``(2^n, n)`` float64: the corners of the unit cube, the last dim's bit the fastest (one tensor per
+    ``ndim``, shared: read it, do not write it)."""
     return torch.tensor(list(itertools.product((0, 1), repeat=ndim)), dtype=torch.float64).reshape(-1, ndim)
 
 
