@@ -33,7 +33,7 @@ import numpy as np
 
 from neural_ras.domain import Grid
 from neural_ras.plotting.figures import save_figure
-from neural_ras.plotting.proof import binding_cells, proof_figure
+from neural_ras.plotting.proof import proof_figure
 from neural_ras.problem import load_problem
 
 matplotlib.use("Agg")
@@ -63,7 +63,7 @@ def _sound(problem: str, grid_dir: Path, out: Path, args: list[str], work: Path)
     return {"sound_s": run["wall_s"], "sound_peak_rss_mib": run["peak_rss_mib"], "proof_s": report["proof"]["seconds"],
             "reason": report["proof"]["reason"], "im_level": report["proof"]["im_level"],
             "l_star": report["proof"]["l_star"], "delta": report["proof"]["delta"],
-            "binding": report["proof"]["binding"], "exit": run["rc"]}
+            "cells_per_step": report["proof"]["cells_per_step"], "exit": run["rc"]}
 
 
 def _robust(problem: str, grid_dir: Path, out: Path, args: list[str], work: Path) -> dict[str, Any]:
@@ -94,17 +94,15 @@ PROBLEMS = {"cart": ("cart1d_disturbed", None), "di3": ("paper_di3", [201, 201])
 
 
 def figure(name: str, sound: Path, robust: Path) -> Path:
-    """``<sound>/compare.png``: the proven set against the gated one and the cells that bound the certificate."""
+    """``<sound>/compare.png``: the proven set against the gated one."""
     problem_name, shape = PROBLEMS[name]
     problem = load_problem(problem_name, {"shape": shape} if shape else None)
     ras, gated = np.load(sound / "ras.npz"), np.load(robust / "ras.npz")["accepted"]
-    proof = np.load(sound / "proof.npz")
     shape = [int(s) for s in ras["candidate_shape"]]
     base = problem.candidate_grid()
     candidates = Grid(base.lo, base.hi, shape, base.periodic_dims)
-    binding = binding_cells(problem, int(proof["refine"]), proof["binding"], proof["binding_reason"])
     path = sound / "compare.png"
-    save_figure(proof_figure(problem, candidates, ras["states"], ras["accepted"], binding, reference=gated,
+    save_figure(proof_figure(problem, candidates, ras["states"], ras["accepted"], reference=gated,
                              title=f"{problem_name}: proven against robust mode's gated set"), path)
     return path
 

@@ -26,7 +26,7 @@ from neural_ras.certification.proof import ProofSettings, ProvenController, prov
 from neural_ras.certification.proof.bounds import StepBounds, candidate_controls
 from neural_ras.certification.proof.cells import CellGrid
 from neural_ras.certification.proof.invariance import largest_level
-from neural_ras.certification.proof.sweep import _level, proof_step
+from neural_ras.certification.proof.sweep import proof_step
 from neural_ras.configs import config_dir
 from neural_ras.dynamics import Cart1D, DoubleIntegrator, Dubins3D, Dubins4D, SingleIntegrator
 from neural_ras.dynamics.enclosure import interval_cos, velocity_enclosure
@@ -150,11 +150,12 @@ def test_the_rebuilt_controller_never_fails_from_a_proven_state_under_independen
 def test_a_proof_that_proves_nothing_exits_1_with_the_reason(tmp_path):
     env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1"}
     env.pop("HYDRA_FULL_ERROR", None)
-    res = subprocess.run([sys.executable, "-m", "neural_ras.cli.ras", "problem=cart1d_disturbed", "grid.shape=[41]",
+    res = subprocess.run([sys.executable, "-m", "neural_ras.cli.ras", "problem=cart1d_disturbed", "grid.shape=[21]",
                           "ras.mode=sound", "plot=false", "runtime.threads=1", f"grid_dir={tmp_path}/grid",
                           f"output_dir={tmp_path}/ras"], capture_output=True, text=True, timeout=300, env=env)
     assert res.returncode == 1, res.stderr[-2000:]
-    assert "the proof certifies none of 41 candidates" in res.stderr
+    assert "the proof certifies none of 21 candidates" in res.stderr
+    assert "the certificate is empty at s = 0" in res.stderr
     assert (tmp_path / "ras" / "report.json").is_file()
 
 
@@ -197,19 +198,6 @@ def test_interval_cos_is_the_range_of_cos_on_each_interval():
     dense = torch.cos(lo.unsqueeze(-1) + torch.linspace(0, 1, 20001, dtype=torch.float64) * (hi - lo).unsqueeze(-1))
     assert torch.allclose(clo, dense.min(-1).values, atol=1e-7) and torch.allclose(chi, dense.max(-1).values, atol=1e-7)
     assert bool((clo <= dense.min(-1).values).all() and (chi >= dense.max(-1).values).all())
-
-
-def test_the_level_is_the_greatest_one_every_relevant_cell_passes():
-    gen = torch.Generator().manual_seed(2)
-    for _ in range(20):
-        least = torch.rand(40, generator=gen, dtype=torch.float64)
-        tau = torch.where(torch.rand(40, generator=gen) < 0.3, -torch.inf,
-                          torch.rand(40, generator=gen, dtype=torch.float64) * 1.5)
-        level, _, _ = _level(tau, least, torch.tensor(2.0, dtype=torch.float64))
-        candidates = torch.cat([least, tau[torch.isfinite(tau)], torch.tensor([2.0], dtype=torch.float64),
-                                torch.nextafter(least, torch.full_like(least, -1.0))])
-        passes = [float(c) for c in candidates if bool(((least > c) | (c <= tau)).all())]
-        assert level == max(passes)
 
 
 def test_the_invariant_level_avoids_every_forbidden_interval():
@@ -338,3 +326,45 @@ def test_the_landing_bound_covers_every_state_and_displacement_of_the_box(name, 
             after = grid.interpolate(end, grid.wrap((x + disp).reshape(-1, grid.ndim))).reshape(x.shape[:2])
             worst = (after.unsqueeze(-1) - multipliers * before.unsqueeze(-1)).max(1).values
             assert bool((worst[ok] <= bound[ok, j] + 1e-9).all()), float((worst - bound[:, j])[ok].max())
+
+
+@pytest.mark.parametrize("name", ["paper_di3", "paper_dubins_pi"])
+def test_a_cells_threshold_keeps_its_states_below_it_inside_the_levels_of_the_cells_they_end_in(name):
+    """For random node fields and a random level per cell, every state sampled in a cell whose value is at most
+    the cell's threshold ``tau`` (:meth:`StepBounds.landing_thresholds`) ends, by a fine RK4 path under every
+    corner disturbance, where ``V'`` is at most the level of the cell it ends in; and ``tau`` is at least the
+    level one bound over all the cell's ends gives (a level per end cell can only prove more)."""
+    problem = _small_problem(name)
+    grid = problem.grid
+    start, end = _random_fields(grid, 7)
+    bounds, multipliers, bound = _landing(problem, start, end)
+    cells, flat = bounds.cells, torch.arange(bound.shape[0])
+    gen = torch.Generator().manual_seed(8)
+    next_levels = 0.3 + 0.6 * torch.rand(flat.numel(), generator=gen, dtype=torch.float64)
+    margin = 1e-9
+    tau = bounds.landing_thresholds(start, end, flat, multipliers, next_levels, margin)
+    one_level = float(next_levels.min())
+    room = one_level - margin - bound
+    single = torch.where(multipliers > 0, room / multipliers.clamp(min=1e-300),
+                         torch.where(room >= 0, torch.inf, -torch.inf)).max(-1).values
+    assert bool((tau >= single).all()) and bool(torch.isfinite(tau).any())
+    lo, _ = cells.boxes((0,) * grid.ndim)
+    lo = lo.reshape(-1, grid.ndim)
+    samples = 32
+    h = torch.tensor(grid.spacings, dtype=torch.float64)
+    x = lo.unsqueeze(1) + torch.rand(lo.shape[0], samples, grid.ndim, generator=gen, dtype=torch.float64) * h
+    x = x.reshape(-1, grid.ndim)
+    rows = flat.repeat_interleave(samples)
+    dlo, dhi = problem.dynamics.box("disturbance", x)
+    corners = torch.cartesian_prod(*[torch.stack([a, b]) for a, b in zip(dlo, dhi)]).reshape(
+        -1, problem.dynamics.disturbance_dim)
+    before = grid.interpolate(start, x)
+    checked = 0
+    for j, u in enumerate(bounds.controls):
+        kept = torch.isfinite(tau[rows, j]) & (before <= tau[rows, j])
+        checked += int(kept.sum())
+        for d in corners:
+            y = grid.wrap(_rk4(problem.dynamics, x[kept], u, d, bounds.delta))
+            after = grid.interpolate(end, y)
+            assert bool((after <= next_levels[cells.cell_of(y)] - margin + 1e-9).all())
+    assert checked > 0

@@ -25,6 +25,7 @@ from neural_ras.budgets import (
 from neural_ras.certification.gate import SCENARIO_OVERDRAW, GateSettings
 from neural_ras.certification.proof.bounds import CHUNK_ELEMENTS, candidate_controls
 from neural_ras.certification.proof.cells import CellGrid
+from neural_ras.certification.proof.held_values import programme_bytes
 from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.certification.proof.sweep import proof_step
 from neural_ras.domain import Grid
@@ -130,8 +131,9 @@ def check_proof_budget(problem: Problem, names: Sequence[str], candidates: Grid,
                        limit: int | None, storage: ValueStorage = DEFAULT_STORAGE) -> None:
     """A sound run before anything is allocated: the values, the candidates, the proof's per-cell bounds on its
     grid and ``I_M``'s (four ``(cells, controls, n)`` float64 arrays each), a step's working arrays (a bound per
-    cell, control and multiplier, and the chunks of ``StepBounds.landing_bound``) and the controller tables (a
-    byte per cell and held step) against ``limit`` bytes, and the held steps against
+    cell, control and multiplier, and the chunks of ``StepBounds.landing_bound``), the controller tables (a
+    byte per cell and held step) and, for the held certificate, its programme's stencil and frames against
+    ``limit`` bytes, and the held steps against
     :data:`~neural_ras.budgets.MAX_STEPS`."""
     n, m = problem.dynamics.state_dim, problem.dynamics.control_dim
     controls = settings.control_levels ** m
@@ -147,4 +149,7 @@ def check_proof_budget(problem: Problem, names: Sequence[str], candidates: Grid,
              Need("proof step", fine * (16 * n + 8 * controls * (settings.multipliers + 2)) * 8
                   + 8 * CHUNK_ELEMENTS * 8, "proof.refine or proof.multipliers"),
              Need("controller tables", steps * fine, "proof.refine or proof.held_cells")]
+    if settings.certificate == "held":
+        needs.append(Need("held-step values", programme_bytes(problem, controls) + 4 * problem.grid.num_nodes * 8,
+                          "grid.shape, proof.control_levels or proof.certificate=grid"))
     check_memory(needs, limit, f"the proof of {problem.name} on {fine} cells")

@@ -48,7 +48,7 @@ def _report(plan, run: ProofRun, level: float) -> dict[str, Any]:
         "settings": json_ready(plan.settings.to_json()), "storage": plan.storage.to_json(),
         "candidate_grid": {"lo": list(candidates.lo), "hi": list(candidates.hi), "shape": list(candidates.shape)},
         "certificate": run.certificate(), "proof": run.summary(), "propagation_seconds": run.proof.seconds,
-        "iterations": int(run.proof.levels.numel()),
+        "iterations": int(run.proof.members.numel()),
     }
 
 
@@ -77,11 +77,9 @@ def write_sound_run(cfg: DictConfig, plan, grid_values: dict[str, GridValueFunct
     ).save(unit.staging)
     if cfg.plot:
         from neural_ras.plotting.figures import save_figure
-        from neural_ras.plotting.proof import binding_cells, proof_figure
+        from neural_ras.plotting.proof import proof_figure
 
-        binding = binding_cells(plan.problem, run.proof.settings.refine, run.proof.binding.numpy(),
-                                run.proof.binding_reason.numpy())
-        figure = proof_figure(plan.problem, plan.candidates, states.numpy(), accepted, binding)
+        figure = proof_figure(plan.problem, plan.candidates, states.numpy(), accepted)
         save_figure(figure, unit.path("ras.png"))
     for name, text in files.items():
         unit.path(name).write_text(text)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
@@ -143,55 +144,72 @@ class StepBounds:
         """``M`` ``(S, U, K)``: for the cells ``flat`` ``(S,)``, every control and each multiplier ``lambda`` of
         ``multipliers`` ``(K,)``, an upper bound of ``V'(y) - lambda V(x)`` over the states ``x`` of the cell and
         every disturbance signal (``y`` the step's end; ``start`` ``V`` and ``end`` ``V'`` node values); ``inf``
-        where the cell and control are not :attr:`valid` (:meth:`_landing_bound`, on chunks of ``flat`` that keep
-        its work arrays near :data:`CHUNK_ELEMENTS`)."""
-        before_all, after_all = self.cells.corner_values(start), self.cells.corner_values(end)
-        per_cell = self.controls.shape[0] * 4 ** self.cells.ndim * self.cells.ndim
-        size = max(1, CHUNK_ELEMENTS // per_cell)
-        parts = [self._landing_bound(before_all, after_all, flat[i:i + size], multipliers)
-                 for i in range(0, flat.numel(), size)]
-        return torch.cat(parts) if parts else torch.empty(0, self.controls.shape[0], multipliers.numel(),
-                                                           dtype=torch.float64)
+        where the cell and control are not :attr:`valid` (the greatest of :meth:`_pieces`)."""
+        out = torch.full((flat.numel(), self.controls.shape[0], multipliers.numel()), -torch.inf, dtype=torch.float64)
+        for rows, cols, _, best in self._pieces(start, end, flat, multipliers):
+            out[rows, cols] = torch.maximum(out[rows, cols], best)
+        return torch.where(self.valid[flat].unsqueeze(-1), out, torch.full_like(out, torch.inf))
 
-    def _landing_bound(self, before_all: Tensor, after_all: Tensor, flat: Tensor, multipliers: Tensor) -> Tensor:
-        """:meth:`landing_bound` on the cells ``flat``, from every cell's corner values of ``V`` and ``V'``
-        (``before_all``, ``after_all``: :meth:`CellGrid.corner_values`).
+    def landing_thresholds(self, start: Tensor, end: Tensor, flat: Tensor, multipliers: Tensor, next_levels: Tensor,
+                           margin: float) -> Tensor:
+        """``tau`` ``(S, U)``: for the cells ``flat`` ``(S,)`` and every control, the greatest level ``L`` with which
+        the states ``x`` of the cell with ``V(x) <= L`` end, for every disturbance signal, in a cell ``c'`` with
+        ``V'(y) <= L'(c') - margin`` (``next_levels`` ``(C,)``: ``L'`` per cell, flat): for each cell ``c'`` the
+        end can lie in, a multiplier ``lambda`` with ``M_c'(lambda) + lambda L <= L'(c') - margin``, so ``tau =
+        min_c' max_lambda (L'(c') - margin - M_c') / lambda`` (``lambda = 0``: every level or none); ``-inf`` where
+        the cell and control are not :attr:`valid`."""
+        tau = torch.full((flat.numel(), self.controls.shape[0]), torch.inf, dtype=torch.float64)
+        for rows, cols, near, best in self._pieces(start, end, flat, multipliers):
+            room = (next_levels[near] - margin).unsqueeze(-1) - best
+            any_level = torch.where(room >= 0, torch.inf, -torch.inf)
+            piece = torch.where(multipliers > 0, room / multipliers.clamp(min=1e-300), any_level).max(-1).values
+            tau[rows, cols] = torch.minimum(tau[rows, cols], piece)
+        return torch.where(self.valid[flat], tau, torch.full_like(tau, -torch.inf))
 
-        Per cell ``c'`` the end can lie in (at ``o`` cells from ``c``): the ends in ``c'`` come from the sub-box
-        of ``c`` that ``c' - D`` meets, with ``D`` in the displacement box cut to ``c' - c``; there ``V'(x + D)``
-        is ``c'``'s multilinear polynomial, so ``V'(x + D) - lambda V(x)`` is multilinear in ``x`` for a fixed
-        ``D`` and in ``D`` for a fixed ``x``, and its greatest value is at a vertex of the sub-box and one of the
-        cut box (exact, not first order: the change over time and the motion stay correlated state by state).
-        With ``lambda = 0`` it is also at most the greatest corner of the cells the end can lie in."""
+    def _pieces(self, start: Tensor, end: Tensor, flat: Tensor, multipliers: Tensor
+                ) -> Iterator[tuple[Tensor, Tensor, Tensor, Tensor]]:
+        """``(rows, cols, near, M)`` per cell ``c'`` a step's end can lie in, for the pairs (cell ``flat[rows]``,
+        control ``cols``) that can end there: ``near`` the flat index of ``c'``, ``M`` ``(R, K)`` the bound of
+        ``V'(y) - lambda V(x)`` over those ends, on chunks of ``flat`` that keep the work arrays near
+        :data:`CHUNK_ELEMENTS` (every cell's corner values read once per call).
+
+        Per cell ``c'`` (at ``o`` cells from ``c``): the ends in ``c'`` come from the sub-box of ``c`` that ``c' -
+        D`` meets, with ``D`` in the displacement box cut to ``c' - c``; there ``V'(x + D)`` is ``c'``'s
+        multilinear polynomial, so ``V'(x + D) - lambda V(x)`` is multilinear in ``x`` for a fixed ``D`` and in
+        ``D`` for a fixed ``x``, and its greatest value is at a vertex of the sub-box and one of the cut box
+        (exact, not first order: the change over time and the motion stay correlated state by state). With
+        ``lambda = 0`` it is also at most ``c'``'s greatest corner."""
         cells, n = self.cells, self.cells.ndim
         h = torch.tensor(cells.spacings, dtype=torch.float64)
         bits = corner_bits(n)
-        before_all = before_all[flat]
+        before_all, after_all = cells.corner_values(start), cells.corner_values(end)
         greatest = after_all.max(-1).values
-        dlo, dhi = self.move_lo[flat], self.move_hi[flat]
-        out = torch.full((*dlo.shape[:-1], multipliers.numel()), -torch.inf, dtype=torch.float64)
-        land = torch.full(dlo.shape[:-1], -torch.inf, dtype=torch.float64)
-        for offset in itertools.product(*(range(-r, r + 1) for r in self.radius)):
-            o = torch.tensor(offset, dtype=torch.float64)
-            a, b = torch.maximum(dlo, (o - 1) * h), torch.minimum(dhi, (o + 1) * h)
-            rows, cols = ((a <= b).all(-1) & self.valid[flat]).nonzero(as_tuple=True)
-            near = neighbours(cells, flat[rows], offset)
-            inside = near < greatest.numel()  # a valid sweep ends beyond a face only on it, in the cell itself
-            rows, cols, near = rows[inside], cols[inside], near[inside]
-            if not rows.numel():
-                continue
-            a, b = a[rows, cols] / h, b[rows, cols] / h
-            corner = torch.where(bits.bool(), (o + 1 - a).clamp(max=1).unsqueeze(1), (o - b).clamp(min=0).unsqueeze(1))
-            before = multiplied(multipliers, multilinear(corner, before_all[rows]))
-            after_corners = after_all[near]
-            best = torch.full((rows.numel(), multipliers.numel()), -torch.inf, dtype=torch.float64)
-            for disp in bits.bool():
-                after = multilinear(corner - o + torch.where(disp, b, a).unsqueeze(1), after_corners)
-                best = torch.maximum(best, (after.unsqueeze(1) - before).max(-1).values)
-            out[rows, cols] = torch.maximum(out[rows, cols], best)
-            land[rows, cols] = torch.maximum(land[rows, cols], greatest[near])
-        out[..., multipliers == 0] = torch.minimum(out[..., multipliers == 0], land.unsqueeze(-1))
-        return torch.where(self.valid[flat].unsqueeze(-1), out, torch.full_like(out, torch.inf))
+        at_zero = multipliers == 0
+        size = max(1, CHUNK_ELEMENTS // (self.controls.shape[0] * 4 ** n * n))
+        for first in range(0, flat.numel(), size):
+            chunk = flat[first:first + size]
+            before_chunk = before_all[chunk]
+            dlo, dhi = self.move_lo[chunk], self.move_hi[chunk]
+            for offset in itertools.product(*(range(-r, r + 1) for r in self.radius)):
+                o = torch.tensor(offset, dtype=torch.float64)
+                a, b = torch.maximum(dlo, (o - 1) * h), torch.minimum(dhi, (o + 1) * h)
+                rows, cols = ((a <= b).all(-1) & self.valid[chunk]).nonzero(as_tuple=True)
+                near = neighbours(cells, chunk[rows], offset)
+                inside = near < greatest.numel()  # a valid sweep ends beyond a face only on it, in the cell itself
+                rows, cols, near = rows[inside], cols[inside], near[inside]
+                if not rows.numel():
+                    continue
+                a, b = a[rows, cols] / h, b[rows, cols] / h
+                corner = torch.where(bits.bool(), (o + 1 - a).clamp(max=1).unsqueeze(1),
+                                     (o - b).clamp(min=0).unsqueeze(1))
+                before = multiplied(multipliers, multilinear(corner, before_chunk[rows]))
+                after_corners = after_all[near]
+                best = torch.full((rows.numel(), multipliers.numel()), -torch.inf, dtype=torch.float64)
+                for disp in bits.bool():
+                    after = multilinear(corner - o + torch.where(disp, b, a).unsqueeze(1), after_corners)
+                    best = torch.maximum(best, (after.unsqueeze(1) - before).max(-1).values)
+                best[:, at_zero] = torch.minimum(best[:, at_zero], greatest[near].unsqueeze(-1))
+                yield rows + first, cols, near, best
 
     def descent(self, gradients: tuple[Tensor, Tensor]) -> Tensor:
         """``(C,)`` each cell's candidate that lowers ``V'`` fastest by the midpoint of its gradient ranges

@@ -1,8 +1,8 @@
 """A proof's outcome on candidate states: which are proven, what the certificate says, and the file the
 controller is rebuilt from (``proof.npz``).
 
-A candidate ``x0`` is proven when it lies in ``C_0 = {chain_1(., t_0) <= L_0}`` on the proof's grid
-(:mod:`.sweep`); the certificate states what the proof rests on (:func:`certificate`).
+A candidate ``x0`` is proven when it lies in ``C_0 = {chain_1(., t_0) <= L_0(c(x0))}`` on the proof's grid
+(:mod:`.sweep`: ``L_0`` a level per cell); the certificate states what the proof rests on (:func:`certificate`).
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from neural_ras.certification.proof.cells import refined_nodes
+from neural_ras.certification.proof.cells import CellGrid
 from neural_ras.certification.proof.settings import ProofSettings
-from neural_ras.certification.proof.sweep import BINDING_NAMES, Proof, prove
+from neural_ras.certification.proof.sweep import Proof, prove
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.io import save_npz_atomic
 from neural_ras.problem import Problem
@@ -51,14 +51,21 @@ class ProofRun:
         if self.proof.im.level is None:
             return ("I_M is not proven invariant at any level up to l* = "
                     f"{self.proof.im.l_star:.6g}: some cell meeting it can leave it (see the figure's failing cells)")
-        return (f"the certificate's level at s = 0 is {float(self.proof.levels[0]):.6g}, which no candidate's chain_1 "
-                "value is below: the levels sank, step after step, to where the binding cells held them "
-                f"({self.binding_summary()})")
+        members, cells = self.proof.members, self.members_summary()
+        if members.numel() and int(members[0]) > 0:
+            return (f"the certificate at s = 0 meets {int(members[0])} cells of the proof's grid, but no candidate "
+                    f"lies in it (cells meeting it per step start, from the end: {cells})")
+        empty = (members == 0).nonzero().squeeze(-1)
+        since = float(empty.max()) * self.proof.delta if empty.numel() else 0.0
+        return (f"the certificate is empty at s = 0: from the step start s = {since:.6g} s back, no cell's states "
+                f"can be kept in it to the end (cells meeting it per step start, from the end: {cells})")
 
-    def binding_summary(self) -> str:
-        """How often each cause bound a step's level."""
-        counts = torch.bincount(self.proof.binding_reason.clamp(min=0), minlength=len(BINDING_NAMES))
-        return ", ".join(f"{name}: {int(c)} steps" for name, c in zip(BINDING_NAMES, counts.tolist()))
+    def members_summary(self) -> str:
+        """How many cells meet the certificate at a few step starts, from the end back to ``s = 0``."""
+        members = self.proof.members
+        last = members.numel() - 1
+        picks = sorted({round(i * last / 4) for i in range(5)}, reverse=True) if members.numel() else []
+        return ", ".join(f"s = {k * self.proof.delta:.6g}: {int(members[k])}" for k in picks)
 
     def certificate(self) -> dict[str, Any]:
         """What the report says of the set: the kind of the guarantee and what it assumes."""
@@ -92,11 +99,11 @@ class ProofRun:
         proof = self.proof
         return {
             "delta": proof.delta, "im_delta": proof.im.delta, "seconds": proof.seconds,
-            "steps": int(proof.levels.numel()),
-            "start_level": float(proof.levels[0]) if proof.levels.numel() else None,
-            "deadline_levels": proof.deadline_levels.tolist(), "end_level": proof.end_level,
+            "steps": int(proof.members.numel()),
+            "cells_at_start": int(proof.members[0]) if proof.members.numel() else 0,
+            "cells_at_deadlines": proof.deadline_members.tolist(), "cells_at_end": proof.end_members,
             "im_level": proof.im.level, "l_star": proof.im.l_star, "stabilize_level": proof.im.stabilize_level,
-            "margin": proof.margin, "binding": self.binding_summary(), "settings": proof.settings.to_json(),
+            "margin": proof.margin, "cells_per_step": self.members_summary(), "settings": proof.settings.to_json(),
             "reason": self.reason,
         }
 
@@ -106,22 +113,23 @@ class ProofRun:
         proof = self.proof
         save_npz_atomic(
             path, delta=np.array(proof.delta), im_delta=np.array(proof.im.delta), controls=proof.controls.numpy(),
-            levels=proof.levels.numpy(),
+            start_levels=proof.start_levels.numpy(), members=proof.members.numpy(),
             step_values=np.array(proof.step_values), step_times=proof.step_times.numpy(), tables=proof.tables.numpy(),
             im_table=proof.im.table.numpy(), im_level=np.array(np.nan if proof.im.level is None else proof.im.level),
             refine=np.array(proof.settings.refine), im_refine=np.array(proof.settings.im_refine),
-            margin=np.array(proof.margin), binding=proof.binding.numpy(), binding_reason=proof.binding_reason.numpy(),
+            margin=np.array(proof.margin),
         )
 
 
-def proven_states(problem: Problem, values: Mapping[str, GridValueFunction], proof: Proof, states: Tensor) -> Tensor:
+def proven_states(problem: Problem, proof: Proof, states: Tensor) -> Tensor:
     """``(N,)`` bool: the states of ``states`` ``(N, n)`` in ``C_0`` (module docstring)."""
-    if proof.im.level is None or not proof.levels.numel():
+    if proof.im.level is None or not proof.members.numel():
         return torch.zeros(states.shape[0], dtype=torch.bool)
     fine = problem.grid.refined(proof.settings.refine)
-    nodes = refined_nodes(problem.grid, values[proof.step_values[0]].frame(float(proof.step_times[0])),
-                          proof.settings.refine)
-    return fine.interpolate(nodes, states.to(torch.float64)) <= proof.levels[0]  # NaN off the grid: False
+    x = states.to(torch.float64)
+    cell = CellGrid(fine).cell_of(x)
+    level = proof.start_levels.reshape(-1)[cell.clamp(min=0)]
+    return (cell >= 0) & (fine.interpolate(proof.start_nodes, x) <= level)  # NaN off the grid: False
 
 
 def prove_run(problem: Problem, values: Mapping[str, GridValueFunction], states: Tensor, settings: ProofSettings
@@ -129,4 +137,4 @@ def prove_run(problem: Problem, values: Mapping[str, GridValueFunction], states:
     """Prove robust mode's ``values`` (:func:`~neural_ras.certification.proof.sweep.prove`) and keep the
     candidates ``states`` ``(N, n)`` it proves."""
     proof = prove(problem, values, settings)
-    return ProofRun(problem, proof, states, proven_states(problem, values, proof, states))
+    return ProofRun(problem, proof, states, proven_states(problem, proof, states))

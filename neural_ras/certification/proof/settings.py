@@ -11,6 +11,9 @@ from torch import Tensor
 
 from neural_ras.validation import check_number
 
+CERTIFICATES = ("held", "grid")
+"""What :attr:`ProofSettings.certificate` may name."""
+
 
 @dataclass(frozen=True)
 class ProofSettings:
@@ -31,6 +34,8 @@ class ProofSettings:
         multipliers: how many multipliers ``lambda``, evenly spaced in ``[0, 1]`` (both ends included), each
             cell's step is tried with (:mod:`~neural_ras.certification.proof.bounds`); the work grows with them a
             little.
+        certificate: the values the sweep's sublevel sets are of: ``held``, the proof's own held-step programme
+            (:mod:`~neural_ras.certification.proof.held_values`), or ``grid``, robust mode's grid values.
     """
 
     control_levels: int = 5
@@ -39,6 +44,7 @@ class ProofSettings:
     held_cells: float = 1.0
     im_refine: int = 1
     multipliers: int = 5
+    certificate: str = "held"
 
     def __post_init__(self) -> None:
         check_number("proof.control_levels", self.control_levels, minimum=2, integer=True)
@@ -47,6 +53,8 @@ class ProofSettings:
         check_number("proof.held_cells", self.held_cells, minimum=0, strict_minimum=True, maximum=8)
         check_number("proof.im_refine", self.im_refine, minimum=1, integer=True)
         check_number("proof.multipliers", self.multipliers, minimum=2, integer=True, maximum=64)
+        if self.certificate not in CERTIFICATES:
+            raise ValueError(f"proof.certificate must be one of {list(CERTIFICATES)}, got {self.certificate!r}")
 
     def multiplier_values(self) -> Tensor:
         """``(multipliers,)`` float64: the multipliers, ``0`` to ``1``."""

@@ -3,22 +3,26 @@ backwards over held steps (:func:`prove`).
 
 Held steps of ``delta`` seconds start at ``s_k = k delta``; step ``k`` is led by the value of its window
 (``chain_i`` on ``[t_{r,i-1}, t_{r,i}]``, ``finish`` on the finish window). The certificate is a level
-``L_k`` per step: the proven set at ``s_k`` is ``C_k = {x : V_k(x) <= L_k}`` (``V_k`` the leading value's
-interpolant at ``s_k``). Step ``k`` is proven when every cell that meets ``C_k`` (least corner ``<= L_k``) has
-a candidate control (:func:`~neural_ras.certification.proof.bounds.candidate_controls`) with which every
-state of the cell, under every disturbance signal, stays in the cell's sweep (inside the grid, clear of
-the forever obstacle and of every obstacle whose window the step meets) and ends in ``C_{k+1}``: the cell's
-window's nodes of ``V_{k+1}`` are all ``<= L_{k+1}``, or ``M(lambda) + lambda L_k <= L_{k+1}`` for a multiplier
-``lambda`` (:meth:`StepBounds.landing_bound`: the states of the cell below ``L_k`` end below ``L_{k+1}``),
-or (finish window) the cell lies in ``I_M`` or the window's R-CLVF nodes are all ``<= l`` (:mod:`.invariance`).
-Each cell gets a threshold ``tau`` (the greatest ``L_k`` it passes at) and ``L_k = min_c max(tau_c, least_c^-)``: the
-greatest level whose every relevant cell passes (every smaller level passes too, so backwards from the
-end the greedy level is the best of this form).
+``L_k(c)`` per step and cell: the proven set at ``s_k`` is ``C_k = {x : V_k(x) <= L_k(c(x))}`` (``V_k`` the
+leading value's interpolant at ``s_k``, ``c(x)`` the cell :meth:`~.cells.CellGrid.cell_of` gives ``x``). A cell
+passes at ``L`` with a candidate control (:func:`~neural_ras.certification.proof.bounds.candidate_controls`)
+when every state of the cell, under every disturbance signal, stays in the cell's sweep (inside the grid,
+clear of the forever obstacle and of every obstacle whose window the step meets) and, if ``V_k(x) <= L``,
+ends in ``C_{k+1}``: for every cell ``c'`` the end can lie in, ``M_c'(lambda) + lambda L <= L_{k+1}(c')`` for a
+multiplier ``lambda`` (:meth:`StepBounds.landing_thresholds`: the states of the cell below ``L`` that end in
+``c'`` end below its level), or (finish window) the cell lies in ``I_M`` (:mod:`.invariance`), whose table
+takes over. ``L_k(c)`` is the greatest level the cell passes at with some control (every smaller level
+passes too); a cell whose level lies below its least corner holds no state of ``C_k`` and keeps the
+greatest such level (:func:`empty_at_least`: the same set, the most room for the cells that end there). A
+level per cell
+lets a cell where the values rise along every control hold down only the cells whose states can reach it,
+not the whole set. Only the cells within a held step of a cell that meets ``C_{k+1}`` get a bound: the
+states of any other cell can only end where ``C_{k+1}`` is empty.
 
-Hand-overs are implications between node values: at ``t_{r,i}``, ``chain_i``'s end ``<= L`` implies the
-next value's start ``<= L + max_corners(next - end)`` and, for a convex target, ``r_i <= L +
-max_corners(r_i - end)`` (``r_i`` lies below its interpolant); at the end of the finish window
-``finish <= L`` implies ``V_gamma <= L + max_corners(V_gamma - finish)``, so ``C_K`` lies in ``I_M``.
+Hand-overs are implications between node values, cell by cell: at ``t_{r,i}``, ``chain_i``'s end ``<= L``
+implies the next value's start ``<= L + max_corners(next - end)`` and, for a convex target, ``r_i <= L +
+max_corners(r_i - end)`` (``r_i`` lies below its interpolant); at the end of the finish window ``finish <=
+L`` implies ``V_gamma <= L + max_corners(V_gamma - finish)``, so ``C_K`` lies in ``I_M``.
 
 The controller proven is the table: at ``s_k``, the state's cell's control, held for ``delta``; from the
 first step start in the finish window or after at which the state is in ``I_M``, ``I_M``'s table for ever,
@@ -37,15 +41,11 @@ from torch import Tensor
 
 from neural_ras.certification.proof.bounds import StepBounds, candidate_controls, grid_speed
 from neural_ras.certification.proof.cells import CellGrid, is_convex, refined_nodes
+from neural_ras.certification.proof.held_values import held_values
 from neural_ras.certification.proof.invariance import NOT_PROVEN, ImProof, prove_im
 from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
-
-UNSAFE, RISE = 0, 1
-"""Why a step's level is what it is: its binding cell is unsafe (every control's sweep leaves the grid or meets
-an obstacle), or its rise bound binds."""
-BINDING_NAMES = ("unsafe", "rise")
 
 
 @dataclass(frozen=True)
@@ -57,15 +57,14 @@ class Proof:
         controls: ``(U, m)`` candidate controls.
         step_values: each step's leading value name, ``K`` entries.
         step_times: ``(K,)`` each step's leading value time at its start.
-        levels: ``(K,)`` ``L_k`` at each step start.
-        deadline_levels: ``(q,)`` ``chain_i``'s level at its deadline.
-        end_level: the finish value's level at the end of its window.
+        start_nodes: ``V_0``'s node values on the proof's grid (the leading value at ``s = 0``; NaN without a
+            proof); ``start_levels``: ``(*cells)`` ``L_0``, each cell's level (``-inf``: nothing proven there).
+        members: ``(K,)`` how many cells meet ``C_k`` (their level at least their least corner).
+        deadline_members: ``(q,)`` how many meet ``chain_i``'s set at its deadline; ``end_members``: the finish
+            value's at the end of its window.
         tables: ``(K, *cells)`` uint8 controls (:data:`NOT_PROVEN` outside ``C_k``).
         im: ``I_M``'s proof.
         margin: the float margin of every comparison.
-        binding: ``(K,)`` flat index of the cell that bounds each step's level (-1: none); ``binding_reason``
-            ``(K,)``: :data:`BINDING_NAMES` index.
-        relevant: ``(K,)`` cells that meet ``C_k``.
         settings: what it ran with.
         seconds: the proof's wall time.
     """
@@ -74,15 +73,14 @@ class Proof:
     controls: Tensor
     step_values: tuple[str, ...]
     step_times: Tensor
-    levels: Tensor
-    deadline_levels: Tensor
-    end_level: float
+    start_nodes: Tensor
+    start_levels: Tensor
+    members: Tensor
+    deadline_members: Tensor
+    end_members: int
     tables: Tensor
     im: ImProof
     margin: float
-    binding: Tensor
-    binding_reason: Tensor
-    relevant: Tensor
     settings: ProofSettings
     seconds: float
 
@@ -113,15 +111,11 @@ def im_substeps(problem: Problem, controls: Tensor, delta: float, settings: Proo
     return max(1, math.ceil(delta * cell_speed(problem, controls) * settings.im_refine / settings.held_cells - 1e-9))
 
 
-def _level(tau: Tensor, least: Tensor, ceiling: Tensor) -> tuple[float, int, int]:
-    """``(L, binding cell, binding reason)``: ``L = min_c max(tau_c, least_c^-)`` (module docstring), capped at
-    ``ceiling`` (a level above every node proves the whole grid)."""
-    below = torch.nextafter(least, torch.full_like(least, -torch.inf))
-    bound = torch.maximum(tau, below).reshape(-1)
-    k = int(bound.argmin())
-    level = min(float(bound[k]), float(ceiling))
-    reason = UNSAFE if float(tau.reshape(-1)[k]) == -math.inf else RISE
-    return level, (k if level < float(ceiling) else -1), reason
+def empty_at_least(levels: Tensor, least: Tensor) -> Tensor:
+    """``levels`` ``(C,)`` with each cell that holds no state of its set (level below its least corner ``least``)
+    at the greatest such level, just below its least corner: the same set, and every bound that reads the level
+    as room (:meth:`StepBounds.landing_thresholds`) gets the most."""
+    return torch.maximum(levels, torch.nextafter(least, torch.full_like(least, -torch.inf)))
 
 
 @dataclass
@@ -132,7 +126,6 @@ class _Sweep:
     safe: Tensor
     clear: list[Tensor]
     im: ImProof
-    im_window: Tensor
     im_cells: Tensor
     im_nodes: Tensor
     margin: float
@@ -149,67 +142,50 @@ class _Sweep:
                            key: refined_nodes(self.problem.grid, value.frame(t), self.factor)}
         return self.recent[key]
 
-    def step(self, value: GridValueFunction, t: float, t_end: float, s: float, next_level: float, finish: bool
-             ) -> tuple[float, Tensor, int, int, int]:
-        """Step from value time ``t`` (forward time ``s``) to ``t_end`` (``t + delta``, the next step's start):
-        ``(L, table, binding, reason, relevant)``. The cells that neither pass whatever the control nor are
-        handed to ``I_M`` get their bound (:meth:`StepBounds.landing_bound`) in the order of their least
-        corner, until the level lies below the least corner of every cell still without one (those fail at
-        every level they meet, so they could only have lowered it)."""
-        bounds, margin = self.bounds, self.margin
+    def step(self, value: GridValueFunction, t: float, t_end: float, s: float, next_levels: Tensor, finish: bool
+             ) -> tuple[Tensor, Tensor]:
+        """Step from value time ``t`` (forward time ``s``) to ``t_end`` (``t + delta``, the next step's start), with
+        ``L_{k+1}`` ``next_levels`` ``(C,)``: ``(L_k (C,), table (*cells))``. A cell passes at every level, with
+        the control of steepest descent, when the nodes of every cell it can end in are below their levels; it
+        is handed to ``I_M`` in the finish window when it lies in ``I_M``; the cells within a held step of one
+        that meets ``C_{k+1}`` get their threshold (:meth:`StepBounds.landing_thresholds`); every other cell's
+        states can only end where ``C_{k+1}`` is empty (level ``-inf``)."""
+        bounds, cells, margin = self.bounds, self.bounds.cells, self.margin
         start, end = self.nodes(value, t), self.nodes(value, t_end)
         safe = self.safe
         for j, clear in enumerate(self.clear):
             if s < self.problem.avoid_times[j + 1] and s + bounds.delta > self.problem.avoid_times[j]:
                 safe = safe & clear
-        least = bounds.cells.corner_min(start).reshape(-1)
-        choice = bounds.descent(bounds.cells.gradient_ranges(end))
-        inside = bounds.window_max(end) <= next_level - margin
-        handed = torch.zeros_like(inside)
-        if finish:  # in I_M at the step's end: I_M's table from the next step; at its start: from this one
-            inside |= self.im_window <= self.im.level - margin
-            handed = self.im_cells <= self.im.level - margin
+        least = cells.corner_min(start).reshape(-1)
+        below = (cells.corner_max(end).reshape(-1) <= next_levels - margin).reshape(cells.shape)
+        inside = cells.window(below.to(torch.float64), torch.minimum, 0.0, bounds.radius).reshape(-1) > 0
+        choice = bounds.descent(cells.gradient_ranges(end))
         rows = torch.arange(choice.numel())
         inside &= safe[rows, choice]
-        tau = torch.where(inside | handed, torch.inf, -torch.inf).to(least.dtype)
-        open_cells = (~inside & ~handed & safe.any(-1)).nonzero().squeeze(-1)
-        order = open_cells[least[open_cells].argsort()]
-        below = torch.nextafter(least, torch.full_like(least, -torch.inf))
-        done, count = 0, max(1, int((least[order] <= next_level).sum()))
-        while True:  # a cell without a bound caps the level just below its least corner: bound more if it binds
-            flat = order[done:count]
-            if flat.numel():
-                tau[flat], choice[flat] = self.thresholds(start, end, flat, safe[flat], next_level)
-            done = count
-            level, binding, reason = _level(tau, least, start.max() + 1)
-            if done >= order.numel() or level < float(below[order[done]]):
-                break
-            count = min(order.numel(), 2 * count)
-        meets = least <= level
+        levels = torch.where(inside, torch.inf, -torch.inf).to(torch.float64)
+        if finish:  # in I_M at the step's start: I_M's table from this step
+            levels = torch.where(self.im_cells <= self.im.level - margin, torch.inf, levels)
+        meets_next = (next_levels >= cells.corner_min(end).reshape(-1)).reshape(cells.shape)
+        near = cells.window(meets_next.to(torch.float64), torch.maximum, 0.0, bounds.radius).reshape(-1) > 0
+        flat = (near & (levels < torch.inf) & safe.any(-1)).nonzero().squeeze(-1)
+        if flat.numel():
+            tau = bounds.landing_thresholds(start, end, flat, self.multipliers, next_levels, margin)
+            tau = torch.where(safe[flat], tau, torch.full_like(tau, -torch.inf))
+            levels[flat], choice[flat] = tau.max(-1)
+        meets = levels >= least
         table = torch.where(meets, choice.to(torch.uint8), torch.full_like(choice, NOT_PROVEN, dtype=torch.uint8))
-        return level, table.reshape(bounds.cells.shape), binding, reason, int(meets.sum())
+        return empty_at_least(levels, least), table.reshape(cells.shape)
 
-    def thresholds(self, start: Tensor, end: Tensor, flat: Tensor, safe: Tensor, next_level: float
-                   ) -> tuple[Tensor, Tensor]:
-        """``(tau, control)`` ``(S,)`` for the cells ``flat`` whose safe controls are ``safe`` ``(S, U)``: with
-        ``M`` of :meth:`StepBounds.landing_bound`, a cell passes at ``L`` with ``(u, lambda)`` when ``M + lambda L
-        <= L' - margin``, so ``tau = max (L' - margin - M) / lambda`` (``lambda = 0``: every level, or none)."""
-        multipliers = self.multipliers
-        bound = self.bounds.landing_bound(start, end, flat, multipliers)
-        room = next_level - self.margin - torch.where(safe.unsqueeze(-1), bound, torch.full_like(bound, torch.inf))
-        any_level = torch.where(room >= 0, torch.inf, -torch.inf)
-        per_multiplier = torch.where(multipliers > 0, room / multipliers.clamp(min=1e-300), any_level)
-        return per_multiplier.max(-1).values.max(-1)
-
-    def handover(self, end: Tensor, after: Tensor, after_level: float, target) -> float:
-        """The level of a value whose end nodes ``end`` hand over to nodes ``after`` proven at ``after_level``
-        (and, with a target set, must lie in it)."""
+    def handover(self, end: Tensor, after: Tensor, after_levels: Tensor, target) -> Tensor:
+        """``(C,)`` the levels of a value whose end nodes ``end`` hand over to nodes ``after`` proven at
+        ``after_levels`` ``(C,)`` (and, with a target set, must lie in it), cell by cell."""
         cells = self.bounds.cells
-        tau = after_level - self.margin - cells.corner_max(after - end).reshape(-1)
+        levels = after_levels - self.margin - cells.corner_max(after - end).reshape(-1)
         if target is not None:
             states = cells.grid.states(dtype=torch.float64)
-            tau = torch.minimum(tau, -self.margin - cells.corner_max(target.target_function(states) - end).reshape(-1))
-        return _level(tau, cells.corner_min(end).reshape(-1), end.max() + 1)[0]
+            levels = torch.minimum(levels, -self.margin - cells.corner_max(target.target_function(states) - end
+                                                                          ).reshape(-1))
+        return levels
 
 
 def _forever_safe(problem: Problem, bounds: StepBounds) -> Tensor:
@@ -231,7 +207,8 @@ def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: 
         raise ValueError(f"ras.mode=sound proves targets whose function is convex (balls, boxes, their "
                          f"intersections); target(s) {concave} of {problem.name} are not")
     largest = max(float(v.values.abs().max()) for v in values.values())
-    margin = settings.float_margin * (1 + largest) + 4 * max(v.storage_error for v in values.values())
+    values_error = max(v.storage_error for v in values.values())
+    margin = settings.float_margin * (1 + largest) + 4 * values_error
     l_star = values["finish"].meta.get("im_level")
     if l_star is None:
         raise ValueError("the finish value carries no I_M level (meta['im_level']); solve it again")
@@ -240,34 +217,46 @@ def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: 
     im_bounds = _bounds(problem, settings.im_refine, controls, delta / im_substeps(problem, controls, delta, settings))
     im = prove_im(im_bounds, refined_nodes(problem.grid, rclvf, settings.im_refine), _forever_safe(problem, im_bounds),
                   float(l_star), margin, problem.hat_gamma, settings.multiplier_values())
+    if settings.certificate == "held" and im.level is not None:
+        values, held_largest = held_values(problem, controls, delta, rclvf, im.level)
+        margin = max(margin, settings.float_margin * (1 + held_largest) + 4 * values_error)
     bounds = _bounds(problem, settings.refine, controls, delta)
     clear = [bounds.clear(obstacle) for obstacle in problem.obstacles]
     im_nodes = refined_nodes(problem.grid, rclvf, settings.refine)
     return _Sweep(problem, values, bounds, _forever_safe(problem, bounds), clear, im,
-                  bounds.window_max(im_nodes), bounds.cells.corner_max(im_nodes).reshape(-1), im_nodes, margin,
+                  bounds.cells.corner_max(im_nodes).reshape(-1), im_nodes, margin,
                   settings.refine, settings.multiplier_values())
 
 
 def prove(problem: Problem, values: Mapping[str, GridValueFunction], settings: ProofSettings) -> Proof:
     """Prove robust mode's values ``values`` (``chain_i``, ``finish``, ``rclvf``, grid values on the problem's
-    grid) for every disturbance signal (module docstring)."""
+    grid) for every disturbance signal (module docstring); with ``settings.certificate = "held"`` the sublevel
+    sets are of the proof's own held-step values (:mod:`.held_values`), robust mode's giving ``I_M``'s
+    R-CLVF and level only."""
     began = time.perf_counter()
     sweep = _setup(problem, values, settings)
-    delta = sweep.bounds.delta
+    delta, cells = sweep.bounds.delta, sweep.bounds.cells
     q = problem.num_targets
     total = round((problem.reach_times[-1] + problem.finish_horizon) / delta)
-    shape = sweep.bounds.cells.shape
-    tables = torch.full((total, *shape), NOT_PROVEN, dtype=torch.uint8)
-    levels, times = torch.full((total,), -math.inf, dtype=torch.float64), torch.zeros(total, dtype=torch.float64)
-    binding, reason, relevant = (torch.full((total,), -1, dtype=torch.int64) for _ in range(3))
+    tables = torch.full((total, *cells.shape), NOT_PROVEN, dtype=torch.uint8)
+    times = torch.zeros(total, dtype=torch.float64)
+    members = torch.zeros(total, dtype=torch.int64)
+    deadline_members = torch.zeros(q, dtype=torch.int64)
     names: list[str] = [""] * total
-    deadline_levels = torch.full((q,), -math.inf, dtype=torch.float64)
+    levels = torch.full((math.prod(cells.shape),), -math.inf, dtype=torch.float64)
     if sweep.im.level is None:
-        return Proof(delta, sweep.bounds.controls, tuple(names), times, levels, deadline_levels, -math.inf, tables,
-                     sweep.im, sweep.margin, binding, reason, relevant, settings, time.perf_counter() - began)
+        nowhere = torch.full(cells.grid.shape, math.nan, dtype=torch.float64)
+        return Proof(delta, sweep.bounds.controls, tuple(names), times, nowhere, levels.reshape(cells.shape), members,
+                     deadline_members, 0, tables, sweep.im, sweep.margin, settings, time.perf_counter() - began)
+    values = sweep.values
     finish = values["finish"]
-    end_level = sweep.handover(sweep.nodes(finish, 0.0), sweep.im_nodes, sweep.im.level, None)
-    next_level = end_level
+    end = sweep.nodes(finish, 0.0)
+    in_im = sweep.im_cells <= sweep.im.level - sweep.margin  # in I_M at the window's end: I_M's table from then on
+    levels = torch.where(in_im, torch.inf, sweep.handover(end, sweep.im_nodes, torch.full_like(levels, sweep.im.level),
+                                                          None))
+    least = cells.corner_min(end).reshape(-1)
+    end_members = int((levels >= least).sum())
+    levels = empty_at_least(levels, least)
     for phase in range(q + 1, 0, -1):
         name = "finish" if phase == q + 1 else f"chain_{phase}"
         value = values[name]
@@ -276,14 +265,16 @@ def prove(problem: Problem, values: Mapping[str, GridValueFunction], settings: P
         for k in range(last - 1, first - 1, -1):
             t = k * delta - deadline
             t_end = min((k + 1) * delta - deadline, 0.0)
-            level, table, binding[k], reason[k], relevant[k] = sweep.step(value, t, t_end, k * delta, next_level,
-                                                                           phase == q + 1)
-            levels[k], times[k], tables[k], names[k] = level, t, table, name
-            next_level = level
+            levels, tables[k] = sweep.step(value, t, t_end, k * delta, levels, phase == q + 1)
+            members[k] = int((tables[k] != NOT_PROVEN).sum())
+            times[k], names[k] = t, name
         if phase > 1:
-            before = values[f"chain_{phase - 1}"]
-            next_level = sweep.handover(sweep.nodes(before, 0.0), sweep.nodes(value, start - deadline), next_level,
-                                           problem.targets[phase - 2])
-            deadline_levels[phase - 2] = next_level
-    return Proof(delta, sweep.bounds.controls, tuple(names), times, levels, deadline_levels, end_level, tables,
-                 sweep.im, sweep.margin, binding, reason, relevant, settings, time.perf_counter() - began)
+            before = sweep.nodes(values[f"chain_{phase - 1}"], 0.0)
+            levels = sweep.handover(before, sweep.nodes(value, start - deadline), levels, problem.targets[phase - 2])
+            least = cells.corner_min(before).reshape(-1)
+            deadline_members[phase - 2] = int((levels >= least).sum())
+            levels = empty_at_least(levels, least)
+    start_nodes = sweep.nodes(values[names[0]], float(times[0]))
+    return Proof(delta, sweep.bounds.controls, tuple(names), times, start_nodes, levels.reshape(cells.shape), members,
+                 deadline_members, end_members, tables, sweep.im, sweep.margin, settings,
+                 time.perf_counter() - began)
