@@ -203,11 +203,10 @@ class StepBounds:
                 corner = torch.where(bits.bool(), (o + 1 - a).clamp(max=1).unsqueeze(1),
                                      (o - b).clamp(min=0).unsqueeze(1))
                 before = multiplied(multipliers, multilinear(corner, before_chunk[rows]))
-                after_corners = after_all[near]
-                best = torch.full((rows.numel(), multipliers.numel()), -torch.inf, dtype=torch.float64)
-                for disp in bits.bool():
-                    after = multilinear(corner - o + torch.where(disp, b, a).unsqueeze(1), after_corners)
-                    best = torch.maximum(best, (after.unsqueeze(1) - before).max(-1).values)
+                disp = torch.where(bits.bool(), b.unsqueeze(1), a.unsqueeze(1))  # (R, 2^n, n): the cut box's vertices
+                ends = ((corner - o).unsqueeze(1) + disp.unsqueeze(2)).flatten(1, 2)
+                after = multilinear(ends, after_all[near]).reshape(rows.numel(), bits.shape[0], 1, -1)
+                best = (after - before.unsqueeze(1)).amax(dim=(1, 3))
                 best[:, at_zero] = torch.minimum(best[:, at_zero], greatest[near].unsqueeze(-1))
                 yield rows + first, cols, near, best
 
