@@ -1,7 +1,8 @@
 """``ras.mode=sound``: robust mode's values proven for every disturbance signal in the box.
 
 :func:`prove_run` proves a problem's chained, finish and R-CLVF grid values (:mod:`.sweep`, :mod:`.invariance`,
-bounds in :mod:`.bounds` on the cells of :mod:`.cells`) and keeps the candidates in the proven set;
+bounds in :mod:`.bounds` on the cells of :mod:`.cells`; by default the sets are of the proof's own held-step
+values, :mod:`.held_values`) and keeps the candidates in the proven set;
 :class:`ProvenController` rebuilds the controller a run proved.
 """
 
