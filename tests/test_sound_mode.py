@@ -216,13 +216,8 @@ def test_the_invariant_level_avoids_every_forbidden_interval():
 def _rk4(dynamics, x: torch.Tensor, u: torch.Tensor, d: torch.Tensor, seconds: float, steps: int = 64) -> torch.Tensor:
     """``x`` ``(N, n)`` moved ``seconds`` with ``u`` and ``d`` held, by ``steps`` RK4 steps."""
     controls, disturbances = u.expand(x.shape[0], -1), d.expand(x.shape[0], -1)
-    step = seconds / steps
     for _ in range(steps):
-        k1 = dynamics.dynamics(x, controls, disturbances)
-        k2 = dynamics.dynamics(x + 0.5 * step * k1, controls, disturbances)
-        k3 = dynamics.dynamics(x + 0.5 * step * k2, controls, disturbances)
-        k4 = dynamics.dynamics(x + step * k3, controls, disturbances)
-        x = x + step / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = dynamics.rk4_step(x, controls, disturbances, seconds / steps)
     return x
 
 

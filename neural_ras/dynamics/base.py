@@ -148,6 +148,15 @@ class ControlAffineDynamics(abc.ABC):
             dx = dx + apply_matrix(self.disturbance_matrix(states), disturbances)
         return dx
 
+    def rk4_step(self, states: Tensor, controls: Tensor, disturbances: Tensor | None, dt: float) -> Tensor:
+        """One classical RK4 step of :meth:`dynamics` over ``dt`` seconds with ``controls`` and ``disturbances``
+        held (shapes as there): ``(..., n)``, periodic coordinates not wrapped."""
+        k1 = self.dynamics(states, controls, disturbances)
+        k2 = self.dynamics(states + 0.5 * dt * k1, controls, disturbances)
+        k3 = self.dynamics(states + 0.5 * dt * k2, controls, disturbances)
+        k4 = self.dynamics(states + dt * k3, controls, disturbances)
+        return states + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
     def control_coefficients(self, states: Tensor, grad_values: Tensor) -> Tensor:
         """``grad V . G_u(x)``, the linear coefficient of ``u`` in ``dV/dt``: ``(..., m)``."""
         return apply_transpose(self.control_matrix(states), grad_values)

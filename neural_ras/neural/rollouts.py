@@ -60,14 +60,6 @@ def disturbance_drift_rate(dynamics, lo: Tensor, hi: Tensor, probes: int = 256) 
     return float(torch.linalg.vector_norm(g_d[0].abs() @ magnitude))
 
 
-def _rk4(dynamics, states: Tensor, controls: Tensor, dt: float) -> Tensor:
-    k1 = dynamics.dynamics(states, controls)
-    k2 = dynamics.dynamics(states + 0.5 * dt * k1, controls)
-    k3 = dynamics.dynamics(states + 0.5 * dt * k2, controls)
-    k4 = dynamics.dynamics(states + dt * k3, controls)
-    return states + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
 def reach_upper_bounds(
     net: ValueNetwork,
     dynamics,
@@ -94,7 +86,7 @@ def reach_upper_bounds(
             tau = taus[-1]
             terminal = terminal_with_gradient(target, x)
             _, dvdx, _ = value_with_input_derivatives(net, x, tau, *terminal, "reverse")
-            x = _rk4(dynamics, x, dynamics.optimal_control(x, dvdx), h)
+            x = dynamics.rk4_step(x, dynamics.optimal_control(x, dvdx), None, h)
             path.append(x)
             taus.append(torch.full_like(tau, max(0.0, tau0 - (k + 1) * h)))
         bounds = [target(path[-1])]

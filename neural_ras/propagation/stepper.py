@@ -240,17 +240,12 @@ class RASStepper:
         ``disturbance(i, x)`` ``(N, k)``: the points after each sub-step ``(substeps, N, n)`` and the
         realised disturbances ``(substeps, N, k)``."""
         h = self.delta / self.settings.substeps
-        dyn = self.dynamics.dynamics
         k = self.dynamics.disturbance_dim
         points, realised = [], []
         x = states
         for i in range(self.settings.substeps):
             d = disturbance(i, x) if k > 0 else None
-            k1 = dyn(x, controls, d)
-            k2 = dyn(x + 0.5 * h * k1, controls, d)
-            k3 = dyn(x + 0.5 * h * k2, controls, d)
-            k4 = dyn(x + h * k3, controls, d)
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            x = self.dynamics.rk4_step(x, controls, d, h)
             points.append(x)
             realised.append(d if d is not None else states.new_zeros(states.shape[0], 0))
         return self.problem.grid.wrap(torch.stack(points)), torch.stack(realised)

@@ -11,7 +11,7 @@ Backwards from the end of the finish window, on the nodes ``x`` of the problem's
 
 with ``phi(x, u, d)`` the flow over one held step with ``u`` and ``d`` held (RK4 substeps), ``u`` over the
 candidate controls, ``d`` over the corners of the disturbance box, ``W'`` interpolated multilinearly (an end
-off the grid counts as :attr:`HeldStepValues.ceiling`), ``phi_O`` the signed distance of the forever obstacle
+off the grid counts as :attr:`HeldStepProgramme.ceiling`), ``phi_O`` the signed distance of the forever obstacle
 and of each obstacle whose window the step meets. These are the values of the controller class the proof
 certifies (held candidate controls), so along a cell's best control they rise only by what interpolation and
 one control per cell cost; robust mode's grid values also carry the scheme's smoothing of their bends, which
@@ -20,8 +20,6 @@ values (a poor value proves less, never a wrong state).
 """
 
 from __future__ import annotations
-
-import math
 
 import torch
 from torch import Tensor
@@ -37,14 +35,9 @@ def held_flow(problem: Problem, states: Tensor, control: Tensor, disturbance: Te
     (:data:`RK4_SUBSTEPS` RK4 steps), periodic coordinates wrapped."""
     dynamics = problem.dynamics
     u, d = control.expand(states.shape[0], -1), disturbance.expand(states.shape[0], -1)
-    h = seconds / RK4_SUBSTEPS
     x = states
     for _ in range(RK4_SUBSTEPS):
-        k1 = dynamics.dynamics(x, u, d)
-        k2 = dynamics.dynamics(x + 0.5 * h * k1, u, d)
-        k3 = dynamics.dynamics(x + 0.5 * h * k2, u, d)
-        k4 = dynamics.dynamics(x + h * k3, u, d)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = dynamics.rk4_step(x, u, d, seconds / RK4_SUBSTEPS)
     return problem.grid.wrap(x)
 
 
@@ -67,20 +60,20 @@ def programme_bytes(problem: Problem, controls: int) -> int:
 
 class HeldStepProgramme:
     """One held step of the programme (module docstring) on ``problem``'s nodes: the ends of every node under
-    every control of ``controls`` ``(U, m)`` and disturbance corner, interpolated by one stencil built once."""
+    every control of ``controls`` ``(U, m)`` and disturbance corner, interpolated by one stencil built once;
+    ``ceiling`` stands for an end off the grid, ``obstacle_distance`` (per windowed obstacle) and
+    ``forever_distance`` are the obstacles' signed distances at the nodes ``(*grid.shape)``."""
 
-    def __init__(self, problem: Problem, controls: Tensor, delta: float, ceiling: float) -> None:
+    def __init__(self, problem: Problem, controls: Tensor, delta: float, ceiling: float,
+                 obstacle_distance: list[Tensor], forever_distance: Tensor | None) -> None:
         self.problem, self.delta, self.ceiling = problem, delta, ceiling
+        self.obstacle_distance, self.forever_distance = obstacle_distance, forever_distance
         grid = problem.grid
         nodes = grid.states(dtype=torch.float64).reshape(-1, grid.ndim)
         corners = disturbance_corners(problem)
         ends = [held_flow(problem, nodes, u, d, delta) for u in controls for d in corners]
         self.shape = (controls.shape[0], corners.shape[0], nodes.shape[0])
         self.stencil = grid.stencil(torch.cat(ends), torch.float64)
-        self.obstacle_distance = [obstacle.signed_distance(nodes).reshape(grid.shape)
-                                  for obstacle in problem.obstacles]
-        forever = problem.forever_obstacle
-        self.forever_distance = None if forever is None else forever.signed_distance(nodes).reshape(grid.shape)
 
     def step(self, after: Tensor, s: float) -> Tensor:
         """``S(W')`` (module docstring) for ``W'`` ``after`` ``(*grid.shape)`` at the end of the step from forward
@@ -145,17 +138,20 @@ class HeldStepValues:
 
 def held_values(problem: Problem, controls: Tensor, delta: float, rclvf: Tensor, im_level: float
                 ) -> tuple[dict[str, HeldStepValues], float]:
-    """``(values, largest)``: the programme's ``finish`` and ``chain_i`` (module docstring) from the R-CLVF's node
-    values ``rclvf`` and ``I_M``'s level, and a bound of their magnitude (for the proof's float margin)."""
+    """``(values, ceiling)``: the programme's ``finish`` and ``chain_i`` (module docstring) from the R-CLVF's node
+    values ``rclvf`` and ``I_M``'s level, and what an end off the grid counts as, a bound of their magnitude
+    (every frame is a min, max or convex combination of the fields it is built from and of it; for the proof's
+    float margin)."""
     grid = problem.grid
     nodes = grid.states(dtype=torch.float64).reshape(-1, grid.ndim)
     im_term = rclvf - im_level
     targets = [target.target_function(nodes).reshape(grid.shape) for target in problem.targets]
-    distances = [shape.signed_distance(nodes) for shape in [*problem.obstacles, problem.forever_obstacle]
-                 if shape is not None]
-    largest = max(float(field.abs().max()) for field in [im_term, *targets, *distances])
-    ceiling = 1.0 + largest
-    programme = HeldStepProgramme(problem, controls, delta, ceiling)
+    obstacles = [obstacle.signed_distance(nodes).reshape(grid.shape) for obstacle in problem.obstacles]
+    forever = problem.forever_obstacle
+    forever_distance = None if forever is None else forever.signed_distance(nodes).reshape(grid.shape)
+    fields = [im_term, *targets, *obstacles, *([] if forever_distance is None else [forever_distance])]
+    ceiling = 1.0 + max(float(field.abs().max()) for field in fields)
+    programme = HeldStepProgramme(problem, controls, delta, ceiling, obstacles, forever_distance)
     values: dict[str, HeldStepValues] = {}
     finish_window = problem.value_window("finish")
     values["finish"] = HeldStepValues(programme, "finish", finish_window, lambda: im_term, im_term)
@@ -169,4 +165,4 @@ def held_values(problem: Problem, controls: Tensor, delta: float, rclvf: Tensor,
 
         values[f"chain_{i}"] = HeldStepValues(programme, f"chain_{i}", window, terminal, None)
         after = values[f"chain_{i}"]
-    return values, max(largest, ceiling) + math.ulp(ceiling)
+    return values, ceiling

@@ -14,9 +14,8 @@ multiplier ``lambda`` (:meth:`StepBounds.landing_thresholds`: the states of the 
 takes over. ``L_k(c)`` is the greatest level the cell passes at with some control (every smaller level
 passes too); a cell whose level lies below its least corner holds no state of ``C_k`` and keeps the
 greatest such level (:func:`empty_at_least`: the same set, the most room for the cells that end there). A
-level per cell
-lets a cell where the values rise along every control hold down only the cells whose states can reach it,
-not the whole set. Only the cells within a held step of a cell that meets ``C_{k+1}`` get a bound: the
+level per cell lets a cell where the values rise along every control hold down only the cells whose states
+can reach it, not the whole set. Only the cells within a held step of a cell that meets ``C_{k+1}`` get a bound: the
 states of any other cell can only end where ``C_{k+1}`` is empty.
 
 Hand-overs are implications between node values, cell by cell: at ``t_{r,i}``, ``chain_i``'s end ``<= L``
