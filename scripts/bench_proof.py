@@ -7,8 +7,8 @@ Each case runs the tools as a user would, in fresh processes (wall seconds and p
 
 * ``cart``: ``neural-ras-grid problem=cart1d_disturbed value_set=robust solver.control_reserve=0
   solver.chain_margin_cells=0`` (the values of the full control box, whose RAS set has a closed form), then
-  ``neural-ras-ras`` in robust mode and in sound mode (``proof.refine=4 proof.held_cells=4``); the proven
-  interval against the closed form, in grid cells;
+  ``neural-ras-ras`` in robust mode and in sound mode (the proof's defaults); the proven interval against the
+  closed form, in grid cells;
 * ``di3``: ``neural-ras-grid problem=paper_di3 value_set=robust grid.shape=[201,201]``, then both modes on
   ``candidates.shape=[101,101]`` (sound: ``proof.im_refine=4``);
 * ``dubins``: ``paper_dubins_pi``'s robust values and its robust run from ``--dubins-values`` and
@@ -41,7 +41,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_scale import _commit, _measured
 
 CART_VALUES = ["solver.control_reserve=0", "solver.chain_margin_cells=0"]
-CART_PROOF = ["proof.refine=4", "proof.held_cells=4"]
 
 
 def _tool(tool: str, args: list[str], work: Path, codes: tuple[int, ...] = (0,)) -> dict[str, Any]:
@@ -115,7 +114,7 @@ def case(name: str, work: Path, dubins_values: Path | None, dubins_robust: Path 
         grid = _tool("grid", ["problem=cart1d_disturbed", "value_set=robust", f"output_dir={grid_dir}",
                               "progress=false", "plot=false", *CART_VALUES], work)
         robust = _robust("cart1d_disturbed", grid_dir, folder / "robust", [*CART_VALUES, "plot=false"], work)
-        sound = _sound("cart1d_disturbed", grid_dir, folder / "sound", [*CART_VALUES, *CART_PROOF], work)
+        sound = _sound("cart1d_disturbed", grid_dir, folder / "sound", CART_VALUES, work)
         extra = _closed_form_gap(folder / "sound")
     elif name == "di3":
         grid_dir, sizes = folder / "grid", ["grid.shape=[201,201]", "candidates.shape=[101,101]"]

@@ -11,6 +11,7 @@ import torch
 
 from neural_ras.certification.proof.bounds import candidate_controls
 from neural_ras.certification.proof.held_values import held_values
+from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.certification.proof.sweep import proof_step
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import solve_value
@@ -33,7 +34,7 @@ def cart():
         rclvf = solve_value(problem, "rclvf", settings)
         finish = solve_value(problem, "finish", settings, dependencies={"rclvf": rclvf})
     controls = candidate_controls(problem.dynamics, 5)
-    delta = proof_step(problem, controls, 4.0)
+    delta = proof_step(problem, controls, ProofSettings(held_cells=4.0))
     values, _ = held_values(problem, controls, delta, rclvf.frame(0.0), float(finish.meta["im_level"]))
     return problem, values, delta
 

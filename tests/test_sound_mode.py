@@ -26,7 +26,7 @@ from neural_ras.certification.proof import ProofSettings, ProvenController, prov
 from neural_ras.certification.proof.bounds import StepBounds, candidate_controls
 from neural_ras.certification.proof.cells import CellGrid
 from neural_ras.certification.proof.invariance import largest_level
-from neural_ras.certification.proof.sweep import proof_step
+from neural_ras.certification.proof.sweep import cell_speed, proof_step, step_base
 from neural_ras.configs import config_dir
 from neural_ras.dynamics import Cart1D, DoubleIntegrator, Dubins3D, Dubins4D, SingleIntegrator
 from neural_ras.dynamics.enclosure import interval_cos, velocity_enclosure
@@ -129,7 +129,8 @@ def test_the_rebuilt_controller_never_fails_from_a_proven_state_under_independen
     report = run_ras(_sound_cfg(tmp_path))
     assert report["certificate"]["kind"] == "proof" and report["accepted"] > 0
     controller = ProvenController.from_ras_run(tmp_path / "ras")
-    assert controller.substeps == 2  # I_M's cells are 8 times as fine: its controls are held half as long
+    # a held step moves up to 4 grid cells, I_M's cells are 8 times as fine: its controls move half a cell
+    assert controller.substeps == 8
     problem = controller.problem
     data = np.load(tmp_path / "ras" / "ras.npz")
     x0 = data["states"][data["accepted"]][:, 0]
@@ -231,25 +232,26 @@ def _random_fields(grid, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     return start, start + 0.05 * torch.rand(grid.shape, generator=gen, dtype=torch.float64)
 
 
-def _landing(problem, start: torch.Tensor, end: torch.Tensor):
+def _landing(problem, start: torch.Tensor, end: torch.Tensor, split: int = 1):
     """``(bounds, multipliers, M)``: the landing bound of every cell of ``problem``'s grid, three controls per
-    dim, one-cell held steps."""
+    dim, one-cell held steps, each cell's states in ``split`` parts along the dims the drift depends on."""
     controls = candidate_controls(problem.dynamics, 3)
-    bounds = StepBounds.build(problem, CellGrid(problem.grid), proof_step(problem, controls, 1.0), controls)
+    delta = proof_step(problem, controls, ProofSettings(held_cells=1.0, certificate="grid"))
+    bounds = StepBounds.build(problem, CellGrid(problem.grid), delta, controls, split)
     multipliers = ProofSettings().multiplier_values()
     flat = torch.arange(math.prod(bounds.cells.shape))
     return bounds, multipliers, bounds.landing_bound(start, end, flat, multipliers)
 
 
-@pytest.mark.parametrize("name", ["paper_di3", "paper_dubins_pi"])
-def test_the_landing_bound_holds_for_sampled_states_controls_disturbances_and_multipliers(name):
+@pytest.mark.parametrize("name,split", [("paper_di3", 1), ("paper_dubins_pi", 1), ("paper_dubins_pi", 3)])
+def test_the_landing_bound_holds_for_sampled_states_controls_disturbances_and_multipliers(name, split):
     """``M(lambda)`` bounds ``V'(y) - lambda V(x)`` for random node fields on a small grid, for states sampled in
     each cell, every candidate control, constant corner disturbances and every multiplier, the end ``y`` from a
-    fine RK4 path."""
+    fine RK4 path (also with each cell's states bounded in parts)."""
     problem = _small_problem(name)
     grid, dynamics = problem.grid, problem.dynamics
     start, end = _random_fields(grid, 4)
-    bounds, multipliers, bound = _landing(problem, start, end)
+    bounds, multipliers, bound = _landing(problem, start, end, split)
     controls, flat = bounds.controls, torch.arange(bound.shape[0])
     gen = torch.Generator().manual_seed(6)
     lo, _ = bounds.cells.boxes((0,) * grid.ndim)
@@ -323,16 +325,36 @@ def test_the_landing_bound_covers_every_state_and_displacement_of_the_box(name, 
             assert bool((worst[ok] <= bound[ok, j] + 1e-9).all()), float((worst - bound[:, j])[ok].max())
 
 
-@pytest.mark.parametrize("name", ["paper_di3", "paper_dubins_pi"])
-def test_a_cells_threshold_keeps_its_states_below_it_inside_the_levels_of_the_cells_they_end_in(name):
+def test_the_held_step_divides_every_window_and_is_the_longest_that_moves_at_most_held_cells():
+    """With the held-step values the step divides the greatest span that divides every deadline and the finish
+    horizon (DI problem 3: 1 s), with robust mode's values the frame spacing (0.01 s); either is the span over
+    the least count whose step moves no state more than ``held_cells`` grid cells."""
+    problem = load_problem("paper_di3")
+    controls = candidate_controls(problem.dynamics, 5)
+    speed = cell_speed(problem, controls)
+    for settings, base in ((ProofSettings(), 1.0), (ProofSettings(certificate="grid", held_cells=1.0), 0.01)):
+        assert step_base(problem, settings) == pytest.approx(base, rel=1e-12)
+        delta = proof_step(problem, controls, settings)
+        count = round(base / delta)
+        assert base / delta == pytest.approx(count, rel=1e-12)
+        assert delta * speed <= settings.held_cells < base / (count - 1) * speed
+        for span in [*problem.reach_times, problem.finish_horizon]:
+            assert span / delta == pytest.approx(round(span / delta), abs=1e-9)
+
+
+@pytest.mark.parametrize("name,split", [("paper_di3", 1), ("paper_dubins_pi", 1), ("paper_di3", 3),
+                                        ("paper_dubins_pi", 2)])
+def test_a_cells_threshold_keeps_its_states_below_it_inside_the_levels_of_the_cells_they_end_in(name, split):
     """For random node fields and a random level per cell, every state sampled in a cell whose value is at most
     the cell's threshold ``tau`` (:meth:`StepBounds.landing_thresholds`) ends, by a fine RK4 path under every
     corner disturbance, where ``V'`` is at most the level of the cell it ends in; and ``tau`` is at least the
-    level one bound over all the cell's ends gives (a level per end cell can only prove more)."""
+    level one bound over all the cell's ends gives (a level per end cell can only prove more) and, with the
+    cell's states in parts, at least the unsplit threshold (a part's displacement box and landing sub-boxes lie
+    in the cell's)."""
     problem = _small_problem(name)
     grid = problem.grid
     start, end = _random_fields(grid, 7)
-    bounds, multipliers, bound = _landing(problem, start, end)
+    bounds, multipliers, bound = _landing(problem, start, end, split)
     cells, flat = bounds.cells, torch.arange(bound.shape[0])
     gen = torch.Generator().manual_seed(8)
     next_levels = 0.3 + 0.6 * torch.rand(flat.numel(), generator=gen, dtype=torch.float64)
@@ -343,6 +365,17 @@ def test_a_cells_threshold_keeps_its_states_below_it_inside_the_levels_of_the_ce
     single = torch.where(multipliers > 0, room / multipliers.clamp(min=1e-300),
                          torch.where(room >= 0, torch.inf, -torch.inf)).max(-1).values
     assert bool((tau >= single).all()) and bool(torch.isfinite(tau).any())
+    needed, skipped = cells.corner_max(end).reshape(-1) > next_levels - margin, 0
+    corners = cells.corner_values(start), cells.corner_values(end)
+    for _, _, _, near, best in bounds._pieces(*corners, flat, multipliers, bounds.valid[flat]):  # none skipped
+        out = ~needed[near]  # the thresholds skip the pieces that end in these: they pass with lambda = 0
+        skipped += int(out.sum())
+        assert bool((best[out][:, multipliers == 0] <= (next_levels[near[out]] - margin).unsqueeze(-1)).all())
+    assert skipped > 0
+    if split > 1:
+        whole, _, _ = _landing(problem, start, end)
+        unsplit = whole.landing_thresholds(start, end, flat, multipliers, next_levels, margin)
+        assert bool((tau >= unsplit).all()) and bool((tau > unsplit).any())
     lo, _ = cells.boxes((0,) * grid.ndim)
     lo = lo.reshape(-1, grid.ndim)
     samples = 32

@@ -130,22 +130,22 @@ def check_training_budget(
 def check_proof_budget(problem: Problem, names: Sequence[str], candidates: Grid, settings: ProofSettings,
                        limit: int | None, storage: ValueStorage = DEFAULT_STORAGE) -> None:
     """A sound run before anything is allocated: the values, the candidates, the proof's per-cell bounds on its
-    grid and ``I_M``'s (four ``(cells, controls, n)`` float64 arrays each), a step's working arrays (a bound per
-    cell, control and multiplier, and the chunks of ``StepBounds.landing_bound``), the controller tables (a
-    byte per cell and held step) and, for the held certificate, its programme's stencil and frames against
-    ``limit`` bytes, and the held steps against
-    :data:`~neural_ras.budgets.MAX_STEPS`."""
+    grid and ``I_M``'s (four ``(cells, controls, n)`` float64 arrays each and, split, two per part), a step's
+    working arrays (a bound per cell, control and multiplier, and the chunks of ``StepBounds.landing_bound``),
+    the controller tables (a byte per cell and held step) and, for the held certificate, its programme's stencil
+    and frames against ``limit`` bytes, and the held steps against :data:`~neural_ras.budgets.MAX_STEPS`."""
     n, m = problem.dynamics.state_dim, problem.dynamics.control_dim
     controls = settings.control_levels ** m
-    delta = proof_step(problem, candidate_controls(problem.dynamics, settings.control_levels), settings.held_cells)
+    delta = proof_step(problem, candidate_controls(problem.dynamics, settings.control_levels), settings)
     steps = math.ceil((problem.reach_times[-1] + problem.finish_horizon) / delta - 1e-9)
     check_steps(steps, "the proof", "raise proof.held_cells")
 
     fine, im = (math.prod(CellGrid(problem.grid.refined(f)).shape) for f in (settings.refine, settings.im_refine))
+    parts = 0 if settings.split == 1 else 2 * settings.split ** n  # the parts' displacement boxes, at most
     needs = [*value_needs(problem, names, "grid.shape", storage),
              Need("candidate states", candidates.num_nodes * n * 8 * 2, "candidates.shape"),
-             Need("proof bounds", (fine + im) * controls * (4 * n * 8 + 1), "proof.refine, proof.im_refine or "
-                  "proof.control_levels"),
+             Need("proof bounds", (fine + im) * controls * ((4 + parts) * n * 8 + 1), "proof.refine, proof.im_refine, "
+                  "proof.split or proof.control_levels"),
              Need("proof step", fine * (16 * n + 8 * controls * (settings.multipliers + 2)) * 8
                   + 8 * CHUNK_ELEMENTS * 8, "proof.refine or proof.multipliers"),
              Need("controller tables", steps * fine, "proof.refine or proof.held_cells")]

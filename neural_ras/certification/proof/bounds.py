@@ -18,6 +18,11 @@ that every end lie below ``L'``; between them, the states far below ``L`` lend t
 ``V'(x + D) - lambda V(x)`` is multilinear in ``x`` and in ``D``, so its greatest value is at a pair of vertices
 (the change over time and the motion stay correlated state by state). And ``V'(y) <= max`` of ``V'``'s nodes
 over ``W(c)`` whatever the control (:meth:`StepBounds.window_max`).
+
+A displacement box holds the motion of every state of its box, so where the drift depends on the state (``x1' =
+x2``: the cell's spread of ``x2`` times ``delta``) it pairs a state with motions only other states make. With
+``split > 1`` a cell's states are bounded in parts (:func:`cell_parts`), each with the displacement box of its
+own sweep and its own multipliers, one control for the cell.
 """
 
 from __future__ import annotations
@@ -64,13 +69,13 @@ def multiplied(multipliers: Tensor, values: Tensor) -> Tensor:
     return multipliers.view(1, -1, 1) * values.unsqueeze(1)
 
 
-def neighbours(cells: CellGrid, flat: Tensor, offset: tuple[int, ...]) -> Tensor:
-    """The flat index of the cell at ``offset`` (entries in -1, 0, 1) from each cell ``flat`` ``(S,)``; the cell
-    count (one past the last) where it lies beyond a non-periodic face."""
+def neighbours(cells: CellGrid, flat: Tensor, offset: Tensor) -> Tensor:
+    """The flat index of the cell at ``offset`` ``(S, n)`` int64 (cells along each dim) from each cell ``flat``
+    ``(S,)``; the cell count (one past the last) where it lies beyond a non-periodic face."""
     strides = [math.prod(cells.shape[d + 1:]) for d in range(cells.ndim)]
     out, off, rest = torch.zeros_like(flat), torch.zeros_like(flat, dtype=torch.bool), flat
     for d in range(cells.ndim):
-        idx = torch.div(rest, strides[d], rounding_mode="floor") + offset[d]
+        idx = torch.div(rest, strides[d], rounding_mode="floor") + offset[:, d]
         rest = rest % strides[d]
         if cells.grid.is_periodic(d):
             idx = idx % cells.shape[d]
@@ -78,6 +83,33 @@ def neighbours(cells: CellGrid, flat: Tensor, offset: tuple[int, ...]) -> Tensor
             off |= (idx < 0) | (idx >= cells.shape[d])
         out = out + idx.clamp(0, cells.shape[d] - 1) * strides[d]
     return torch.where(off, torch.full_like(out, math.prod(cells.shape)), out)
+
+
+def drift_dims(dynamics, lo: Tensor, hi: Tensor) -> tuple[int, ...]:
+    """The dims the drift's enclosure over the boxes ``[lo, hi]`` ``(..., n)`` depends on: those whose collapse to
+    the box's lower face narrows some bound of some box."""
+    flo, fhi = dynamics.drift_enclosure(lo, hi)
+    dims = []
+    for d in range(lo.shape[-1]):
+        flat = hi.clone()
+        flat[..., d] = lo[..., d]
+        glo, ghi = dynamics.drift_enclosure(lo, flat)
+        if bool(((glo > flo) | (ghi < fhi)).any()):
+            dims.append(d)
+    return tuple(dims)
+
+
+def cell_parts(dynamics, lo: Tensor, hi: Tensor, split: int) -> Tensor:
+    """``(P, 2, n)``: the parts a cell's states are bounded in, ``[lo, hi]`` in the cell's unit coordinates:
+    ``split`` equal slices along every dim the drift depends on over the cells ``[lo, hi]`` (:func:`drift_dims`:
+    there a part's displacement box is narrower than the cell's, and the motion stays correlated with the
+    state), whole along the others; ``P = split ** k``."""
+    n = lo.shape[-1]
+    dims = drift_dims(dynamics, lo, hi) if split > 1 else ()
+    edges = [torch.linspace(0.0, 1.0, split + 1, dtype=torch.float64) if d in dims
+             else torch.tensor([0.0, 1.0], dtype=torch.float64) for d in range(n)]
+    slices = [torch.stack([e[:-1], e[1:]], -1) for e in edges]
+    return torch.stack([torch.stack(part, -1) for part in itertools.product(*slices)])
 
 
 @dataclass(frozen=True)
@@ -93,6 +125,9 @@ class StepBounds:
         move_lo, move_hi: ``(C, U, n)`` displacement bounds over one held step (``C`` cells, flat).
         sweep_lo, sweep_hi: ``(C, U, n)`` the box the state stays in over the step.
         valid: ``(C, U)`` bool: the window argument holds and the sweep lies inside the grid.
+        parts: ``(P, 2, n)`` the parts each cell's states are bounded in, ``[lo, hi]`` in the cell's unit
+            coordinates (:func:`cell_parts`; one part, the whole cell, without a split).
+        part_move_lo, part_move_hi: ``(C, P, U, n)`` the displacement bounds of each part's states.
     """
 
     cells: CellGrid
@@ -105,19 +140,27 @@ class StepBounds:
     sweep_lo: Tensor
     sweep_hi: Tensor
     valid: Tensor
+    parts: Tensor
+    part_move_lo: Tensor
+    part_move_hi: Tensor
 
     @classmethod
-    def build(cls, problem: Problem, cells: CellGrid, delta: float, controls: Tensor) -> StepBounds:
+    def build(cls, problem: Problem, cells: CellGrid, delta: float, controls: Tensor, split: int = 1) -> StepBounds:
         """The bounds of held steps of ``delta`` seconds under ``controls``: the radius from the velocity
-        enclosure over the whole grid (then every window argument holds inside the grid)."""
+        enclosure over the whole grid (then every window argument holds inside the grid); each cell's states
+        bounded in ``split`` parts along every dim the drift depends on (:func:`cell_parts`): a part's states
+        sweep the part grown as the cell's sweep is, and move by the enclosure over that."""
         h = torch.tensor(cells.spacings, dtype=torch.float64)
-        radius = tuple(int(r) for r in torch.ceil(delta * grid_speed(problem, controls) / h - 1e-9).clamp(min=1))
+        # no rounding down: the speed bound is widened outwards, and a window that a held step can just reach
+        # must hold its far end
+        radius = tuple(int(r) for r in torch.ceil(delta * grid_speed(problem, controls) / h).clamp(min=1))
         wlo, whi = cells.boxes(radius)
         clo, chi = cells.boxes((0,) * cells.ndim)
         reach = h * torch.tensor(radius, dtype=torch.float64)
         grid_lo, grid_hi = torch.tensor(cells.grid.lo), torch.tensor(cells.grid.hi)
         periodic = torch.tensor([cells.grid.is_periodic(d) for d in range(cells.ndim)])
-        rows: list[list[Tensor]] = [[], [], [], [], []]
+        parts = cell_parts(problem.dynamics, clo, chi, split)
+        rows: list[list[Tensor]] = [[], [], [], [], [], [], []]
         for u in controls:
             vlo, vhi = velocity_enclosure(problem.dynamics, wlo, whi, u)
             far_lo, far_hi = delta * vlo, delta * vhi
@@ -128,8 +171,17 @@ class StepBounds:
             for row, part in zip(rows, (delta * vlo, delta * vhi, elo, ehi)):
                 row.append(part.reshape(-1, cells.ndim))
             rows[4].append((contained & in_grid).reshape(-1))
+            if parts.shape[0] > 1:
+                moves = [velocity_enclosure(problem.dynamics, clo + lo * h + far_lo.clamp(max=0),
+                                            clo + hi * h + far_hi.clamp(min=0), u) for lo, hi in parts]
+                for row, side in zip(rows[5:], zip(*moves)):
+                    row.append(delta * torch.stack(side, -2).reshape(-1, parts.shape[0], cells.ndim))
         gu = problem.dynamics.control_matrix(torch.zeros(1, cells.ndim, dtype=torch.float64))[0]
-        return cls(cells, delta, controls, radius, gu, *(torch.stack(row, 1) for row in rows))
+        move_lo, move_hi, sweep_lo, sweep_hi, valid = (torch.stack(row, 1) for row in rows[:5])
+        part_lo, part_hi = ((torch.stack(row, 2) for row in rows[5:]) if parts.shape[0] > 1
+                            else (move_lo.unsqueeze(1), move_hi.unsqueeze(1)))
+        return cls(cells, delta, controls, radius, gu, move_lo, move_hi, sweep_lo, sweep_hi, valid, parts, part_lo,
+                   part_hi)
 
     def clear(self, shape) -> Tensor:
         """``(C, U)`` bool: every cell's sweep under each control lies outside the set ``shape``."""
@@ -146,69 +198,104 @@ class StepBounds:
         every disturbance signal (``y`` the step's end; ``start`` ``V`` and ``end`` ``V'`` node values); ``inf``
         where the cell and control are not :attr:`valid` (the greatest of :meth:`_pieces`)."""
         out = torch.full((flat.numel(), self.controls.shape[0], multipliers.numel()), -torch.inf, dtype=torch.float64)
-        for rows, cols, _, best in self._pieces(start, end, flat, multipliers):
-            out[rows, cols] = torch.maximum(out[rows, cols], best)
+        count, k = self.controls.shape[0], multipliers.numel()
+        corners = self.cells.corner_values(start), self.cells.corner_values(end)
+        for rows, cols, _, _, best in self._pieces(*corners, flat, multipliers, self.valid[flat]):
+            index = ((rows * count + cols) * k).unsqueeze(-1) + torch.arange(k)
+            out.view(-1).scatter_reduce_(0, index.reshape(-1), best.reshape(-1), "amax")
         return torch.where(self.valid[flat].unsqueeze(-1), out, torch.full_like(out, torch.inf))
 
     def landing_thresholds(self, start: Tensor, end: Tensor, flat: Tensor, multipliers: Tensor, next_levels: Tensor,
-                           margin: float) -> Tensor:
+                           margin: float, allowed: Tensor | None = None, first: Tensor | None = None) -> Tensor:
         """``tau`` ``(S, U)``: for the cells ``flat`` ``(S,)`` and every control, the greatest level ``L`` with which
         the states ``x`` of the cell with ``V(x) <= L`` end, for every disturbance signal, in a cell ``c'`` with
-        ``V'(y) <= L'(c') - margin`` (``next_levels`` ``(C,)``: ``L'`` per cell, flat): for each cell ``c'`` the
-        end can lie in, a multiplier ``lambda`` with ``M_c'(lambda) + lambda L <= L'(c') - margin``, so ``tau =
-        min_c' max_lambda (L'(c') - margin - M_c') / lambda`` (``lambda = 0``: every level or none); ``-inf`` where
-        the cell and control are not :attr:`valid`."""
-        tau = torch.full((flat.numel(), self.controls.shape[0]), torch.inf, dtype=torch.float64)
-        for rows, cols, near, best in self._pieces(start, end, flat, multipliers):
-            room = (next_levels[near] - margin).unsqueeze(-1) - best
-            any_level = torch.where(room >= 0, torch.inf, -torch.inf)
-            piece = torch.where(multipliers > 0, room / multipliers.clamp(min=1e-300), any_level).max(-1).values
-            tau[rows, cols] = torch.minimum(tau[rows, cols], piece)
-        return torch.where(self.valid[flat], tau, torch.full_like(tau, -torch.inf))
+        ``V'(y) <= L'(c') - margin`` (``next_levels`` ``(C,)``: ``L'`` per cell, flat). Per part of the cell
+        (:attr:`parts`) and cell ``c'`` its states can end in, a multiplier ``lambda`` with ``M_c'(lambda) +
+        lambda L <= L'(c') - margin``: the part passes at every level up to ``tau_p = min_c' max_lambda (L'(c') -
+        margin - M_c') / lambda`` (``lambda = 0``: every level or none) and, holding no state below its least
+        corner ``v_p``, at every level below ``v_p``; so ``tau = min_p max(tau_p, v_p^-)``. ``-inf`` where the
+        cell and control are not :attr:`valid` or, with ``allowed`` ``(S, U)`` bool, not allowed. With ``first``
+        ``(S,)`` a control per cell: that control first (where allowed), and the others (``-inf`` where not
+        bounded) only where it leaves part of the cell out of its set (``tau`` below the cell's greatest
+        corner)."""
+        corners = self.cells.corner_values(start), self.cells.corner_values(end)
+        # a cell c' whose corners are all below its level passes every piece that ends in it (lambda = 0)
+        needed = corners[1].max(-1).values > next_levels - margin
+        vertices = torch.where(corner_bits(self.cells.ndim).bool(), self.parts[:, 1:], self.parts[:, :1])
+        points = vertices.reshape(1, -1, self.cells.ndim).expand(flat.numel(), -1, -1)
+        least = multilinear(points, corners[0][flat]).reshape(flat.numel(), self.parts.shape[0], -1).min(-1).values
+        empty = torch.nextafter(least, torch.full_like(least, -torch.inf)).unsqueeze(-1)
 
-    def _pieces(self, start: Tensor, end: Tensor, flat: Tensor, multipliers: Tensor
-                ) -> Iterator[tuple[Tensor, Tensor, Tensor, Tensor]]:
-        """``(rows, cols, near, M)`` per cell ``c'`` a step's end can lie in, for the pairs (cell ``flat[rows]``,
-        control ``cols``) that can end there: ``near`` the flat index of ``c'``, ``M`` ``(R, K)`` the bound of
-        ``V'(y) - lambda V(x)`` over those ends, on chunks of ``flat`` that keep the work arrays near
-        :data:`CHUNK_ELEMENTS` (every cell's corner values read once per call).
+        def bounded(asked: Tensor) -> Tensor:
+            tau = torch.full((flat.numel(), self.parts.shape[0], asked.shape[1]), torch.inf, dtype=torch.float64)
+            for rows, cols, part, near, best in self._pieces(*corners, flat, multipliers, asked, needed):
+                room = (next_levels[near] - margin).unsqueeze(-1) - best
+                any_level = torch.where(room >= 0, torch.inf, -torch.inf)
+                piece = torch.where(multipliers > 0, room / multipliers.clamp(min=1e-300), any_level).max(-1).values
+                index = (rows * self.parts.shape[0] + part) * asked.shape[1] + cols
+                tau.view(-1).scatter_reduce_(0, index, piece, "amin")
+            tau = torch.maximum(tau, empty).min(1).values
+            return torch.where(asked, tau, torch.full_like(tau, -torch.inf))
 
-        Per cell ``c'`` (at ``o`` cells from ``c``): the ends in ``c'`` come from the sub-box of ``c`` that ``c' -
-        D`` meets, with ``D`` in the displacement box cut to ``c' - c``; there ``V'(x + D)`` is ``c'``'s
-        multilinear polynomial, so ``V'(x + D) - lambda V(x)`` is multilinear in ``x`` for a fixed ``D`` and in
-        ``D`` for a fixed ``x``, and its greatest value is at a vertex of the sub-box and one of the cut box
-        (exact, not first order: the change over time and the motion stay correlated state by state). With
-        ``lambda = 0`` it is also at most ``c'``'s greatest corner."""
+        valid = self.valid[flat] if allowed is None else self.valid[flat] & allowed
+        if first is None:
+            return bounded(valid)
+        lead = torch.nn.functional.one_hot(first, valid.shape[1]).bool() & valid
+        tau = bounded(lead)
+        top = corners[0][flat].max(-1).values
+        return torch.maximum(tau, bounded(valid & ~lead & (tau.max(-1).values < top).unsqueeze(-1)))
+
+    def _pieces(self, before_all: Tensor, after_all: Tensor, flat: Tensor, multipliers: Tensor, asked: Tensor,
+                needed: Tensor | None = None) -> Iterator[tuple[Tensor, Tensor, int, Tensor, Tensor]]:
+        """``(rows, cols, part, near, M)`` per part ``part`` of the cells (:attr:`parts`), one row per cell
+        ``flat[rows]``, control ``cols`` and cell ``c'`` (flat index ``near``) the part's states can end in (a cell
+        and control on as many rows as it has such ``c'``), for the pairs ``asked`` ``(S, U)`` bool marks (valid
+        ones): ``M`` ``(R, K)`` the bound of ``V'(y) - lambda V(x)`` over those ends (``before_all``,
+        ``after_all``: ``V``'s and ``V'``'s corner values per cell, :meth:`CellGrid.corner_values`), on chunks of
+        the pairs that keep the work arrays near :data:`CHUNK_ELEMENTS`; with ``needed`` ``(C,)`` bool, only the
+        cells ``c'`` it marks.
+
+        Per part and cell ``c'`` (at ``o`` cells from ``c``): the ends in ``c'`` come from the sub-box of the part
+        that ``c' - D`` meets, with ``D`` in the part's displacement box cut to ``c' - part``; there ``V'(x + D)``
+        is ``c'``'s multilinear polynomial, so ``V'(x + D) - lambda V(x)`` is multilinear in ``x`` for a fixed
+        ``D`` and in ``D`` for a fixed ``x``, and its greatest value is at a vertex of the sub-box and one of the
+        cut box (exact, not first order: the change over time and the motion stay correlated state by state).
+        With ``lambda = 0`` it is also at most ``c'``'s greatest corner."""
         cells, n = self.cells, self.cells.ndim
         h = torch.tensor(cells.spacings, dtype=torch.float64)
-        bits = corner_bits(n)
-        before_all, after_all = cells.corner_values(start), cells.corner_values(end)
+        bits = corner_bits(n).bool()
         greatest = after_all.max(-1).values
         at_zero = multipliers == 0
-        size = max(1, CHUNK_ELEMENTS // (self.controls.shape[0] * 4 ** n * n))
-        for first in range(0, flat.numel(), size):
-            chunk = flat[first:first + size]
+        steps = torch.tensor(list(itertools.product(*(range(-r, r + 1) for r in self.radius))), dtype=torch.int64)
+        offsets = steps.to(torch.float64)  # (Q, n): every cell c' a step can end in, from c
+        pair_rows, pair_cols = asked.nonzero(as_tuple=True)  # the (cell, control) pairs to bound
+        size = max(1, CHUNK_ELEMENTS // (4 ** n * n * offsets.shape[0]))
+        for first in range(0, pair_rows.numel(), size):
+            rows_in, cols_in = pair_rows[first:first + size], pair_cols[first:first + size]
+            chunk = flat[rows_in]
             before_chunk = before_all[chunk]
-            dlo, dhi = self.move_lo[chunk], self.move_hi[chunk]
-            for offset in itertools.product(*(range(-r, r + 1) for r in self.radius)):
-                o = torch.tensor(offset, dtype=torch.float64)
-                a, b = torch.maximum(dlo, (o - 1) * h), torch.minimum(dhi, (o + 1) * h)
-                rows, cols = ((a <= b).all(-1) & self.valid[chunk]).nonzero(as_tuple=True)
-                near = neighbours(cells, chunk[rows], offset)
+            for part, (low, high) in enumerate(self.parts):
+                dlo, dhi = self.part_move_lo[chunk, part, cols_in], self.part_move_hi[chunk, part, cols_in]
+                a = torch.maximum(dlo, ((offsets - high) * h).unsqueeze(1))  # (Q, pairs, n)
+                b = torch.minimum(dhi, ((offsets + 1 - low) * h).unsqueeze(1))
+                which, pair = (a <= b).all(-1).nonzero(as_tuple=True)
+                near = neighbours(cells, chunk[pair], steps[which])
                 inside = near < greatest.numel()  # a valid sweep ends beyond a face only on it, in the cell itself
-                rows, cols, near = rows[inside], cols[inside], near[inside]
-                if not rows.numel():
+                if needed is not None:
+                    inside &= needed[near.clamp(max=greatest.numel() - 1)]
+                which, pair, near = which[inside], pair[inside], near[inside]
+                if not pair.numel():
                     continue
-                a, b = a[rows, cols] / h, b[rows, cols] / h
-                corner = torch.where(bits.bool(), (o + 1 - a).clamp(max=1).unsqueeze(1),
-                                     (o - b).clamp(min=0).unsqueeze(1))
-                before = multiplied(multipliers, multilinear(corner, before_chunk[rows]))
-                disp = torch.where(bits.bool(), b.unsqueeze(1), a.unsqueeze(1))  # (R, 2^n, n): the cut box's vertices
+                o = offsets[which].unsqueeze(1)  # (R, 1, n)
+                a, b = a[which, pair].unsqueeze(1) / h, b[which, pair].unsqueeze(1) / h
+                corner = torch.where(bits, torch.minimum(o + 1 - a, high), torch.maximum(o - b, low))
+                before = multiplied(multipliers, multilinear(corner, before_chunk[pair]))
+                disp = torch.where(bits, b, a)  # (R, 2^n, n): the cut box's vertices
                 ends = ((corner - o).unsqueeze(1) + disp.unsqueeze(2)).flatten(1, 2)
-                after = multilinear(ends, after_all[near]).reshape(rows.numel(), bits.shape[0], 1, -1)
-                best = (after - before.unsqueeze(1)).amax(dim=(1, 3))
+                after = multilinear(ends, after_all[near]).reshape(pair.numel(), bits.shape[0], -1).amax(1)
+                best = (after.unsqueeze(1) - before).amax(-1)  # the greatest over the cut box, then the sub-box
                 best[:, at_zero] = torch.minimum(best[:, at_zero], greatest[near].unsqueeze(-1))
-                yield rows + first, cols, near, best
+                yield rows_in[pair], cols_in[pair], part, near, best
 
     def descent(self, gradients: tuple[Tensor, Tensor]) -> Tensor:
         """``(C,)`` each cell's candidate that lowers ``V'`` fastest by the midpoint of its gradient ranges

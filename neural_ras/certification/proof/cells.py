@@ -138,10 +138,12 @@ def corner_bits(ndim: int) -> Tensor:
 def multilinear(local: Tensor, corners: Tensor) -> Tensor:
     """The multilinear polynomial with ``corners`` ``(R, 2^n)`` (:func:`corner_bits` order) at the unit cube's
     vertices, at the points ``local`` ``(R, P, n)`` in the cube's coordinates (outside it: the same polynomial
-    extended): ``(R, P)``."""
-    on = corner_bits(local.shape[-1]).bool()
-    weights = torch.where(on, local.unsqueeze(-2), 1 - local.unsqueeze(-2)).prod(-1)
-    return (weights * corners.unsqueeze(1)).sum(-1)
+    extended): ``(R, P)``, by linear interpolation along one dim after another."""
+    values = corners.unsqueeze(1)
+    for d in range(local.shape[-1] - 1, -1, -1):  # the last dim's bit is the fastest: its pairs are adjacent
+        low, high = values[..., 0::2], values[..., 1::2]
+        values = low + (high - low) * local[..., d:d + 1]
+    return values[..., 0]
 
 
 def is_convex(shape: ImplicitSet) -> bool:

@@ -29,8 +29,14 @@ class ProofSettings:
             is the same function on them); the bounds' looseness shrinks with the cell, the work grows as
             ``refine ** n``.
         held_cells: the most grid cells a held step moves a state along any dim (the held step, with the
-            frame spacing and the dynamics' speed bound over the grid); the work grows as its inverse.
+            dynamics' speed bound over the grid and a span every window is a multiple of,
+            :func:`~neural_ras.certification.proof.sweep.step_base`); the work grows as its inverse, and each
+            step's bounds give a little away, so fewer, longer steps prove more.
         im_refine: the same as ``refine`` for ``I_M``'s proof (one step, stationary; the same held step).
+        split: each proof cell's states are bounded in ``split`` slices along every dim the drift depends on
+            (:func:`~neural_ras.certification.proof.bounds.cell_parts`), each with its own displacement box and
+            multiplier, one control for the cell; the work of a step grows as ``split ** k`` (``k`` such dims),
+            the memory of the bounds a little.
         multipliers: how many multipliers ``lambda``, evenly spaced in ``[0, 1]`` (both ends included), each
             cell's step is tried with (:mod:`~neural_ras.certification.proof.bounds`); the work grows with them a
             little.
@@ -41,8 +47,9 @@ class ProofSettings:
     control_levels: int = 5
     float_margin: float = 1e-9
     refine: int = 1
-    held_cells: float = 1.0
+    held_cells: float = 2.0
     im_refine: int = 1
+    split: int = 1
     multipliers: int = 5
     certificate: str = "held"
 
@@ -52,6 +59,7 @@ class ProofSettings:
         check_number("proof.refine", self.refine, minimum=1, integer=True)
         check_number("proof.held_cells", self.held_cells, minimum=0, strict_minimum=True, maximum=8)
         check_number("proof.im_refine", self.im_refine, minimum=1, integer=True)
+        check_number("proof.split", self.split, minimum=1, integer=True, maximum=16)
         check_number("proof.multipliers", self.multipliers, minimum=2, integer=True, maximum=64)
         if self.certificate not in CERTIFICATES:
             raise ValueError(f"proof.certificate must be one of {list(CERTIFICATES)}, got {self.certificate!r}")

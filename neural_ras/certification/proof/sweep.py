@@ -1,8 +1,8 @@
 """The proof of ``ras.mode=sound``: robust mode's values turned into a sublevel-set certificate, swept
 backwards over held steps (:func:`prove`).
 
-Held steps of ``delta`` seconds start at ``s_k = k delta``; step ``k`` is led by the value of its window
-(``chain_i`` on ``[t_{r,i-1}, t_{r,i}]``, ``finish`` on the finish window). The certificate is a level
+Held steps of ``delta`` seconds (:func:`proof_step`) start at ``s_k = k delta``; step ``k`` is led by the value
+of its window (``chain_i`` on ``[t_{r,i-1}, t_{r,i}]``, ``finish`` on the finish window). The certificate is a level
 ``L_k(c)`` per step and cell: the proven set at ``s_k`` is ``C_k = {x : V_k(x) <= L_k(c(x))}`` (``V_k`` the
 leading value's interpolant at ``s_k``, ``c(x)`` the cell :meth:`~.cells.CellGrid.cell_of` gives ``x``). A cell
 passes at ``L`` with a candidate control (:func:`~neural_ras.certification.proof.bounds.candidate_controls`)
@@ -89,11 +89,11 @@ def cell_speed(problem: Problem, controls: Tensor) -> float:
     return float((grid_speed(problem, controls) / torch.tensor(problem.grid.spacings, dtype=torch.float64)).max())
 
 
-def proof_step(problem: Problem, controls: Tensor, held_cells: float) -> float:
-    """The held step: the smaller frame spacing over the least ``k`` with which no candidate control moves any
-    state more than ``held_cells`` of the problem grid's cells along any dim (the velocity enclosure over the
-    whole grid), checked to divide every window."""
-    speed = cell_speed(problem, controls) / held_cells
+def step_base(problem: Problem, settings: ProofSettings) -> float:
+    """The span every held step divides: with ``certificate=grid`` the values' smaller frame spacing (the sweep
+    reads their frames), with ``held`` the greatest multiple of it that divides every deadline, the finish
+    horizon and every avoid time (the held-step programme makes its own frames); a ValueError where a deadline,
+    window or frame spacing is no multiple of the smaller frame spacing."""
     base = min(problem.frame_dt, problem.finish_frame_step)
     spans = [*problem.reach_times, problem.finish_horizon, problem.frame_dt, problem.finish_frame_step,
              *problem.avoid_times]
@@ -101,6 +101,18 @@ def proof_step(problem: Problem, controls: Tensor, held_cells: float) -> float:
     if off:
         raise ValueError(f"ras.mode=sound needs every deadline, window and frame spacing to be a multiple of "
                          f"{base} s (the smaller frame spacing); {off} are not")
+    if settings.certificate == "grid":
+        return base
+    return base * math.gcd(*(round(s / base) for s in [*problem.reach_times, problem.finish_horizon,
+                                                        *problem.avoid_times]))
+
+
+def proof_step(problem: Problem, controls: Tensor, settings: ProofSettings) -> float:
+    """The held step: :func:`step_base` over the least ``k`` with which no candidate control moves any state more
+    than ``settings.held_cells`` of the problem grid's cells along any dim (the velocity enclosure over the whole
+    grid)."""
+    base = step_base(problem, settings)
+    speed = cell_speed(problem, controls) / settings.held_cells
     return base / max(1, math.ceil(base * speed * (1 + 1e-9)))
 
 
@@ -168,9 +180,12 @@ class _Sweep:
         near = cells.window(meets_next.to(torch.float64), torch.maximum, 0.0, bounds.radius).reshape(-1) > 0
         flat = (near & (levels < torch.inf) & safe.any(-1)).nonzero().squeeze(-1)
         if flat.numel():
-            tau = bounds.landing_thresholds(start, end, flat, self.multipliers, next_levels, margin)
-            tau = torch.where(safe[flat], tau, torch.full_like(tau, -torch.inf))
+            # the steepest descent first, the others where it leaves part of the cell out of its set
+            tau = bounds.landing_thresholds(start, end, flat, self.multipliers, next_levels, margin, safe[flat],
+                                            choice[flat])
             levels[flat], choice[flat] = tau.max(-1)
+            top = cells.corner_max(start).reshape(-1)[flat]
+            levels[flat] = torch.where(levels[flat] >= top, torch.inf, levels[flat])  # whole in its set: all room
         meets = levels >= least
         table = torch.where(meets, choice.to(torch.uint8), torch.full_like(choice, NOT_PROVEN, dtype=torch.uint8))
         return empty_at_least(levels, least), table.reshape(cells.shape)
@@ -195,8 +210,8 @@ def _forever_safe(problem: Problem, bounds: StepBounds) -> Tensor:
     return bounds.valid & bounds.clear(problem.forever_obstacle)
 
 
-def _bounds(problem: Problem, factor: int, controls: Tensor, delta: float) -> StepBounds:
-    return StepBounds.build(problem, CellGrid(problem.grid.refined(factor)), delta, controls)
+def _bounds(problem: Problem, factor: int, controls: Tensor, delta: float, split: int) -> StepBounds:
+    return StepBounds.build(problem, CellGrid(problem.grid.refined(factor)), delta, controls, split)
 
 
 def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: ProofSettings) -> _Sweep:
@@ -212,14 +227,15 @@ def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: 
     if l_star is None:
         raise ValueError("the finish value carries no I_M level (meta['im_level']); solve it again")
     rclvf = values["rclvf"].frame(0.0)
-    delta = proof_step(problem, controls, settings.held_cells)
-    im_bounds = _bounds(problem, settings.im_refine, controls, delta / im_substeps(problem, controls, delta, settings))
+    delta = proof_step(problem, controls, settings)
+    im_bounds = _bounds(problem, settings.im_refine, controls, delta / im_substeps(problem, controls, delta, settings),
+                        settings.split)
     im = prove_im(im_bounds, refined_nodes(problem.grid, rclvf, settings.im_refine), _forever_safe(problem, im_bounds),
                   float(l_star), margin, problem.hat_gamma, settings.multiplier_values())
     if settings.certificate == "held" and im.level is not None:
         values, held_largest = held_values(problem, controls, delta, rclvf, im.level)
         margin = max(margin, settings.float_margin * (1 + held_largest) + 4 * values_error)
-    bounds = _bounds(problem, settings.refine, controls, delta)
+    bounds = _bounds(problem, settings.refine, controls, delta, settings.split)
     clear = [bounds.clear(obstacle) for obstacle in problem.obstacles]
     im_nodes = refined_nodes(problem.grid, rclvf, settings.refine)
     return _Sweep(problem, values, bounds, _forever_safe(problem, bounds), clear, im,
