@@ -159,8 +159,10 @@ class _Sweep:
         ``L_{k+1}`` ``next_levels`` ``(C,)``: ``(L_k (C,), table (*cells))``. A cell passes at every level, with
         the control of steepest descent, when the nodes of every cell it can end in are below their levels; it
         is handed to ``I_M`` in the finish window when it lies in ``I_M``; the cells within a held step of one
-        that meets ``C_{k+1}`` get their threshold (:meth:`StepBounds.landing_thresholds`); every other cell's
-        states can only end where ``C_{k+1}`` is empty (level ``-inf``)."""
+        that meets ``C_{k+1}`` get their threshold (:meth:`StepBounds.landing_thresholds`, the control of
+        steepest descent first), and a level at least the cell's greatest corner is raised to ``inf`` (the cell
+        lies whole in its set either way); every other cell's states can only end where ``C_{k+1}`` is empty
+        (level ``-inf``)."""
         bounds, cells, margin = self.bounds, self.bounds.cells, self.margin
         start, end = self.nodes(value, t), self.nodes(value, t_end)
         safe = self.safe
