@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from neural_ras.certification.proof.cells import CellGrid, clear_of, corner_bits, multilinear
+from neural_ras.certification.proof.cells import CellGrid, clear_of, corner_bits, multilinear, multilinear_grid
 from neural_ras.dynamics.enclosure import velocity_enclosure
 from neural_ras.problem import Problem
 
@@ -263,7 +263,6 @@ class StepBounds:
         With ``lambda = 0`` it is also at most ``c'``'s greatest corner."""
         cells, n = self.cells, self.cells.ndim
         h = torch.tensor(cells.spacings, dtype=torch.float64)
-        bits = corner_bits(n).bool()
         greatest = after_all.max(-1).values
         at_zero = multipliers == 0
         steps = torch.tensor(list(itertools.product(*(range(-r, r + 1) for r in self.radius))), dtype=torch.int64)
@@ -286,14 +285,18 @@ class StepBounds:
                 which, pair, near = which[inside], pair[inside], near[inside]
                 if not pair.numel():
                     continue
-                o = offsets[which].unsqueeze(1)  # (R, 1, n)
-                a, b = a[which, pair].unsqueeze(1) / h, b[which, pair].unsqueeze(1) / h
-                corner = torch.where(bits, torch.minimum(o + 1 - a, high), torch.maximum(o - b, low))
-                before = multiplied(multipliers, multilinear(corner, before_chunk[pair]))
-                disp = torch.where(bits, b, a)  # (R, 2^n, n): the cut box's vertices
-                ends = ((corner - o).unsqueeze(1) + disp.unsqueeze(2)).flatten(1, 2)
-                after = multilinear(ends, after_all[near]).reshape(pair.numel(), bits.shape[0], -1).amax(1)
-                best = (after.unsqueeze(1) - before).amax(-1)  # the greatest over the cut box, then the sub-box
+                o, count = offsets[which], pair.numel()  # (R, n)
+                a, b = a[which, pair] / h, b[which, pair] / h  # the cut box, in cells
+                sub = torch.stack([torch.maximum(o - b, low), torch.minimum(o + 1 - a, high)], -1)  # (R, n, 2)
+                before = multilinear_grid(before_chunk[pair], sub).reshape(count, -1)  # at the sub-box's vertices
+                # every vertex of the sub-box plus every vertex of the cut box, in c''s units: per dim the four
+                # sums (sub-box bit, cut-box bit), a product grid of 4^n ends
+                ends = (sub.unsqueeze(-1) + torch.stack([a, b], -1).unsqueeze(-2) - o[..., None, None]).flatten(-2)
+                after = multilinear_grid(after_all[near], ends).reshape(count, *([2, 2] * n))
+                for dim in range(2 * n, 1, -2):  # the greatest over the cut box's bits (faster than one amax)
+                    after = torch.maximum(after.select(dim, 0), after.select(dim, 1))
+                after = after.reshape(count, -1)
+                best = (after.unsqueeze(1) - multiplied(multipliers, before)).amax(-1)  # then over the sub-box
                 best[:, at_zero] = torch.minimum(best[:, at_zero], greatest[near].unsqueeze(-1))
                 yield rows_in[pair], cols_in[pair], part, near, best
 

@@ -146,6 +146,19 @@ def multilinear(local: Tensor, corners: Tensor) -> Tensor:
     return values[..., 0]
 
 
+def multilinear_grid(corners: Tensor, axes: Tensor) -> Tensor:
+    """The multilinear polynomial with ``corners`` ``(R, 2^n)`` (:func:`corner_bits` order) on the product grid of
+    ``axes`` ``(R, n, m)`` (``m`` coordinates per dim, in the cube's units): ``(R, m, ..., m)``, entry ``[r, k_0,
+    ..., k_{n-1}]`` at ``(axes[r, 0, k_0], ..., axes[r, n-1, k_{n-1}])``, by interpolation along one dim after
+    another (``m^n`` points for about ``m^n`` products)."""
+    rows, n, m = axes.shape
+    values = corners.reshape(rows, *([2] * n))
+    for d in range(n):
+        low, high = values.select(d + 1, 0).unsqueeze(d + 1), values.select(d + 1, 1).unsqueeze(d + 1)
+        values = low + (high - low) * axes[:, d].reshape(rows, *([1] * d), m, *([1] * (n - d - 1)))
+    return values
+
+
 def is_convex(shape: ImplicitSet) -> bool:
     """Whether ``shape``'s function is convex (balls, boxes and their intersections): its greatest value on a
     cell is then a corner's."""
