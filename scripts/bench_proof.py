@@ -10,7 +10,7 @@ Each case runs the tools as a user would, in fresh processes (wall seconds and p
   ``neural-ras-ras`` in robust mode and in sound mode (the proof's defaults); the proven interval against the
   closed form, in grid cells;
 * ``di3``: ``neural-ras-grid problem=paper_di3 value_set=robust grid.shape=[201,201]``, then both modes on
-  ``candidates.shape=[101,101]`` (sound: ``proof.im_refine=4``);
+  ``candidates.shape=[101,101]`` (sound: the proof's defaults);
 * ``dubins``: ``paper_dubins_pi``'s robust values and its robust run from ``--dubins-values`` and
   ``--dubins-robust`` (``scripts/bench_scale.py``'s, which take about 20 minutes), else both solved here; then
   sound mode on the same values and candidates.
@@ -121,7 +121,7 @@ def case(name: str, work: Path, dubins_values: Path | None, dubins_robust: Path 
         grid = _tool("grid", ["problem=paper_di3", "value_set=robust", f"output_dir={grid_dir}", "progress=false",
                               "plot=false", sizes[0]], work)
         robust = _robust("paper_di3", grid_dir, folder / "robust", [*sizes, "plot=false"], work)
-        sound = _sound("paper_di3", grid_dir, folder / "sound", [*sizes, "proof.im_refine=4"], work)
+        sound = _sound("paper_di3", grid_dir, folder / "sound", sizes, work)
         extra = {}
     else:
         grid_dir, robust_dir = dubins_values or folder / "grid", dubins_robust or folder / "robust"
