@@ -25,7 +25,8 @@ from hydra import compose, initialize_config_dir
 from neural_ras.certification.proof import ProofSettings, ProvenController, prove_run
 from neural_ras.certification.proof.bounds import StepBounds, candidate_controls
 from neural_ras.certification.proof.cells import CellGrid
-from neural_ras.certification.proof.invariance import largest_level
+from neural_ras.certification.proof.invariance import NOT_PROVEN, largest_level
+from neural_ras.certification.proof.run import proven_states
 from neural_ras.certification.proof.sweep import cell_speed, proof_step, step_base
 from neural_ras.configs import config_dir
 from neural_ras.dynamics import Cart1D, DoubleIntegrator, Dubins3D, Dubins4D, SingleIntegrator
@@ -76,6 +77,24 @@ def test_the_cart_proven_set_lies_inside_the_closed_form_and_within_two_cells(ca
     assert RAS[1] - 2 * H <= hi <= RAS[1], (hi, RAS)
     assert run.certificate()["kind"] == "proof"
     assert run.proof.im.level is not None and run.proof.im.level <= run.proof.im.l_star
+
+
+def test_a_state_is_proven_only_in_a_cell_the_table_controls(cart):
+    """A cell whose level lies below its least corner holds no state of ``C_0``: a state there is not proven
+    even where the interpolant's rounding puts it at its cell's level (here forged to its value exactly), and
+    every proven state's cell has a control at step 0."""
+    problem, _, run = cart
+    proof = run.proof
+    cells = CellGrid(problem.grid.refined(proof.settings.refine))
+    table = proof.tables[0].reshape(-1)
+    assert bool((table[cells.cell_of(STATES[run.proven])] != NOT_PROVEN).all())
+    empty = int((table == NOT_PROVEN).nonzero()[0, 0])
+    lo, hi = cells.boxes((0,))
+    x = (0.5 * (lo + hi)).reshape(-1, 1)[empty:empty + 1]
+    forged = proof.start_levels.clone().reshape(-1)
+    forged[empty] = cells.grid.interpolate(proof.start_nodes, x)[0]
+    forged_proof = dataclasses.replace(proof, start_levels=forged.reshape(proof.start_levels.shape))
+    assert not bool(proven_states(problem, forged_proof, x).any())
 
 
 def test_a_wider_disturbance_box_makes_the_proof_refuse_states_it_accepted(cart):

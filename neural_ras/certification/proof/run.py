@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.certification.proof.cells import CellGrid
+from neural_ras.certification.proof.invariance import NOT_PROVEN
 from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.certification.proof.sweep import Proof, prove
 from neural_ras.grid.value_function import GridValueFunction
@@ -122,14 +123,17 @@ class ProofRun:
 
 
 def proven_states(problem: Problem, proof: Proof, states: Tensor) -> Tensor:
-    """``(N,)`` bool: the states of ``states`` ``(N, n)`` in ``C_0`` (module docstring)."""
+    """``(N,)`` bool: the states of ``states`` ``(N, n)`` in ``C_0`` (module docstring): in a cell that meets it
+    (the table controls it at step 0; a cell below its least corner holds no state of ``C_0``, whatever the
+    rounding of the interpolant there) and at most the cell's level."""
     if proof.im.level is None or not proof.members.numel():
         return torch.zeros(states.shape[0], dtype=torch.bool)
     fine = problem.grid.refined(proof.settings.refine)
     x = states.to(torch.float64)
     cell = CellGrid(fine).cell_of(x)
     level = proof.start_levels.reshape(-1)[cell.clamp(min=0)]
-    return (cell >= 0) & (fine.interpolate(proof.start_nodes, x) <= level)  # NaN off the grid: False
+    meets = proof.tables[0].reshape(-1)[cell.clamp(min=0)] != NOT_PROVEN
+    return (cell >= 0) & meets & (fine.interpolate(proof.start_nodes, x) <= level)  # NaN off the grid: False
 
 
 def prove_run(problem: Problem, values: Mapping[str, GridValueFunction], states: Tensor, settings: ProofSettings
