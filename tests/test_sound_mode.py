@@ -165,6 +165,12 @@ def test_the_rebuilt_controller_never_fails_from_a_proven_state_under_independen
             for j in range(pieces):
                 x = _cart_flow(x, u, signal((k + j / pieces) * delta, k * pieces + j), delta / pieces)
         assert bool(loop.handed.all()) and bool(controller.in_im(torch.from_numpy(x).unsqueeze(-1)).all()), name
+    # a state in a cell I_M's table does not control is not in I_M, even at the level (forged to its value)
+    empty = int((controller.im_table.reshape(-1) == NOT_PROVEN).nonzero()[0, 0])
+    lo, hi = controller.im_cells.boxes((0,))
+    centre = (0.5 * (lo + hi)).reshape(-1, 1)[empty:empty + 1]
+    controller.im_level = float(controller.im_cells.grid.interpolate(controller._im_nodes, centre)[0])
+    assert not bool(controller.in_im(centre).any())
 
 
 def test_a_proof_that_proves_nothing_exits_1_with_the_reason(tmp_path):

@@ -65,8 +65,12 @@ class ProvenController:
         return cls(problem, values["rclvf"], tables)
 
     def in_im(self, states: Tensor) -> Tensor:
-        """``(N,)`` bool: the states ``(N, n)`` in ``I_M``."""
-        return self.im_cells.grid.interpolate(self._im_nodes, states.to(torch.float64)) <= self.im_level
+        """``(N,)`` bool: the states ``(N, n)`` in ``I_M``: at most its level, in a cell its table controls (a cell
+        whose least corner lies above the level holds none, whatever the interpolant's rounding there)."""
+        x = states.to(torch.float64)
+        cell = self.im_cells.cell_of(x)
+        controlled = self.im_table.reshape(-1)[cell.clamp(min=0)] != NOT_PROVEN
+        return (cell >= 0) & controlled & (self.im_cells.grid.interpolate(self._im_nodes, x) <= self.im_level)
 
     def codes(self, states: Tensor, step: int, handed: Tensor) -> Tensor:
         """``(N,)`` each state's candidate index at step ``step`` (``I_M``'s table where ``handed``), an error
