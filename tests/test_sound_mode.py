@@ -27,7 +27,7 @@ from neural_ras.certification.proof.bounds import StepBounds, candidate_controls
 from neural_ras.certification.proof.cells import CellGrid
 from neural_ras.certification.proof.invariance import NOT_PROVEN, largest_level
 from neural_ras.certification.proof.run import proven_states
-from neural_ras.certification.proof.sweep import cell_speed, proof_step, step_base
+from neural_ras.certification.proof.sweep import cell_speed, hopeful, proof_step, step_base
 from neural_ras.configs import config_dir
 from neural_ras.dynamics import Cart1D, DoubleIntegrator, Dubins3D, Dubins4D, SingleIntegrator
 from neural_ras.dynamics.enclosure import interval_cos, velocity_enclosure
@@ -348,6 +348,27 @@ def test_the_landing_bound_covers_every_state_and_displacement_of_the_box(name, 
             after = grid.interpolate(end, grid.wrap((x + disp).reshape(-1, grid.ndim))).reshape(x.shape[:2])
             worst = (after.unsqueeze(-1) - multipliers * before.unsqueeze(-1)).max(1).values
             assert bool((worst[ok] <= bound[ok, j] + 1e-9).all()), float((worst - bound[:, j])[ok].max())
+
+
+def test_the_controls_hopeful_leaves_out_change_no_cells_level():
+    """On the double integrator (linear: RK4 is its exact flow) the controls :func:`hopeful` leaves out are
+    those whose threshold lies below the cell's least corner: the cells' levels (the greatest threshold, at
+    least just below the least corner) are the same with and without them, and some are left out."""
+    problem = _small_problem("paper_di3")
+    start, end = _random_fields(problem.grid, 9)
+    bounds, multipliers, _ = _landing(problem, start, end)
+    flat = torch.arange(math.prod(bounds.cells.shape))
+    gen = torch.Generator().manual_seed(10)
+    next_levels = 0.3 + 0.6 * torch.rand(flat.numel(), generator=gen, dtype=torch.float64)
+    kept = hopeful(problem, bounds, start, end, flat, next_levels)
+    least = torch.nextafter(bounds.cells.corner_min(start).reshape(-1), torch.tensor(-math.inf, dtype=torch.float64))
+
+    def levels(allowed=None):
+        tau = bounds.landing_thresholds(start, end, flat, multipliers, next_levels, 1e-9, allowed)
+        return torch.maximum(tau.max(-1).values, least)
+
+    assert bool((~kept & bounds.valid).any()) and bool(kept.any())
+    assert torch.equal(levels(kept), levels())
 
 
 def test_the_held_step_divides_every_window_and_is_the_longest_that_moves_at_most_held_cells():

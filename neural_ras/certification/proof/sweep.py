@@ -39,8 +39,8 @@ import torch
 from torch import Tensor
 
 from neural_ras.certification.proof.bounds import StepBounds, candidate_controls, grid_speed
-from neural_ras.certification.proof.cells import CellGrid, is_convex, refined_nodes
-from neural_ras.certification.proof.held_values import held_values
+from neural_ras.certification.proof.cells import CellGrid, corner_bits, is_convex, refined_nodes
+from neural_ras.certification.proof.held_values import held_flow, held_values
 from neural_ras.certification.proof.invariance import NOT_PROVEN, ImProof, prove_im
 from neural_ras.certification.proof.settings import ProofSettings
 from neural_ras.grid.value_function import GridValueFunction
@@ -129,6 +129,28 @@ def empty_at_least(levels: Tensor, least: Tensor) -> Tensor:
     return torch.maximum(levels, torch.nextafter(least, torch.full_like(least, -torch.inf)))
 
 
+def hopeful(problem: Problem, bounds: StepBounds, start: Tensor, end: Tensor, flat: Tensor, next_levels: Tensor
+            ) -> Tensor:
+    """``(S, U)`` bool: the controls with which the least vertex of each cell ``flat`` ``(S,)`` (a state of ``C_k``
+    at every level at which the cell meets it; ``start``, ``end``: the step's node values), moved one held step
+    without disturbance (RK4), ends inside the grid at most at the level ``next_levels`` ``(C,)`` of the cell it
+    ends in. Without that the cell's threshold with the control lies below its least corner, so the control need
+    not be bounded there (leaving a control out can only lower a level: RK4's error changes what is bounded,
+    never what is proven)."""
+    cells = bounds.cells
+    corners = cells.corner_values(start)[flat]
+    lo, _ = cells.boxes((0,) * cells.ndim)
+    h = torch.tensor(cells.spacings, dtype=torch.float64)
+    x = lo.reshape(-1, cells.ndim)[flat] + corner_bits(cells.ndim)[corners.argmin(-1)] * h
+    calm = torch.zeros(problem.dynamics.disturbance_dim, dtype=torch.float64)
+    out = []
+    for u in bounds.controls:
+        y = held_flow(problem, x, u, calm, bounds.delta)
+        cell = cells.cell_of(y)
+        out.append((cell >= 0) & (cells.grid.interpolate(end, y) <= next_levels[cell.clamp(min=0)]))
+    return torch.stack(out, -1)
+
+
 @dataclass
 class _Sweep:
     problem: Problem
@@ -159,10 +181,10 @@ class _Sweep:
         ``L_{k+1}`` ``next_levels`` ``(C,)``: ``(L_k (C,), table (*cells))``. A cell passes at every level, with
         the control of steepest descent, when the nodes of every cell it can end in are below their levels; it
         is handed to ``I_M`` in the finish window when it lies in ``I_M``; the cells within a held step of one
-        that meets ``C_{k+1}`` get their threshold (:meth:`StepBounds.landing_thresholds`, the control of
-        steepest descent first), and a level at least the cell's greatest corner is raised to ``inf`` (the cell
-        lies whole in its set either way); every other cell's states can only end where ``C_{k+1}`` is empty
-        (level ``-inf``)."""
+        that meets ``C_{k+1}`` get their threshold (:meth:`StepBounds.landing_thresholds`, over the controls
+        :func:`hopeful` leaves, the control of steepest descent first), and a level at least the cell's greatest
+        corner is raised to ``inf`` (the cell lies whole in its set either way); every other cell's states can
+        only end where ``C_{k+1}`` is empty (level ``-inf``)."""
         bounds, cells, margin = self.bounds, self.bounds.cells, self.margin
         start, end = self.nodes(value, t), self.nodes(value, t_end)
         safe = self.safe
@@ -183,7 +205,8 @@ class _Sweep:
         flat = (near & (levels < torch.inf) & safe.any(-1)).nonzero().squeeze(-1)
         if flat.numel():
             # the steepest descent first, the others where it leaves part of the cell out of its set
-            tau = bounds.landing_thresholds(start, end, flat, self.multipliers, next_levels, margin, safe[flat],
+            allowed = safe[flat] & hopeful(self.problem, bounds, start, end, flat, next_levels)
+            tau = bounds.landing_thresholds(start, end, flat, self.multipliers, next_levels, margin, allowed,
                                             choice[flat])
             levels[flat], choice[flat] = tau.max(-1)
             top = cells.corner_max(start).reshape(-1)[flat]
