@@ -31,8 +31,8 @@ RK4_SUBSTEPS = 4
 
 
 def held_flow(problem: Problem, states: Tensor, control: Tensor, disturbance: Tensor, seconds: float) -> Tensor:
-    """``states`` ``(N, n)`` moved ``seconds`` with ``control`` ``(m,)`` and ``disturbance`` ``(k,)`` held
-    (:data:`RK4_SUBSTEPS` RK4 steps), periodic coordinates wrapped."""
+    """``states`` ``(N, n)`` moved ``seconds`` with ``control`` ``(m,)`` and ``disturbance`` ``(k,)`` held (or
+    one per state, ``(N, m)`` and ``(N, k)``; :data:`RK4_SUBSTEPS` RK4 steps), periodic coordinates wrapped."""
     dynamics = problem.dynamics
     u, d = control.expand(states.shape[0], -1), disturbance.expand(states.shape[0], -1)
     x = states

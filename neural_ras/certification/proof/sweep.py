@@ -142,13 +142,13 @@ def hopeful(problem: Problem, bounds: StepBounds, start: Tensor, end: Tensor, fl
     lo, _ = cells.boxes((0,) * cells.ndim)
     h = torch.tensor(cells.spacings, dtype=torch.float64)
     x = lo.reshape(-1, cells.ndim)[flat] + corner_bits(cells.ndim)[corners.argmin(-1)] * h
+    count = bounds.controls.shape[0]
     calm = torch.zeros(problem.dynamics.disturbance_dim, dtype=torch.float64)
-    out = []
-    for u in bounds.controls:
-        y = held_flow(problem, x, u, calm, bounds.delta)
-        cell = cells.cell_of(y)
-        out.append((cell >= 0) & (cells.grid.interpolate(end, y) <= next_levels[cell.clamp(min=0)]))
-    return torch.stack(out, -1)
+    y = held_flow(problem, x.repeat(count, 1), bounds.controls.repeat_interleave(flat.numel(), 0), calm,
+                  bounds.delta)  # every cell under the first control, then the second, ...
+    cell = cells.cell_of(y)
+    ends_below = (cell >= 0) & (cells.grid.interpolate(end, y) <= next_levels[cell.clamp(min=0)])
+    return ends_below.reshape(count, -1).T
 
 
 @dataclass
