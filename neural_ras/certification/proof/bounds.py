@@ -112,6 +112,13 @@ def cell_parts(dynamics, lo: Tensor, hi: Tensor, split: int) -> Tensor:
     return torch.stack([torch.stack(part, -1) for part in itertools.product(*slices)])
 
 
+def empty_at_least(levels: Tensor, least: Tensor) -> Tensor:
+    """``levels`` with each cell (or part) that holds no state of its set (level below its least corner ``least``,
+    the same shape) at the greatest such level, just below its least corner: the same set, and every bound that
+    reads the level as room (:meth:`StepBounds.landing_thresholds`) gets the most."""
+    return torch.maximum(levels, torch.nextafter(least, torch.full_like(least, -torch.inf)))
+
+
 @dataclass(frozen=True)
 class StepBounds:
     """The static part of a held step on every cell (see the module docstring).
@@ -224,7 +231,6 @@ class StepBounds:
         vertices = torch.where(corner_bits(self.cells.ndim).bool(), self.parts[:, 1:], self.parts[:, :1])
         points = vertices.reshape(1, -1, self.cells.ndim).expand(flat.numel(), -1, -1)
         least = multilinear(points, corners[0][flat]).reshape(flat.numel(), self.parts.shape[0], -1).min(-1).values
-        empty = torch.nextafter(least, torch.full_like(least, -torch.inf)).unsqueeze(-1)
 
         def bounded(asked: Tensor) -> Tensor:
             tau = torch.full((flat.numel(), self.parts.shape[0], asked.shape[1]), torch.inf, dtype=torch.float64)
@@ -234,16 +240,16 @@ class StepBounds:
                 piece = torch.where(multipliers > 0, room / multipliers.clamp(min=1e-300), any_level).max(-1).values
                 index = (rows * self.parts.shape[0] + part) * asked.shape[1] + cols
                 tau.view(-1).scatter_reduce_(0, index, piece, "amin")
-            tau = torch.maximum(tau, empty).min(1).values
+            tau = empty_at_least(tau, least.unsqueeze(-1)).min(1).values
             return torch.where(asked, tau, torch.full_like(tau, -torch.inf))
 
         valid = self.valid[flat] if allowed is None else self.valid[flat] & allowed
         if first is None:
             return bounded(valid)
-        lead = torch.nn.functional.one_hot(first, valid.shape[1]).bool() & valid
-        tau = bounded(lead)
+        steepest = torch.nn.functional.one_hot(first, valid.shape[1]).bool() & valid
+        tau = bounded(steepest)
         top = corners[0][flat].max(-1).values
-        return torch.maximum(tau, bounded(valid & ~lead & (tau.max(-1).values < top).unsqueeze(-1)))
+        return torch.maximum(tau, bounded(valid & ~steepest & (tau.max(-1).values < top).unsqueeze(-1)))
 
     def _pieces(self, before_all: Tensor, after_all: Tensor, flat: Tensor, multipliers: Tensor, asked: Tensor,
                 needed: Tensor | None = None) -> Iterator[tuple[Tensor, Tensor, int, Tensor, Tensor]]:

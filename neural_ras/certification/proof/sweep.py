@@ -13,7 +13,7 @@ multiplier ``lambda`` (:meth:`StepBounds.landing_thresholds`: the states of the 
 ``c'`` end below its level), or (finish window) the cell lies in ``I_M`` (:mod:`.invariance`), whose table
 takes over. ``L_k(c)`` is the greatest level the cell passes at with some control (every smaller level
 passes too); a cell whose level lies below its least corner holds no state of ``C_k`` and keeps the
-greatest such level (:func:`empty_at_least`: the same set, the most room for the cells that end there). A
+greatest such level (:func:`.bounds.empty_at_least`: the same set, the most room for the cells that end there). A
 level per cell lets a cell where the values rise along every control hold down only the cells whose states
 can reach it, not the whole set. Only the cells within a held step of a cell that meets ``C_{k+1}`` get a bound: the
 states of any other cell can only end where ``C_{k+1}`` is empty.
@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from neural_ras.certification.proof.bounds import StepBounds, candidate_controls, grid_speed
+from neural_ras.certification.proof.bounds import StepBounds, candidate_controls, empty_at_least, grid_speed
 from neural_ras.certification.proof.cells import CellGrid, corner_bits, is_convex, refined_nodes
 from neural_ras.certification.proof.held_values import held_flow, held_values
 from neural_ras.certification.proof.invariance import NOT_PROVEN, ImProof, prove_im
@@ -122,13 +122,6 @@ def im_substeps(problem: Problem, controls: Tensor, delta: float, settings: Proo
     return max(1, math.ceil(delta * cell_speed(problem, controls) * settings.im_refine / settings.held_cells - 1e-9))
 
 
-def empty_at_least(levels: Tensor, least: Tensor) -> Tensor:
-    """``levels`` ``(C,)`` with each cell that holds no state of its set (level below its least corner ``least``)
-    at the greatest such level, just below its least corner: the same set, and every bound that reads the level
-    as room (:meth:`StepBounds.landing_thresholds`) gets the most."""
-    return torch.maximum(levels, torch.nextafter(least, torch.full_like(least, -torch.inf)))
-
-
 def hopeful(problem: Problem, bounds: StepBounds, start: Tensor, end: Tensor, flat: Tensor, next_levels: Tensor
             ) -> Tensor:
     """``(S, U)`` bool: the controls with which the least vertex of each cell ``flat`` ``(S,)`` (a state of ``C_k``
@@ -139,9 +132,8 @@ def hopeful(problem: Problem, bounds: StepBounds, start: Tensor, end: Tensor, fl
     never what is proven)."""
     cells = bounds.cells
     corners = cells.corner_values(start)[flat]
-    lo, _ = cells.boxes((0,) * cells.ndim)
-    h = torch.tensor(cells.spacings, dtype=torch.float64)
-    x = lo.reshape(-1, cells.ndim)[flat] + corner_bits(cells.ndim)[corners.argmin(-1)] * h
+    index = torch.stack(torch.unravel_index(flat, cells.shape), -1) + corner_bits(cells.ndim)[corners.argmin(-1)]
+    x = torch.tensor(cells.grid.lo, dtype=torch.float64) + index * torch.tensor(cells.spacings, dtype=torch.float64)
     count = bounds.controls.shape[0]
     calm = torch.zeros(problem.dynamics.disturbance_dim, dtype=torch.float64)
     y = held_flow(problem, x.repeat(count, 1), bounds.controls.repeat_interleave(flat.numel(), 0), calm,
