@@ -45,6 +45,7 @@
 #                  1 + max |V|), refine (proof cells per grid cell along each dim: tighter bounds, refine^n the
 #                  work), held_cells (the most grid cells a held step moves), im_refine (refine of I_M's proof),
 #                  split (each cell's states bounded in split slices along each dim the drift depends on),
+#                  enclosure_steps (the sub-steps each held step's displacement box is enclosed over),
 #                  multipliers (how many S-procedure multipliers in [0, 1] each cell's step is tried with),
 #                  certificate (held: the proof's own held-step values; grid: robust mode's)
 #   robustness     re-run the accepted states under random disturbances: seeds (0: skip) of each of policies

@@ -23,7 +23,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from neural_ras.certification.proof import ProofSettings, ProvenController, prove_run
-from neural_ras.certification.proof.bounds import StepBounds, candidate_controls
+from neural_ras.certification.proof.bounds import StepBounds, candidate_controls, held_move
 from neural_ras.certification.proof.cells import CellGrid
 from neural_ras.certification.proof.invariance import NOT_PROVEN, largest_level
 from neural_ras.certification.proof.run import proven_states
@@ -217,6 +217,43 @@ def test_velocity_enclosures_hold_every_sampled_velocity(dynamics):
     assert bool((ulo <= uhi).all())
 
 
+@pytest.mark.parametrize("dynamics", SYSTEMS, ids=lambda d: type(d).__name__)
+def test_held_move_holds_every_sampled_path_and_tightens_with_substeps(dynamics):
+    """Over a held step, every sampled state of a box, driven by a fine RK4 path under a disturbance switching
+    between random corners, stays in the box's sweep and ends within its displacement box
+    (:func:`held_move`), with one sub-step and with eight; eight give boxes inside one's, and narrower
+    displacement boxes under some control wherever the drift depends on the state."""
+    gen = torch.Generator().manual_seed(2)
+    n, m, k = dynamics.state_dim, dynamics.control_dim, dynamics.disturbance_dim
+    lo = torch.rand(40, n, generator=gen, dtype=torch.float64) * 4 - 2
+    hi = lo + torch.rand(40, n, generator=gen, dtype=torch.float64) * 0.3
+    reach, delta, paths = 1.0, 0.1, 64
+    narrower = False
+    for u in candidate_controls(dynamics, 3):
+        window = velocity_enclosure(dynamics, lo - reach, hi + reach, u)
+        assert bool(((delta * window[0]).abs() <= reach).all() and ((delta * window[1]).abs() <= reach).all())
+        boxes = {steps: held_move(dynamics, lo, hi, u, delta, window, steps) for steps in (1, 8)}
+        x0 = lo.unsqueeze(1) + torch.rand(40, 50, n, generator=gen, dtype=torch.float64) * (hi - lo).unsqueeze(1)
+        x, low, high = x0.reshape(-1, n), x0.reshape(-1, n), x0.reshape(-1, n)
+        for _ in range(paths):
+            d = None
+            if k:
+                dlo, dhi = dynamics.box("disturbance", x)
+                d = dlo + torch.randint(0, 2, (x.shape[0], k), generator=gen).to(torch.float64) * (dhi - dlo)
+            x = dynamics.rk4_step(x, u.expand(x.shape[0], m), d, delta / paths)
+            low, high = torch.minimum(low, x), torch.maximum(high, x)
+        moved = (x - x0.reshape(-1, n)).reshape(40, 50, n)
+        for move_lo, move_hi, sweep_lo, sweep_hi in boxes.values():
+            assert bool((moved >= move_lo.unsqueeze(1) - 1e-9).all() and (moved <= move_hi.unsqueeze(1) + 1e-9).all())
+            assert bool((low.reshape(40, 50, n) >= sweep_lo.unsqueeze(1) - 1e-9).all())
+            assert bool((high.reshape(40, 50, n) <= sweep_hi.unsqueeze(1) + 1e-9).all())
+        one, eight = boxes[1], boxes[8]
+        assert all(bool((b >= a - 1e-12).all()) for a, b in zip(one[::2], eight[::2]))  # lower ends rise
+        assert all(bool((b <= a + 1e-12).all()) for a, b in zip(one[1::2], eight[1::2]))  # upper ends fall
+        narrower |= bool(((one[1] - one[0]) - (eight[1] - eight[0]) > 1e-6).any())
+    assert narrower == (not isinstance(dynamics, SingleIntegrator))  # its drift is constant
+
+
 def test_interval_cos_is_the_range_of_cos_on_each_interval():
     lo = torch.linspace(-10, 10, 301, dtype=torch.float64)
     hi = lo + torch.linspace(0, 7, 301, dtype=torch.float64)
@@ -257,12 +294,13 @@ def _random_fields(grid, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     return start, start + 0.05 * torch.rand(grid.shape, generator=gen, dtype=torch.float64)
 
 
-def _landing(problem, start: torch.Tensor, end: torch.Tensor, split: int = 1):
+def _landing(problem, start: torch.Tensor, end: torch.Tensor, split: int = 1, steps: int = 1):
     """``(bounds, multipliers, M)``: the landing bound of every cell of ``problem``'s grid, three controls per
-    dim, one-cell held steps, each cell's states in ``split`` parts along the dims the drift depends on."""
+    dim, one-cell held steps, each cell's states in ``split`` parts along the dims the drift depends on, the
+    displacement boxes over ``steps`` sub-steps."""
     controls = candidate_controls(problem.dynamics, 3)
     delta = proof_step(problem, controls, ProofSettings(held_cells=1.0, certificate="grid"))
-    bounds = StepBounds.build(problem, CellGrid(problem.grid), delta, controls, split)
+    bounds = StepBounds.build(problem, CellGrid(problem.grid), delta, controls, split, steps)
     multipliers = ProofSettings().multiplier_values()
     flat = torch.arange(math.prod(bounds.cells.shape))
     return bounds, multipliers, bounds.landing_bound(start, end, flat, multipliers)
@@ -388,19 +426,20 @@ def test_the_held_step_divides_every_window_and_is_the_longest_that_moves_at_mos
             assert span / delta == pytest.approx(round(span / delta), abs=1e-9)
 
 
-@pytest.mark.parametrize("name,split", [("paper_di3", 1), ("paper_dubins_pi", 1), ("paper_di3", 3),
-                                        ("paper_dubins_pi", 2)])
-def test_a_cells_threshold_keeps_its_states_below_it_inside_the_levels_of_the_cells_they_end_in(name, split):
+@pytest.mark.parametrize("name,split,steps", [("paper_di3", 1, 1), ("paper_dubins_pi", 1, 1), ("paper_di3", 3, 1),
+                                              ("paper_dubins_pi", 2, 1), ("paper_di3", 1, 8),
+                                              ("paper_dubins_pi", 2, 8)])
+def test_a_cells_threshold_keeps_its_states_below_it_inside_the_levels_of_the_cells_they_end_in(name, split, steps):
     """For random node fields and a random level per cell, every state sampled in a cell whose value is at most
     the cell's threshold ``tau`` (:meth:`StepBounds.landing_thresholds`) ends, by a fine RK4 path under every
     corner disturbance, where ``V'`` is at most the level of the cell it ends in; and ``tau`` is at least the
     level one bound over all the cell's ends gives (a level per end cell can only prove more) and, with the
     cell's states in parts, at least the unsplit threshold (a part's displacement box and landing sub-boxes lie
-    in the cell's)."""
+    in the cell's), and, with the displacement boxes over sub-steps, at least the threshold of one sub-step."""
     problem = _small_problem(name)
     grid = problem.grid
     start, end = _random_fields(grid, 7)
-    bounds, multipliers, bound = _landing(problem, start, end, split)
+    bounds, multipliers, bound = _landing(problem, start, end, split, steps)
     cells, flat = bounds.cells, torch.arange(bound.shape[0])
     gen = torch.Generator().manual_seed(8)
     next_levels = 0.3 + 0.6 * torch.rand(flat.numel(), generator=gen, dtype=torch.float64)
@@ -418,10 +457,10 @@ def test_a_cells_threshold_keeps_its_states_below_it_inside_the_levels_of_the_ce
         skipped += int(out.sum())
         assert bool((best[out][:, multipliers == 0] <= (next_levels[near[out]] - margin).unsqueeze(-1)).all())
     assert skipped > 0
-    if split > 1:
-        whole, _, _ = _landing(problem, start, end)
+    if split > 1 or steps > 1:
+        whole, _, _ = _landing(problem, start, end, 1, 1)
         unsplit = whole.landing_thresholds(start, end, flat, multipliers, next_levels, margin)
-        assert bool((tau >= unsplit).all()) and bool((tau > unsplit).any())
+        assert bool((tau >= unsplit - 1e-12).all()) and bool((tau > unsplit).any())  # sub-steps: the sums' rounding
     lo, _ = cells.boxes((0,) * grid.ndim)
     lo = lo.reshape(-1, grid.ndim)
     samples = 32

@@ -6,7 +6,9 @@ when ``delta`` times the velocity enclosure over ``W(c)`` is at most ``r_d`` cel
 the state is in ``W(c)`` its speed is bounded so, so it cannot leave. It then stays in its sweep
 ``E = c + delta [min(vlo, 0), max(vhi, 0)]``, and its displacement ``D`` lies in ``delta`` times the
 enclosure over ``E`` (:func:`neural_ras.dynamics.enclosure.velocity_enclosure`), for every disturbance
-signal. A step is safe when ``E`` lies inside the grid and clear of the obstacles (:meth:`StepBounds.clear`).
+signal; taken over sub-steps, each with the sweep of its own stretch, both boxes follow the motion's change
+over the step (:func:`held_move`). A step is safe when ``E`` lies inside the grid and clear of the obstacles
+(:meth:`StepBounds.clear`).
 
 For node values ``V`` (step start) and ``V'`` (step end) with multilinear interpolants, a state ``x`` in ``c``
 and its end ``y = x + D``, the proof needs ``V'(y) <= L'`` for the states with ``V(x) <= L``. For any
@@ -112,6 +114,31 @@ def cell_parts(dynamics, lo: Tensor, hi: Tensor, split: int) -> Tensor:
     return torch.stack([torch.stack(part, -1) for part in itertools.product(*slices)])
 
 
+def held_move(dynamics, lo: Tensor, hi: Tensor, control: Tensor, delta: float, window: tuple[Tensor, Tensor],
+              substeps: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(move_lo, move_hi, sweep_lo, sweep_hi)`` ``(..., n)``: the displacement over a held step of ``delta``
+    seconds of every state of the boxes ``[lo, hi]`` ``(..., n)`` under ``control`` held, for every disturbance
+    signal, and the box the states stay in over the step, given the velocity enclosure ``window`` over the
+    states' windows (valid over the whole step by the window argument).
+
+    The step is enclosed in ``substeps`` sub-steps of ``h = delta / substeps``: with the displacement ``D_j``
+    after ``j`` of them, the states stay in ``E_j = [lo, hi] + D_j + h [min(window_lo, 0), max(window_hi, 0)]``
+    over sub-step ``j``, so their velocity lies in the enclosure over ``E_j`` and ``D_{j+1} = D_j + h
+    enclosure(E_j)``. Over a short sub-step the velocity varies little, so the displacement follows its change
+    over the step (a turn, an acceleration) instead of ``delta`` times its range over the whole sweep; one
+    sub-step is that whole-sweep box."""
+    span = delta / substeps
+    slow, fast = span * window[0].clamp(max=0), span * window[1].clamp(min=0)
+    move_lo, move_hi = torch.zeros_like(lo), torch.zeros_like(hi)
+    sweep_lo, sweep_hi = lo + slow, hi + fast
+    for _ in range(substeps):
+        sub_lo, sub_hi = lo + move_lo + slow, hi + move_hi + fast
+        sweep_lo, sweep_hi = torch.minimum(sweep_lo, sub_lo), torch.maximum(sweep_hi, sub_hi)
+        vlo, vhi = velocity_enclosure(dynamics, sub_lo, sub_hi, control)
+        move_lo, move_hi = move_lo + span * vlo, move_hi + span * vhi
+    return move_lo, move_hi, sweep_lo, sweep_hi
+
+
 def empty_at_least(levels: Tensor, least: Tensor) -> Tensor:
     """``levels`` with each cell (or part) that holds no state of its set (level below its least corner ``least``,
     the same shape) at the greatest such level, just below its least corner: the same set, and every bound that
@@ -152,11 +179,12 @@ class StepBounds:
     part_move_hi: Tensor
 
     @classmethod
-    def build(cls, problem: Problem, cells: CellGrid, delta: float, controls: Tensor, split: int = 1) -> StepBounds:
+    def build(cls, problem: Problem, cells: CellGrid, delta: float, controls: Tensor, split: int = 1,
+              enclosure_steps: int = 1) -> StepBounds:
         """The bounds of held steps of ``delta`` seconds under ``controls``: the radius from the velocity
         enclosure over the whole grid (then every window argument holds inside the grid); each cell's states
-        bounded in ``split`` parts along every dim the drift depends on (:func:`cell_parts`): a part's states
-        sweep the part grown as the cell's sweep is, and move by the enclosure over that."""
+        bounded in ``split`` parts along every dim the drift depends on (:func:`cell_parts`), each part's
+        displacement and sweep enclosed over ``enclosure_steps`` sub-steps (:func:`held_move`)."""
         h = torch.tensor(cells.spacings, dtype=torch.float64)
         # no rounding down: the speed bound is widened outwards, and a window that a held step can just reach
         # must hold its far end
@@ -169,20 +197,18 @@ class StepBounds:
         parts = cell_parts(problem.dynamics, clo, chi, split)
         rows: list[list[Tensor]] = [[], [], [], [], [], [], []]
         for u in controls:
-            vlo, vhi = velocity_enclosure(problem.dynamics, wlo, whi, u)
-            far_lo, far_hi = delta * vlo, delta * vhi
-            contained = ((far_lo.abs() <= reach) & (far_hi.abs() <= reach)).all(-1)
-            elo, ehi = clo + far_lo.clamp(max=0), chi + far_hi.clamp(min=0)
-            in_grid = (periodic | ((elo >= grid_lo) & (ehi <= grid_hi))).all(-1)
-            vlo, vhi = velocity_enclosure(problem.dynamics, elo, ehi, u)
-            for row, part in zip(rows, (delta * vlo, delta * vhi, elo, ehi)):
-                row.append(part.reshape(-1, cells.ndim))
-            rows[4].append((contained & in_grid).reshape(-1))
+            window = velocity_enclosure(problem.dynamics, wlo, whi, u)
+            contained = ((delta * window[0]).abs() <= reach) & ((delta * window[1]).abs() <= reach)
+            move = held_move(problem.dynamics, clo, chi, u, delta, window, enclosure_steps)
+            in_grid = (periodic | ((move[2] >= grid_lo) & (move[3] <= grid_hi))).all(-1)
+            for row, side in zip(rows, move):
+                row.append(side.reshape(-1, cells.ndim))
+            rows[4].append((contained.all(-1) & in_grid).reshape(-1))
             if parts.shape[0] > 1:
-                moves = [velocity_enclosure(problem.dynamics, clo + lo * h + far_lo.clamp(max=0),
-                                            clo + hi * h + far_hi.clamp(min=0), u) for lo, hi in parts]
+                moves = [held_move(problem.dynamics, clo + lo * h, clo + hi * h, u, delta, window, enclosure_steps)[:2]
+                         for lo, hi in parts]
                 for row, side in zip(rows[5:], zip(*moves)):
-                    row.append(delta * torch.stack(side, -2).reshape(-1, parts.shape[0], cells.ndim))
+                    row.append(torch.stack(side, -2).reshape(-1, parts.shape[0], cells.ndim))
         gu = problem.dynamics.control_matrix(torch.zeros(1, cells.ndim, dtype=torch.float64))[0]
         move_lo, move_hi, sweep_lo, sweep_hi, valid = (torch.stack(row, 1) for row in rows[:5])
         part_lo, part_hi = ((torch.stack(row, 2) for row in rows[5:]) if parts.shape[0] > 1

@@ -37,6 +37,9 @@ class ProofSettings:
             (:func:`~neural_ras.certification.proof.bounds.cell_parts`), each with its own displacement box and
             multiplier, one control for the cell; the work of a step grows as ``split ** k`` (``k`` such dims),
             the memory of the bounds a little.
+        enclosure_steps: the sub-steps each held step's displacement and sweep are enclosed over
+            (:func:`~neural_ras.certification.proof.bounds.held_move`): the boxes follow the motion's change over
+            the step the more closely the more there are; the work of building the bounds grows with them.
         multipliers: how many multipliers ``lambda``, evenly spaced in ``[0, 1]`` (both ends included), each
             cell's step is tried with (:mod:`~neural_ras.certification.proof.bounds`); the work grows with them a
             little.
@@ -47,9 +50,10 @@ class ProofSettings:
     control_levels: int = 5
     float_margin: float = 1e-9
     refine: int = 1
-    held_cells: float = 2.0
+    held_cells: float = 4.0
     im_refine: int = 1
     split: int = 1
+    enclosure_steps: int = 8
     multipliers: int = 5
     certificate: str = "held"
 
@@ -60,6 +64,7 @@ class ProofSettings:
         check_number("proof.held_cells", self.held_cells, minimum=0, strict_minimum=True, maximum=8)
         check_number("proof.im_refine", self.im_refine, minimum=1, integer=True)
         check_number("proof.split", self.split, minimum=1, integer=True, maximum=16)
+        check_number("proof.enclosure_steps", self.enclosure_steps, minimum=1, integer=True, maximum=64)
         check_number("proof.multipliers", self.multipliers, minimum=2, integer=True, maximum=64)
         if self.certificate not in CERTIFICATES:
             raise ValueError(f"proof.certificate must be one of {list(CERTIFICATES)}, got {self.certificate!r}")

@@ -227,8 +227,9 @@ def _forever_safe(problem: Problem, bounds: StepBounds) -> Tensor:
     return bounds.valid & bounds.clear(problem.forever_obstacle)
 
 
-def _bounds(problem: Problem, factor: int, controls: Tensor, delta: float, split: int) -> StepBounds:
-    return StepBounds.build(problem, CellGrid(problem.grid.refined(factor)), delta, controls, split)
+def _bounds(problem: Problem, factor: int, controls: Tensor, delta: float, settings: ProofSettings) -> StepBounds:
+    return StepBounds.build(problem, CellGrid(problem.grid.refined(factor)), delta, controls, settings.split,
+                            settings.enclosure_steps)
 
 
 def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: ProofSettings) -> _Sweep:
@@ -246,13 +247,13 @@ def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: 
     rclvf = values["rclvf"].frame(0.0)
     delta = proof_step(problem, controls, settings)
     im_bounds = _bounds(problem, settings.im_refine, controls, delta / im_substeps(problem, controls, delta, settings),
-                        settings.split)
+                        settings)
     im = prove_im(im_bounds, refined_nodes(problem.grid, rclvf, settings.im_refine), _forever_safe(problem, im_bounds),
                   float(l_star), margin, problem.hat_gamma, settings.multiplier_values())
     if settings.certificate == "held" and im.level is not None:
         values, held_largest = held_values(problem, controls, delta, rclvf, im.level)
         margin = max(margin, settings.float_margin * (1 + held_largest) + 4 * values_error)
-    bounds = _bounds(problem, settings.refine, controls, delta, settings.split)
+    bounds = _bounds(problem, settings.refine, controls, delta, settings)
     clear = [bounds.clear(obstacle) for obstacle in problem.obstacles]
     im_nodes = refined_nodes(problem.grid, rclvf, settings.refine)
     return _Sweep(problem, values, bounds, _forever_safe(problem, bounds), clear, im,
