@@ -24,16 +24,19 @@ from hydra import compose, initialize_config_dir
 
 from neural_ras.certification.proof import ProofSettings, ProvenController, prove_run
 from neural_ras.certification.proof.bounds import StepBounds, candidate_controls, held_move
-from neural_ras.certification.proof.cells import CellGrid
-from neural_ras.certification.proof.invariance import NOT_PROVEN, largest_level
+from neural_ras.certification.proof.cells import CellGrid, overlapped
+from neural_ras.certification.proof.invariance import NOT_PROVEN, ImProof, largest_level, prove_im
 from neural_ras.certification.proof.run import proven_states
-from neural_ras.certification.proof.sweep import cell_speed, hopeful, proof_step, step_base
+from neural_ras.certification.proof.step import hopeful
+from neural_ras.certification.proof.sweep import cell_speed, proof_step, step_base
 from neural_ras.configs import config_dir
+from neural_ras.domain import Grid
 from neural_ras.dynamics import Cart1D, DoubleIntegrator, Dubins3D, Dubins4D, SingleIntegrator
 from neural_ras.dynamics.enclosure import interval_cos, velocity_enclosure
 from neural_ras.grid.settings import SolverSettings
 from neural_ras.ground_truth import solve_value
 from neural_ras.problem import load_problem
+from neural_ras.propagation import compute_im_level
 from neural_ras.workflows.ras import run_ras
 
 SHAPE = 101
@@ -169,7 +172,7 @@ def test_the_rebuilt_controller_never_fails_from_a_proven_state_under_independen
     empty = int((controller.im_table.reshape(-1) == NOT_PROVEN).nonzero()[0, 0])
     lo, hi = controller.im_cells.boxes((0,))
     centre = (0.5 * (lo + hi)).reshape(-1, 1)[empty:empty + 1]
-    controller.im_level = float(controller.im_cells.grid.interpolate(controller._im_nodes, centre)[0])
+    controller.im_levels[empty] = float(controller.im_cells.grid.interpolate(controller._im_nodes, centre)[0])
     assert not bool(controller.in_im(centre).any())
 
 
@@ -254,6 +257,32 @@ def test_held_move_holds_every_sampled_path_and_tightens_with_substeps(dynamics)
     assert narrower == (not isinstance(dynamics, SingleIntegrator))  # its drift is constant
 
 
+@pytest.mark.parametrize("source,target", [(1, 2), (2, 1), (3, 2), (4, 4)])
+def test_overlapped_reduces_over_the_cells_each_target_cell_meets_and_node_levels_over_those_around(source, target):
+    """:func:`overlapped` against a brute-force test of which cells' boxes meet (a periodic dim included), and
+    :meth:`ImProof.node_levels` against the least level of the cells that hold each node."""
+    grid = Grid((0.0, -math.pi), (2.0, math.pi), (5, 6), periodic_dims=(1,))
+    fine, coarse = CellGrid(grid.refined(source)), CellGrid(grid.refined(target))
+    gen = torch.Generator().manual_seed(13)
+    values = torch.rand(fine.shape, generator=gen, dtype=torch.float64)
+    out = overlapped(values, fine, coarse, torch.amin)
+    flo, fhi = (b.reshape(-1, 2) for b in fine.boxes((0, 0)))
+    clo, chi = (b.reshape(-1, 2) for b in coarse.boxes((0, 0)))
+    meets = ((flo.unsqueeze(0) < chi.unsqueeze(1) - 1e-12) & (fhi.unsqueeze(0) > clo.unsqueeze(1) + 1e-12)).all(-1)
+    brute = torch.where(meets, values.reshape(1, -1), torch.full_like(meets, torch.inf, dtype=torch.float64))
+    assert torch.equal(out.reshape(-1), brute.min(-1).values)
+    im = ImProof(values, 1.0, 1.0, 0.1, 1, True, torch.zeros(fine.shape, dtype=torch.uint8),
+                 torch.zeros(fine.shape, dtype=torch.bool))
+    nodes = grid.states(dtype=torch.float64).reshape(-1, 2)
+    centre = 0.5 * (flo + fhi)
+    half = 0.5 * torch.tensor(fine.spacings, dtype=torch.float64)
+    gap = (nodes.unsqueeze(1) - centre.unsqueeze(0)).abs()
+    gap[..., 1] = torch.minimum(gap[..., 1], 2 * math.pi - gap[..., 1])  # the periodic heading wraps
+    holds = (gap <= half + 1e-12).all(-1)
+    around = torch.where(holds, values.reshape(1, -1), torch.full_like(holds, torch.inf, dtype=torch.float64))
+    assert torch.equal(im.node_levels(fine, grid).reshape(-1), around.min(-1).values)
+
+
 def test_interval_cos_is_the_range_of_cos_on_each_interval():
     lo = torch.linspace(-10, 10, 301, dtype=torch.float64)
     hi = lo + torch.linspace(0, 7, 301, dtype=torch.float64)
@@ -274,6 +303,45 @@ def test_the_invariant_level_avoids_every_forbidden_interval():
         free = (grid < unsafe.min()) & ~((starts <= grid.unsqueeze(-1)) & (grid.unsqueeze(-1) < ends)).any(-1)
         assert level < unsafe.min() and not bool(((starts <= level) & (level < ends)).any())
         assert level >= float(grid[free].max()) - 1e-12
+
+
+def test_i_m_is_kept_by_its_table_from_every_sampled_state_under_every_corner_disturbance():
+    """``I_M``'s fixed point (a level per cell) on DI problem 3's R-CLVF at 61^2: from states sampled in it, each
+    cell's control held for ``I_M``'s step under every corner disturbance (a fine RK4 path) ends in it again, in
+    a cell it meets and at most that cell's level; its levels stay at most ``l*``, and a lower ``l*`` gives levels
+    no higher (the greatest fixed point below a cap falls with the cap)."""
+    problem = load_problem("paper_di3", {"shape": [61, 61]})
+    with torch.inference_mode(False):
+        rclvf = solve_value(problem, "rclvf", SolverSettings(), dependencies={})
+    nodes = rclvf.frame(0.0).to(torch.float64)
+    settings = ProofSettings()
+    controls = candidate_controls(problem.dynamics, settings.control_levels)
+    delta = proof_step(problem, controls, settings)
+    cells = CellGrid(problem.grid)
+    bounds = StepBounds.build(problem, cells, delta, controls, settings.split, settings.enclosure_steps)
+    safe = bounds.valid & bounds.clear(problem.forever_obstacle)
+    l_star = compute_im_level(problem, rclvf)
+
+    def fixed_point(top: float):
+        return prove_im(problem, bounds, nodes, safe, top, 1e-9, settings.multiplier_values(), settings.im_rounds)
+
+    im, lower = fixed_point(l_star), fixed_point(0.5 * l_star)
+    assert im.settled and im.level is not None and im.level <= l_star and im.rounds > 1
+    assert bool((lower.levels <= im.levels).all()) and int(lower.meets().sum()) < int(im.meets().sum())
+    meets, levels = im.meets().reshape(-1), im.levels.reshape(-1)
+    gen = torch.Generator().manual_seed(12)
+    lo, _ = cells.boxes((0,) * problem.grid.ndim)
+    x = lo.reshape(-1, 2)[meets].repeat_interleave(40, 0)
+    x = x + torch.rand(x.shape, generator=gen, dtype=torch.float64) * torch.tensor(cells.spacings)
+    kept = problem.grid.interpolate(nodes, x) <= levels[cells.cell_of(x)]
+    x = x[kept]
+    assert x.shape[0] > 100
+    u = controls[im.table.reshape(-1)[cells.cell_of(x)].long()]
+    for d in (-0.2, 0.2):
+        y = _rk4(problem.dynamics, x, u, torch.tensor([d], dtype=torch.float64), delta, steps=32)
+        end = cells.cell_of(y)
+        assert bool((end >= 0).all()) and bool(meets[end].all())
+        assert bool((problem.grid.interpolate(nodes, y) <= levels[end] + 1e-9).all())
 
 
 def _rk4(dynamics, x: torch.Tensor, u: torch.Tensor, d: torch.Tensor, seconds: float, steps: int = 64) -> torch.Tensor:

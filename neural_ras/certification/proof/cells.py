@@ -180,6 +180,22 @@ def clear_of(shape: ImplicitSet, lo: Tensor, hi: Tensor) -> Tensor:
     return shape.signed_distance(centre) - torch.linalg.vector_norm(half, dim=-1) > 0
 
 
+def overlapped(values: Tensor, source: CellGrid, target: CellGrid, reduce: Callable[..., Tensor]) -> Tensor:
+    """``(*target.shape)``: ``values`` ``(*source.shape)`` on the cells of ``source`` reduced (``torch.amin``,
+    ``torch.amax``, ``torch.all``, ... with a ``dim``) over the source cells each cell of ``target`` overlaps (both
+    refinements of one grid), one dim after another (a box of cells along every dim)."""
+    out = values
+    for d in range(source.ndim):
+        count, wanted = source.shape[d], target.shape[d]
+        cell = torch.arange(wanted)
+        first, last = cell * count // wanted, -(-(cell + 1) * count // wanted) - 1
+        span = int((last - first).max()) + 1
+        index = torch.minimum(first.unsqueeze(-1) + torch.arange(span), last.unsqueeze(-1))
+        picked = out.index_select(d, index.reshape(-1))
+        out = reduce(picked.reshape(*out.shape[:d], wanted, span, *out.shape[d + 1:]), dim=d + 1)
+    return out
+
+
 def refined_nodes(grid: Grid, nodes: Tensor, factor: int) -> Tensor:
     """``nodes`` ``(*grid.shape)`` at the nodes of ``grid.refined(factor)``: the multilinear interpolant restricted to
     a sub-cell is multilinear, so the refined nodes' interpolant is the same function (up to rounding)."""

@@ -42,7 +42,10 @@ class ProvenController:
         self.controls = torch.from_numpy(tables["controls"])
         self.tables = torch.from_numpy(tables["tables"])
         self.im_table = torch.from_numpy(tables["im_table"])
-        self.im_level = float(tables["im_level"])
+        if "im_levels" not in tables:
+            raise ValueError("proof.npz holds no im_levels (I_M's level per cell): it was written before I_M had one; "
+                             "run ras.mode=sound again")
+        self.im_levels = torch.from_numpy(tables["im_levels"]).reshape(-1)
         refine, im_refine = int(tables["refine"]), int(tables["im_refine"])
         self.cells = CellGrid(problem.grid.refined(refine))
         self.im_cells = CellGrid(problem.grid.refined(im_refine))
@@ -65,12 +68,13 @@ class ProvenController:
         return cls(problem, values["rclvf"], tables)
 
     def in_im(self, states: Tensor) -> Tensor:
-        """``(N,)`` bool: the states ``(N, n)`` in ``I_M``: at most its level, in a cell its table controls (a cell
-        whose least corner lies above the level holds none, whatever the interpolant's rounding there)."""
+        """``(N,)`` bool: the states ``(N, n)`` in ``I_M``: at most their cell's level, in a cell its table controls
+        (a cell whose least corner lies above its level holds none, whatever the interpolant's rounding there)."""
         x = states.to(torch.float64)
         cell = self.im_cells.cell_of(x)
         controlled = self.im_table.reshape(-1)[cell.clamp(min=0)] != NOT_PROVEN
-        return (cell >= 0) & controlled & (self.im_cells.grid.interpolate(self._im_nodes, x) <= self.im_level)
+        level = self.im_levels[cell.clamp(min=0)]
+        return (cell >= 0) & controlled & (self.im_cells.grid.interpolate(self._im_nodes, x) <= level)
 
     def codes(self, states: Tensor, step: int, handed: Tensor) -> Tensor:
         """``(N,)`` each state's candidate index at step ``step`` (``I_M``'s table where ``handed``), an error

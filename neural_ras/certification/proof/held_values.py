@@ -3,8 +3,8 @@ the grid's nodes, with the proof's candidate controls and held step (:class:`Hel
 
 Backwards from the end of the finish window, on the nodes ``x`` of the problem's grid::
 
-    finish, end of its window:  W(x) = V_gamma(x) - l                     (l: I_M's proven level)
-    finish, a step earlier:     W(x) = min(V_gamma(x) - l, S(W')(x))
+    finish, end of its window:  W(x) = V_gamma(x) - l(x)                  (l: I_M's levels around x)
+    finish, a step earlier:     W(x) = min(V_gamma(x) - l(x), S(W')(x))
     chain_i, at its deadline:   W(x) = max(W_next(x), r_i(x))            (W_next: the next value at its start)
     chain_i, a step earlier:    W(x) = S(W')(x)
     S(W')(x) = max(min_u max_d W'(phi(x, u, d)), -phi_O(x))
@@ -136,15 +136,15 @@ class HeldStepValues:
         return nodes
 
 
-def held_values(problem: Problem, controls: Tensor, delta: float, rclvf: Tensor, im_level: float
+def held_values(problem: Problem, controls: Tensor, delta: float, rclvf: Tensor, im_levels: Tensor | float
                 ) -> tuple[dict[str, HeldStepValues], float]:
     """``(values, ceiling)``: the programme's ``finish`` and ``chain_i`` (module docstring) from the R-CLVF's node
-    values ``rclvf`` and ``I_M``'s level, and what an end off the grid counts as, a bound of their magnitude
-    (every frame is a min, max or convex combination of the fields it is built from and of it; for the proof's
-    float margin)."""
+    values ``rclvf`` and ``I_M``'s levels (``l`` at each node, or one for all), and what an end off the grid
+    counts as, a bound of their magnitude (every frame is a min, max or convex combination of the fields it is
+    built from and of it; for the proof's float margin)."""
     grid = problem.grid
     nodes = grid.states(dtype=torch.float64).reshape(-1, grid.ndim)
-    im_term = rclvf - im_level
+    im_term = rclvf - im_levels
     targets = [target.target_function(nodes).reshape(grid.shape) for target in problem.targets]
     obstacles = [obstacle.signed_distance(nodes).reshape(grid.shape) for obstacle in problem.obstacles]
     forever = problem.forever_obstacle

@@ -1,30 +1,33 @@
-"""``I_M`` proven robustly invariant from the R-CLVF's node values, and the level it stabilizes to.
+"""``I_M`` proven robustly invariant inside the R-CLVF's sublevel set ``{V <= l*}``: a level per cell, the
+greatest fixed point of one held step (:func:`prove_im`).
 
-``I_M = {x : V(x) <= l}`` (``V`` the R-CLVF's multilinear interpolant) is invariant under the held-step
-controller of the table when every cell that meets ``I_M`` (least corner ``<= l``) has a control whose sweep is
-clear of the forever obstacle and inside the grid and with which every state of the cell in ``I_M`` ends in
-it: ``M(lambda) <= (1 - lambda) l`` for a multiplier ``lambda`` (:meth:`StepBounds.landing_bound` with ``V' =
-V``; ``lambda = 1``: ``V`` cannot rise over the step, whatever ``l``), or the window's nodes are all ``<= l``.
-A cell and control pass at every level from a threshold up, so ``l`` is the greatest level up to ``l*`` that
-no cell forbids (:func:`largest_level`: an unsafe cell forbids every level from its least corner up, a safe
-cell the levels from its least corner to its threshold). Each cell's control is the one of least threshold
-(of least rise, ``M(1)``, among those).
-
-Stabilization: a cell that meets ``I_M`` *decreases* when its control's ``M(1) <= -delta hat_gamma max(least
-corner, 0)``; ``stabilize_level`` is the greatest corner of the cells that meet ``I_M`` and do not decrease,
-when that sublevel set is itself proven invariant (else ``l``): from anywhere in ``I_M`` each held step lowers
-``V`` by at least ``delta hat_gamma`` times its cell's least value until ``V <= stabilize_level``, which then
-holds.
+``I_M = {x : V(x) <= L(c(x))}`` (``V`` the R-CLVF's multilinear interpolant, ``c(x)`` the cell of ``x``) is
+robustly invariant under the held-step controller of the table when every cell that meets it (``L(c)`` at least
+its least corner) has a control whose sweep is clear of the forever obstacle and inside the grid and with
+which its states in ``I_M`` end in ``I_M`` for every disturbance signal: ``L <= T(L)``, with ``T`` one step of
+:func:`~neural_ras.certification.proof.step.step_levels` from ``V`` to ``V`` (the sweep's bound with ``V' =
+V``). The rounds ``L_{j+1} = min(L_j, T(L_j))`` fall, as ``T`` is monotone; a round that changes no level is a
+fixed point, so ``I_M`` is proven. They start from the greatest single level ``l <= l*`` one step keeps
+(:func:`single_level`), a fixed point at once; where there is none, from ``l*`` on the cells with a safe control,
+and then they reach the greatest fixed point below ``l*`` (every invariant set of this kind inside ``{V <= l*}``
+stays below every ``L_j``) when they settle. A level per cell lets a cell whose states near the shell can only be
+kept by leaving some out hold down only the cells those states reach, not the whole set. ``I_M`` lies inside
+``{V <= l*}``, clear of the forever obstacle.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-from neural_ras.certification.proof.bounds import StepBounds
+from neural_ras.certification.proof.bounds import StepBounds, empty_at_least
+from neural_ras.certification.proof.cells import CellGrid
+from neural_ras.certification.proof.step import step_levels
+from neural_ras.domain import Grid
+from neural_ras.problem import Problem
 
 NOT_PROVEN = 255
 """A table entry of a cell where the proof made no claim."""
@@ -35,20 +38,42 @@ class ImProof:
     """``I_M``'s proof (module docstring).
 
     Attributes:
-        level: ``l``, the proven invariant level (None: no sublevel set that meets a cell is).
+        levels: ``(*cells)`` float64 ``L(c)``, each cell's level (below its least corner where it holds no state).
+        level: the greatest level of a cell that meets ``I_M`` (``I_M`` lies in ``{V <= level}``; None: ``I_M`` is
+            empty or not proven).
         l_star: the level it started from.
         delta: its held step.
-        stabilize_level: the level every state of ``I_M`` is driven below and kept.
+        rounds: the rounds of ``T`` taken.
+        settled: whether the last round changed no level (else nothing is proven).
         table: ``(*cells)`` uint8: each cell's candidate control index (:data:`NOT_PROVEN` outside ``I_M``).
-        failing: ``(*cells)`` bool: the cells that meet ``{V <= l*}`` and pass neither test (where it fails).
+        failing: ``(*cells)`` bool: the cells that meet ``{V <= l*}`` and hold no state of ``I_M`` (where it fails).
     """
 
+    levels: Tensor
     level: float | None
     l_star: float
     delta: float
-    stabilize_level: float | None
+    rounds: int
+    settled: bool
     table: Tensor
     failing: Tensor
+
+    def meets(self) -> Tensor:
+        """``(*cells)`` bool: the cells that hold states of ``I_M`` (its table controls them)."""
+        return self.table != NOT_PROVEN
+
+    def node_levels(self, cells: CellGrid, grid: Grid) -> Tensor:
+        """``(*grid.shape)``: at each node of ``grid`` (of which ``cells``, ``I_M``'s, are a refinement) the least
+        level of the ``I_M`` cells around it (a guide for the held-step values, not part of the proof)."""
+        out = self.levels
+        for d in range(cells.ndim):
+            factor = cells.shape[d] // (grid.shape[d] if grid.is_periodic(d) else grid.shape[d] - 1)
+            index = torch.arange(grid.shape[d]) * factor
+            around = torch.stack([index - 1, index], -1)
+            around = around % cells.shape[d] if grid.is_periodic(d) else around.clamp(0, cells.shape[d] - 1)
+            picked = out.index_select(d, around.reshape(-1))
+            out = picked.reshape(*out.shape[:d], grid.shape[d], 2, *out.shape[d + 1:]).amin(d + 1)
+        return out
 
 
 def _below(value: Tensor | float) -> float:
@@ -67,49 +92,52 @@ def largest_level(top: float, unsafe_least: Tensor, starts: Tensor, ends: Tensor
         level = _below(starts[holding].min())
 
 
-def prove_im(bounds: StepBounds, nodes: Tensor, safe: Tensor, l_star: float, margin: float, hat_gamma: float,
-             multipliers: Tensor) -> ImProof:
-    """Prove ``I_M`` from the R-CLVF's node values ``nodes`` ``(*grid.shape)`` on the proof's grid; ``safe``
-    ``(C, U)`` bool: the cells and controls whose sweep is inside the grid and clear of the forever obstacle;
-    ``l_star`` the level to start from; ``margin`` the float margin of every comparison; ``multipliers`` the
-    ``lambda`` of :meth:`StepBounds.landing_bound` (module docstring)."""
+def single_level(bounds: StepBounds, nodes: Tensor, safe: Tensor, l_star: float, margin: float, multipliers: Tensor
+                 ) -> float:
+    """The greatest level ``l <= l*`` whose sublevel set ``{V <= l}`` one held step keeps (every cell that meets
+    it passes with ``M(lambda) <= (1 - lambda) l``, :meth:`StepBounds.landing_bound` with ``V' = V``, or its
+    window's nodes are all ``<= l``): a cell passes at every level from a threshold up, an unsafe cell forbids
+    every level from its least corner up (:func:`largest_level`)."""
     cells = bounds.cells
-    least, greatest = cells.corner_min(nodes).reshape(-1), cells.corner_max(nodes).reshape(-1)
-    window = bounds.window_max(nodes)
+    least = cells.corner_min(nodes).reshape(-1)
     flat = (safe.any(-1) & (least <= l_star)).nonzero().squeeze(-1)
-    count = safe.shape[1]
-    # threshold[c, u]: the cell passes with u at every level >= it (M + margin <= (1 - lambda) l); rise: lambda = 1
-    threshold = torch.full((least.numel(), count), torch.inf, dtype=torch.float64)
-    rise = torch.full_like(threshold, torch.inf)
+    threshold = torch.full((least.numel(),), torch.inf, dtype=torch.float64)
     if flat.numel():
         bound = bounds.landing_bound(nodes, nodes, flat, multipliers)
         bound = torch.where(safe[flat].unsqueeze(-1), bound, torch.full_like(bound, torch.inf))
         every = torch.where(bound + margin <= 0, -torch.inf, torch.inf)
         below_one = (bound + margin) / (1 - multipliers).clamp(min=1e-300)
-        per_multiplier = torch.where(multipliers < 1, below_one, every)
-        window_pass = torch.where(safe[flat], window[flat].unsqueeze(-1) + margin, torch.inf)
-        threshold[flat] = torch.minimum(per_multiplier.min(-1).values, window_pass)
-        rise[flat] = bound[..., -1]
-    cell_threshold = threshold.min(-1).values
-    safe_cells = torch.isfinite(rise).any(-1)
-    can_fail = safe_cells & (cell_threshold > least)
+        per_multiplier = torch.where(multipliers < 1, below_one, every).min(-1).values
+        window = torch.where(safe[flat], bounds.window_max(nodes)[flat].unsqueeze(-1) + margin, torch.inf)
+        threshold[flat] = torch.minimum(per_multiplier, window).min(-1).values
+    unsafe = ~safe.any(-1)
+    can_fail = ~unsafe & (threshold > least)
+    return largest_level(l_star, least[unsafe], least[can_fail], threshold[can_fail])
 
-    def level_up_to(top: float) -> float:
-        return largest_level(top, least[~safe_cells], least[can_fail], cell_threshold[can_fail])
 
-    level = level_up_to(l_star)
-    failing = ((least <= l_star) & (~safe_cells | (cell_threshold > l_star))).reshape(cells.shape)
-    if not bool((least <= level).any()):
-        return ImProof(None, l_star, bounds.delta, None, torch.full(cells.shape, NOT_PROVEN, dtype=torch.uint8),
-                       failing)
-    meets = least <= level
-    # the control of least threshold passes at every level any control passes at (so at stabilize_level too);
-    # among those, the one of least rise
-    first = threshold == cell_threshold.unsqueeze(-1)
-    best_rise, choice = torch.where(first, rise, torch.full_like(rise, torch.inf)).min(-1)
-    decreasing = best_rise <= -margin - bounds.delta * hat_gamma * least.clamp(min=0)
-    stuck = meets & ~decreasing
-    stabilize = float(greatest[stuck].max()) if bool(stuck.any()) else float(least[meets].min())
-    stabilize = level if level_up_to(stabilize) < stabilize else min(stabilize, level)
+def prove_im(problem: Problem, bounds: StepBounds, nodes: Tensor, safe: Tensor, l_star: float, margin: float,
+             multipliers: Tensor, rounds: int) -> ImProof:
+    """Prove ``I_M`` from the R-CLVF's node values ``nodes`` ``(*grid.shape)`` on the proof's grid; ``safe``
+    ``(C, U)`` bool: the cells and controls whose sweep is inside the grid and clear of the forever obstacle;
+    ``l_star`` the level to start from; ``margin`` the float margin of every comparison; ``multipliers`` the
+    ``lambda`` of :meth:`StepBounds.landing_bound`; at most ``rounds`` rounds (module docstring)."""
+    cells = bounds.cells
+    least = cells.corner_min(nodes).reshape(-1)
+    cap = torch.full_like(least, l_star)
+    start = torch.full_like(cap, single_level(bounds, nodes, safe, l_star, margin, multipliers))
+    if not bool((least <= start).any()):  # no single level is kept: the rounds start from l*
+        start = cap
+    levels = empty_at_least(torch.where(safe.any(-1), start, torch.full_like(cap, -math.inf)), least)
+    choice = torch.zeros_like(least, dtype=torch.int64)
+    taken, settled = 0, False
+    while taken < rounds and not settled:
+        after, choice = step_levels(problem, bounds, nodes, nodes, safe, levels, margin, multipliers)
+        after = empty_at_least(torch.minimum(torch.minimum(after, cap), levels), least)
+        taken, settled = taken + 1, bool(torch.equal(after, levels))
+        levels = after
+    meets = settled & (levels >= least)
     table = torch.where(meets, choice.to(torch.uint8), torch.full_like(choice, NOT_PROVEN, dtype=torch.uint8))
-    return ImProof(level, l_star, bounds.delta, stabilize, table.reshape(cells.shape), failing)
+    level = float(levels[meets].max()) if bool(meets.any()) else None
+    failing = ((least <= l_star) & ~meets).reshape(cells.shape)
+    return ImProof(levels.reshape(cells.shape), level, l_star, bounds.delta, taken, settled,
+                   table.reshape(cells.shape), failing)

@@ -49,9 +49,13 @@ class ProofRun:
         """Why nothing is proven (None when something is)."""
         if bool(self.proven.any()):
             return None
-        if self.proof.im.level is None:
-            return ("I_M is not proven invariant at any level up to l* = "
-                    f"{self.proof.im.l_star:.6g}: some cell meeting it can leave it (see the figure's failing cells)")
+        im = self.proof.im
+        if im.level is None:
+            if not im.settled:
+                return (f"I_M's fixed point did not settle in {im.rounds} rounds (proof.im_rounds): its levels were "
+                        "still falling, so no set inside {V_gamma <= l*} is proven invariant")
+            return (f"no robustly invariant set inside {{V_gamma <= l* = {im.l_star:.6g}}}: I_M's fixed point "
+                    f"emptied every cell in {im.rounds} rounds (see the figure's failing cells)")
         members, cells = self.proof.members, self.members_summary()
         if members.numel() and int(members[0]) > 0:
             return (f"the certificate at s = 0 meets {int(members[0])} cells of the proof's grid, but no candidate "
@@ -80,9 +84,9 @@ class ProofRun:
                       "every windowed obstacle in its window, and enters I_M within finish_horizon and stays in it, "
                       "for every measurable disturbance signal in the box"),
             "stabilize": None if proof.im.level is None else (
-                f"inside I_M = {{V_gamma <= {proof.im.level:.6g}}} each held step lowers V_gamma by at least delta "
-                f"hat_gamma times its cell's least value until V_gamma <= {proof.im.stabilize_level:.6g}, which then "
-                "holds"),
+                f"I_M = {{V_gamma <= L(cell)}}, a level per cell of at most {proof.im.level:.6g} (inside the "
+                f"largest sublevel set clear of the forever obstacle, V_gamma <= l* = {proof.im.l_star:.6g}), is "
+                "robustly invariant under I_M's table: every state in it stays in it"),
             "assumes": [
                 "the dynamics and the disturbance box as given (rigorous interval enclosures of the system's drift, "
                 "constant input matrices)",
@@ -103,7 +107,8 @@ class ProofRun:
             "steps": int(proof.members.numel()),
             "cells_at_start": int(proof.members[0]) if proof.members.numel() else 0,
             "cells_at_deadlines": proof.deadline_members.tolist(), "cells_at_end": proof.end_members,
-            "im_level": proof.im.level, "l_star": proof.im.l_star, "stabilize_level": proof.im.stabilize_level,
+            "im_level": proof.im.level, "l_star": proof.im.l_star, "im_cells": int(proof.im.meets().sum()),
+            "im_rounds": proof.im.rounds,
             "margin": proof.margin, "cells_per_step": self.members_summary(), "settings": proof.settings.to_json(),
             "reason": self.reason,
         }
@@ -116,7 +121,7 @@ class ProofRun:
             path, delta=np.array(proof.delta), im_delta=np.array(proof.im.delta), controls=proof.controls.numpy(),
             start_levels=proof.start_levels.numpy(), members=proof.members.numpy(),
             step_values=np.array(proof.step_values), step_times=proof.step_times.numpy(), tables=proof.tables.numpy(),
-            im_table=proof.im.table.numpy(), im_level=np.array(np.nan if proof.im.level is None else proof.im.level),
+            im_table=proof.im.table.numpy(), im_levels=proof.im.levels.numpy(),
             refine=np.array(proof.settings.refine), im_refine=np.array(proof.settings.im_refine),
             margin=np.array(proof.margin),
         )

@@ -33,6 +33,9 @@ class ProofSettings:
             :func:`~neural_ras.certification.proof.sweep.step_base`); the work grows as its inverse, and each
             step's bounds give a little away, so fewer, longer steps prove more.
         im_refine: the same as ``refine`` for ``I_M``'s proof (one step, stationary; the same held step).
+        im_rounds: the most rounds of ``I_M``'s fixed point (:mod:`~neural_ras.certification.proof.invariance`;
+            each one held step's bound on the cells near ``I_M``): one that has not settled by then proves
+            nothing.
         split: each proof cell's states are bounded in ``split`` slices along every dim the drift depends on
             (:func:`~neural_ras.certification.proof.bounds.cell_parts`), each with its own displacement box and
             multiplier, one control for the cell; the work of a step grows as ``split ** k`` (``k`` such dims),
@@ -52,6 +55,7 @@ class ProofSettings:
     refine: int = 1
     held_cells: float = 4.0
     im_refine: int = 1
+    im_rounds: int = 200
     split: int = 1
     enclosure_steps: int = 8
     multipliers: int = 5
@@ -63,6 +67,7 @@ class ProofSettings:
         check_number("proof.refine", self.refine, minimum=1, integer=True)
         check_number("proof.held_cells", self.held_cells, minimum=0, strict_minimum=True, maximum=8)
         check_number("proof.im_refine", self.im_refine, minimum=1, integer=True)
+        check_number("proof.im_rounds", self.im_rounds, minimum=1, integer=True)
         check_number("proof.split", self.split, minimum=1, integer=True, maximum=16)
         check_number("proof.enclosure_steps", self.enclosure_steps, minimum=1, integer=True, maximum=64)
         check_number("proof.multipliers", self.multipliers, minimum=2, integer=True, maximum=64)

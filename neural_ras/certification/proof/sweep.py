@@ -39,10 +39,11 @@ import torch
 from torch import Tensor
 
 from neural_ras.certification.proof.bounds import StepBounds, candidate_controls, empty_at_least, grid_speed
-from neural_ras.certification.proof.cells import CellGrid, corner_bits, is_convex, refined_nodes
-from neural_ras.certification.proof.held_values import held_flow, held_values
+from neural_ras.certification.proof.cells import CellGrid, is_convex, overlapped, refined_nodes
+from neural_ras.certification.proof.held_values import held_values
 from neural_ras.certification.proof.invariance import NOT_PROVEN, ImProof, prove_im
 from neural_ras.certification.proof.settings import ProofSettings
+from neural_ras.certification.proof.step import step_levels
 from neural_ras.grid.value_function import GridValueFunction
 from neural_ras.problem import Problem
 
@@ -122,27 +123,6 @@ def im_substeps(problem: Problem, controls: Tensor, delta: float, settings: Proo
     return max(1, math.ceil(delta * cell_speed(problem, controls) * settings.im_refine / settings.held_cells - 1e-9))
 
 
-def hopeful(problem: Problem, bounds: StepBounds, start: Tensor, end: Tensor, flat: Tensor, next_levels: Tensor
-            ) -> Tensor:
-    """``(S, U)`` bool: the controls with which the least vertex of each cell ``flat`` ``(S,)`` (a state of ``C_k``
-    at every level at which the cell meets it; ``start``, ``end``: the step's node values), moved one held step
-    without disturbance (RK4), ends inside the grid at most at the level ``next_levels`` ``(C,)`` of the cell it
-    ends in. Without that the cell's threshold with the control lies below its least corner, so the control need
-    not be bounded there (leaving a control out can only lower a level: RK4's error changes what is bounded,
-    never what is proven)."""
-    cells = bounds.cells
-    corners = cells.corner_values(start)[flat]
-    index = torch.stack(torch.unravel_index(flat, cells.shape), -1) + corner_bits(cells.ndim)[corners.argmin(-1)]
-    x = torch.tensor(cells.grid.lo, dtype=torch.float64) + index * torch.tensor(cells.spacings, dtype=torch.float64)
-    count = bounds.controls.shape[0]
-    calm = torch.zeros(problem.dynamics.disturbance_dim, dtype=torch.float64)
-    y = held_flow(problem, x.repeat(count, 1), bounds.controls.repeat_interleave(flat.numel(), 0), calm,
-                  bounds.delta)  # every cell under the first control, then the second, ...
-    cell = cells.cell_of(y)
-    ends_below = (cell >= 0) & (cells.grid.interpolate(end, y) <= next_levels[cell.clamp(min=0)])
-    return ends_below.reshape(count, -1).T
-
-
 @dataclass
 class _Sweep:
     problem: Problem
@@ -151,7 +131,8 @@ class _Sweep:
     safe: Tensor
     clear: list[Tensor]
     im: ImProof
-    im_cells: Tensor
+    im_whole: Tensor
+    im_levels: Tensor
     im_nodes: Tensor
     margin: float
     factor: int
@@ -170,42 +151,18 @@ class _Sweep:
     def step(self, value: GridValueFunction, t: float, t_end: float, s: float, next_levels: Tensor, finish: bool
              ) -> tuple[Tensor, Tensor]:
         """Step from value time ``t`` (forward time ``s``) to ``t_end`` (``t + delta``, the next step's start), with
-        ``L_{k+1}`` ``next_levels`` ``(C,)``: ``(L_k (C,), table (*cells))``. A cell passes at every level, with
-        the control of steepest descent, when the nodes of every cell it can end in are below their levels; it
-        is handed to ``I_M`` in the finish window when it lies in ``I_M``; the cells within a held step of one
-        that meets ``C_{k+1}`` get their threshold (:meth:`StepBounds.landing_thresholds`, over the controls
-        :func:`hopeful` leaves, the control of steepest descent first), and a level at least the cell's greatest
-        corner is raised to ``inf`` (the cell lies whole in its set either way); every other cell's states can
-        only end where ``C_{k+1}`` is empty (level ``-inf``)."""
-        bounds, cells, margin = self.bounds, self.bounds.cells, self.margin
+        ``L_{k+1}`` ``next_levels`` ``(C,)``: ``(L_k (C,), table (*cells))`` (:func:`.step.step_levels`; in the
+        finish window a cell that lies whole in ``I_M`` is handed to ``I_M``'s table)."""
         start, end = self.nodes(value, t), self.nodes(value, t_end)
         safe = self.safe
         for j, clear in enumerate(self.clear):
-            if s < self.problem.avoid_times[j + 1] and s + bounds.delta > self.problem.avoid_times[j]:
+            if s < self.problem.avoid_times[j + 1] and s + self.bounds.delta > self.problem.avoid_times[j]:
                 safe = safe & clear
-        least = cells.corner_min(start).reshape(-1)
-        below = (cells.corner_max(end).reshape(-1) <= next_levels - margin).reshape(cells.shape)
-        inside = cells.window(below.to(torch.float64), torch.minimum, 0.0, bounds.radius).reshape(-1) > 0
-        choice = bounds.descent(cells.gradient_ranges(end))
-        rows = torch.arange(choice.numel())
-        inside &= safe[rows, choice]
-        levels = torch.where(inside, torch.inf, -torch.inf).to(torch.float64)
-        if finish:  # in I_M at the step's start: I_M's table from this step
-            levels = torch.where(self.im_cells <= self.im.level - margin, torch.inf, levels)
-        meets_next = (next_levels >= cells.corner_min(end).reshape(-1)).reshape(cells.shape)
-        near = cells.window(meets_next.to(torch.float64), torch.maximum, 0.0, bounds.radius).reshape(-1) > 0
-        flat = (near & (levels < torch.inf) & safe.any(-1)).nonzero().squeeze(-1)
-        if flat.numel():
-            # the steepest descent first, the others where it leaves part of the cell out of its set
-            allowed = safe[flat] & hopeful(self.problem, bounds, start, end, flat, next_levels)
-            tau = bounds.landing_thresholds(start, end, flat, self.multipliers, next_levels, margin, allowed,
-                                            choice[flat])
-            levels[flat], choice[flat] = tau.max(-1)
-            top = cells.corner_max(start).reshape(-1)[flat]
-            levels[flat] = torch.where(levels[flat] >= top, torch.inf, levels[flat])  # whole in its set: all room
-        meets = levels >= least
+        levels, choice = step_levels(self.problem, self.bounds, start, end, safe, next_levels, self.margin,
+                                     self.multipliers, self.im_whole if finish else None)
+        meets = levels >= self.bounds.cells.corner_min(start).reshape(-1)
         table = torch.where(meets, choice.to(torch.uint8), torch.full_like(choice, NOT_PROVEN, dtype=torch.uint8))
-        return empty_at_least(levels, least), table.reshape(cells.shape)
+        return levels, table.reshape(self.bounds.cells.shape)
 
     def handover(self, end: Tensor, after: Tensor, after_levels: Tensor, target) -> Tensor:
         """``(C,)`` the levels of a value whose end nodes ``end`` hand over to nodes ``after`` proven at
@@ -248,17 +205,25 @@ def _setup(problem: Problem, values: Mapping[str, GridValueFunction], settings: 
     delta = proof_step(problem, controls, settings)
     im_bounds = _bounds(problem, settings.im_refine, controls, delta / im_substeps(problem, controls, delta, settings),
                         settings)
-    im = prove_im(im_bounds, refined_nodes(problem.grid, rclvf, settings.im_refine), _forever_safe(problem, im_bounds),
-                  float(l_star), margin, problem.hat_gamma, settings.multiplier_values())
+    im_nodes = refined_nodes(problem.grid, rclvf, settings.im_refine)
+    im = prove_im(problem, im_bounds, im_nodes, _forever_safe(problem, im_bounds), float(l_star), margin,
+                  settings.multiplier_values(), settings.im_rounds)
     if settings.certificate == "held" and im.level is not None:
-        values, held_largest = held_values(problem, controls, delta, rclvf, im.level)
+        values, held_largest = held_values(problem, controls, delta, rclvf,
+                                           im.node_levels(im_bounds.cells, problem.grid))
         margin = max(margin, settings.float_margin * (1 + held_largest) + 4 * values_error)
     bounds = _bounds(problem, settings.refine, controls, delta, settings)
     clear = [bounds.clear(obstacle) for obstacle in problem.obstacles]
-    im_nodes = refined_nodes(problem.grid, rclvf, settings.refine)
-    return _Sweep(problem, values, bounds, _forever_safe(problem, bounds), clear, im,
-                  bounds.cells.corner_max(im_nodes).reshape(-1), im_nodes, margin,
-                  settings.refine, settings.multiplier_values())
+    # I_M's levels on the sweep's cells: a cell lies whole in I_M when every I_M cell it overlaps does, and
+    # hands over at the least level of those
+    meets = im.meets()
+    whole = meets & (im_bounds.cells.corner_max(im_nodes) <= im.levels - margin)
+    inside = torch.where(meets, im.levels, torch.full_like(im.levels, -math.inf))
+    im_whole = overlapped(whole, im_bounds.cells, bounds.cells, torch.all).reshape(-1)
+    im_levels = overlapped(inside, im_bounds.cells, bounds.cells, torch.amin).reshape(-1)
+    return _Sweep(problem, values, bounds, _forever_safe(problem, bounds), clear, im, im_whole, im_levels,
+                  refined_nodes(problem.grid, rclvf, settings.refine), margin, settings.refine,
+                  settings.multiplier_values())
 
 
 def prove(problem: Problem, values: Mapping[str, GridValueFunction], settings: ProofSettings) -> Proof:
@@ -284,9 +249,8 @@ def prove(problem: Problem, values: Mapping[str, GridValueFunction], settings: P
     values = sweep.values
     finish = values["finish"]
     end = sweep.nodes(finish, 0.0)
-    in_im = sweep.im_cells <= sweep.im.level - sweep.margin  # in I_M at the window's end: I_M's table from then on
-    levels = torch.where(in_im, torch.inf, sweep.handover(end, sweep.im_nodes, torch.full_like(levels, sweep.im.level),
-                                                          None))
+    # whole in I_M at the window's end: I_M's table from then on
+    levels = torch.where(sweep.im_whole, torch.inf, sweep.handover(end, sweep.im_nodes, sweep.im_levels, None))
     least = cells.corner_min(end).reshape(-1)
     end_members = int((levels >= least).sum())
     levels = empty_at_least(levels, least)
