@@ -44,6 +44,7 @@
 #                  controls per control dim the table picks from), float_margin (of every comparison, times
 #                  1 + max |V|), refine (proof cells per grid cell along each dim: tighter bounds, refine^n the
 #                  work), held_cells (the most grid cells a held step moves), im_refine (refine of I_M's proof),
+#                  im_rounds (the most rounds of I_M's fixed point, a level per cell),
 #                  split (each cell's states bounded in split slices along each dim the drift depends on),
 #                  enclosure_steps (the sub-steps each held step's displacement box is enclosed over),
 #                  multipliers (how many S-procedure multipliers in [0, 1] each cell's step is tried with),

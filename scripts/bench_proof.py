@@ -131,6 +131,9 @@ def case(name: str, work: Path, dubins_values: Path | None, dubins_robust: Path 
                                   "progress=false", "plot=false"], work)
         if dubins_robust is None:
             robust = _robust("paper_dubins_pi", grid_dir, robust_dir, ["plot=false"], work)
+        else:  # the reused run's gate, timed when it ran
+            report = json.loads((robust_dir / "report.json").read_text())
+            robust = {"gate_s": (report.get("gate") or {}).get("seconds")}
         sound = _sound("paper_dubins_pi", grid_dir, folder / "sound", [], work)
         extra = {}
     robust_dir = dubins_robust if name == "dubins" and dubins_robust is not None else folder / "robust"
