@@ -65,12 +65,16 @@ def _sound(problem: str, grid_dir: Path, out: Path, args: list[str], work: Path)
             "cells_per_step": report["proof"]["cells_per_step"], "exit": run["rc"]}
 
 
+def _gate_seconds(robust: Path) -> float | None:
+    """The gate's seconds in the robust run in ``robust`` (None without a gate)."""
+    report = json.loads((robust / "report.json").read_text())
+    return (report.get("gate") or {}).get("seconds")
+
+
 def _robust(problem: str, grid_dir: Path, out: Path, args: list[str], work: Path) -> dict[str, Any]:
     run = _tool("ras", [f"problem={problem}", f"grid_dir={grid_dir}", f"output_dir={out}", "ras.mode=robust", *args],
                 work)
-    report = json.loads((out / "report.json").read_text())
-    return {"robust_s": run["wall_s"], "robust_peak_rss_mib": run["peak_rss_mib"],
-            "gate_s": (report.get("gate") or {}).get("seconds")}
+    return {"robust_s": run["wall_s"], "robust_peak_rss_mib": run["peak_rss_mib"], "gate_s": _gate_seconds(out)}
 
 
 def _closed_form_gap(sound: Path) -> dict[str, Any]:
@@ -132,8 +136,7 @@ def case(name: str, work: Path, dubins_values: Path | None, dubins_robust: Path 
         if dubins_robust is None:
             robust = _robust("paper_dubins_pi", grid_dir, robust_dir, ["plot=false"], work)
         else:  # the reused run's gate, timed when it ran
-            report = json.loads((robust_dir / "report.json").read_text())
-            robust = {"gate_s": (report.get("gate") or {}).get("seconds")}
+            robust = {"gate_s": _gate_seconds(robust_dir)}
         sound = _sound("paper_dubins_pi", grid_dir, folder / "sound", [], work)
         extra = {}
     robust_dir = dubins_robust if name == "dubins" and dubins_robust is not None else folder / "robust"

@@ -180,19 +180,25 @@ def clear_of(shape: ImplicitSet, lo: Tensor, hi: Tensor) -> Tensor:
     return shape.signed_distance(centre) - torch.linalg.vector_norm(half, dim=-1) > 0
 
 
+def reduce_along(values: Tensor, dim: int, index: Tensor, reduce: Callable[..., Tensor]) -> Tensor:
+    """``values`` with ``dim`` replaced by ``index`` ``(k, span)``'s rows: entry ``i`` along ``dim`` is ``reduce``
+    (``torch.amin``, ``torch.amax``, ``torch.all``, ... with a ``dim``) over the entries ``index[i]``."""
+    picked = values.index_select(dim, index.reshape(-1))
+    return reduce(picked.reshape(*values.shape[:dim], *index.shape, *values.shape[dim + 1:]), dim=dim + 1)
+
+
 def overlapped(values: Tensor, source: CellGrid, target: CellGrid, reduce: Callable[..., Tensor]) -> Tensor:
-    """``(*target.shape)``: ``values`` ``(*source.shape)`` on the cells of ``source`` reduced (``torch.amin``,
-    ``torch.amax``, ``torch.all``, ... with a ``dim``) over the source cells each cell of ``target`` overlaps (both
-    refinements of one grid), one dim after another (a box of cells along every dim)."""
+    """``(*target.shape)``: ``values`` ``(*source.shape)`` on the cells of ``source`` reduced (as in
+    :func:`reduce_along`) over the source cells each cell of ``target`` overlaps (both refinements of one grid),
+    one dim after another (a box of cells along every dim)."""
     out = values
     for d in range(source.ndim):
         count, wanted = source.shape[d], target.shape[d]
         cell = torch.arange(wanted)
         first, last = cell * count // wanted, -(-(cell + 1) * count // wanted) - 1
         span = int((last - first).max()) + 1
-        index = torch.minimum(first.unsqueeze(-1) + torch.arange(span), last.unsqueeze(-1))
-        picked = out.index_select(d, index.reshape(-1))
-        out = reduce(picked.reshape(*out.shape[:d], wanted, span, *out.shape[d + 1:]), dim=d + 1)
+        out = reduce_along(out, d, torch.minimum(first.unsqueeze(-1) + torch.arange(span), last.unsqueeze(-1)),
+                           reduce)
     return out
 
 

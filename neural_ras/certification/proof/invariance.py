@@ -24,7 +24,7 @@ import torch
 from torch import Tensor
 
 from neural_ras.certification.proof.bounds import StepBounds, empty_at_least
-from neural_ras.certification.proof.cells import CellGrid
+from neural_ras.certification.proof.cells import CellGrid, reduce_along
 from neural_ras.certification.proof.step import step_levels
 from neural_ras.domain import Grid
 from neural_ras.problem import Problem
@@ -71,8 +71,7 @@ class ImProof:
             index = torch.arange(grid.shape[d]) * factor
             around = torch.stack([index - 1, index], -1)
             around = around % cells.shape[d] if grid.is_periodic(d) else around.clamp(0, cells.shape[d] - 1)
-            picked = out.index_select(d, around.reshape(-1))
-            out = picked.reshape(*out.shape[:d], grid.shape[d], 2, *out.shape[d + 1:]).amin(d + 1)
+            out = reduce_along(out, d, around, torch.amin)
         return out
 
 
